@@ -1,0 +1,31 @@
+"""ratff-gym: iterative (rational) feedforward tuning of flexible motion stages as a Gymnasium env.
+
+``import ratff_gym`` registers ``ratff_gym/FlexibleStage-v0`` (and the Bolder and non-collocated
+variants). Modules: ``plants`` (stages as python-control objects), ``references`` (fourth-order moves),
+``basis`` (polynomial and rational feedforward), ``inversion`` (stable inversion), ``loop`` (O(N)
+closed-loop simulation), ``env`` and ``vector_env``.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from .basis import Polynomial, Rational
+from .env import FlexibleStageEnv
+from .inversion import NoncausalFilter, UnitCircleRootError
+from .loop import UnstableLoopError
+
+__version__ = "0.1.0"
+
+#: Registered ids and their keyword arguments.
+ENV_IDS = {
+    "ratff_gym/FlexibleStage-v0": {},
+    "ratff_gym/BolderMotion-v0": {"stage": "bolder"},
+    "ratff_gym/NoncollocatedStage-v0": {"stage": "noncollocated"},
+}
+
+for _id, _kwargs in ENV_IDS.items():
+    if _id not in registry:
+        register(id=_id, entry_point="ratff_gym.env:FlexibleStageEnv",
+                 vector_entry_point="ratff_gym.vector_env:FlexibleStageVectorEnv", kwargs=_kwargs)
+
+__all__ = ["ENV_IDS", "FlexibleStageEnv", "NoncausalFilter", "Polynomial", "Rational", "UnitCircleRootError",
+           "UnstableLoopError"]

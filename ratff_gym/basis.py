@@ -1,0 +1,309 @@
+"""Feedforward bases over the differentiator xi = (z - 1)/(z tau) = (1 - z^-1)/tau.
+
+C_ff(theta) = B(theta)^-1 A(theta) with
+
+    A(theta) = sum_i theta_A,i xi^p_i,      B(theta) = 1 + sum_i theta_B,i xi^q_i,
+
+theta = [theta_A, theta_B] (the papers' order). ``Polynomial`` is the special case B = 1. With
+tau = Ts (the default, Blanken et al.) the parameters have physical units: the xi^2 coefficient of a
+polynomial basis is a mass (kg), xi^1 a damping (N s/m), xi^p one of N s^p / m. tau = 1 gives the
+unscaled xi = 1 - z^-1 of Bolder et al.
+
+Signals are filtered by xi^p by repeated exact first differences (zero before the first sample), which is
+the most accurate way to form them; the columns span many orders of magnitude (xi^5 has gain up to
+(2/Ts)^5), so learners must scale them before solving. B(theta)^-1 is applied from the roots of B in xi,
+mapped to z by z = 1/(1 - tau xi), through :class:`ratff_gym.inversion.NoncausalFilter` (stable
+inversion when a root lies outside the unit circle).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import control as ct
+import numpy as np
+
+from .filters import ZpkFilter
+from .inversion import NoncausalFilter
+
+
+def differentiate(x: np.ndarray, power: int, tau: float) -> np.ndarray:
+    """xi^power x along the last axis, xi = (1 - z^-1)/tau, zero initial conditions."""
+    y = np.asarray(x, dtype=float)
+    for _ in range(power):
+        d = np.empty_like(y)
+        d[..., 0] = y[..., 0]
+        np.subtract(y[..., 1:], y[..., :-1], out=d[..., 1:])
+        y = d / tau
+    return y
+
+
+def _powers(values, name: str, allow_empty: bool) -> tuple[int, ...]:
+    out = tuple(int(p) for p in values)
+    if any(p != v for p, v in zip(out, values, strict=True)):
+        raise ValueError(f"{name} powers must be integers, got {list(values)}")
+    if not allow_empty and not out:
+        raise ValueError(f"{name} needs at least one power")
+    if any(p < 0 for p in out) or len(set(out)) != len(out):
+        raise ValueError(f"{name} powers must be distinct non-negative integers, got {list(values)}")
+    if name == "denominator" and 0 in out:
+        raise ValueError("denominator powers must be >= 1 (B = 1 + sum theta xi^q has a fixed constant 1)")
+    return out
+
+
+@dataclass(frozen=True)
+class RootInfo:
+    """What applying B(theta)^-1 involves: its poles in z, whether stable inversion is needed, and the
+    samples of pre- and post-actuation needed for its tails to decay."""
+
+    poles: np.ndarray
+    needs_stable_inversion: bool
+    n_pre: int
+    n_post: int
+
+
+@dataclass(frozen=True)
+class Rational:
+    """Rational feedforward basis C_ff = B^-1 A with numerator powers p_i and denominator powers q_i.
+
+    ``tau``: time scale of the differentiator (s); None uses the sample time. ``Ts``: sample time (s),
+    normally bound by the environment (``bind``); a basis bound to another Ts is refused there.
+    """
+
+    numerator: tuple[int, ...] = (1, 2, 4, 5)
+    denominator: tuple[int, ...] = (1, 2, 3)
+    tau: float | None = None
+    Ts: float | None = None
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "numerator", _powers(self.numerator, "numerator", False))
+        object.__setattr__(self, "denominator", _powers(self.denominator, "denominator", True))
+        for name in ("tau", "Ts"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive time in seconds, got {value}")
+
+    # ----------------------------------------------------------------- structure
+    @property
+    def n_a(self) -> int:
+        """Number of numerator parameters."""
+        return len(self.numerator)
+
+    @property
+    def n_b(self) -> int:
+        """Number of denominator parameters."""
+        return len(self.denominator)
+
+    @property
+    def n_params(self) -> int:
+        """Length of theta."""
+        return self.n_a + self.n_b
+
+    @property
+    def is_rational(self) -> bool:
+        """True when B is not identically 1."""
+        return self.n_b > 0
+
+    @property
+    def names(self) -> list[str]:
+        """Parameter names, e.g. ['a2', 'b1'] for theta_A of xi^2 and theta_B of xi^1."""
+        return [f"a{p}" for p in self.numerator] + [f"b{q}" for q in self.denominator]
+
+    @property
+    def time_scale(self) -> float:
+        """tau (s), the differentiator's time scale."""
+        tau = self.tau if self.tau is not None else self.Ts
+        if tau is None:
+            raise ValueError("basis has no sample time yet: bind it with basis.bind(Ts) or pass it to the env")
+        return float(tau)
+
+    def bind(self, Ts: float) -> Rational:
+        """This basis at sample time Ts (s). Raises ValueError if it is already bound to another Ts."""
+        if self.Ts is not None:
+            if abs(self.Ts - Ts) > 1e-9 * Ts:
+                raise ValueError(f"basis is bound to Ts = {self.Ts} s but the environment runs at Ts = {Ts} s")
+            return self
+        out = copy.copy(self)
+        object.__setattr__(out, "Ts", float(Ts))
+        object.__setattr__(out, "_cache", {})
+        return out
+
+    def split(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(theta_A, theta_B) of a validated parameter vector."""
+        theta = self.check_theta(theta)
+        return theta[: self.n_a], theta[self.n_a :]
+
+    def check_theta(self, theta) -> np.ndarray:
+        """theta as a float64 vector of length n_params; ValueError on a wrong shape or non-finite entry."""
+        arr = np.asarray(theta, dtype=float)
+        if arr.shape != (self.n_params,):
+            raise ValueError(f"theta must have shape ({self.n_params},) for basis {self.names}, got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            bad = [self.names[i] for i in np.flatnonzero(~np.isfinite(arr))]
+            raise ValueError(f"theta has non-finite entries: {bad}")
+        return arr
+
+    # ----------------------------------------------------------------- signals
+    def _derivatives(self, x: np.ndarray, powers: tuple[int, ...]) -> np.ndarray:
+        """Columns xi^p x for p in powers, shape x.shape + (len(powers),)."""
+        x = np.asarray(x, dtype=float)
+        out = np.empty(x.shape + (len(powers),))
+        if not powers:
+            return out
+        tau = self.time_scale
+        order = np.argsort(powers)
+        current, k = x, 0
+        for idx in order:
+            current = differentiate(current, powers[idx] - k, tau)
+            k = powers[idx]
+            out[..., idx] = current
+        return out
+
+    def numerator_regressors(self, x: np.ndarray) -> np.ndarray:
+        """Psi_A x: columns xi^p_i x, shape x.shape + (n_a,)."""
+        return self._derivatives(x, self.numerator)
+
+    def denominator_regressors(self, x: np.ndarray) -> np.ndarray:
+        """Psi_B x: columns xi^q_i x, shape x.shape + (n_b,)."""
+        return self._derivatives(x, self.denominator)
+
+    def regressors(self, x: np.ndarray) -> np.ndarray:
+        """[Psi_A x, Psi_B x], shape x.shape + (n_params,)."""
+        return np.concatenate([self.numerator_regressors(x), self.denominator_regressors(x)], axis=-1)
+
+    def numerator_apply(self, theta: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """A(theta) x."""
+        ta, _ = self.split(theta)
+        return self.numerator_regressors(x) @ ta
+
+    def denominator_apply(self, theta: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """B(theta) x."""
+        _, tb = self.split(theta)
+        x = np.asarray(x, dtype=float)
+        return x + self.denominator_regressors(x) @ tb if self.n_b else x.copy()
+
+    # ----------------------------------------------------------------- B^-1
+    def denominator_roots_xi(self, theta: np.ndarray) -> np.ndarray:
+        """Roots of B(theta) as a polynomial in xi."""
+        if not self.n_b:
+            return np.zeros(0, dtype=complex)
+        return np.roots(self._denominator_coefficients(theta)[::-1]).astype(complex)
+
+    def _denominator_coefficients(self, theta: np.ndarray) -> np.ndarray:
+        """Coefficients of B(theta) in ascending powers of xi (the constant term is 1)."""
+        _, tb = self.split(theta)
+        coeffs = np.zeros(max(self.denominator, default=0) + 1)
+        coeffs[0] = 1.0
+        coeffs[list(self.denominator)] = tb
+        return coeffs
+
+    def inverse_denominator(self, theta: np.ndarray, eps: float = 1e-10) -> NoncausalFilter:
+        """B(theta)^-1 as a (possibly two-sided) filter; raises UnitCircleRootError for a root on the circle."""
+        theta = self.check_theta(theta)
+        key = ("invB", theta.tobytes(), eps)
+        if key in self._cache:
+            return self._cache[key]
+        tau = self.time_scale
+        xi = self.denominator_roots_xi(theta)
+        w = 1.0 - tau * xi
+        if np.any(np.abs(w) < 1e-12):
+            raise ValueError("B(theta) has a root at xi = 1/tau (a pole at z = infinity): C_ff would be "
+                             "improper; change theta_B")
+        poles = 1.0 / w
+        # B(xi) = lead * prod(xi - xi_i) = lead * prod((1 - tau xi_i)/tau) * prod(1 - p_i z^-1)
+        lead = np.trim_zeros(self._denominator_coefficients(theta), "b")[-1]
+        gain = complex(lead * np.prod(w / tau)).real if xi.size else 1.0
+        filt = NoncausalFilter(np.zeros(0), poles, 1.0 / gain, 0, eps)
+        if len(self._cache) > 64:
+            self._cache.clear()
+        self._cache[key] = filt
+        return filt
+
+    def denominator_info(self, theta: np.ndarray) -> RootInfo:
+        """Poles of B(theta)^-1 and the pre-/post-actuation they need."""
+        if not self.n_b:
+            return RootInfo(np.zeros(0, dtype=complex), False, 0, 0)
+        filt = self.inverse_denominator(theta)
+        return RootInfo(filt.poles, filt.needs_stable_inversion, filt.n_pre, filt.n_post)
+
+    def inverse_denominator_apply(self, theta: np.ndarray, x: np.ndarray,
+                                  stable_inversion: bool = True) -> np.ndarray:
+        """B(theta)^-1 x: two-sided (stable inversion) by default; with ``stable_inversion=False`` every
+        pole is filtered forward in time (unbounded when B has a root outside the circle)."""
+        if not self.n_b:
+            return np.asarray(x, dtype=float).copy()
+        filt = self.inverse_denominator(theta)
+        if stable_inversion or not filt.needs_stable_inversion:
+            return filt.apply(x)
+        return ZpkFilter(filt.zeros, filt.poles, filt.gain, filt.delay).apply(x)
+
+    def apply(self, theta: np.ndarray, r: np.ndarray, stable_inversion: bool = True) -> np.ndarray:
+        """f = C_ff(theta) r = B(theta)^-1 A(theta) r along the last axis."""
+        return self.inverse_denominator_apply(theta, self.numerator_apply(theta, r), stable_inversion)
+
+    # ----------------------------------------------------------------- python-control
+    def _xi_poly_z(self, coeffs_by_power: dict[int, float], degree: int) -> np.ndarray:
+        """Coefficients in z (descending) of sum_p c_p xi^p times z^degree."""
+        tau = self.time_scale
+        out = np.zeros(degree + 1)
+        for p, c in coeffs_by_power.items():
+            term = np.array([1.0])
+            for _ in range(p):
+                term = np.polymul(term, [1.0, -1.0])
+            term = np.polymul(term, np.eye(1, degree - p + 1, 0).ravel()) * (c / tau**p)
+            out[degree + 1 - term.size :] += term
+        return out
+
+    def transfer_function(self, theta: np.ndarray) -> ct.TransferFunction:
+        """C_ff(theta, z) as a discrete python-control transfer function (for analysis and plots;
+        simulation uses the root form)."""
+        ta, tb = self.split(theta)
+        if self.Ts is None:
+            raise ValueError("basis has no sample time yet: bind it with basis.bind(Ts)")
+        degree = max(self.numerator + self.denominator)
+        num = self._xi_poly_z(dict(zip(self.numerator, ta, strict=True)), degree)
+        den = self._xi_poly_z({0: 1.0, **dict(zip(self.denominator, tb, strict=True))}, degree)
+        return ct.tf(num, den, self.Ts)
+
+    def freqresp(self, theta: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """C_ff(theta, z) at complex points, evaluated in xi (accurate)."""
+        ta, tb = self.split(theta)
+        xi = (1.0 - 1.0 / np.asarray(z, dtype=complex)) / self.time_scale
+        a = sum(c * xi**p for p, c in zip(self.numerator, ta, strict=True))
+        b = 1.0 + sum(c * xi**q for q, c in zip(self.denominator, tb, strict=True))
+        return a / b
+
+    # ----------------------------------------------------------------- priors
+    def parameter_scale(self, mass: float, omega_low: float, omega_high: float) -> np.ndarray:
+        """Typical magnitude of each parameter from physical priors: a largest mass (kg) and the range
+        of angular frequencies (rad/s) where the plant's dynamics may lie.
+
+        For a plant ~ 1/(M s^2) with dynamics between omega_low and omega_high, the xi^p numerator
+        coefficient is at most ~ M w^(2-p) (w = omega_high for p < 2, omega_low for p >= 2) and the
+        xi^q denominator coefficient ~ omega_low^-q, all divided by tau^p for the differentiator scale.
+        """
+        if not (mass > 0 and 0 < omega_low <= omega_high):
+            raise ValueError("need mass > 0 and 0 < omega_low <= omega_high")
+        tau = self.time_scale
+        ts = self.Ts if self.Ts is not None else tau
+        scale_t = tau / ts  # physical xi has tau = Ts
+        a = [mass * (omega_high if p < 2 else omega_low) ** (2 - p) * scale_t**p for p in self.numerator]
+        b = [omega_low ** (-q) * scale_t**q for q in self.denominator]
+        return np.array(a + b, dtype=float)
+
+
+class Polynomial(Rational):
+    """Polynomial (FIR) feedforward basis C_ff = sum_i theta_i xi^p_i (B = 1)."""
+
+    def __init__(self, powers=(1, 2, 3, 4, 5), tau: float | None = None, Ts: float | None = None):
+        super().__init__(numerator=tuple(powers), denominator=(), tau=tau, Ts=Ts)
+
+    @property
+    def powers(self) -> tuple[int, ...]:
+        """The powers of xi."""
+        return self.numerator
+
+    def __repr__(self) -> str:
+        return f"Polynomial(powers={list(self.numerator)}, tau={self.tau}, Ts={self.Ts})"

@@ -1,0 +1,243 @@
+"""The Gymnasium environment: one episode is one trial of feedforward on a flexible motion stage."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import control as ct
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from . import plants
+from .basis import Polynomial, Rational
+from .disturbances import as_disturbance
+from .loop import close_loop
+from .lti import sample_time_of
+from .references import validate_reference
+from .tasks import TASKS, TaskSet
+from .trial import TrialRunner, weighted_cost
+
+#: Physical priors behind the default action bounds: the largest plausible mass (kg) and the lowest
+#: frequency (Hz) at which plant dynamics may lie; the highest is the Nyquist frequency.
+PRIOR_MASS = 1e3
+PRIOR_LOW_HZ = 0.5
+
+
+class FlexibleStageEnv(gym.Env):
+    """Iterative feedforward tuning on a simulated motion stage: one episode is one trial.
+
+    A plant P (force, N, to position, m) in a loop with a discrete feedback controller C_fb at sample
+    time Ts tracks a reference r. The agent chooses the parameters theta of a feedforward controller
+    C_ff(theta) = B(theta)^-1 A(theta) from a basis of differentiators xi = (z - 1)/(z Ts); the trial
+    applies f = C_ff(theta) r (stable inversion when B^-1 is unstable: f then starts before the move)
+    and measures e = r - y.
+
+    ## Action
+    theta, a float64 vector of length ``basis.n_params``, ordered [theta_A, theta_B] in the basis'
+    physical units (with tau = Ts: the xi^2 coefficient is a mass in kg). The Box bounds are
+    +-``basis.parameter_scale`` from physical priors (mass <= 1000 kg, dynamics between 0.5 Hz and
+    Nyquist), which contain the optimum of every built-in plant; they guide samplers and RL wrappers.
+    A finite theta outside them is applied as given; a wrong shape or a NaN/inf raises ValueError.
+
+    ## Observation
+    Dict of float64 arrays of the trial length N: ``r`` (m) the task's reference, ``e`` (m) the measured
+    error, ``y`` (m) the measured position (with measurement noise when ``noise_std`` > 0). After
+    ``reset`` e and y are zeros; after ``step`` they are the trial's measurements.
+
+    ## Reward
+    -||e||_W^2 / ||S r||_W^2: the trial's cost divided by the noise-free feedback-only cost of the same
+    task (so 0 is perfect, -1 is no better than feedback alone). A diverged trial (non-finite e, e.g.
+    an unstable B^-1 filtered forward with ``stable_inversion=False``) gets reward -1e30 and
+    ``info["diverged"] = True``; rewards are never NaN or inf.
+
+    ## Episode end
+    ``terminated=True`` after the one step. ``step`` may be called again without ``reset``: it runs
+    another trial of the same task (with new noise).
+
+    ## Info
+    After reset: ``feedback_cost``. After step: ``cost`` (||e||_W^2, m^2), ``normalized_cost``,
+    ``feedback_cost``, ``f`` (N), ``theta``, ``needs_stable_inversion``, ``stable_inversion_used``,
+    ``n_pre_needed``/``n_pre_available`` and ``n_post_needed``/``n_post_available`` (samples of pre- and
+    post-actuation the feedforward needs and the reference's padding gives), ``preactuation_truncated``,
+    ``diverged``.
+
+    ## Arguments
+    ``stage``: a built-in stage ("wafer", "bolder", "noncollocated") used when plant and controller are
+    not given. ``plant``, ``controller``: SISO python-control systems (a continuous plant is ZOH-sampled
+    at Ts; a discrete one must have the same Ts). ``Ts`` (s): taken from a discrete controller when not
+    given. ``reference``: None (the stage's default task), "random" (a new random move each reset), or
+    a 1-D array used as is. ``basis``: a ``Rational`` or ``Polynomial`` (default: rational, numerator
+    {1,2,4,5}, denominator {1,2,3}). ``noise_std`` (m): white measurement noise on y. ``disturbance``:
+    None, True or a ``CableSlab``. ``stable_inversion``: apply unstable B^-1 noncausally (default).
+    ``weight``: W of ||e||_W^2, a scalar or a per-sample vector (diagonal W; a full matrix would not
+    be O(N)). ``action_bounds``: override the Box bounds (array of half-widths).
+
+    What an engineer knows and learners may read: ``controller``, ``Ts``, ``basis``. The true plant is
+    private.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4}
+
+    def __init__(self, stage: str = "wafer", plant: ct.LTI | None = None, controller: ct.LTI | None = None,
+                 Ts: float | None = None, reference: np.ndarray | str | None = None,
+                 basis: Rational | None = None, noise_std: float = 0.0, disturbance=None,
+                 stable_inversion: bool = True, weight: float | np.ndarray | None = None,
+                 action_bounds: np.ndarray | None = None, render_mode: str | None = None):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                             f"got {render_mode!r}")
+        self.render_mode = render_mode
+        plant, controller, Ts, self.stage = _resolve_system(stage, plant, controller, Ts)
+        loop = close_loop(plant, controller, Ts)
+        self.Ts = float(Ts)
+        self.controller = loop.controller
+        basis = Rational() if basis is None else basis
+        if not isinstance(basis, Rational):
+            raise ValueError(f"basis must be a ratff_gym.basis.Rational or Polynomial, got {type(basis).__name__}")
+        self.basis = basis.bind(self.Ts)
+        self._tasks: TaskSet = TASKS.get(self.stage, TASKS["wafer"])
+        self._random_tasks = isinstance(reference, str) and reference == "random"
+        self._reference = self._initial_reference(reference)
+        self.N = int(self._reference.size)
+        if not (np.isfinite(noise_std) and noise_std >= 0):
+            raise ValueError(f"noise_std must be a non-negative number of metres, got {noise_std}")
+        self.noise_std = float(noise_std)
+        self._runner = TrialRunner(loop, self.basis, _check_weight(weight, self.N), self.noise_std,
+                                   as_disturbance(disturbance), bool(stable_inversion))
+        bounds = self._bounds(action_bounds)
+        self.action_space = spaces.Box(-bounds, bounds, dtype=np.float64)
+        self.observation_space = spaces.Dict({
+            k: spaces.Box(-np.inf, np.inf, shape=(self.N,), dtype=np.float64) for k in ("r", "e", "y")
+        })
+        self._set_task(self._reference)
+        self._last: dict[str, np.ndarray] | None = None
+        self._figure = None
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _initial_reference(self, reference) -> np.ndarray:
+        if reference is None:
+            return self._tasks.reference(self._tasks.first, self.Ts)
+        if isinstance(reference, str):
+            if reference != "random":
+                raise ValueError(f"reference must be None, 'random' or a 1-D array, got {reference!r}")
+            return self._tasks.reference(self._tasks.first, self.Ts)
+        return validate_reference(reference)
+
+    def _bounds(self, action_bounds) -> np.ndarray:
+        if action_bounds is not None:
+            b = np.asarray(action_bounds, dtype=float)
+            if b.shape != (self.basis.n_params,) or not np.all(np.isfinite(b)) or np.any(b <= 0):
+                raise ValueError(f"action_bounds must be {self.basis.n_params} positive finite half-widths")
+            return b
+        nyquist = np.pi / self.Ts
+        return self.basis.parameter_scale(PRIOR_MASS, 2 * np.pi * PRIOR_LOW_HZ, nyquist)
+
+    def _set_task(self, r: np.ndarray) -> None:
+        self._r = r
+        self._r.flags.writeable = False
+        self._Sr = self._runner.feedback_response(r)
+        self.feedback_cost = float(weighted_cost(self._Sr, self._runner.weight))
+        if not self.feedback_cost > 0:
+            raise ValueError("the reference gives zero feedback-only error (does it move?)")
+
+    @property
+    def reference(self) -> np.ndarray:
+        """The current task's reference r (m), read-only."""
+        return self._r
+
+    # ------------------------------------------------------------------ Gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = set(options) - {"reference"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; supported: 'reference'")
+        if "reference" in options:
+            r = validate_reference(options["reference"])
+            if r.size != self.N:
+                raise ValueError(f"reference has {r.size} samples but this env's trials have N = {self.N}; "
+                                 "make a new env for another trial length")
+            self._set_task(r.copy())
+        elif self._random_tasks:
+            self._set_task(self._tasks.random(self.np_random, self.Ts))
+        self._last = None
+        zeros = np.zeros(self.N)
+        return {"r": self._r.copy(), "e": zeros, "y": zeros.copy()}, {"feedback_cost": self.feedback_cost}
+
+    def step(self, action):
+        theta = self.basis.check_theta(action)
+        e, y, cost, reward, info = self._runner.run(theta, self._r, self._Sr, self.feedback_cost,
+                                                     self.np_random)
+        self._last = {"r": self._r, "e": e, "y": y, "f": info["f"]}
+        obs = {"r": self._r.copy(), "e": e, "y": y}
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, True, False, info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        from .render import draw_trial
+
+        self._figure = draw_trial(self._figure, self._last, self._r, self.Ts, self.render_mode)
+        if self.render_mode == "rgb_array":
+            from .render import figure_to_array
+
+            return figure_to_array(self._figure)
+        return None
+
+    def close(self):
+        if self._figure is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._figure)
+            self._figure = None
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_figure"] = None
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._r.flags.writeable = False
+
+
+def _resolve_system(stage, plant, controller, Ts):
+    """Pick the built-in stage or validate a user plant/controller pair and find Ts."""
+    if (plant is None) != (controller is None):
+        raise ValueError("give both plant and controller, or neither (to use a built-in stage)")
+    if plant is None:
+        if stage not in plants.STAGES:
+            raise ValueError(f"unknown stage {stage!r}; built-in stages: {sorted(plants.STAGES)}")
+        plant, controller, stage_ts = plants.STAGES[stage]()
+        if Ts is not None and abs(Ts - stage_ts) > 1e-9 * stage_ts:
+            raise ValueError(f"stage {stage!r} has its controller designed at Ts = {stage_ts} s; got Ts = {Ts} s "
+                             "(sample-time mismatch). Pass plant= and controller= to run at another Ts")
+        return plant, controller, stage_ts, stage
+    if Ts is None:
+        Ts = sample_time_of(controller) or sample_time_of(plant)
+        if Ts is None:
+            raise ValueError("Ts is needed: pass Ts=... or a discrete controller with a numeric sample time")
+    return plant, controller, float(Ts), "custom"
+
+
+def _check_weight(weight, N: int) -> float | np.ndarray:
+    if weight is None:
+        return 1.0
+    w = np.asarray(weight, dtype=float)
+    if w.ndim == 0:
+        if not (np.isfinite(w) and w > 0):
+            raise ValueError(f"weight must be positive and finite, got {weight}")
+        return float(w)
+    if w.shape != (N,):
+        raise ValueError(f"weight must be a scalar or a vector of the trial length ({N},), got shape {w.shape}"
+                         " (a full N x N matrix is not supported: it would not be O(N))")
+    if not np.all(np.isfinite(w)) or np.any(w < 0) or not np.any(w > 0):
+        raise ValueError("weight entries must be finite, non-negative and not all zero")
+    return w
+
+
+__all__ = ["FlexibleStageEnv", "Polynomial", "Rational"]

@@ -1,0 +1,159 @@
+"""Causal discrete-time filters built from poles and zeros, applied as second-order sections.
+
+Why not transfer-function coefficients: the closed loops of motion stages (a double pole at z = 1,
+Ts <= 1 ms, order 6-10) have polynomial coefficients so ill-conditioned that ``lfilter`` on them is off
+by 1e-4..1e-2 relative. Second-order sections built from accurately computed roots are accurate to
+~1e-12 and run in compiled code, O(N).
+
+A filter here is
+
+    H(z) = gain * z**(-delay) * prod(1 - z_i z^-1) / prod(1 - p_i z^-1),
+
+i.e. the usual zero-pole-gain form with the relative degree made explicit as a delay.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal
+
+#: State entries below this magnitude are set to zero between chunks. It keeps IIR states that decay
+#: towards zero (after a move has ended) out of the subnormal range, where arithmetic is ~20x slower.
+#: Signals here are physical (metres, newtons); 1e-200 is far below anything meaningful.
+FLUSH_THRESHOLD = 1e-200
+#: Samples filtered between two flushes of the filter state.
+CHUNK = 2048
+
+
+def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:
+    """Return roots as complex with exact conjugate symmetry (needed to form real sections)."""
+    roots = np.asarray(roots, dtype=complex).ravel()
+    if roots.size and not np.all(np.isfinite(roots)):
+        raise ValueError(f"{what} contain non-finite values: {roots}")
+    real = roots[np.abs(roots.imag) <= 1e-12 * np.maximum(1.0, np.abs(roots))].real
+    cplx = roots[np.abs(roots.imag) > 1e-12 * np.maximum(1.0, np.abs(roots))]
+    upper = np.sort_complex(cplx[cplx.imag > 0])
+    lower = np.sort_complex(np.conj(cplx[cplx.imag < 0]))
+    if upper.size != lower.size or not np.allclose(upper, lower, rtol=1e-8, atol=1e-12):
+        raise ValueError(f"{what} are not closed under complex conjugation: {roots}")
+    pairs = 0.5 * (upper + lower)
+    return np.concatenate([real.astype(complex), pairs, np.conj(pairs)])
+
+
+def sosfilt_flushed(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``scipy.signal.sosfilt`` along the last axis, from zero state, with the state flushed of
+    near-zero entries every ``CHUNK`` samples (see ``FLUSH_THRESHOLD``)."""
+    x = np.asarray(x, dtype=float)
+    n = x.shape[-1]
+    if n <= CHUNK:
+        return signal.sosfilt(sos, x, axis=-1)
+    zi = np.zeros((sos.shape[0],) + x.shape[:-1] + (2,))
+    out = np.empty_like(x)
+    for start in range(0, n, CHUNK):
+        stop = min(start + CHUNK, n)
+        out[..., start:stop], zi = signal.sosfilt(sos, x[..., start:stop], axis=-1, zi=zi)
+        zi[np.abs(zi) < FLUSH_THRESHOLD] = 0.0
+    return out
+
+
+def shift(x: np.ndarray, delay: int, hold_end: bool = False) -> np.ndarray:
+    """Delay (delay > 0, zeros shifted in) or advance (delay < 0) a signal along its last axis.
+
+    An advance needs samples beyond the end of the window: ``hold_end=True`` repeats the last sample
+    (a system at rest at its final value), otherwise zeros are used.
+    """
+    if delay == 0:
+        return x
+    out = np.empty_like(x)
+    n = x.shape[-1]
+    if delay > 0:
+        d = min(delay, n)
+        out[..., :d] = 0.0
+        out[..., d:] = x[..., : n - d]
+    else:
+        a = min(-delay, n)
+        out[..., : n - a] = x[..., a:]
+        out[..., n - a :] = x[..., -1:] if hold_end else 0.0
+    return out
+
+
+@dataclass(frozen=True)
+class ZpkFilter:
+    """A causal, stable-or-not discrete filter given by zeros, poles, gain and delay (see module doc).
+
+    Poles outside the unit circle are allowed here (the filter then simply grows); for a bounded
+    noncausal application of such a filter use :class:`ratff_gym.inversion.NoncausalFilter`.
+    """
+
+    zeros: np.ndarray
+    poles: np.ndarray
+    gain: float
+    delay: int = 0
+    sos: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        z = _pair_conjugates(self.zeros, "zeros")
+        p = _pair_conjugates(self.poles, "poles")
+        if not np.isfinite(self.gain):
+            raise ValueError(f"gain must be finite, got {self.gain}")
+        if int(self.delay) != self.delay:
+            raise ValueError(f"delay must be an integer number of samples, got {self.delay}")
+        object.__setattr__(self, "zeros", z)
+        object.__setattr__(self, "poles", p)
+        object.__setattr__(self, "delay", int(self.delay))
+        n = max(z.size, p.size, 1)
+        zp = np.concatenate([z, np.zeros(n - z.size)])
+        pp = np.concatenate([p, np.zeros(n - p.size)])
+        sos = signal.zpk2sos(zp, pp, float(self.gain))
+        object.__setattr__(self, "sos", sos)
+
+    @property
+    def order(self) -> int:
+        """Number of poles."""
+        return int(self.poles.size)
+
+    def is_stable(self, margin: float = 0.0) -> bool:
+        """True when all poles lie strictly inside the circle of radius 1 - margin."""
+        return bool(self.poles.size == 0 or np.max(np.abs(self.poles)) < 1.0 - margin)
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """Filter ``x`` along its last axis from zero initial state. Shape is preserved."""
+        return shift(sosfilt_flushed(self.sos, x), self.delay)
+
+    def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
+        """Evaluate H at complex points z (e.g. exp(1j*w*Ts))."""
+        z = np.asarray(z, dtype=complex)
+        zinv = 1.0 / z
+        num = np.prod(1.0 - np.multiply.outer(zinv, self.zeros), axis=-1) if self.zeros.size else 1.0
+        den = np.prod(1.0 - np.multiply.outer(zinv, self.poles), axis=-1) if self.poles.size else 1.0
+        return self.gain * zinv**self.delay * num / den
+
+    def __mul__(self, other: ZpkFilter) -> ZpkFilter:
+        """Series connection."""
+        return ZpkFilter(
+            np.concatenate([self.zeros, other.zeros]),
+            np.concatenate([self.poles, other.poles]),
+            self.gain * other.gain,
+            self.delay + other.delay,
+        )
+
+
+def zpk_from_roots(zeros: np.ndarray, poles: np.ndarray, gain_at: complex, value: complex) -> ZpkFilter:
+    """Build the filter with the given roots (in z) whose response at ``gain_at`` equals ``value``.
+
+    The delay is the relative degree ``len(poles) - len(zeros)``; the gain is fixed by one reference
+    evaluation (for instance from a state-space frequency response), which avoids ever forming the
+    ill-conditioned polynomial coefficients.
+    """
+    zeros = np.asarray(zeros, dtype=complex)
+    poles = np.asarray(poles, dtype=complex)
+    unit = ZpkFilter(zeros, poles, 1.0, poles.size - zeros.size)
+    ratio = complex(value) / complex(unit.freqresp(gain_at))
+    if abs(ratio.imag) > 1e-6 * abs(ratio):
+        raise ValueError(
+            f"roots do not reproduce the reference response (gain came out complex: {ratio:.6g}); "
+            "the zeros or poles are inaccurate"
+        )
+    return ZpkFilter(zeros, poles, ratio.real, poles.size - zeros.size)

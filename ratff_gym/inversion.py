@@ -1,0 +1,123 @@
+"""Stable inversion: bounded noncausal application of a rational filter with unstable poles.
+
+A filter H(z) = gain z^-delay prod(1 - z_i z^-1) / prod(1 - p_i z^-1) whose poles lie on both sides of
+the unit circle has no bounded causal impulse response, but it has a bounded two-sided one. It is
+applied here as
+
+- the zeros, the stable poles (|p| < 1) and the delay forward in time, then
+- each anti-stable pole (|p| > 1) backward in time: 1/(1 - p z^-1) = -sum_{k>=1} p^-k z^k, i.e. in
+  reversed time a stable filter with pole 1/p, gain -1/p and one sample of delay.
+
+Backward filtering starts from rest at the end of the window, so the output anticipates its input:
+this is the pre-actuation of rational feedforward (Blanken et al. section VI). ``n_pre`` and ``n_post``
+give how many samples the noncausal (anti-stable) and causal (stable) tails need to decay to a relative
+``eps``. A pole on the unit circle has no bounded inverse in either direction and is refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .filters import ZpkFilter, shift
+
+#: Poles with | |p| - 1 | below this are treated as lying on the unit circle.
+UNIT_CIRCLE_TOL = 1e-9
+
+
+class UnitCircleRootError(ValueError):
+    """A pole lies on (or numerically at) the unit circle: no bounded inverse exists."""
+
+
+def decay_samples(rho: float, eps: float) -> int:
+    """Samples for a geometric tail with ratio rho (< 1) to fall below eps (0 when rho is 0)."""
+    if rho <= 0.0:
+        return 0
+    return int(np.ceil(np.log(eps) / np.log(rho)))
+
+
+@dataclass(frozen=True)
+class NoncausalFilter:
+    """A rational filter with poles anywhere off the unit circle, applied as a bounded two-sided filter.
+
+    ``delay`` may be negative (a time advance). ``eps`` sets the relative size at which ``n_pre`` and
+    ``n_post`` consider a tail decayed.
+    """
+
+    zeros: np.ndarray
+    poles: np.ndarray
+    gain: float
+    delay: int = 0
+    eps: float = 1e-10
+    causal: ZpkFilter = field(init=False, repr=False, compare=False)
+    anticausal: ZpkFilter | None = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        poles = np.asarray(self.poles, dtype=complex).ravel()
+        if poles.size and not np.all(np.isfinite(poles)):
+            raise ValueError(f"poles must be finite, got {poles}")
+        mag = np.abs(poles)
+        on_circle = np.abs(mag - 1.0) < UNIT_CIRCLE_TOL
+        if np.any(on_circle):
+            bad = poles[on_circle][0]
+            raise UnitCircleRootError(
+                f"pole at z = {bad:.12g} (|z| = {abs(bad):.12g}) lies on the unit circle; such a filter "
+                "has no bounded inverse (stable inversion needs | |z| - 1 | > "
+                f"{UNIT_CIRCLE_TOL:g}); regularise or change the parameters"
+            )
+        stable, unstable = poles[mag < 1.0], poles[mag > 1.0]
+        object.__setattr__(self, "poles", poles)
+        object.__setattr__(self, "zeros", np.asarray(self.zeros, dtype=complex).ravel())
+        object.__setattr__(self, "causal", ZpkFilter(self.zeros, stable, self.gain, max(self.delay, 0)))
+        anti = None
+        if unstable.size:
+            inv = 1.0 / unstable
+            anti = ZpkFilter([], inv, float(np.real(np.prod(-inv))), unstable.size)
+        object.__setattr__(self, "anticausal", anti)
+
+    @property
+    def needs_stable_inversion(self) -> bool:
+        """True when at least one pole lies outside the unit circle."""
+        return self.anticausal is not None
+
+    @property
+    def n_pre(self) -> int:
+        """Samples of pre-actuation the anti-stable part needs to decay to ``eps``."""
+        if self.anticausal is None:
+            return 0
+        return decay_samples(float(np.max(np.abs(self.anticausal.poles))), self.eps)
+
+    @property
+    def n_post(self) -> int:
+        """Samples of post-actuation the stable part needs to decay to ``eps``."""
+        p = self.causal.poles
+        return decay_samples(float(np.max(np.abs(p))), self.eps) if p.size else 0
+
+    def apply(self, x: np.ndarray, hold_end: bool = True) -> np.ndarray:
+        """Filter ``x`` along its last axis: causal part forward from rest at the start, anti-stable part
+        backward from rest at the end. A time advance (delay < 0) reads beyond the end of the window:
+        ``hold_end`` repeats the last sample there (a system at rest), otherwise zeros."""
+        x = np.asarray(x, dtype=float)
+        if self.delay < 0:
+            x = shift(x, self.delay, hold_end=hold_end)
+        y = self.causal.apply(x)
+        if self.anticausal is not None:
+            y = self.anticausal.apply(y[..., ::-1])[..., ::-1]
+        return np.ascontiguousarray(y)
+
+    def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
+        """The transfer function H(z) at complex points (the same for the two-sided realisation)."""
+        z = np.asarray(z, dtype=complex)
+        zinv = 1.0 / z
+        num = np.prod(1.0 - np.multiply.outer(zinv, self.zeros), axis=-1) if self.zeros.size else 1.0
+        den = np.prod(1.0 - np.multiply.outer(zinv, self.poles), axis=-1) if self.poles.size else 1.0
+        return self.gain * zinv**self.delay * num / den
+
+
+def inverse(filt: ZpkFilter | NoncausalFilter, eps: float = 1e-10) -> NoncausalFilter:
+    """The two-sided inverse H^-1 (zeros become poles, delay becomes advance). Raises
+    :class:`UnitCircleRootError` if H has a zero on the unit circle and ValueError for a zero gain."""
+    if filt.gain == 0.0:
+        raise ValueError("cannot invert a filter with zero gain")
+    return NoncausalFilter(filt.poles, filt.zeros, 1.0 / filt.gain, -filt.delay, eps)

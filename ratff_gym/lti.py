@@ -1,0 +1,146 @@
+"""Plain functions over python-control LTI objects: validation, discretisation, accurate roots.
+
+Everything the simulator and the learners need from a plant or a controller is computed here from a
+state-space realisation (never from high-order polynomial coefficients):
+
+- poles: eigenvalues of A (for a ZOH-discretised continuous system: exp(Ts * continuous poles),
+  which keeps rigid-body poles exactly at z = 1);
+- zeros: finite generalised eigenvalues of the Rosenbrock system pencil, on a scaled realisation;
+- frequency response: C (zI - A)^-1 B + D by a linear solve.
+"""
+
+from __future__ import annotations
+
+import control as ct
+import numpy as np
+import scipy.linalg as sla
+
+from .filters import ZpkFilter, zpk_from_roots
+
+#: Relative tolerance when comparing sample times.
+DT_RTOL = 1e-9
+
+
+def _require_siso(sys: ct.LTI, name: str) -> None:
+    if not isinstance(sys, ct.LTI):
+        raise ValueError(f"{name} must be a python-control LTI object (StateSpace or TransferFunction), "
+                         f"got {type(sys).__name__}")
+    if sys.ninputs != 1 or sys.noutputs != 1:
+        raise ValueError(f"{name} must be SISO, got {sys.noutputs} outputs x {sys.ninputs} inputs")
+
+
+def _to_ss(sys: ct.LTI, name: str) -> ct.StateSpace:
+    if isinstance(sys, ct.TransferFunction):
+        num = np.atleast_1d(np.squeeze(np.asarray(sys.num[0][0], dtype=float)))
+        den = np.atleast_1d(np.squeeze(np.asarray(sys.den[0][0], dtype=float)))
+        num = np.trim_zeros(num, "f")
+        den = np.trim_zeros(den, "f")
+        if den.size == 0:
+            raise ValueError(f"{name} has a zero denominator")
+        if num.size > den.size:
+            raise ValueError(f"{name} is improper (numerator degree {num.size - 1} > denominator degree "
+                             f"{den.size - 1}); only proper systems can be simulated")
+        return ct.ss(sys)
+    if isinstance(sys, ct.StateSpace):
+        return sys
+    raise ValueError(f"{name}: unsupported LTI type {type(sys).__name__}")
+
+
+def _check_finite(sys: ct.StateSpace, name: str) -> None:
+    for label, m in zip("ABCD", (sys.A, sys.B, sys.C, sys.D), strict=True):
+        if not np.all(np.isfinite(m)):
+            raise ValueError(f"{name} has non-finite entries in its {label} matrix")
+
+
+def is_discrete(sys: ct.LTI) -> bool:
+    """True for a discrete-time system (dt > 0 or dt = True)."""
+    return sys.dt is not None and sys.dt is not False and sys.dt != 0
+
+
+def sample_time_of(sys: ct.LTI) -> float | None:
+    """The sample time (s) of a discrete system with a numeric dt, else None."""
+    if is_discrete(sys) and sys.dt is not True:
+        return float(sys.dt)
+    return None
+
+
+def discretize(sys: ct.LTI, Ts: float, name: str) -> tuple[ct.StateSpace, np.ndarray]:
+    """A discrete SISO state-space system at sample time ``Ts`` (s) and its poles.
+
+    A continuous system is ZOH-discretised; its discrete poles are returned as exp(Ts * s_i) from the
+    continuous poles (accurate for rigid-body double poles). A discrete system must have the same Ts
+    (or an unspecified dt=True). Raises ValueError naming ``name`` when the system is not SISO, is
+    improper, has non-finite entries, or its sample time does not match.
+    """
+    _require_siso(sys, name)
+    if not (np.isfinite(Ts) and Ts > 0):
+        raise ValueError(f"Ts must be a positive finite sample time in seconds, got {Ts}")
+    ss = _to_ss(sys, name)
+    _check_finite(ss, name)
+    if is_discrete(ss):
+        dt = sample_time_of(ss)
+        if dt is not None and abs(dt - Ts) > DT_RTOL * Ts:
+            raise ValueError(f"{name} has sample time {dt} s but the environment runs at Ts = {Ts} s "
+                             "(sample-time mismatch); pass a continuous system or one sampled at Ts")
+        ssd = ct.ss(ss.A, ss.B, ss.C, ss.D, Ts)
+        poles = np.linalg.eigvals(ssd.A) if ssd.nstates else np.zeros(0)
+    else:
+        ssd = ct.sample_system(ss, Ts, method="zoh")
+        poles = np.exp(Ts * np.linalg.eigvals(ss.A)) if ss.nstates else np.zeros(0)
+    return ssd, poles.astype(complex)
+
+
+def evalfr(sys: ct.StateSpace, z: complex) -> complex:
+    """Frequency response C (zI - A)^-1 B + D at one complex point, by a linear solve."""
+    D = complex(np.asarray(sys.D).item())
+    if sys.nstates == 0:
+        return D
+    x = np.linalg.solve(z * np.eye(sys.nstates) - sys.A, np.asarray(sys.B, dtype=complex))
+    return complex((sys.C @ x).item()) + D
+
+
+def transmission_zeros(sys: ct.StateSpace) -> np.ndarray:
+    """Finite zeros of a SISO state-space system (generalised eigenvalues of the system pencil).
+
+    The realisation is balanced and its input and output are normalised first; zeros are invariant
+    under both, and the pencil becomes far better conditioned for stiff motion systems.
+    """
+    n = sys.nstates
+    if n == 0:
+        return np.zeros(0, dtype=complex)
+    A, T = sla.matrix_balance(np.asarray(sys.A, dtype=float), permute=False)
+    B = np.linalg.solve(T, np.asarray(sys.B, dtype=float))
+    C = np.asarray(sys.C, dtype=float) @ T
+    D = np.asarray(sys.D, dtype=float)
+    bs = np.linalg.norm(B) or 1.0
+    cs = np.linalg.norm(C) or 1.0
+    B, C, D = B / bs, C / cs, D / (bs * cs)
+    M = np.block([[A, B], [C, D]])
+    N = np.zeros_like(M)
+    N[:n, :n] = np.eye(n)
+    ab = sla.eig(M, N, left=False, right=False, homogeneous_eigvals=True)
+    alpha, beta = ab[0], ab[1]
+    finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
+    return (alpha[finite] / beta[finite]).astype(complex)
+
+
+def check_zpk(filt: ZpkFilter, response, Ts: float, name: str, rtol: float = 1e-7) -> None:
+    """Raise if a zpk filter departs from a reference frequency response at test frequencies."""
+    for frac in (0.013, 0.07, 0.21):
+        z = np.exp(1j * np.pi * frac)
+        ref = response(z)
+        got = complex(filt.freqresp(z))
+        if abs(got - ref) > rtol * abs(ref) + 1e-300:
+            raise ValueError(f"{name}: pole/zero form departs from the state-space response at "
+                             f"{frac / (2 * Ts):.1f} Hz ({got:.6g} vs {ref:.6g}); roots are inaccurate")
+
+
+def zpk_of(sys: ct.StateSpace, poles: np.ndarray | None = None, name: str = "system") -> ZpkFilter:
+    """The accurate pole/zero/gain filter of a discrete SISO state-space system, checked against it."""
+    Ts = sample_time_of(sys) or 1.0
+    p = np.linalg.eigvals(sys.A).astype(complex) if poles is None else np.asarray(poles, dtype=complex)
+    z = transmission_zeros(sys)
+    z0 = np.exp(0.37j)
+    filt = zpk_from_roots(z, p, z0, evalfr(sys, z0))
+    check_zpk(filt, lambda zz: evalfr(sys, zz), Ts, name)
+    return filt

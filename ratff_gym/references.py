@@ -1,0 +1,414 @@
+"""Fourth-order (snap-limited) point-to-point reference trajectories.
+
+Implements the "make4" construction of Lambrechts, Boerlage and Steinbuch (2005): a motion profile built
+from 15 intervals of piecewise-constant snap (the fourth derivative of position) whose durations are
+
+    t1, t2, t1, t3, t1, t2, t1, t4, t1, t2, t1, t3, t1, t2, t1      (s)
+
+with snap values
+
+    +d, 0, -d, 0, -d, 0, +d, 0, -d, 0, +d, 0, +d, 0, -d             (m/s^4).
+
+Here t1 is the constant-snap time, t2 the constant-jerk time, t3 the constant-acceleration time and t4 the
+constant-velocity time; the total duration is T = 8 t1 + 4 t2 + 2 t3 + t4. The peaks are
+
+    jerk  = d t1
+    acc   = d t1 (t1 + t2)
+    vel   = d t1 (t1 + t2) (2 t1 + t2 + t3)
+    dist  = d t1 (t1 + t2) (2 t1 + t2 + t3) (4 t1 + 2 t2 + t3 + t4).
+
+The profile starts and ends at rest (velocity, acceleration and jerk zero) and is antisymmetric about T/2:
+x(T - t) = p - x(t). All units are SI (m, s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+__all__ = [
+    "Move",
+    "second_move",
+    "default_move",
+    "fourth_order_reference",
+    "make4",
+    "padding_for",
+    "profile",
+    "random_move",
+    "reference_pair",
+    "validate_reference",
+]
+
+# Relative slack (in samples) used when rounding durations to whole samples and when locating sample
+# times on interval edges, so that floating-point noise such as 0.073 / 0.001 = 73.00000000000001 does
+# not add a spurious sample.
+_SAMPLE_SLACK = 1e-9
+
+# Multiplier of d applied in each of the 15 intervals (the sign pattern of the snap).
+_SNAP_SIGNS = np.array([1, 0, -1, 0, -1, 0, 1, 0, -1, 0, 1, 0, 1, 0, -1], dtype=np.float64)
+
+# Which of (t1, t2, t3, t4) gives the duration of each of the 15 intervals.
+_DURATION_INDEX = np.array([0, 1, 0, 2, 0, 1, 0, 3, 0, 1, 0, 2, 0, 1, 0])
+
+
+# --------------------------------------------------------------------------------------------------------
+# Input checks
+# --------------------------------------------------------------------------------------------------------
+
+
+def _check_positive(name: str, value: float) -> float:
+    """Return `value` as float, raising ValueError naming `name` unless it is finite and > 0."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a real number, got {value!r}") from exc
+    if not math.isfinite(x) or x <= 0.0:
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return x
+
+
+def _check_nonzero(name: str, value: float) -> float:
+    """Return `value` as float, raising ValueError naming `name` unless it is finite and nonzero."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a real number, got {value!r}") from exc
+    if not math.isfinite(x) or x == 0.0:
+        raise ValueError(f"{name} must be finite and nonzero, got {value!r}")
+    return x
+
+
+def _check_count(name: str, value: int) -> int:
+    """Return `value` as int, raising ValueError naming `name` unless it is a non-negative integer."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+    if value < 0:
+        raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+    return int(value)
+
+
+def _check_durations(t: np.ndarray) -> np.ndarray:
+    """Return durations `t` (s) as a float64 array of shape (4,), checking t1 > 0 and t2..t4 >= 0."""
+    arr = np.asarray(t, dtype=np.float64)
+    if arr.shape != (4,):
+        raise ValueError(f"t must have shape (4,) = [t1, t2, t3, t4], got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"t must be finite, got {arr.tolist()}")
+    if arr[0] <= 0.0 or np.any(arr[1:] < 0.0):
+        raise ValueError(f"t must have t1 > 0 and t2, t3, t4 >= 0, got {arr.tolist()}")
+    return arr.copy()
+
+
+def validate_reference(r: np.ndarray) -> np.ndarray:
+    """Convert a user reference `r` (m) to a 1-D float64 copy.
+
+    Raises ValueError if `r` is not numeric, not 1-D (shape), has fewer than 2 samples (length) or contains
+    NaN/inf (the message gives the first non-finite index).
+    """
+    try:
+        arr = np.array(r, dtype=np.float64, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"reference r must be a numeric array: {exc}") from exc
+    if arr.ndim != 1:
+        raise ValueError(f"reference r must be 1-D, got shape {arr.shape}")
+    if arr.size < 2:
+        raise ValueError(f"reference r must have length >= 2, got length {arr.size}")
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise ValueError(f"reference r contains a non-finite value at index {int(bad[0])} ({arr[bad[0]]})")
+    return arr
+
+
+# --------------------------------------------------------------------------------------------------------
+# Closed forms
+# --------------------------------------------------------------------------------------------------------
+
+
+def _peaks(t: np.ndarray, d: float) -> tuple[float, float, float, float]:
+    """Peak jerk (m/s^3), acceleration (m/s^2), velocity (m/s) and the distance (m) for durations `t`."""
+    t1, t2, t3, t4 = (float(x) for x in t)
+    jerk = d * t1
+    acc = jerk * (t1 + t2)
+    vel = acc * (2.0 * t1 + t2 + t3)
+    dist = vel * (4.0 * t1 + 2.0 * t2 + t3 + t4)
+    return jerk, acc, vel, dist
+
+
+def _distance_factor(t: np.ndarray) -> float:
+    """Distance per unit snap, t1 (t1 + t2)(2 t1 + t2 + t3)(4 t1 + 2 t2 + t3 + t4) (m per m/s^4)."""
+    return _peaks(t, 1.0)[3]
+
+
+def _clean(duration: float, scale: float) -> float:
+    """Clip a computed duration (s) to >= 0 and set round-off residues below 1e-12 `scale` (s) to zero."""
+    return 0.0 if duration <= 1e-12 * scale else duration
+
+
+def _t1(p: float, v: float, a: float, j: float, d: float) -> float:
+    """Constant-snap time t1 (s): the largest value allowed by each bound with t2 = t3 = t4 = 0."""
+    return min((p / (8.0 * d)) ** 0.25, (v / (2.0 * d)) ** (1.0 / 3.0), math.sqrt(a / d), j / d)
+
+
+def _t2(t1: float, p: float, v: float, a: float, d: float) -> float:
+    """Constant-jerk time t2 (s) given t1: largest value allowed by a, v and p with t3 = t4 = 0."""
+    by_acc = a / (d * t1) - t1  # d t1 (t1 + t2) = a
+    by_vel = 0.5 * (-3.0 * t1 + math.sqrt(t1 * t1 + 4.0 * v / (d * t1)))  # d t1 (t1+t2)(2t1+t2) = v
+
+    def excess(u: float) -> float:
+        """Distance (m) of the profile with t2 = u, t3 = t4 = 0, minus p."""
+        return 2.0 * d * t1 * (t1 + u) * (2.0 * t1 + u) ** 2 - p
+
+    if excess(0.0) >= 0.0:
+        by_dist = 0.0
+    else:
+        upper = (p / (2.0 * d * t1)) ** (1.0 / 3.0)  # excess(upper) >= 0 since 2 d t1 u^3 <= distance
+        by_dist = brentq(excess, 0.0, upper, xtol=1e-300, rtol=4.0 * np.finfo(float).eps, maxiter=500)
+    return _clean(min(by_acc, by_vel, by_dist), t1)
+
+
+def _t3(t1: float, t2: float, p: float, v: float, d: float) -> float:
+    """Constant-acceleration time t3 (s) given t1, t2: largest value allowed by v and p with t4 = 0."""
+    acc = d * t1 * (t1 + t2)
+    s = 2.0 * t1 + t2
+    by_vel = v / acc - s  # acc (s + t3) = v
+    by_dist = 0.5 * (-3.0 * s + math.sqrt(s * s + 4.0 * p / acc))  # acc (s + t3)(2 s + t3) = p
+    return _clean(min(by_vel, by_dist), s)
+
+
+def _t4(t1: float, t2: float, t3: float, p: float, d: float) -> float:
+    """Constant-velocity time t4 (s): remaining distance divided by the peak velocity."""
+    vel = d * t1 * (t1 + t2) * (2.0 * t1 + t2 + t3)
+    rest = 4.0 * t1 + 2.0 * t2 + t3
+    return _clean(p / vel - rest, rest)
+
+
+def _round_up(t: np.ndarray, Ts: float) -> np.ndarray:
+    """Round durations `t` (s) up to whole multiples of the sample time `Ts` (s)."""
+    counts = np.ceil(t / Ts - _SAMPLE_SLACK)
+    return np.maximum(counts, 0.0) * Ts
+
+
+def make4(
+    p: float, v: float, a: float, j: float, d: float, Ts: float | None = None
+) -> tuple[np.ndarray, float]:
+    """Durations t = [t1, t2, t3, t4] (s) and d_used (m/s^4) of the time-optimal snap-limited move.
+
+    Bounds: distance p (m; only |p| is used, the sign is applied by the caller), velocity v (m/s),
+    acceleration a (m/s^2), jerk j (m/s^3) and snap d (m/s^4).
+
+    Ts=None: continuous time, d_used = d. Otherwise each duration is a whole multiple of Ts (rounded up) and
+    d_used <= d is recomputed from the distance formula so that |p| is met exactly. Because each rounded
+    duration is >= the continuous one, the rounded profile respects all of v, a, j and d.
+    """
+    p_abs = abs(_check_nonzero("p", p))
+    v = _check_positive("v", v)
+    a = _check_positive("a", a)
+    j = _check_positive("j", j)
+    d = _check_positive("d", d)
+    if Ts is not None:
+        Ts = _check_positive("Ts", Ts)
+
+    t1 = _t1(p_abs, v, a, j, d)
+    t2 = _t2(t1, p_abs, v, a, d)
+    t3 = _t3(t1, t2, p_abs, v, d)
+    t4 = _t4(t1, t2, t3, p_abs, d)
+    t = np.array([t1, t2, t3, t4], dtype=np.float64)
+    if Ts is None:
+        return t, d
+
+    t = _round_up(t, Ts)
+    d_used = min(d, p_abs / _distance_factor(t))
+    return t, d_used
+
+
+# --------------------------------------------------------------------------------------------------------
+# Sampling
+# --------------------------------------------------------------------------------------------------------
+
+
+def _interval_table(t: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start times (s), snaps (m/s^4) and start states [x, v, a, j] of the 15 constant-snap intervals.
+
+    The state at each interval start is propagated exactly with the Taylor polynomial of the previous
+    interval. Returns (edges of shape (16,), snaps of shape (15,), states of shape (15, 4)).
+    """
+    durations = t[_DURATION_INDEX]
+    snaps = d * _SNAP_SIGNS
+    edges = np.concatenate(([0.0], np.cumsum(durations)))
+    states = np.zeros((15, 4))
+    for i in range(14):
+        states[i + 1] = _advance(states[i], snaps[i], durations[i])
+    return edges, snaps, states
+
+
+def _advance(state: np.ndarray, snap: float, tau: float) -> np.ndarray:
+    """State [x, v, a, j] after `tau` seconds of constant `snap`, starting from `state` (exact)."""
+    x, v, a, j = state
+    return np.array(
+        [
+            x + tau * (v + tau * (a / 2.0 + tau * (j / 6.0 + tau * snap / 24.0))),
+            v + tau * (a + tau * (j / 2.0 + tau * snap / 6.0)),
+            a + tau * (j + tau * snap / 2.0),
+            j + tau * snap,
+        ]
+    )
+
+
+def profile(t: np.ndarray, d: float, Ts: float, n_samples: int | None = None) -> dict[str, np.ndarray]:
+    """Sample the snap-limited profile with durations `t` (s) and snap `d` (m/s^4) at k*Ts, k = 0..n-1.
+
+    n = round(T/Ts) + 1 by default (T = 8 t1 + 4 t2 + 2 t3 + t4). Beyond T the position holds the final
+    distance p = d t1 (t1+t2)(2t1+t2+t3)(4t1+2t2+t3+t4) and all derivatives are zero; a negative `d` gives the
+    mirrored (backward) profile. A sample time that falls on an interval edge (to within 1e-9 Ts) uses the
+    interval starting there, so with durations that are multiples of Ts the snap at sample k is the snap on
+    [k Ts, (k+1) Ts). Evaluation is exact and vectorised: each sample's interval is found by np.searchsorted
+    and the local quartic is evaluated with Horner's scheme.
+
+    Returns a dict with keys 'x' (m), 'v' (m/s), 'a' (m/s^2), 'j' (m/s^3) and 's' (m/s^4), each of shape (n,).
+    """
+    t = _check_durations(t)
+    d = _check_nonzero("d", d)
+    Ts = _check_positive("Ts", Ts)
+    total = float(8.0 * t[0] + 4.0 * t[1] + 2.0 * t[2] + t[3])
+    n = int(round(total / Ts)) + 1 if n_samples is None else _check_count("n_samples", n_samples)
+
+    edges, snaps, states = _interval_table(t, d)
+    times = np.arange(n, dtype=np.float64) * Ts
+    slack = _SAMPLE_SLACK * Ts
+    idx = np.clip(np.searchsorted(edges, times + slack, side="right") - 1, 0, 14)
+    tau = times - edges[idx]
+    s = snaps[idx]
+    x0, v0, a0, j0 = states[idx].T
+
+    out = {
+        "x": x0 + tau * (v0 + tau * (a0 / 2.0 + tau * (j0 / 6.0 + tau * s / 24.0))),
+        "v": v0 + tau * (a0 + tau * (j0 / 2.0 + tau * s / 6.0)),
+        "a": a0 + tau * (j0 + tau * s / 2.0),
+        "j": j0 + tau * s,
+        "s": s.copy(),
+    }
+    done = times >= total - slack
+    out["x"][done] = d * _distance_factor(t)
+    for key in ("v", "a", "j", "s"):
+        out[key][done] = 0.0
+    return out
+
+
+# --------------------------------------------------------------------------------------------------------
+# Moves and references
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Move:
+    """Bounds of one point-to-point move.
+
+    p: distance (m), nonzero; negative means moving backwards (the sign applies to the whole profile).
+    v, a, j, d: positive bounds on velocity (m/s), acceleration (m/s^2), jerk (m/s^3) and snap (m/s^4).
+    """
+
+    p: float
+    v: float
+    a: float
+    j: float
+    d: float
+
+    def __post_init__(self) -> None:
+        """Check that p is finite and nonzero and that v, a, j, d are finite and positive."""
+        _check_nonzero("p", self.p)
+        for name in ("v", "a", "j", "d"):
+            _check_positive(name, getattr(self, name))
+
+
+def padding_for(Ts: float, seconds: float) -> int:
+    """Number of samples (rounded up) covering `seconds` (s) at sample time `Ts` (s)."""
+    Ts = _check_positive("Ts", Ts)
+    try:
+        sec = float(seconds)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"seconds must be a real number, got {seconds!r}") from exc
+    if not math.isfinite(sec) or sec < 0.0:
+        raise ValueError(f"seconds must be finite and >= 0, got {seconds!r}")
+    return max(0, math.ceil(sec / Ts - _SAMPLE_SLACK))
+
+
+def fourth_order_reference(move: Move, Ts: float, pre: int = 0, post: int = 0, dwell: int = 0) -> np.ndarray:
+    """Sampled position reference (m), float64, for `move` at sample time `Ts` (s).
+
+    Layout: `pre` samples at 0, then the n_move = T/Ts + 1 samples of the move (durations from make4 with
+    Ts, so sample 0 of the move is 0 and its last sample is move.p exactly), then move.p held for
+    `dwell + post` samples. Returns shape (pre + n_move + dwell + post,).
+    """
+    if not isinstance(move, Move):
+        raise ValueError(f"move must be a Move, got {type(move).__name__}")
+    pre = _check_count("pre", pre)
+    post = _check_count("post", post)
+    dwell = _check_count("dwell", dwell)
+    t, d_used = make4(move.p, move.v, move.a, move.j, move.d, Ts)
+    x = profile(t, d_used, Ts)["x"]
+    x[-1] = abs(move.p)
+    x = math.copysign(1.0, move.p) * x
+    return np.concatenate((np.zeros(pre), x, np.full(dwell + post, float(move.p))))
+
+
+def default_move() -> Move:
+    """The default wafer-stage move: 0.27 m, v = 1.5 m/s, a = 50 m/s^2, j = 1e4 m/s^3, d = 5e6 m/s^4.
+
+    An aggressive scan-like move (about 5 g) whose snap content excites the first flexible mode, so the
+    difference between bases is visible. It takes 0.217 s in continuous time and 0.2184 s at
+    Ts = 1/2500 s (546 sample intervals, i.e. 547 samples); all four durations are nonzero.
+    """
+    return Move(p=0.27, v=1.5, a=50.0, j=1e4, d=5e6)
+
+
+def second_move() -> Move:
+    """The second move of `reference_pair`: 60 % of the default distance, lower v, a, j and d bounds."""
+    base = default_move()
+    return Move(p=0.6 * base.p, v=1.0, a=35.0, j=8e3, d=4e6)
+
+
+def reference_pair(Ts: float, pre: int = 0, post: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Paper-style pair (r1, r2) of position references (m) of equal length for extrapolation tests.
+
+    r1 is the default move; r2 moves 60 % of that distance with different bounds (v = 1 m/s, a = 35 m/s^2,
+    j = 8e3 m/s^3, d = 4e6 m/s^4). Both have `pre` leading zeros and `post` trailing held samples; the
+    shorter move gets extra dwell at its final position so that len(r1) == len(r2).
+    """
+    moves = (default_move(), second_move())
+    lengths = [fourth_order_reference(m, Ts).size for m in moves]
+    longest = max(lengths)
+    r1, r2 = (
+        fourth_order_reference(m, Ts, pre=pre, post=post, dwell=longest - n)
+        for m, n in zip(moves, lengths, strict=True)
+    )
+    return r1, r2
+
+
+def _log_uniform(rng: np.random.Generator, centre: float, spread: float) -> float:
+    """Draw log-uniformly from [centre (1 - spread), centre (1 + spread)] for centre > 0."""
+    return centre * math.exp(rng.uniform(math.log1p(-spread), math.log1p(spread)))
+
+
+def random_move(rng: np.random.Generator, base: Move | None = None, spread: float = 0.3) -> Move:
+    """A random move for non-repeating tasks.
+
+    Each of |p|, v, a, j, d is drawn log-uniformly within [x (1 - spread), x (1 + spread)] of `base`
+    (default_move() if None); the sign of p is kept. 0 <= spread < 1. Uses only `rng`.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    base = default_move() if base is None else base
+    if not isinstance(base, Move):
+        raise ValueError(f"base must be a Move or None, got {type(base).__name__}")
+    try:
+        spread = float(spread)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"spread must be a real number, got {spread!r}") from exc
+    if not (0.0 <= spread < 1.0):
+        raise ValueError(f"spread must satisfy 0 <= spread < 1, got {spread!r}")
+    p = math.copysign(_log_uniform(rng, abs(base.p), spread), base.p)
+    v, a, j, d = (_log_uniform(rng, x, spread) for x in (base.v, base.a, base.j, base.d))
+    return Move(p=p, v=v, a=a, j=j, d=d)
