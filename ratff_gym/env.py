@@ -16,7 +16,7 @@ from .loop import close_loop
 from .lti import sample_time_of
 from .references import validate_reference
 from .tasks import TASKS, TaskSet
-from .trial import TrialRunner, weighted_cost
+from .trial import TrialRunner
 
 #: Physical priors behind the default action bounds: the largest plausible mass (kg) and the lowest
 #: frequency (Hz) at which plant dynamics may lie; the highest is the Nyquist frequency.
@@ -111,6 +111,7 @@ class FlexibleStageEnv(gym.Env):
             k: spaces.Box(-np.inf, np.inf, shape=(self.N,), dtype=np.float64) for k in ("r", "e", "y")
         })
         self._set_task(self._reference)
+        del self._reference
         self._last: dict[str, np.ndarray] | None = None
         self._figure = None
 
@@ -134,17 +135,14 @@ class FlexibleStageEnv(gym.Env):
         return self.basis.parameter_scale(PRIOR_MASS, 2 * np.pi * PRIOR_LOW_HZ, nyquist)
 
     def _set_task(self, r: np.ndarray) -> None:
-        self._r = r
-        self._r.flags.writeable = False
-        self._Sr = self._runner.feedback_response(r)
-        self.feedback_cost = float(weighted_cost(self._Sr, self._runner.weight))
-        if not self.feedback_cost > 0:
-            raise ValueError("the reference gives zero feedback-only error (does it move?)")
+        r.flags.writeable = False
+        self._task = self._runner.prepare(r)
+        self.feedback_cost = float(self._task.feedback_cost)
 
     @property
     def reference(self) -> np.ndarray:
         """The current task's reference r (m), read-only."""
-        return self._r
+        return self._task.r
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -163,14 +161,13 @@ class FlexibleStageEnv(gym.Env):
             self._set_task(self._tasks.random(self.np_random, self.Ts))
         self._last = None
         zeros = np.zeros(self.N)
-        return {"r": self._r.copy(), "e": zeros, "y": zeros.copy()}, {"feedback_cost": self.feedback_cost}
+        return {"r": self.reference.copy(), "e": zeros, "y": zeros.copy()}, {"feedback_cost": self.feedback_cost}
 
     def step(self, action):
         theta = self.basis.check_theta(action)
-        e, y, cost, reward, info = self._runner.run(theta, self._r, self._Sr, self.feedback_cost,
-                                                     self.np_random)
-        self._last = {"r": self._r, "e": e, "y": y, "f": info["f"]}
-        obs = {"r": self._r.copy(), "e": e, "y": y}
+        e, y, cost, reward, info = self._runner.run(theta, self._task, self.np_random)
+        self._last = {"e": e, "y": y, "f": info["f"]}
+        obs = {"r": self.reference.copy(), "e": e, "y": y}
         if self.render_mode == "human":
             self.render()
         return obs, reward, True, False, info
@@ -181,7 +178,7 @@ class FlexibleStageEnv(gym.Env):
             return None
         from .render import draw_trial
 
-        self._figure = draw_trial(self._figure, self._last, self._r, self.Ts, self.render_mode)
+        self._figure = draw_trial(self._figure, self._last, self.reference, self.Ts, self.render_mode)
         if self.render_mode == "rgb_array":
             from .render import figure_to_array
 
@@ -202,7 +199,7 @@ class FlexibleStageEnv(gym.Env):
 
     def __setstate__(self, state):
         self.__dict__.update(state)
-        self._r.flags.writeable = False
+        self._task.r.flags.writeable = False
 
 
 def _resolve_system(stage, plant, controller, Ts):

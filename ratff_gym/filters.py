@@ -24,7 +24,7 @@ from scipy import signal
 #: Signals here are physical (metres, newtons); 1e-200 is far below anything meaningful.
 FLUSH_THRESHOLD = 1e-200
 #: Samples filtered between two flushes of the filter state.
-CHUNK = 2048
+CHUNK = 8192
 
 
 def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:

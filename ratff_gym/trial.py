@@ -35,6 +35,19 @@ def motion_window(r: np.ndarray) -> tuple[int, int]:
     return int(moving_start[0]) - 1 if moving_start[0] > 0 else 0, int(moving_end[-1]) + 1
 
 
+@dataclass(frozen=True)
+class Task:
+    """A reference prepared for trials: r (m) with its feedback-only error S r, that error's cost, and
+    for linear (polynomial) bases the regressors Psi r and their loop responses SP Psi r, so that a
+    trial costs O(N n) instead of a filter pass. Arrays carry optional leading batch axes."""
+
+    r: np.ndarray
+    Sr: np.ndarray
+    feedback_cost: np.ndarray
+    Psi_r: np.ndarray | None = None
+    SP_Psi_r: np.ndarray | None = None
+
+
 @dataclass
 class TrialRunner:
     """Runs trials on ``loop`` with a bound ``basis``; disturbances and noise are drawn from the rng
@@ -47,15 +60,28 @@ class TrialRunner:
     disturbance: CableSlab | None = None
     stable_inversion: bool = True
 
-    def feedback_response(self, r: np.ndarray) -> np.ndarray:
-        """S r: the noise-free feedback-only error of a task (m)."""
-        return self.loop.S.apply(r)
+    def prepare(self, r: np.ndarray) -> Task:
+        """Filter a reference (shape (..., N)) once for all trials on it."""
+        r = np.asarray(r, dtype=float)
+        Sr = self.loop.S.apply(r)
+        cost = weighted_cost(Sr, self.weight)
+        if np.any(~(cost > 0)):
+            raise ValueError("the reference gives zero feedback-only error (does it move?)")
+        if self.basis.is_rational:
+            return Task(r, Sr, cost)
+        Psi_r = self.basis.regressors(r)
+        SP_Psi_r = np.moveaxis(self.loop.SP.apply(np.moveaxis(Psi_r, -1, -2)), -2, -1)
+        return Task(r, Sr, cost, Psi_r, SP_Psi_r)
 
-    def feedforward(self, theta: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, dict]:
-        """f = C_ff(theta) r (N) and what it took (pre-/post-actuation)."""
+    def feedforward(self, theta: np.ndarray, task: Task) -> tuple[np.ndarray, dict]:
+        """f = C_ff(theta) r (N) for a single task and what it took (pre-/post-actuation)."""
+        r = task.r
         roots = self.basis.denominator_info(theta)
         with np.errstate(over="ignore", invalid="ignore"):
-            f = self.basis.apply(theta, r, stable_inversion=self.stable_inversion)
+            if task.Psi_r is not None:
+                f = task.Psi_r @ theta
+            else:
+                f = self.basis.apply(theta, r, stable_inversion=self.stable_inversion)
         start, end = motion_window(r)
         info = {
             "needs_stable_inversion": roots.needs_stable_inversion,
@@ -68,22 +94,39 @@ class TrialRunner:
         info["preactuation_truncated"] = info["n_pre_needed"] > start
         return f, info
 
-    def run(self, theta: np.ndarray, r: np.ndarray, Sr: np.ndarray, feedback_cost: float,
-            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float, float, dict]:
-        """One trial: returns (e, y, cost, reward, info). ``Sr`` is the cached feedback response of r."""
-        f, info = self.feedforward(theta, r)
-        e = self._error(f, r, Sr, rng)
-        return self._finish(e, r, f, theta, feedback_cost, info)
+    def loop_response(self, theta: np.ndarray, f: np.ndarray, task: Task) -> np.ndarray:
+        """SP f: from the cached SP Psi r for a linear basis, else by filtering f."""
+        if task.SP_Psi_r is not None:
+            return task.SP_Psi_r @ theta if theta.ndim == 1 else np.einsum("...nk,...k->...n", task.SP_Psi_r, theta)
+        return self.loop.SP.apply(f)
 
-    def _error(self, f: np.ndarray, r: np.ndarray, Sr: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        force = f
-        if self.disturbance is not None:
-            force = f + self.disturbance.sample(rng, r, self.loop.Ts)
+    def disturbance_error(self, r: np.ndarray, rngs) -> np.ndarray | None:
+        """Error contribution -SP d - S v of this trial's disturbance and noise (None when both are off).
+        ``rngs`` is one generator, or a list of one per leading row of r."""
+        if self.disturbance is None and self.noise_std == 0:
+            return None
+        rows = [rngs] if isinstance(rngs, np.random.Generator) else list(rngs)
+        R = r.reshape(len(rows), -1) if r.ndim > 1 or len(rows) > 1 else r[None, :]
+        total = np.zeros_like(R)
+        d = [self.disturbance.sample(g, x, self.loop.Ts) for g, x in zip(rows, R, strict=True)] \
+            if self.disturbance is not None else None
+        v = [self.noise_std * g.standard_normal(R.shape[-1]) for g in rows] if self.noise_std > 0 else None
+        if d is not None:
+            total -= self.loop.SP.apply(np.stack(d))
+        if v is not None:
+            total -= self.loop.S.apply(np.stack(v))
+        return total.reshape(r.shape)
+
+    def run(self, theta: np.ndarray, task: Task, rng: np.random.Generator
+            ) -> tuple[np.ndarray, np.ndarray, float, float, dict]:
+        """One trial: returns (e, y, cost, reward, info)."""
+        f, info = self.feedforward(theta, task)
         with np.errstate(over="ignore", invalid="ignore"):
-            e = Sr - self.loop.SP.apply(force)
-            if self.noise_std > 0:
-                e = e - self.loop.S.apply(self.noise_std * rng.standard_normal(r.shape))
-        return e
+            e = task.Sr - self.loop_response(theta, f, task)
+            extra = self.disturbance_error(task.r, rng)
+            if extra is not None:
+                e = e + extra
+        return self._finish(e, task.r, f, theta, float(task.feedback_cost), info)
 
     def _finish(self, e, r, f, theta, feedback_cost, info):
         cost = float(weighted_cost(e, self.weight))
