@@ -243,6 +243,27 @@ class Rational:
         """f = C_ff(theta) r = B(theta)^-1 A(theta) r along the last axis."""
         return self.inverse_denominator_apply(theta, self.numerator_apply(theta, r), stable_inversion)
 
+    def zpk(self, theta: np.ndarray) -> ZpkFilter:
+        """C_ff(theta) as a zpk filter with accurately placed roots (from the roots of A and B in xi,
+        mapped by z = 1/(1 - tau xi)); zeros of A at xi = 0 land exactly on z = 1."""
+        theta = self.check_theta(theta)
+        ta, _ = self.split(theta)
+        tau = self.time_scale
+        coeffs = np.zeros(max(self.numerator) + 1)
+        coeffs[list(self.numerator)] = ta
+        nonzero = np.flatnonzero(coeffs)
+        if nonzero.size == 0:
+            return ZpkFilter(np.zeros(0), np.zeros(0), 0.0, 0)
+        low, high = nonzero[0], nonzero[-1]
+        roots = np.concatenate([np.zeros(low), np.roots(coeffs[low : high + 1][::-1])]).astype(complex)
+        w = 1.0 - tau * roots
+        gain_a = coeffs[high] * np.prod(w / tau).real
+        zeros = 1.0 / w
+        inv_b = self.inverse_denominator(theta) if self.n_b else None
+        if inv_b is None:
+            return ZpkFilter(zeros, np.zeros(0), gain_a, 0)
+        return ZpkFilter(zeros, inv_b.poles, gain_a * inv_b.gain, 0)
+
     # ----------------------------------------------------------------- python-control
     def _xi_poly_z(self, coeffs_by_power: dict[int, float], degree: int) -> np.ndarray:
         """Coefficients in z (descending) of sum_p c_p xi^p times z^degree."""

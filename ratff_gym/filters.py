@@ -42,14 +42,15 @@ def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:
     return np.concatenate([real.astype(complex), pairs, np.conj(pairs)])
 
 
-def sosfilt_flushed(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``scipy.signal.sosfilt`` along the last axis, from zero state, with the state flushed of
-    near-zero entries every ``CHUNK`` samples (see ``FLUSH_THRESHOLD``)."""
+def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None) -> np.ndarray:
+    """``scipy.signal.sosfilt`` along the last axis, from state ``zi`` (zero by default), with the state
+    flushed of near-zero entries every ``CHUNK`` samples (see ``FLUSH_THRESHOLD``)."""
     x = np.asarray(x, dtype=float)
     n = x.shape[-1]
+    if zi is None:
+        zi = np.zeros((sos.shape[0],) + x.shape[:-1] + (2,))
     if n <= CHUNK:
-        return signal.sosfilt(sos, x, axis=-1)
-    zi = np.zeros((sos.shape[0],) + x.shape[:-1] + (2,))
+        return signal.sosfilt(sos, x, axis=-1, zi=zi)[0]
     out = np.empty_like(x)
     for start in range(0, n, CHUNK):
         stop = min(start + CHUNK, n)
@@ -58,11 +59,11 @@ def sosfilt_flushed(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     return out
 
 
-def shift(x: np.ndarray, delay: int, hold_end: bool = False) -> np.ndarray:
-    """Delay (delay > 0, zeros shifted in) or advance (delay < 0) a signal along its last axis.
+def shift(x: np.ndarray, delay: int, hold_end: bool = False, hold_start: bool = False) -> np.ndarray:
+    """Delay (delay > 0) or advance (delay < 0) a signal along its last axis.
 
-    An advance needs samples beyond the end of the window: ``hold_end=True`` repeats the last sample
-    (a system at rest at its final value), otherwise zeros are used.
+    The samples shifted in come from outside the window: zeros by default; ``hold_start`` repeats the
+    first sample for a delay, ``hold_end`` the last sample for an advance (a signal at rest there).
     """
     if delay == 0:
         return x
@@ -70,7 +71,7 @@ def shift(x: np.ndarray, delay: int, hold_end: bool = False) -> np.ndarray:
     n = x.shape[-1]
     if delay > 0:
         d = min(delay, n)
-        out[..., :d] = 0.0
+        out[..., :d] = x[..., :1] if hold_start else 0.0
         out[..., d:] = x[..., : n - d]
     else:
         a = min(-delay, n)
@@ -118,9 +119,19 @@ class ZpkFilter:
         """True when all poles lie strictly inside the circle of radius 1 - margin."""
         return bool(self.poles.size == 0 or np.max(np.abs(self.poles)) < 1.0 - margin)
 
-    def apply(self, x: np.ndarray) -> np.ndarray:
-        """Filter ``x`` along its last axis from zero initial state. Shape is preserved."""
-        return shift(sosfilt_flushed(self.sos, x), self.delay)
+    def apply(self, x: np.ndarray, at_rest: bool = False) -> np.ndarray:
+        """Filter ``x`` along its last axis. Shape is preserved.
+
+        By default the filter starts from zero state (the input was zero before the window); with
+        ``at_rest=True`` it starts in the steady state of a constant input equal to the first sample
+        (the input was at rest at that value), which needs all poles off z = 1.
+        """
+        x = np.asarray(x, dtype=float)
+        zi = None
+        if at_rest:
+            unit = signal.sosfilt_zi(self.sos).reshape((self.sos.shape[0],) + (1,) * (x.ndim - 1) + (2,))
+            zi = unit * x[..., 0][None, ..., None]
+        return shift(sosfilt_flushed(self.sos, x, zi), self.delay, hold_start=at_rest)
 
     def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
         """Evaluate H at complex points z (e.g. exp(1j*w*Ts))."""

@@ -95,15 +95,16 @@ class NoncausalFilter:
         return decay_samples(float(np.max(np.abs(p))), self.eps) if p.size else 0
 
     def apply(self, x: np.ndarray, hold_end: bool = True) -> np.ndarray:
-        """Filter ``x`` along its last axis: causal part forward from rest at the start, anti-stable part
-        backward from rest at the end. A time advance (delay < 0) reads beyond the end of the window:
-        ``hold_end`` repeats the last sample there (a system at rest), otherwise zeros."""
+        """Filter ``x`` along its last axis: causal part forward from zero state at the start, anti-stable
+        part backward from the end. Beyond the end of the window the signal is taken at rest at its last
+        value (``hold_end=True``, the default: a motion that has settled) or zero. This matters for a
+        time advance (delay < 0) and for the backward pass, which starts in the matching steady state."""
         x = np.asarray(x, dtype=float)
         if self.delay < 0:
             x = shift(x, self.delay, hold_end=hold_end)
         y = self.causal.apply(x)
         if self.anticausal is not None:
-            y = self.anticausal.apply(y[..., ::-1])[..., ::-1]
+            y = self.anticausal.apply(y[..., ::-1], at_rest=hold_end)[..., ::-1]
         return np.ascontiguousarray(y)
 
     def freqresp(self, z: complex | np.ndarray) -> np.ndarray:

@@ -144,3 +144,67 @@ def zpk_of(sys: ct.StateSpace, poles: np.ndarray | None = None, name: str = "sys
     filt = zpk_from_roots(z, p, z0, evalfr(sys, z0))
     check_zpk(filt, lambda zz: evalfr(sys, zz), Ts, name)
     return filt
+
+
+def standard_form(filt: ZpkFilter) -> tuple[np.ndarray, np.ndarray, float]:
+    """(zeros, poles, gain) of H(z) = gain prod(z - z_i) / prod(z - p_i): the filter's roots with its
+    delay and relative degree made explicit as roots at the origin."""
+    m = filt.delay + filt.zeros.size - filt.poles.size
+    zeros = np.concatenate([filt.zeros, np.zeros(max(-m, 0))])
+    poles = np.concatenate([filt.poles, np.zeros(max(m, 0))])
+    return zeros.astype(complex), poles.astype(complex), float(filt.gain)
+
+
+def _split_roots(roots: np.ndarray) -> tuple[list[float], list[complex]]:
+    real = [float(r.real) for r in roots if abs(r.imag) <= 1e-12 * max(1.0, abs(r))]
+    upper = [complex(r) for r in roots if r.imag > 1e-12 * max(1.0, abs(r))]
+    return real, upper
+
+
+def ss_from_roots(zeros: np.ndarray, poles: np.ndarray, gain: float, Ts: float) -> ct.StateSpace:
+    """A minimal, well-conditioned realisation of gain prod(z - z_i)/prod(z - p_i) (len(zeros) <=
+    len(poles)): first- and second-order blocks in series, one per real pole or complex pole pair, so
+    the realisation has exactly these poles (no padding)."""
+    rz, cz = _split_roots(np.asarray(zeros, complex))
+    rp, cp = _split_roots(np.asarray(poles, complex))
+    if len(rz) + 2 * len(cz) > len(rp) + 2 * len(cp):
+        raise ValueError("improper: more zeros than poles")
+    blocks: list[tuple[list[complex], list[complex]]] = []
+    while cz:
+        zz = cz.pop()
+        pp = [cp.pop(), None] if cp else [rp.pop(), rp.pop()]
+        blocks.append(([zz, np.conj(zz)], [pp[0], np.conj(pp[0])] if pp[1] is None else pp))
+    while cp:
+        pz = cp.pop()
+        blocks.append(([rz.pop() for _ in range(min(2, len(rz)))], [pz, np.conj(pz)]))
+    while rp:
+        blocks.append(([rz.pop()] if rz else [], [rp.pop()]))
+    sys = ct.ss([], [], [], [[gain]], Ts)
+    for bz, bp in blocks:
+        num = np.real(np.poly(bz)) if bz else np.array([1.0])
+        den = np.real(np.poly(bp))
+        sys = ct.series(sys, ct.ss(ct.tf(num, den, Ts)))
+    return sys
+
+
+def add_filters(f1: ZpkFilter, f2: ZpkFilter, Ts: float = 1.0) -> ZpkFilter:
+    """The parallel connection f1 + f2 as an accurate zpk filter (causal filters): poles are those of
+    both in standard form, zeros the transmission zeros of the summed minimal realisation; checked
+    against f1 + f2 at test frequencies."""
+    if f1.gain == 0.0:
+        return f2
+    if f2.gain == 0.0:
+        return f1
+    z1, p1, k1 = standard_form(f1)
+    z2, p2, k2 = standard_form(f2)
+    total = ct.parallel(ss_from_roots(z1, p1, k1, Ts), ss_from_roots(z2, p2, k2, Ts))
+    poles = np.concatenate([p1, p2])
+    zeros = transmission_zeros(total)
+
+    def response(z):
+        return complex(f1.freqresp(z)) + complex(f2.freqresp(z))
+
+    z0 = np.exp(0.37j)
+    out = zpk_from_roots(zeros, poles, z0, response(z0))
+    check_zpk(out, response, Ts, "sum of filters", rtol=1e-6)
+    return out
