@@ -8,7 +8,7 @@ closed-loop simulation), ``env`` and ``vector_env``.
 
 from gymnasium.envs.registration import register, registry
 
-from .basis import Polynomial, Rational
+from .basis import FreeSignal, Polynomial, Rational
 from .env import FlexibleStageEnv
 from .inversion import NoncausalFilter, UnitCircleRootError
 from .loop import UnstableLoopError
@@ -27,5 +27,5 @@ for _id, _kwargs in ENV_IDS.items():
         register(id=_id, entry_point="ratff_gym.env:FlexibleStageEnv",
                  vector_entry_point="ratff_gym.vector_env:FlexibleStageVectorEnv", kwargs=_kwargs)
 
-__all__ = ["ENV_IDS", "FlexibleStageEnv", "NoncausalFilter", "Polynomial", "Rational", "UnitCircleRootError",
-           "UnstableLoopError"]
+__all__ = ["ENV_IDS", "FlexibleStageEnv", "FreeSignal", "NoncausalFilter", "Polynomial", "Rational",
+           "UnitCircleRootError", "UnstableLoopError"]

@@ -107,6 +107,15 @@ class Rational:
         return self.n_b > 0
 
     @property
+    def caches_regressors(self) -> bool:
+        """True when f is linear in theta through fixed regressors (B = 1), so trials can reuse them."""
+        return not self.is_rational
+
+    def for_length(self, N: int) -> Rational:
+        """The same basis (its size does not depend on the trial length)."""
+        return self
+
+    @property
     def names(self) -> list[str]:
         """Parameter names, e.g. ['a2', 'b1'] for theta_A of xi^2 and theta_B of xi^1."""
         return [f"a{p}" for p in self.numerator] + [f"b{q}" for q in self.denominator]
@@ -328,3 +337,66 @@ class Polynomial(Rational):
 
     def __repr__(self) -> str:
         return f"Polynomial(powers={list(self.numerator)}, tau={self.tau}, Ts={self.Ts})"
+
+
+@dataclass(frozen=True)
+class FreeSignal:
+    """No basis at all (Psi = I): theta is the feedforward signal f itself (N), one value per sample.
+
+    This is the setting of classical (lifted) norm-optimal ILC: any f can be learned, but what is
+    learned belongs to one reference and does not extrapolate. ``n_samples`` is set by the environment
+    from the trial length.
+    """
+
+    n_samples: int | None = None
+    Ts: float | None = None
+
+    @property
+    def n_params(self) -> int:
+        """Length of theta (= N)."""
+        if self.n_samples is None:
+            raise ValueError("FreeSignal has no trial length yet; the environment sets it")
+        return int(self.n_samples)
+
+    @property
+    def names(self) -> list[str]:
+        """Parameter names f[0] ... f[N-1]."""
+        return [f"f[{k}]" for k in range(self.n_params)]
+
+    is_rational = False
+    caches_regressors = False
+    n_b = 0
+
+    def bind(self, Ts: float) -> FreeSignal:
+        """This basis at sample time Ts (s)."""
+        if self.Ts is not None and abs(self.Ts - Ts) > 1e-9 * Ts:
+            raise ValueError(f"basis is bound to Ts = {self.Ts} s but the environment runs at Ts = {Ts} s")
+        return FreeSignal(self.n_samples, float(Ts))
+
+    def for_length(self, N: int) -> FreeSignal:
+        """This basis for trials of N samples."""
+        if self.n_samples is not None and self.n_samples != N:
+            raise ValueError(f"FreeSignal is set for N = {self.n_samples} samples but trials have N = {N}")
+        return FreeSignal(int(N), self.Ts)
+
+    def check_theta(self, theta) -> np.ndarray:
+        """theta as a float64 vector of length N; ValueError on a wrong shape or non-finite entry."""
+        arr = np.asarray(theta, dtype=float)
+        if arr.shape != (self.n_params,):
+            raise ValueError(f"theta (the feedforward signal) must have shape ({self.n_params},), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"theta has non-finite entries at samples {np.flatnonzero(~np.isfinite(arr))[:5]}")
+        return arr
+
+    def apply(self, theta: np.ndarray, r: np.ndarray, stable_inversion: bool = True) -> np.ndarray:
+        """f = theta (independent of r)."""
+        theta = self.check_theta(theta)
+        return np.broadcast_to(theta, np.shape(r)).copy()
+
+    def denominator_info(self, theta: np.ndarray) -> RootInfo:
+        """No denominator: nothing to invert."""
+        return RootInfo(np.zeros(0, dtype=complex), False, 0, 0)
+
+    def parameter_scale(self, mass: float, omega_low: float, omega_high: float) -> np.ndarray:
+        """Force bound per sample (N): the largest mass times 100 m/s^2."""
+        return np.full(self.n_params, 100.0 * mass)

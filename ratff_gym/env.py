@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import plants
-from .basis import Polynomial, Rational
+from .basis import FreeSignal, Polynomial, Rational
 from .disturbances import as_disturbance
 from .loop import close_loop
 from .lti import sample_time_of
@@ -68,7 +68,8 @@ class FlexibleStageEnv(gym.Env):
     at Ts; a discrete one must have the same Ts). ``Ts`` (s): taken from a discrete controller when not
     given. ``reference``: None (the stage's default task), "random" (a new random move each reset), or
     a 1-D array used as is. ``basis``: a ``Rational`` or ``Polynomial`` (default: rational, numerator
-    {1,2,4,5}, denominator {1,2,3}). ``noise_std`` (m): white measurement noise on y. ``disturbance``:
+    {1,2,4,5}, denominator {1,2,3}), or ``FreeSignal()`` (theta is f itself, for lifted ILC).
+    ``noise_std`` (m): white measurement noise on y. ``disturbance``:
     None, True or a ``CableSlab``. ``stable_inversion``: apply unstable B^-1 noncausally (default).
     ``weight``: W of ||e||_W^2, a scalar or a per-sample vector (diagonal W; a full matrix would not
     be O(N)). ``action_bounds``: override the Box bounds (array of half-widths).
@@ -81,7 +82,7 @@ class FlexibleStageEnv(gym.Env):
 
     def __init__(self, stage: str = "wafer", plant: ct.LTI | None = None, controller: ct.LTI | None = None,
                  Ts: float | None = None, reference: np.ndarray | str | None = None,
-                 basis: Rational | None = None, noise_std: float = 0.0, disturbance=None,
+                 basis: Rational | FreeSignal | None = None, noise_std: float = 0.0, disturbance=None,
                  stable_inversion: bool = True, weight: float | np.ndarray | None = None,
                  action_bounds: np.ndarray | None = None, render_mode: str | None = None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -92,14 +93,15 @@ class FlexibleStageEnv(gym.Env):
         loop = close_loop(plant, controller, Ts)
         self.Ts = float(Ts)
         self.controller = loop.controller
-        basis = Rational() if basis is None else basis
-        if not isinstance(basis, Rational):
-            raise ValueError(f"basis must be a ratff_gym.basis.Rational or Polynomial, got {type(basis).__name__}")
-        self.basis = basis.bind(self.Ts)
         self._tasks: TaskSet = TASKS.get(self.stage, TASKS["wafer"])
         self._random_tasks = isinstance(reference, str) and reference == "random"
         self._reference = self._initial_reference(reference)
         self.N = int(self._reference.size)
+        basis = Rational() if basis is None else basis
+        if not isinstance(basis, Rational | FreeSignal):
+            raise ValueError("basis must be a ratff_gym.basis.Rational, Polynomial or FreeSignal, "
+                             f"got {type(basis).__name__}")
+        self.basis = basis.bind(self.Ts).for_length(self.N)
         if not (np.isfinite(noise_std) and noise_std >= 0):
             raise ValueError(f"noise_std must be a non-negative number of metres, got {noise_std}")
         self.noise_std = float(noise_std)
@@ -237,4 +239,4 @@ def _check_weight(weight, N: int) -> float | np.ndarray:
     return w
 
 
-__all__ = ["FlexibleStageEnv", "Polynomial", "Rational"]
+__all__ = ["FlexibleStageEnv", "FreeSignal", "Polynomial", "Rational"]

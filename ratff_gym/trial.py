@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .basis import Rational
+from .basis import FreeSignal, Rational
 from .disturbances import CableSlab
 from .loop import ClosedLoop
 
@@ -54,7 +54,7 @@ class TrialRunner:
     given to ``run``."""
 
     loop: ClosedLoop
-    basis: Rational
+    basis: Rational | FreeSignal
     weight: float | np.ndarray = 1.0
     noise_std: float = 0.0
     disturbance: CableSlab | None = None
@@ -67,7 +67,7 @@ class TrialRunner:
         cost = weighted_cost(Sr, self.weight)
         if np.any(~(cost > 0)):
             raise ValueError("the reference gives zero feedback-only error (does it move?)")
-        if self.basis.is_rational:
+        if not self.basis.caches_regressors:
             return Task(r, Sr, cost)
         Psi_r = self.basis.regressors(r)
         SP_Psi_r = np.moveaxis(self.loop.SP.apply(np.moveaxis(Psi_r, -1, -2)), -2, -1)
