@@ -142,6 +142,11 @@ class FlexibleStageEnv(gym.Env):
         self.feedback_cost = float(self._task.feedback_cost)
 
     @property
+    def weight(self) -> float | np.ndarray:
+        """W of the cost ||e||_W^2 (a scalar or a per-sample vector): part of the objective, public."""
+        return self._runner.weight
+
+    @property
     def reference(self) -> np.ndarray:
         """The current task's reference r (m), read-only."""
         return self._task.r

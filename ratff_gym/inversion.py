@@ -4,9 +4,9 @@ A filter H(z) = gain z^-delay prod(1 - z_i z^-1) / prod(1 - p_i z^-1) whose pole
 the unit circle has no bounded causal impulse response, but it has a bounded two-sided one. It is
 applied here as
 
-- the zeros, the stable poles (|p| < 1) and the delay forward in time, then
 - each anti-stable pole (|p| > 1) backward in time: 1/(1 - p z^-1) = -sum_{k>=1} p^-k z^k, i.e. in
-  reversed time a stable filter with pole 1/p, gain -1/p and one sample of delay.
+  reversed time a stable filter with pole 1/p, gain -1/p and one sample of delay; then
+- the zeros, the stable poles (|p| < 1) and the delay forward in time.
 
 Backward filtering starts from rest at the end of the window, so the output anticipates its input:
 this is the pre-actuation of rational feedforward (Blanken et al. section VI). ``n_pre`` and ``n_post``
@@ -95,17 +95,17 @@ class NoncausalFilter:
         return decay_samples(float(np.max(np.abs(p))), self.eps) if p.size else 0
 
     def apply(self, x: np.ndarray, hold_end: bool = True) -> np.ndarray:
-        """Filter ``x`` along its last axis: causal part forward from zero state at the start, anti-stable
-        part backward from the end. Beyond the end of the window the signal is taken at rest at its last
-        value (``hold_end=True``, the default: a motion that has settled) or zero. This matters for a
-        time advance (delay < 0) and for the backward pass, which starts in the matching steady state."""
+        """Filter ``x`` along its last axis: the anti-stable part backward from the end of the window,
+        then the causal part forward from zero state at the start. Beyond the end the input is taken at
+        rest at its last value (``hold_end=True``, the default: a motion that has settled) or zero; this
+        sets the time advance (delay < 0) and the backward pass's initial state. The backward pass runs
+        first, on the raw input, so that this assumption is exact for a settled signal."""
         x = np.asarray(x, dtype=float)
         if self.delay < 0:
             x = shift(x, self.delay, hold_end=hold_end)
-        y = self.causal.apply(x)
         if self.anticausal is not None:
-            y = self.anticausal.apply(y[..., ::-1], at_rest=hold_end)[..., ::-1]
-        return np.ascontiguousarray(y)
+            x = self.anticausal.apply(x[..., ::-1], at_rest=hold_end)[..., ::-1]
+        return np.ascontiguousarray(self.causal.apply(x))
 
     def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
         """The transfer function H(z) at complex points (the same for the two-sided realisation)."""

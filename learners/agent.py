@@ -1,0 +1,120 @@
+"""The interface every learner shares, and the measurement checks they all need.
+
+An agent is deterministic: ``act(obs)`` gives the theta of the next trial, ``observe(...)`` learns from
+the trial just run, ``reset()`` forgets everything. ``predict`` is the stable-baselines3 policy call, so
+``stable_baselines3.common.evaluation.evaluate_policy`` accepts any agent like an RL model.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+
+def check_observation(obs: Any, n: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(r, e, y) of an env observation as float64 arrays; ValueError when a key is missing, the
+    arrays are not 1-D of one length (``n`` if given) or contain NaN/inf."""
+    if not isinstance(obs, dict):
+        raise ValueError(f"observation must be a dict with keys 'r', 'e', 'y', got {type(obs).__name__}")
+    missing = {"r", "e", "y"} - set(obs)
+    if missing:
+        raise ValueError(f"observation lacks {sorted(missing)}")
+    arrays = []
+    for key in ("r", "e", "y"):
+        a = np.asarray(obs[key], dtype=float)
+        if a.ndim != 1:
+            raise ValueError(f"observation['{key}'] must be 1-D, got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            bad = np.flatnonzero(~np.isfinite(a))[:5]
+            raise ValueError(f"observation['{key}'] contains NaN or inf (first at samples {bad})")
+        arrays.append(a)
+    lengths = {a.size for a in arrays}
+    if len(lengths) != 1:
+        raise ValueError(f"observation arrays differ in length: r {arrays[0].size}, e {arrays[1].size}, "
+                         f"y {arrays[2].size}")
+    if n is not None and arrays[0].size != n:
+        raise ValueError(f"observation has {arrays[0].size} samples, the agent was built for {n}")
+    return arrays[0], arrays[1], arrays[2]
+
+
+class Agent:
+    """Base class of the feedforward learners: holds theta and the trial-level safeguard.
+
+    Subclasses implement ``_update(r, e, y, theta_applied, info) -> (theta_next, record)``.
+
+    Safeguard (every iterative learner): when a trial on the same task costs more than
+    ``reject_factor`` times the best trial so far, the agent goes back to the best theta and halves its
+    learning gain; the record says so (``rejected``). Costs of different tasks are not compared.
+    """
+
+    name = "agent"
+
+    def __init__(self, n_params: int, theta0: np.ndarray | None = None, gain: float = 1.0,
+                 reject_factor: float = 2.0):
+        if not 0 < gain <= 1:
+            raise ValueError(f"gain must be in (0, 1], got {gain}")
+        self.n_params = int(n_params)
+        self.theta0 = np.zeros(self.n_params) if theta0 is None else np.array(theta0, dtype=float)
+        if self.theta0.shape != (self.n_params,) or not np.all(np.isfinite(self.theta0)):
+            raise ValueError(f"theta0 must be a finite vector of length {self.n_params}")
+        self.initial_gain = float(gain)
+        self.reject_factor = float(reject_factor)
+        self.reset()
+
+    # ------------------------------------------------------------------ interface
+    def reset(self) -> None:
+        """Forget all data; the next trial uses theta0."""
+        self.theta = self.theta0.copy()
+        self.gain = self.initial_gain
+        self.last_update: dict[str, Any] = {}
+        self._task: np.ndarray | None = None
+        self._best: tuple[float, np.ndarray] | None = None
+        self._on_reset()
+
+    def act(self, obs: dict) -> np.ndarray:
+        """theta for the next trial (obs is the reset observation; only r is read)."""
+        check_observation(obs)
+        return self.theta.copy()
+
+    def observe(self, obs: dict, reward: float, terminated: bool, truncated: bool, info: dict) -> None:
+        """Learn from a finished trial: obs holds the measured r, e, y; info['theta'] (if present) the
+        theta that was applied, info['cost'] the measured cost."""
+        r, e, y = check_observation(obs)
+        applied = np.asarray(info.get("theta", self.theta), dtype=float)
+        start = time.perf_counter()
+        if self._task is None or self._task.shape != r.shape or not np.array_equal(self._task, r):
+            self._task = r.copy()
+            self._best = None
+            self._on_new_task(r)
+        cost = float(info["cost"]) if "cost" in info else float(np.sum(e * e))
+        record: dict[str, Any] = {"rejected": False}
+        if self._best is not None and np.isfinite(self._best[0]) and not cost <= self.reject_factor * self._best[0]:
+            self.theta = self._best[1].copy()
+            self.gain *= 0.5
+            record.update(rejected=True, gain=self.gain, status="trial cost rose: back to best theta, gain halved")
+        else:
+            if self._best is None or cost < self._best[0]:
+                self._best = (cost, applied.copy())
+            target, rec = self._update(r, e, y, applied, info)
+            record.update(rec)
+            step = self.gain * (target - applied)
+            self.theta = applied + step
+            record["gain"] = self.gain
+        record["update_s"] = time.perf_counter() - start
+        self.last_update = record
+
+    def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
+        """stable-baselines3 policy interface: (action, state)."""
+        return self.act(observation), state
+
+    # ------------------------------------------------------------------ hooks
+    def _on_reset(self) -> None:
+        """Clear subclass memory."""
+
+    def _on_new_task(self, r: np.ndarray) -> None:
+        """Called when the reference changes (and on the first trial)."""
+
+    def _update(self, r, e, y, theta, info) -> tuple[np.ndarray, dict]:
+        raise NotImplementedError

@@ -1,0 +1,183 @@
+"""Instrumental-variable iterative feedforward tuning (Blanken et al. section V, Procedure 2).
+
+Data only: the learner knows the feedback controller C_fb, the basis and what it measured (r, e, y);
+never the plant. With C = C_fb + C_ff(theta_j), the relation C^-1 y_j = S P r (eq. 12) turns the
+measurements into the model-free predicted error
+
+    e_hat(theta) = e_tilde - C_ff(theta) w,    w = C^-1 y_j,   e_tilde = e_j + C_ff(theta_j) w,
+
+linear in theta after multiplying by B(theta): B e_hat = e_tilde - [Psi_A w, -Psi_B e_tilde] theta.
+Since w and e_tilde carry the measurement noise, plain least squares on these regressors is biased;
+the instruments of eq. (14), built from r alone,
+
+    Z = B_k^-1 [Psi_A w_k, -Psi_B C_ff(theta_k) w_k],   w_k = (C_fb + C_ff(theta_k))^-1 r,
+
+are not (here prefiltered by B_k^-1 like the regressors, the refined-IV form). At theta = 0 the second
+block vanishes (C_ff = 0): the first iteration then uses the regressors themselves (a least-squares
+start) and the IV iterations take over from its theta.
+
+``optimal=True`` (beyond the papers): the IV fixed point satisfies Z^T e_hat = 0, which is a stationary
+point of ||e||^2 only when Z is the gradient of e_hat, i.e. when w_k equals S P r: true only if the
+basis contains the plant inverse. From the second trial of a task on, the optimal variant therefore
+polishes the IV solution by Levenberg-Marquardt on
+
+    ||e_tilde - C_ff(theta) w_avg||_W^2,
+
+where w_avg is the mean of w = C^-1 y over the earlier trials of the task: an estimate of S P r that is
+independent of the current trial's noise, so the current noise enters only additively (no
+errors-in-variables bias), and that is exact without noise, so the minimiser is the minimiser of the
+trial cost within the basis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ratff_gym.basis import Rational
+from ratff_gym.filters import ZpkFilter
+from ratff_gym.inversion import UnitCircleRootError, inverse
+from ratff_gym.lti import add_filters, zpk_of
+
+from .agent import Agent
+from .linalg import SingularSystemError, scaled_iv, scaled_lstsq
+from .nls import Prediction, levenberg_marquardt
+
+#: The identity filter: the IV prediction needs no plant filter (w already is S P r).
+IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
+
+
+class IVFeedforward(Agent):
+    """Data-driven feedforward tuning with a polynomial or rational basis (no plant model).
+
+    basis: the env's bound basis; controller: C_fb (discrete python-control system at Ts); optimal:
+    see the module doc; method: "iv" (instruments of eq. 14) or "ls" (plain least squares, biased under
+    noise: for comparison); max_iter/tol: inner iterations and their relative tolerance on theta;
+    weight: W of ||e||_W^2 (scalar or per-sample vector). Gain and reject_factor: see ``Agent``.
+    """
+
+    name = "IV"
+
+    def __init__(self, basis: Rational, controller, Ts: float, optimal: bool = False, method: str = "iv",
+                 max_iter: int = 30, tol: float = 1e-9, weight: float | np.ndarray = 1.0,
+                 theta0: np.ndarray | None = None, gain: float = 1.0, reject_factor: float = 2.0,
+                 history: int = 20):
+        if method not in ("iv", "ls"):
+            raise ValueError(f"method must be 'iv' or 'ls', got {method!r}")
+        if not isinstance(basis, Rational):
+            raise ValueError("IVFeedforward needs a Polynomial or Rational basis")
+        self.basis = basis.bind(Ts)
+        self.Ts = float(Ts)
+        self.controller_filter = zpk_of(controller, name="controller")
+        self.optimal, self.method = bool(optimal), method
+        self.max_iter, self.tol = int(max_iter), float(tol)
+        self.weight = weight
+        self.history = int(history)
+        self.name = ("IV-optimal" if optimal else ("LS" if method == "ls" else "IV")) + \
+            (" rational" if self.basis.is_rational else " polynomial")
+        super().__init__(self.basis.n_params, theta0, gain, reject_factor)
+
+    @classmethod
+    def for_env(cls, env, **options) -> IVFeedforward:
+        """An IV learner reading only what an engineer knows: the controller, Ts, basis, weight."""
+        u = env.unwrapped
+        return cls(u.basis, u.controller, u.Ts, weight=u.weight, **options)
+
+    def _on_reset(self) -> None:
+        self._w_sum: np.ndarray | None = None
+        self._w_count = 0
+
+    def _on_new_task(self, r: np.ndarray) -> None:
+        self._w_sum, self._w_count = None, 0
+
+    # ------------------------------------------------------------------ filters from what is known
+    def controller_inverse(self, theta: np.ndarray):
+        """(C_fb + C_ff(theta))^-1 as a two-sided filter."""
+        return inverse(add_filters(self.controller_filter, self.basis.zpk(theta), self.Ts))
+
+    def _weighted(self, M: np.ndarray) -> np.ndarray:
+        sw = np.sqrt(np.asarray(self.weight, dtype=float))
+        return M * (sw[:, None] if sw.ndim and M.ndim == 2 else sw)
+
+    # ------------------------------------------------------------------ the update
+    def _update(self, r, e, y, theta_j, info):
+        b = self.basis
+        w = self.controller_inverse(theta_j).apply(y)
+        e_tilde = e + b.apply(theta_j, w)
+        X = np.hstack([b.numerator_regressors(w), -b.denominator_regressors(e_tilde)])
+        theta = theta_j.copy()
+        best_theta, best_J = theta.copy(), self.predicted_cost(theta, w, e_tilde)
+        status, ls_start, k = "max_iter", False, 0
+        for k in range(1, self.max_iter + 1):  # noqa: B007 (k is reported after the loop)
+            try:
+                inv_b = b.inverse_denominator(theta) if b.is_rational else None
+                Xf, yf = (X, e_tilde) if inv_b is None else (inv_b.apply(X.T).T, inv_b.apply(e_tilde))
+                Z = None if self.method == "ls" else self._instruments(theta, r, inv_b)
+                if Z is None:
+                    ls_start = ls_start or self.method == "iv"
+                    new = scaled_lstsq(self._weighted(Xf), self._weighted(yf))
+                else:
+                    new = scaled_iv(self._weighted(Z), self._weighted(Xf), self._weighted(yf))
+            except UnitCircleRootError:
+                status = "stopped: B(theta) has a root on the unit circle"
+                break
+            except (SingularSystemError, np.linalg.LinAlgError) as exc:
+                status = f"stopped: {exc}"
+                break
+            J = self.predicted_cost(new, w, e_tilde)
+            if not np.all(np.isfinite(new)) or not np.isfinite(J):
+                status = "stopped: the step gave a non-finite prediction"
+                break
+            change = np.max(np.abs(new - theta) / (np.abs(new) + 1e-300))
+            theta = new
+            if J < best_J or Z is not None:
+                best_theta, best_J = new.copy(), J
+            if change < self.tol and Z is not None:
+                status = "converged"
+                break
+        record = {"iterations": k, "status": status, "predicted_cost": best_J, "ls_start": ls_start,
+                  "instruments": "regressors (ls)" if self.method == "ls" else "eq. 14"}
+        if self.optimal:
+            if self._w_count:
+                best_theta, lm = self._polish(best_theta, theta_j, e_tilde, self._w_sum / self._w_count)
+                record.update(lm)
+            if np.any(self.basis.split(theta_j)[0]):  # C_fb^-1 y of a feedback-only trial is too noisy
+                self._w_sum = w.copy() if self._w_sum is None else self._w_sum + w
+                self._w_count += 1
+        return best_theta, record
+
+    def _polish(self, theta_iv, theta_j, e_tilde, w_avg):
+        """Minimise ||e_tilde - C_ff(theta) w_avg||_W^2 by Levenberg-Marquardt from the IV solution and
+        from theta_j, where w_avg (the mean of C^-1 y over earlier trials of this task) is independent of
+        this trial's noise; keep the better result."""
+        pred = Prediction(self.basis, IDENTITY, w_avg, e_tilde, np.zeros_like(e_tilde), self.weight)
+        best = None
+        for start in (theta_iv, theta_j):
+            theta, rec = levenberg_marquardt(pred, start)
+            if best is None or rec["predicted_cost"] < best[1]["predicted_cost"]:
+                best = (theta, rec)
+        return best[0], {**best[1], "instruments": "eq. 14 + LM on averaged data"}
+
+    def _instruments(self, theta, r, inv_b):
+        """Z of eq. (14) at iterate theta, prefiltered by B(theta)^-1, or None when it would be
+        singular (C_ff(theta) = 0)."""
+        b = self.basis
+        ta, _ = b.split(theta)
+        if not np.any(ta):
+            return None
+        w_k = self.controller_inverse(theta).apply(r)
+        cols = [b.numerator_regressors(w_k)]
+        if b.is_rational:
+            cols.append(-b.denominator_regressors(b.apply(theta, w_k)))
+        Z = np.hstack(cols)
+        return Z if inv_b is None else inv_b.apply(Z.T).T
+
+    def predicted_cost(self, theta, w, e_tilde) -> float:
+        """||e_tilde - C_ff(theta) w||_W^2 from data (inf if B(theta) is not invertible)."""
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                e_hat = e_tilde - self.basis.apply(theta, w)
+                J = float(np.sum(np.asarray(self.weight) * e_hat**2))
+        except UnitCircleRootError:
+            return np.inf
+        return J if np.isfinite(J) else np.inf
+

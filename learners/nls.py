@@ -1,0 +1,179 @@
+"""Predicted-error models and the solvers shared by the model-based learners and the oracle.
+
+Every learner in the papers predicts the next trial's error as
+
+    e_hat(theta) = e_tilde - G C_ff(theta) r,      e_tilde = e_j + G f_j,
+
+where G is SP (the oracle, with the true plant) or a model of it (ILC); IV replaces G r by data
+(``learners.iv``). The criterion (Bolder et al. (3)) is
+
+    J(theta) = we ||e_hat||^2_W + wf ||f(theta)||^2 + wdf ||f(theta) - f_j||^2.
+
+``sm_step`` is one Steiglitz-McBride-like step of Bolder's Procedure 5 / Blanken's Procedure 1 (B^-1 of
+the previous iterate frozen as a weight); ``levenberg_marquardt`` minimises J itself with an analytic
+Jacobian. Everything is filtering (O(N)) and scaled least squares.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ratff_gym.basis import Rational
+from ratff_gym.filters import ZpkFilter
+from ratff_gym.inversion import UnitCircleRootError
+
+from .linalg import scaled_lstsq
+
+
+@dataclass
+class Prediction:
+    """Everything fixed during one update: basis, G (a causal filter), the task r, e_tilde, f_j, the
+    weights, and the cached columns Psi_A r and G Psi_A r."""
+
+    basis: Rational
+    G: ZpkFilter
+    r: np.ndarray
+    e_tilde: np.ndarray
+    f_prev: np.ndarray
+    we: float | np.ndarray = 1.0
+    wf: float = 0.0
+    wdf: float = 0.0
+    psi_a_r: np.ndarray | None = None
+    g_psi_a_r: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.psi_a_r is None:
+            self.psi_a_r = self.basis.numerator_regressors(self.r)
+        if self.g_psi_a_r is None:
+            self.g_psi_a_r = self.G.apply(self.psi_a_r.T).T
+
+    def feedforward(self, theta: np.ndarray) -> np.ndarray:
+        """f(theta) = B^-1 A r (two-sided)."""
+        ta, _ = self.basis.split(theta)
+        return self.basis.inverse_denominator_apply(theta, self.psi_a_r @ ta)
+
+    def residuals(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """(e_hat, f, J) at theta; J is inf when something is not finite."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            f = self.feedforward(theta)
+            e_hat = self.e_tilde - self.G.apply(f)
+            J = float(np.sum(self.we * e_hat**2) + self.wf * np.sum(f**2) + self.wdf * np.sum((f - self.f_prev) ** 2))
+        return e_hat, f, (J if np.isfinite(J) else np.inf)
+
+    def cost(self, theta: np.ndarray) -> float:
+        """J(theta), inf where B(theta) cannot be inverted."""
+        try:
+            return self.residuals(theta)[2]
+        except UnitCircleRootError:
+            return np.inf
+
+    def _stack(self, Xe: np.ndarray, te: np.ndarray, Xf: np.ndarray | None, tf0: np.ndarray | None,
+               tf1: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Rows sqrt(we) [Xe | te], sqrt(wf) [Xf | tf0], sqrt(wdf) [Xf | tf1]."""
+        sw = np.sqrt(np.asarray(self.we, dtype=float))
+        rows, rhs = [Xe * (sw[:, None] if sw.ndim else sw)], [te * sw]
+        if self.wf > 0:
+            rows.append(np.sqrt(self.wf) * Xf)
+            rhs.append(np.sqrt(self.wf) * tf0)
+        if self.wdf > 0:
+            rows.append(np.sqrt(self.wdf) * Xf)
+            rhs.append(np.sqrt(self.wdf) * tf1)
+        return np.vstack(rows), np.concatenate(rhs)
+
+    def sm_step(self, theta_k: np.ndarray, prefilter: bool = True) -> np.ndarray:
+        """Minimiser of J with B(theta)^-1 replaced by the frozen B(theta_k)^-1 (Bolder Thm 4):
+        e_hat ~ B_k^-1 [e_tilde - (G Psi_A r) theta_A + (Psi_B e_tilde) theta_B],
+        f ~ B_k^-1 Psi_A r theta_A. ``prefilter=False`` drops B_k^-1 (extended FIR, Bolder IV-B)."""
+        b = self.basis
+        X = np.hstack([self.g_psi_a_r, -b.denominator_regressors(self.e_tilde)])
+        Xf = np.hstack([self.psi_a_r, np.zeros((self.r.size, b.n_b))])
+        y = self.e_tilde
+        if prefilter and b.is_rational:
+            inv = b.inverse_denominator(theta_k)
+            X, y, Xf = inv.apply(X.T).T, inv.apply(y), inv.apply(Xf.T).T
+        A, rhs = self._stack(X, y, Xf, np.zeros(self.r.size), self.f_prev)
+        return scaled_lstsq(A, rhs)
+
+    def jacobian(self, theta: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(d e_hat / d theta, d f / d theta) at theta, by filtering (columns)."""
+        b = self.basis
+        inv = b.inverse_denominator(theta) if b.is_rational else None
+        df_a = self.psi_a_r if inv is None else inv.apply(self.psi_a_r.T).T
+        cols_f = [df_a]
+        if b.is_rational:
+            cols_f.append(-inv.apply(b.denominator_regressors(f).T).T)
+        df = np.hstack(cols_f)
+        de = -self.G.apply(df.T).T
+        return de, df
+
+
+def sm_iterations(pred: Prediction, theta_start: np.ndarray, max_iter: int = 30, tol: float = 1e-10,
+                  prefilter: bool = True, rise_factor: float = 1.1) -> tuple[np.ndarray, dict]:
+    """Procedure 5 with safeguards: stop on a relative cost change below ``tol``, after ``max_iter``
+    steps, when B(theta) can no longer be inverted, or when the cost rises above ``rise_factor`` times
+    the best; returns the best iterate and a record of what happened."""
+    theta = np.array(theta_start, dtype=float)
+    best_theta, best_J = theta.copy(), pred.cost(theta)
+    status, k = "max_iter", 0
+    if not pred.basis.is_rational or not prefilter:
+        max_iter = 1
+    for k in range(1, max_iter + 1):  # noqa: B007 (k is reported after the loop)
+        try:
+            new = pred.sm_step(theta, prefilter)
+        except UnitCircleRootError:
+            status = "stopped: B(theta) has a root on the unit circle"
+            break
+        J = pred.cost(new)
+        if not np.isfinite(J) or J > rise_factor * best_J:
+            status = f"stopped: step raised the predicted cost ({J:.3g} > {best_J:.3g})"
+            break
+        change = abs(best_J - J) / max(best_J, 1e-300)
+        theta = new
+        if J < best_J:
+            best_theta, best_J = new.copy(), J
+        if change < tol:
+            status = "converged"
+            break
+    else:
+        status = "converged" if max_iter == 1 else "max_iter"
+    return best_theta, {"iterations": k, "status": status, "predicted_cost": best_J}
+
+
+def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int = 50,
+                        tol: float = 1e-12) -> tuple[np.ndarray, dict]:
+    """Minimise J by Levenberg-Marquardt with the analytic Jacobian and scaled columns; only steps
+    that lower J are taken."""
+    theta = np.array(theta_start, dtype=float)
+    e_hat, f, J = pred.residuals(theta)
+    lam, k, status = 1e-6, 0, "max_iter"
+    for k in range(1, max_iter + 1):  # noqa: B007 (k is reported after the loop)
+        de, df = pred.jacobian(theta, f)
+        A, rhs = pred._stack(-de, e_hat, -df, -f, pred.f_prev - f)
+        s = np.linalg.norm(A, axis=0)
+        s[s == 0] = 1.0
+        As = A / s
+        improved = False
+        while lam < 1e10:
+            M = np.vstack([As, np.sqrt(lam) * np.eye(As.shape[1])])
+            step, *_ = np.linalg.lstsq(M, np.concatenate([rhs, np.zeros(As.shape[1])]), rcond=None)
+            cand = theta + step / s
+            try:
+                e_c, f_c, J_c = pred.residuals(cand)
+            except UnitCircleRootError:
+                J_c = np.inf
+            if J_c < J:
+                gain_rel = (J - J_c) / J
+                theta, e_hat, f, J = cand, e_c, f_c, J_c
+                lam = max(lam / 3, 1e-12)
+                improved = True
+                break
+            lam *= 5
+        if not improved:
+            status = "converged: no step lowers the cost"
+            break
+        if gain_rel < tol:
+            status = "converged"
+            break
+    return theta, {"lm_iterations": k, "lm_status": status, "predicted_cost": J}

@@ -1,0 +1,163 @@
+"""Tests of the batched vector env ratff_gym.vector_env.FlexibleStageVectorEnv (through gym.make_vec)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from conftest import b_coefficients, rel_err
+
+from ratff_gym import FreeSignal, Polynomial, plants
+from ratff_gym.trial import DIVERGED_VALUE
+from ratff_gym.vector_env import FlexibleStageVectorEnv
+
+WAFER_ID = "ratff_gym/FlexibleStage-v0"
+NUM_ENVS = 4
+M = plants.WAFER.mass
+TS = plants.WAFER_TS
+
+
+def make_vec(num_envs=NUM_ENVS, **kwargs):
+    return gym.make_vec(WAFER_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+
+
+def _pair(r, angle):
+    return [r * np.exp(1j * angle), r * np.exp(-1j * angle)]
+
+
+def thetas(basis_name: str) -> np.ndarray:
+    """One action per sub-env: different masses and, for the rational basis, different denominators (one with an
+    anti-stable pole, so that row needs stable inversion)."""
+    masses = M * np.array([0.8, 1.0, 1.1, 1.3])
+    if basis_name == "free_signal":
+        n = gym.make(WAFER_ID).unwrapped.N
+        return 30.0 * np.sin(np.outer(masses / M, np.linspace(0, 15, n)))
+    if basis_name == "polynomial":
+        return np.column_stack([np.zeros(4), masses, np.zeros(4), np.full(4, 1e-9), np.zeros(4)])
+    poles = [[0.9, *_pair(0.6, 0.5)], [1.5, *_pair(0.6, 0.5)], [0.95, 0.5, -0.2], [0.8, *_pair(0.7, 1.0)]]
+    rows = [[0.0, m, 0.0, 0.0, *b_coefficients(p, TS)] for m, p in zip(masses, poles, strict=True)]
+    return np.array(rows)
+
+
+BASES = {"rational": None, "polynomial": Polynomial(), "free_signal": FreeSignal()}
+OPTIONS = {
+    "plain": {},
+    "noise": {"noise_std": 1e-8},
+    "noise_disturbance": {"noise_std": 1e-8, "disturbance": True},
+    "random_reference_noise": {"reference": "random", "noise_std": 1e-8},
+}
+
+
+@pytest.mark.parametrize("options", OPTIONS)
+@pytest.mark.parametrize("basis_name", BASES)
+def test_sub_env_i_equals_the_single_env_seeded_with_seed_plus_i(basis_name, options):
+    kwargs = dict(OPTIONS[options], basis=BASES[basis_name])
+    venv = make_vec(**kwargs)
+    assert isinstance(venv.unwrapped, FlexibleStageVectorEnv)
+    seed = 40
+    actions = thetas(basis_name)
+    obs_v, _ = venv.reset(seed=seed)
+    steps_v = [venv.step(actions), venv.step(actions)]  # a second trial continues each sub-env's rng
+    env = gym.make(WAFER_ID, **kwargs)
+    for i in range(NUM_ENVS):
+        obs, _ = env.reset(seed=seed + i)
+        np.testing.assert_array_equal(obs["r"], obs_v["r"][i])
+        for obs_b, reward_b, *_ in steps_v:
+            obs_s, reward_s, *_ = env.step(actions[i])
+            assert reward_b[i] == pytest.approx(reward_s, rel=1e-12)
+            assert rel_err(obs_b["e"][i], obs_s["e"]) < 1e-12
+            np.testing.assert_array_equal(obs_b["r"][i], obs_s["r"])
+    venv.close()
+
+
+def test_rows_are_independent_trials():
+    venv = make_vec(noise_std=1e-8)
+    venv.reset(seed=0)
+    same = np.repeat(thetas("rational")[:1], NUM_ENVS, axis=0)
+    obs, reward, *_ = venv.step(same)
+    # same action, different seeds: the noise differs between rows
+    assert np.max(np.abs(obs["e"][0] - obs["e"][1])) > 1e-10
+    quiet = make_vec()
+    quiet.reset(seed=0)
+    obs_q, reward_q, *_ = quiet.step(same)
+    np.testing.assert_array_equal(obs_q["e"][0], obs_q["e"][3])
+    assert np.all(reward_q == reward_q[0])
+
+
+def test_spaces_shapes_and_flags():
+    venv = make_vec()
+    n = venv.unwrapped.N
+    assert venv.num_envs == NUM_ENVS
+    assert venv.action_space.shape == (NUM_ENVS, 7)
+    assert venv.single_action_space.shape == (7,)
+    obs, info = venv.reset(seed=0)
+    for key in ("r", "e", "y"):
+        assert obs[key].shape == (NUM_ENVS, n) and obs[key].dtype == np.float64
+    np.testing.assert_array_equal(obs["e"], 0.0)
+    assert info["feedback_cost"].shape == (NUM_ENVS,)
+    obs, reward, terminated, truncated, info = venv.step(thetas("rational"))
+    assert reward.shape == (NUM_ENVS,) and reward.dtype == np.float64
+    assert terminated.dtype == bool and np.all(terminated)
+    assert truncated.dtype == bool and not np.any(truncated)
+    np.testing.assert_array_equal(obs["y"], obs["r"] - obs["e"])
+    np.testing.assert_allclose(reward, -np.sum(obs["e"] ** 2, axis=1) / info["feedback_cost"], rtol=1e-12)
+    assert venv.unwrapped.Ts == TS and venv.unwrapped.basis.Ts == TS
+    assert venv.unwrapped.controller.dt == TS
+
+
+@pytest.mark.parametrize(
+    "actions",
+    [np.zeros((NUM_ENVS - 1, 7)), np.zeros((NUM_ENVS, 6)), np.zeros((NUM_ENVS, 8)), np.zeros(7),
+     np.zeros((NUM_ENVS, 7, 1))],
+    ids=["too_few_rows", "too_few_params", "too_many_params", "single_action", "3d"],
+)
+def test_action_shape_errors_raise(actions):
+    venv = make_vec()
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        venv.step(actions)
+    assert venv.step(thetas("rational"))[1].shape == (NUM_ENVS,)  # still usable
+
+
+def test_non_finite_action_raises():
+    venv = make_vec()
+    venv.reset(seed=0)
+    actions = thetas("rational")
+    actions[2, 5] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        venv.step(actions)
+
+
+def test_divergence_without_stable_inversion_is_per_row():
+    venv = make_vec(stable_inversion=False)
+    venv.reset(seed=0)
+    obs, reward, *_, info = venv.step(thetas("rational"))  # row 1 has a pole at z = 1.5
+    assert info["diverged"].tolist() == [False, True, False, False]
+    assert reward[1] == -DIVERGED_VALUE
+    assert np.all(np.isfinite(reward)) and np.all(reward[[0, 2, 3]] > -1.0)
+    assert np.all(np.isfinite(obs["e"]))
+
+
+def test_reset_with_references_per_row(wafer_loop):
+    venv = make_vec()
+    n = venv.unwrapped.N
+    base = venv.reset(seed=0)[0]["r"][0]
+    R = np.stack([base * s for s in (1.0, -0.5, 0.3, 2.0)])
+    obs, info = venv.reset(seed=0, options={"reference": R})
+    np.testing.assert_array_equal(obs["r"], R)
+    obs, reward, *_ = venv.step(np.zeros((NUM_ENVS, 7)))
+    np.testing.assert_allclose(reward, -1.0, rtol=1e-14)
+    assert rel_err(obs["e"][1], wafer_loop.S.apply(R[1])) < 1e-12
+    with pytest.raises(ValueError):
+        venv.reset(options={"reference": np.zeros((NUM_ENVS, n - 1))})
+    with pytest.raises(ValueError):
+        venv.reset(seed=[1, 2])
+
+
+def test_explicit_seed_list():
+    venv = make_vec(noise_std=1e-8)
+    venv.reset(seed=[5, 6, 7, 8])
+    a = venv.step(thetas("rational"))[0]["e"]
+    venv.reset(seed=5)
+    b = venv.step(thetas("rational"))[0]["e"]
+    np.testing.assert_array_equal(a, b)
