@@ -39,8 +39,12 @@ from ratff_gym.inversion import UnitCircleRootError, inverse
 from ratff_gym.lti import add_filters, zpk_of
 
 from .agent import Agent
-from .linalg import SingularSystemError, scaled_iv, scaled_lstsq
+from .linalg import Anderson, SingularSystemError, scaled_iv, scaled_lstsq
 from .nls import Prediction, levenberg_marquardt
+
+#: Anderson acceleration starts once the plain IV iteration changes theta by less than this
+#: (relative): early acceleration can jump to another fixed point.
+ACCELERATE_BELOW = 1e-2
 
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
@@ -58,7 +62,7 @@ class IVFeedforward(Agent):
     name = "IV"
 
     def __init__(self, basis: Rational, controller, Ts: float, optimal: bool = False, method: str = "iv",
-                 max_iter: int = 30, tol: float = 1e-9, weight: float | np.ndarray = 1.0,
+                 max_iter: int = 40, tol: float = 1e-7, weight: float | np.ndarray = 1.0,
                  theta0: np.ndarray | None = None, gain: float = 1.0, reject_factor: float = 2.0,
                  history: int = 20):
         if method not in ("iv", "ls"):
@@ -106,7 +110,7 @@ class IVFeedforward(Agent):
         X = np.hstack([b.numerator_regressors(w), -b.denominator_regressors(e_tilde)])
         theta = theta_j.copy()
         best_theta, best_J = theta.copy(), self.predicted_cost(theta, w, e_tilde)
-        status, ls_start, k = "max_iter", False, 0
+        status, ls_start, k, accel = "max_iter", False, 0, None
         for k in range(1, self.max_iter + 1):  # noqa: B007 (k is reported after the loop)
             try:
                 inv_b = b.inverse_denominator(theta) if b.is_rational else None
@@ -128,12 +132,19 @@ class IVFeedforward(Agent):
                 status = "stopped: the step gave a non-finite prediction"
                 break
             change = np.max(np.abs(new - theta) / (np.abs(new) + 1e-300))
-            theta = new
             if J < best_J or Z is not None:
                 best_theta, best_J = new.copy(), J
             if change < self.tol and Z is not None:
                 status = "converged"
                 break
+            if Z is None or (accel is None and change > ACCELERATE_BELOW):
+                theta = new
+            else:
+                accel = accel or Anderson(np.abs(new))
+                theta = accel.step(theta, new)
+                if b.is_rational and not _invertible(b, theta):
+                    accel.reset()
+                    theta = new
         record = {"iterations": k, "status": status, "predicted_cost": best_J, "ls_start": ls_start,
                   "instruments": "regressors (ls)" if self.method == "ls" else "eq. 14"}
         if self.optimal:
@@ -181,3 +192,11 @@ class IVFeedforward(Agent):
             return np.inf
         return J if np.isfinite(J) else np.inf
 
+
+def _invertible(basis: Rational, theta: np.ndarray) -> bool:
+    """True when B(theta) has no root on the unit circle."""
+    try:
+        basis.inverse_denominator(theta)
+    except (UnitCircleRootError, ValueError):
+        return False
+    return True

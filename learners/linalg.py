@@ -33,3 +33,35 @@ def scaled_iv(Z: np.ndarray, X: np.ndarray, y: np.ndarray, max_condition: float 
     if not np.isfinite(cond) or cond > max_condition:
         raise SingularSystemError(f"instrumental-variable system is singular (condition {cond:.3g})")
     return np.linalg.solve(M, (Z / sz).T @ y) / sx
+
+
+class Anderson:
+    """Anderson acceleration (type II, memory m) of a fixed-point iteration x <- g(x), in coordinates
+    scaled by ``scale`` (parameters span many orders of magnitude)."""
+
+    def __init__(self, scale: np.ndarray, m: int = 3):
+        self.scale = np.where(np.asarray(scale, dtype=float) > 0, scale, 1.0)
+        self.m = int(m)
+        self._x: list[np.ndarray] = []
+        self._g: list[np.ndarray] = []
+
+    def reset(self) -> None:
+        """Forget the history (after a rejected or failed step)."""
+        self._x.clear()
+        self._g.clear()
+
+    def step(self, x: np.ndarray, gx: np.ndarray) -> np.ndarray:
+        """Next iterate from the current x and g(x)."""
+        xs, gs = x / self.scale, gx / self.scale
+        self._x.append(xs)
+        self._g.append(gs)
+        if len(self._x) > self.m + 1:
+            self._x.pop(0)
+            self._g.pop(0)
+        if len(self._x) < 2:
+            return gx.copy()
+        F = np.array([g - xx for g, xx in zip(self._g, self._x, strict=True)]).T
+        G = np.array(self._g).T
+        dF, dG = np.diff(F, axis=1), np.diff(G, axis=1)
+        gamma, *_ = np.linalg.lstsq(dF, F[:, -1], rcond=None)
+        return (gs - dG @ gamma) * self.scale

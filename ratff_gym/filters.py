@@ -80,6 +80,15 @@ def shift(x: np.ndarray, delay: int, hold_end: bool = False, hold_start: bool = 
     return out
 
 
+def zpk_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, z) -> np.ndarray:
+    """gain z^-delay prod(1 - z_i/z) / prod(1 - p_i/z) at complex points z."""
+    z = np.asarray(z, dtype=complex)
+    zinv = 1.0 / z
+    num = np.prod(1.0 - np.multiply.outer(zinv, zeros), axis=-1) if np.size(zeros) else 1.0
+    den = np.prod(1.0 - np.multiply.outer(zinv, poles), axis=-1) if np.size(poles) else 1.0
+    return gain * zinv**delay * num / den
+
+
 @dataclass(frozen=True)
 class ZpkFilter:
     """A causal, stable-or-not discrete filter given by zeros, poles, gain and delay (see module doc).
@@ -92,7 +101,7 @@ class ZpkFilter:
     poles: np.ndarray
     gain: float
     delay: int = 0
-    sos: np.ndarray = field(init=False, repr=False, compare=False)
+    _sos: list = field(default_factory=list, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         z = _pair_conjugates(self.zeros, "zeros")
@@ -104,11 +113,16 @@ class ZpkFilter:
         object.__setattr__(self, "zeros", z)
         object.__setattr__(self, "poles", p)
         object.__setattr__(self, "delay", int(self.delay))
-        n = max(z.size, p.size, 1)
-        zp = np.concatenate([z, np.zeros(n - z.size)])
-        pp = np.concatenate([p, np.zeros(n - p.size)])
-        sos = signal.zpk2sos(zp, pp, float(self.gain))
-        object.__setattr__(self, "sos", sos)
+
+    @property
+    def sos(self) -> np.ndarray:
+        """Second-order sections (built on first use)."""
+        if not self._sos:
+            n = max(self.zeros.size, self.poles.size, 1)
+            zp = np.concatenate([self.zeros, np.zeros(n - self.zeros.size)])
+            pp = np.concatenate([self.poles, np.zeros(n - self.poles.size)])
+            self._sos.append(signal.zpk2sos(zp, pp, float(self.gain)))
+        return self._sos[0]
 
     @property
     def order(self) -> int:
@@ -135,11 +149,7 @@ class ZpkFilter:
 
     def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
         """Evaluate H at complex points z (e.g. exp(1j*w*Ts))."""
-        z = np.asarray(z, dtype=complex)
-        zinv = 1.0 / z
-        num = np.prod(1.0 - np.multiply.outer(zinv, self.zeros), axis=-1) if self.zeros.size else 1.0
-        den = np.prod(1.0 - np.multiply.outer(zinv, self.poles), axis=-1) if self.poles.size else 1.0
-        return self.gain * zinv**self.delay * num / den
+        return zpk_response(self.zeros, self.poles, self.gain, self.delay, z)
 
     def __mul__(self, other: ZpkFilter) -> ZpkFilter:
         """Series connection."""
@@ -160,8 +170,7 @@ def zpk_from_roots(zeros: np.ndarray, poles: np.ndarray, gain_at: complex, value
     """
     zeros = np.asarray(zeros, dtype=complex)
     poles = np.asarray(poles, dtype=complex)
-    unit = ZpkFilter(zeros, poles, 1.0, poles.size - zeros.size)
-    ratio = complex(value) / complex(unit.freqresp(gain_at))
+    ratio = complex(value) / complex(zpk_response(zeros, poles, 1.0, poles.size - zeros.size, gain_at))
     if abs(ratio.imag) > 1e-6 * abs(ratio):
         raise ValueError(
             f"roots do not reproduce the reference response (gain came out complex: {ratio:.6g}); "

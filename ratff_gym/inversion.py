@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .filters import ZpkFilter, shift
+from .filters import ZpkFilter, shift, zpk_response
 
 #: Poles with | |p| - 1 | below this are treated as lying on the unit circle.
 UNIT_CIRCLE_TOL = 1e-9
@@ -109,11 +109,7 @@ class NoncausalFilter:
 
     def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
         """The transfer function H(z) at complex points (the same for the two-sided realisation)."""
-        z = np.asarray(z, dtype=complex)
-        zinv = 1.0 / z
-        num = np.prod(1.0 - np.multiply.outer(zinv, self.zeros), axis=-1) if self.zeros.size else 1.0
-        den = np.prod(1.0 - np.multiply.outer(zinv, self.poles), axis=-1) if self.poles.size else 1.0
-        return self.gain * zinv**self.delay * num / den
+        return zpk_response(self.zeros, self.poles, self.gain, self.delay, z)
 
 
 def inverse(filt: ZpkFilter | NoncausalFilter, eps: float = 1e-10) -> NoncausalFilter:

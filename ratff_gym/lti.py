@@ -11,6 +11,8 @@ state-space realisation (never from high-order polynomial coefficients):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import control as ct
 import numpy as np
 import scipy.linalg as sla
@@ -99,13 +101,13 @@ def evalfr(sys: ct.StateSpace, z: complex) -> complex:
     return complex((sys.C @ x).item()) + D
 
 
-def transmission_zeros(sys: ct.StateSpace) -> np.ndarray:
+def transmission_zeros(sys) -> np.ndarray:
     """Finite zeros of a SISO state-space system (generalised eigenvalues of the system pencil).
 
     The realisation is balanced and its input and output are normalised first; zeros are invariant
     under both, and the pencil becomes far better conditioned for stiff motion systems.
     """
-    n = sys.nstates
+    n = np.asarray(sys.A).shape[0]
     if n == 0:
         return np.zeros(0, dtype=complex)
     A, T = sla.matrix_balance(np.asarray(sys.A, dtype=float), permute=False)
@@ -161,7 +163,45 @@ def _split_roots(roots: np.ndarray) -> tuple[list[float], list[complex]]:
     return real, upper
 
 
-def ss_from_roots(zeros: np.ndarray, poles: np.ndarray, gain: float, Ts: float) -> ct.StateSpace:
+@dataclass(frozen=True)
+class Realization:
+    """A plain discrete state-space realisation (A, B, C, D) as numpy arrays (SISO)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+
+    @property
+    def nstates(self) -> int:
+        return self.A.shape[0]
+
+    def series(self, other: Realization) -> Realization:
+        """other after self."""
+        n1, n2 = self.nstates, other.nstates
+        A = np.block([[self.A, np.zeros((n1, n2))], [other.B @ self.C, other.A]])
+        return Realization(A, np.vstack([self.B, other.B @ self.D]), np.hstack([other.D @ self.C, other.C]),
+                           other.D @ self.D)
+
+    def parallel(self, other: Realization) -> Realization:
+        """self + other."""
+        n1, n2 = self.nstates, other.nstates
+        A = np.block([[self.A, np.zeros((n1, n2))], [np.zeros((n2, n1)), other.A]])
+        return Realization(A, np.vstack([self.B, other.B]), np.hstack([self.C, other.C]), self.D + other.D)
+
+
+def _block(num: np.ndarray, den: np.ndarray) -> Realization:
+    """Controllable canonical form of num/den (monic den of degree 1 or 2, deg num <= deg den)."""
+    n = den.size - 1
+    num = np.concatenate([np.zeros(n + 1 - num.size), num])
+    b0 = num[0]
+    A = np.vstack([-den[1:][None, :], np.eye(n - 1, n)]) if n > 1 else np.array([[-den[1]]])
+    B = np.eye(n, 1)
+    C = (num[1:] - b0 * den[1:])[None, :]
+    return Realization(A, B, C, np.array([[b0]]))
+
+
+def ss_from_roots(zeros: np.ndarray, poles: np.ndarray, gain: float) -> Realization:
     """A minimal, well-conditioned realisation of gain prod(z - z_i)/prod(z - p_i) (len(zeros) <=
     len(poles)): first- and second-order blocks in series, one per real pole or complex pole pair, so
     the realisation has exactly these poles (no padding)."""
@@ -179,11 +219,10 @@ def ss_from_roots(zeros: np.ndarray, poles: np.ndarray, gain: float, Ts: float) 
         blocks.append(([rz.pop() for _ in range(min(2, len(rz)))], [pz, np.conj(pz)]))
     while rp:
         blocks.append(([rz.pop()] if rz else [], [rp.pop()]))
-    sys = ct.ss([], [], [], [[gain]], Ts)
+    sys = Realization(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[float(gain)]]))
     for bz, bp in blocks:
         num = np.real(np.poly(bz)) if bz else np.array([1.0])
-        den = np.real(np.poly(bp))
-        sys = ct.series(sys, ct.ss(ct.tf(num, den, Ts)))
+        sys = sys.series(_block(num, np.real(np.poly(bp))))
     return sys
 
 
@@ -197,7 +236,7 @@ def add_filters(f1: ZpkFilter, f2: ZpkFilter, Ts: float = 1.0) -> ZpkFilter:
         return f1
     z1, p1, k1 = standard_form(f1)
     z2, p2, k2 = standard_form(f2)
-    total = ct.parallel(ss_from_roots(z1, p1, k1, Ts), ss_from_roots(z2, p2, k2, Ts))
+    total = ss_from_roots(z1, p1, k1).parallel(ss_from_roots(z2, p2, k2))
     poles = np.concatenate([p1, p2])
     zeros = transmission_zeros(total)
 

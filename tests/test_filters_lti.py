@@ -296,15 +296,15 @@ def test_standard_form_has_the_same_response():
 def test_ss_from_roots_is_a_minimal_realisation_with_these_roots():
     zeros = np.array([0.5, *_conj_pair(0.4, 0.9)])
     poles = np.array([0.9, 0.1, *_conj_pair(0.7, 1.0)])
-    sys = lti.ss_from_roots(zeros, poles, 2.0, 1e-3)
-    assert sys.nstates == poles.size and sys.dt == 1e-3
+    sys = lti.ss_from_roots(zeros, poles, 2.0)
+    assert sys.nstates == poles.size
     np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(sys.A)), np.sort_complex(poles), atol=1e-12)
     np.testing.assert_allclose(np.sort_complex(lti.transmission_zeros(sys)), np.sort_complex(zeros), atol=1e-9)
     for z in np.exp(1j * np.array([0.1, 2.0])):
         expected = 2.0 * np.prod(z - zeros) / np.prod(z - poles)
         assert abs(lti.evalfr(sys, z) - expected) < 1e-12 * abs(expected)
     with pytest.raises(ValueError, match="improper"):
-        lti.ss_from_roots(_conj_pair(0.4, 0.9), [0.5], 1.0, 1e-3)
+        lti.ss_from_roots(_conj_pair(0.4, 0.9), [0.5], 1.0)
 
 
 @pytest.mark.parametrize(
