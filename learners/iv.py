@@ -35,7 +35,7 @@ import numpy as np
 
 from ratff_gym.basis import Rational
 from ratff_gym.filters import ZpkFilter
-from ratff_gym.inversion import UnitCircleRootError, inverse
+from ratff_gym.inversion import NoncausalFilter, UnitCircleRootError, inverse
 from ratff_gym.lti import add_filters, zpk_of
 
 from .agent import Agent
@@ -62,7 +62,7 @@ class IVFeedforward(Agent):
     name = "IV"
 
     def __init__(self, basis: Rational, controller, Ts: float, optimal: bool = False, method: str = "iv",
-                 max_iter: int = 40, tol: float = 1e-7, weight: float | np.ndarray = 1.0,
+                 max_iter: int = 40, tol: float = 1e-5, weight: float | np.ndarray = 1.0,
                  theta0: np.ndarray | None = None, gain: float = 1.0, reject_factor: float = 2.0,
                  history: int = 20):
         if method not in ("iv", "ls"):
@@ -94,9 +94,30 @@ class IVFeedforward(Agent):
         self._w_sum, self._w_count = None, 0
 
     # ------------------------------------------------------------------ filters from what is known
-    def controller_inverse(self, theta: np.ndarray):
+    def controller_sum(self, theta: np.ndarray) -> ZpkFilter:
+        """C = C_fb + C_ff(theta) as an accurate zpk filter."""
+        return add_filters(self.controller_filter, self.basis.zpk(theta), self.Ts)
+
+    def controller_inverse(self, theta: np.ndarray) -> NoncausalFilter:
         """(C_fb + C_ff(theta))^-1 as a two-sided filter."""
-        return inverse(add_filters(self.controller_filter, self.basis.zpk(theta), self.Ts))
+        return inverse(self.controller_sum(theta))
+
+    def _prefilter(self, C: ZpkFilter, theta: np.ndarray) -> NoncausalFilter:
+        """B(theta)^-1 C_fb C^-1 with C = C_fb + C_ff(theta), roots shared by the factors cancelled.
+
+        B^-1 is the frozen weight of the Steiglitz-McBride iteration (eq. 11); C_fb C^-1 whitens the
+        equation error, whose noise is (C / C_j) S v for data taken at theta_j: without it the first
+        update from feedback-only data (C_j = C_fb) amplifies the measurement noise by |C_ff / C_fb|
+        (about 500 at Nyquist on the wafer stage). Using it in every trial keeps the weighting of the
+        fixed point the same from trial to trial."""
+        Cfb = self.controller_filter
+        gain = Cfb.gain / C.gain
+        den = Cfb.poles
+        if self.basis.is_rational:
+            inv_b = self.basis.inverse_denominator(theta)
+            den, gain = np.concatenate([den, inv_b.poles]), gain * inv_b.gain
+        zeros, poles = _cancel_common(np.concatenate([Cfb.zeros, C.poles]), den)
+        return NoncausalFilter(zeros, np.concatenate([poles, C.zeros]), gain, Cfb.delay - C.delay)
 
     def _weighted(self, M: np.ndarray) -> np.ndarray:
         sw = np.sqrt(np.asarray(self.weight, dtype=float))
@@ -107,37 +128,30 @@ class IVFeedforward(Agent):
         b = self.basis
         w = self.controller_inverse(theta_j).apply(y)
         e_tilde = e + b.apply(theta_j, w)
-        X = np.hstack([b.numerator_regressors(w), -b.denominator_regressors(e_tilde)])
+        X = np.hstack([b.numerator_regressors(w), -b.denominator_regressors(e_tilde), e_tilde[:, None]])
         theta = theta_j.copy()
         best_theta, best_J = theta.copy(), self.predicted_cost(theta, w, e_tilde)
         status, ls_start, k, accel = "max_iter", False, 0, None
         for k in range(1, self.max_iter + 1):  # noqa: B007 (k is reported after the loop)
             try:
-                inv_b = b.inverse_denominator(theta) if b.is_rational else None
-                Xf, yf = (X, e_tilde) if inv_b is None else (inv_b.apply(X.T).T, inv_b.apply(e_tilde))
-                Z = None if self.method == "ls" else self._instruments(theta, r, inv_b)
-                if Z is None:
-                    ls_start = ls_start or self.method == "iv"
-                    new = scaled_lstsq(self._weighted(Xf), self._weighted(yf))
-                else:
-                    new = scaled_iv(self._weighted(Z), self._weighted(Xf), self._weighted(yf))
+                new, used_iv = self._iteration(theta, r, X)
             except UnitCircleRootError:
                 status = "stopped: B(theta) has a root on the unit circle"
                 break
             except (SingularSystemError, np.linalg.LinAlgError) as exc:
                 status = f"stopped: {exc}"
                 break
+            ls_start = ls_start or (self.method == "iv" and not used_iv)
             J = self.predicted_cost(new, w, e_tilde)
             if not np.all(np.isfinite(new)) or not np.isfinite(J):
                 status = "stopped: the step gave a non-finite prediction"
                 break
-            change = np.max(np.abs(new - theta) / (np.abs(new) + 1e-300))
-            if J < best_J or Z is not None:
-                best_theta, best_J = new.copy(), J
-            if change < self.tol and Z is not None:
+            change = float(np.max(np.abs(new - theta) / (np.abs(new) + 1e-300)))
+            best_theta, best_J = new.copy(), J
+            if change < self.tol and (used_iv or self.method == "ls"):
                 status = "converged"
                 break
-            if Z is None or (accel is None and change > ACCELERATE_BELOW):
+            if not used_iv or (accel is None and change > ACCELERATE_BELOW):
                 theta = new
             else:
                 accel = accel or Anderson(np.abs(new))
@@ -156,6 +170,21 @@ class IVFeedforward(Agent):
                 self._w_count += 1
         return best_theta, record
 
+    def _iteration(self, theta, r, X):
+        """One IV (or LS) step from iterate theta: (new theta, whether instruments were used).
+
+        X holds the unfiltered regressors [Psi_A w, -Psi_B e_tilde] and e_tilde as its last column."""
+        b = self.basis
+        C = self.controller_sum(theta)
+        Z = None if self.method == "ls" else self._instruments(theta, r, inverse(C))
+        cols = X if Z is None else np.hstack([X, Z])
+        filtered = self._prefilter(C, theta).apply(cols.T).T
+        Xf, yf = filtered[:, : b.n_params], filtered[:, b.n_params]
+        if Z is None:
+            return scaled_lstsq(self._weighted(Xf), self._weighted(yf)), False
+        Zf = filtered[:, b.n_params + 1 :]
+        return scaled_iv(self._weighted(Zf), self._weighted(Xf), self._weighted(yf)), True
+
     def _polish(self, theta_iv, theta_j, e_tilde, w_avg):
         """Minimise ||e_tilde - C_ff(theta) w_avg||_W^2 by Levenberg-Marquardt from the IV solution and
         from theta_j, where w_avg (the mean of C^-1 y over earlier trials of this task) is independent of
@@ -168,19 +197,18 @@ class IVFeedforward(Agent):
                 best = (theta, rec)
         return best[0], {**best[1], "instruments": "eq. 14 + LM on averaged data"}
 
-    def _instruments(self, theta, r, inv_b):
-        """Z of eq. (14) at iterate theta, prefiltered by B(theta)^-1, or None when it would be
-        singular (C_ff(theta) = 0)."""
+    def _instruments(self, theta, r, C_inv):
+        """Unfiltered instruments of eq. (14) at iterate theta, or None when they would be singular
+        (C_ff(theta) = 0): Z = [Psi_A w_k, -Psi_B C_ff(theta) w_k], w_k = C^-1 r."""
         b = self.basis
         ta, _ = b.split(theta)
         if not np.any(ta):
             return None
-        w_k = self.controller_inverse(theta).apply(r)
+        w_k = C_inv.apply(r)
         cols = [b.numerator_regressors(w_k)]
         if b.is_rational:
             cols.append(-b.denominator_regressors(b.apply(theta, w_k)))
-        Z = np.hstack(cols)
-        return Z if inv_b is None else inv_b.apply(Z.T).T
+        return np.hstack(cols)
 
     def predicted_cost(self, theta, w, e_tilde) -> float:
         """||e_tilde - C_ff(theta) w||_W^2 from data (inf if B(theta) is not invertible)."""
@@ -200,3 +228,16 @@ def _invertible(basis: Rational, theta: np.ndarray) -> bool:
     except (UnitCircleRootError, ValueError):
         return False
     return True
+
+
+def _cancel_common(a: np.ndarray, b: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """a and b with the roots they share (to ``tol``) removed from both."""
+    rest = list(np.asarray(b, complex))
+    keep = []
+    for x in np.asarray(a, complex):
+        match = next((i for i, y in enumerate(rest) if abs(x - y) <= tol * max(1.0, abs(x))), None)
+        if match is None:
+            keep.append(x)
+        else:
+            rest.pop(match)
+    return np.array(keep, dtype=complex), np.array(rest, dtype=complex)
