@@ -16,12 +16,14 @@ from .loop import close_loop
 from .lti import sample_time_of
 from .references import validate_reference
 from .tasks import TASKS, TaskSet
-from .trial import TrialRunner
+from .trial import DIVERGED_VALUE, TrialRunner
 
 #: Physical priors behind the default action bounds: the largest plausible mass (kg) and the lowest
 #: frequency (Hz) at which plant dynamics may lie; the highest is the Nyquist frequency.
 PRIOR_MASS = 1e3
 PRIOR_LOW_HZ = 0.5
+#: Bound of the observation Boxes (m); a trial whose error exceeds it counts as diverged and is clipped.
+OBS_BOUND = 2 * DIVERGED_VALUE
 
 
 class FlexibleStageEnv(gym.Env):
@@ -92,7 +94,6 @@ class FlexibleStageEnv(gym.Env):
         plant, controller, Ts, self.stage = _resolve_system(stage, plant, controller, Ts)
         loop = close_loop(plant, controller, Ts)
         self.Ts = float(Ts)
-        self.controller = loop.controller
         self._tasks: TaskSet = TASKS.get(self.stage, TASKS["wafer"])
         self._random_tasks = isinstance(reference, str) and reference == "random"
         self._reference = self._initial_reference(reference)
@@ -110,7 +111,7 @@ class FlexibleStageEnv(gym.Env):
         bounds = self._bounds(action_bounds)
         self.action_space = spaces.Box(-bounds, bounds, dtype=np.float64)
         self.observation_space = spaces.Dict({
-            k: spaces.Box(-np.inf, np.inf, shape=(self.N,), dtype=np.float64) for k in ("r", "e", "y")
+            k: spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(self.N,), dtype=np.float64) for k in ("r", "e", "y")
         })
         self._set_task(self._reference)
         del self._reference
@@ -140,6 +141,11 @@ class FlexibleStageEnv(gym.Env):
         r.flags.writeable = False
         self._task = self._runner.prepare(r)
         self.feedback_cost = float(self._task.feedback_cost)
+
+    @property
+    def controller(self) -> ct.StateSpace:
+        """The feedback controller C_fb (discrete python-control system at Ts): known to the engineer."""
+        return self._runner.loop.controller
 
     @property
     def weight(self) -> float | np.ndarray:

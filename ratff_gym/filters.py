@@ -28,17 +28,25 @@ CHUNK = 8192
 
 
 def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:
-    """Return roots as complex with exact conjugate symmetry (needed to form real sections)."""
+    """Return roots as complex with exact conjugate symmetry (needed to form real sections): each root
+    above the real axis is matched with the nearest conjugate of a root below it."""
     roots = np.asarray(roots, dtype=complex).ravel()
     if roots.size and not np.all(np.isfinite(roots)):
         raise ValueError(f"{what} contain non-finite values: {roots}")
-    real = roots[np.abs(roots.imag) <= 1e-12 * np.maximum(1.0, np.abs(roots))].real
-    cplx = roots[np.abs(roots.imag) > 1e-12 * np.maximum(1.0, np.abs(roots))]
-    upper = np.sort_complex(cplx[cplx.imag > 0])
-    lower = np.sort_complex(np.conj(cplx[cplx.imag < 0]))
-    if upper.size != lower.size or not np.allclose(upper, lower, rtol=1e-8, atol=1e-12):
+    is_real = np.abs(roots.imag) <= 1e-12 * np.maximum(1.0, np.abs(roots))
+    real = roots[is_real].real
+    upper = list(roots[~is_real & (roots.imag > 0)])
+    lower = list(np.conj(roots[~is_real & (roots.imag < 0)]))
+    if len(upper) != len(lower):
         raise ValueError(f"{what} are not closed under complex conjugation: {roots}")
-    pairs = 0.5 * (upper + lower)
+    pairs = []
+    for u in upper:
+        i = int(np.argmin(np.abs(np.asarray(lower) - u)))
+        v = lower.pop(i)
+        if abs(u - v) > 1e-8 * max(1.0, abs(u)):
+            raise ValueError(f"{what} are not closed under complex conjugation: {roots}")
+        pairs.append(0.5 * (u + v))
+    pairs = np.asarray(pairs, dtype=complex)
     return np.concatenate([real.astype(complex), pairs, np.conj(pairs)])
 
 

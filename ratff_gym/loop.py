@@ -46,6 +46,20 @@ class ClosedLoop:
     SP: ZpkFilter
     closed_loop_poles: np.ndarray = field(repr=False)
 
+    def __getstate__(self) -> dict:
+        # python-control 0.10 StateSpace objects hold local lambdas and cannot be pickled: store matrices
+        state = self.__dict__.copy()
+        for key in ("plant", "controller"):
+            sys = state[key]
+            state[key] = (sys.A, sys.B, sys.C, sys.D, sys.dt)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        for key in ("plant", "controller"):
+            state[key] = ct.ss(*state[key])
+        for key, value in state.items():
+            object.__setattr__(self, key, value)
+
     def error(self, r: np.ndarray, f: np.ndarray | None = None, v: np.ndarray | None = None,
               d: np.ndarray | None = None) -> np.ndarray:
         """Measured error e (m) for reference r (m), feedforward f (N), noise v (m), force disturbance d

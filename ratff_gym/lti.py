@@ -35,6 +35,8 @@ def _to_ss(sys: ct.LTI, name: str) -> ct.StateSpace:
     if isinstance(sys, ct.TransferFunction):
         num = np.atleast_1d(np.squeeze(np.asarray(sys.num[0][0], dtype=float)))
         den = np.atleast_1d(np.squeeze(np.asarray(sys.den[0][0], dtype=float)))
+        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+            raise ValueError(f"{name} has non-finite transfer-function coefficients")
         num = np.trim_zeros(num, "f")
         den = np.trim_zeros(den, "f")
         if den.size == 0:
@@ -88,8 +90,23 @@ def discretize(sys: ct.LTI, Ts: float, name: str) -> tuple[ct.StateSpace, np.nda
         poles = np.linalg.eigvals(ssd.A) if ssd.nstates else np.zeros(0)
     else:
         ssd = ct.sample_system(ss, Ts, method="zoh")
-        poles = np.exp(Ts * np.linalg.eigvals(ss.A)) if ss.nstates else np.zeros(0)
+        poles = np.exp(Ts * continuous_poles(ss)) if ss.nstates else np.zeros(0)
     return ssd, poles.astype(complex)
+
+
+def continuous_poles(sys: ct.StateSpace) -> np.ndarray:
+    """Eigenvalues of a continuous A, with rigid-body poles put exactly at s = 0.
+
+    A double (defective) eigenvalue 0, as in any free mass, comes out of LAPACK as +-sqrt(eps ||A||)
+    (about 1e-5 rad/s for the wafer stage), which would put one discrete pole outside the unit circle.
+    Eigenvalues within 4 sqrt(eps ||A||) of 0 are therefore set to 0; a physical pole that slow
+    (periods of days) is indistinguishable from an integrator in any trial.
+    """
+    A = np.asarray(sys.A, dtype=float)
+    lam = np.linalg.eigvals(A).astype(complex)
+    tol = 4.0 * np.sqrt(np.finfo(float).eps * max(np.linalg.norm(A, 1), 1.0))
+    lam[np.abs(lam) < tol] = 0.0
+    return lam
 
 
 def evalfr(sys: ct.StateSpace, z: complex) -> complex:

@@ -14,8 +14,8 @@ from .basis import FreeSignal, Rational
 from .disturbances import CableSlab
 from .loop import ClosedLoop
 
-#: Magnitude that replaces non-finite samples of a diverged trial in observations, and the largest
-#: reward magnitude (float32-safe: SB3 stores rewards in float32 buffers).
+#: A trial whose error exceeds this (m), or is not finite, has diverged: its samples are clipped to it
+#: and its reward is -DIVERGED_VALUE (float32-safe: SB3 stores rewards in float32 buffers).
 DIVERGED_VALUE = 1e30
 
 
@@ -130,10 +130,10 @@ class TrialRunner:
 
     def _finish(self, e, r, f, theta, feedback_cost, info):
         cost = float(weighted_cost(e, self.weight))
-        diverged = not (np.isfinite(cost) and np.all(np.isfinite(f)))
+        diverged = not (np.isfinite(cost) and np.all(np.isfinite(f)) and np.max(np.abs(e)) <= DIVERGED_VALUE)
         if diverged:
-            e = np.nan_to_num(e, nan=DIVERGED_VALUE, posinf=DIVERGED_VALUE, neginf=-DIVERGED_VALUE)
-            f = np.nan_to_num(f, nan=DIVERGED_VALUE, posinf=DIVERGED_VALUE, neginf=-DIVERGED_VALUE)
+            e = np.clip(np.nan_to_num(e, nan=DIVERGED_VALUE), -DIVERGED_VALUE, DIVERGED_VALUE)
+            f = np.clip(np.nan_to_num(f, nan=DIVERGED_VALUE), -DIVERGED_VALUE, DIVERGED_VALUE)
             cost = float("inf")
             reward = -DIVERGED_VALUE
         else:

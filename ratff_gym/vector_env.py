@@ -37,9 +37,14 @@ class FlexibleStageVectorEnv(VectorEnv):
         self.single_observation_space = self.env.observation_space
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.Ts, self.controller, self.basis, self.N = self.env.Ts, self.env.controller, self.env.basis, self.env.N
+        self.Ts, self.basis, self.N = self.env.Ts, self.env.basis, self.env.N
         self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         self._set_tasks(np.repeat(self.env.reference[None, :], self.num_envs, axis=0))
+
+    @property
+    def controller(self):
+        """The feedback controller C_fb (python-control, discrete at Ts)."""
+        return self.env.controller
 
     def _set_tasks(self, R: np.ndarray) -> None:
         self._task = self.env._runner.prepare(R)
@@ -88,9 +93,9 @@ class FlexibleStageVectorEnv(VectorEnv):
             if extra is not None:
                 E = E + extra
             cost = weighted_cost(E, runner.weight)
-        finite = np.isfinite(cost)
+        finite = np.isfinite(cost) & np.all(np.abs(np.nan_to_num(E, nan=np.inf)) <= DIVERGED_VALUE, axis=-1)
         reward = np.where(finite, np.maximum(-cost / task.feedback_cost, -DIVERGED_VALUE), -DIVERGED_VALUE)
-        E = np.nan_to_num(E, nan=DIVERGED_VALUE, posinf=DIVERGED_VALUE, neginf=-DIVERGED_VALUE)
+        E = np.clip(np.nan_to_num(E, nan=DIVERGED_VALUE), -DIVERGED_VALUE, DIVERGED_VALUE)
         obs = {"r": task.r.copy(), "e": E, "y": task.r - E}
         info = {"cost": np.where(finite, cost, np.inf), "feedback_cost": task.feedback_cost.copy(),
                 "diverged": ~finite}

@@ -74,8 +74,6 @@ def _run_check_env(name: str, extra_ignored: tuple[str, ...]) -> None:
         env.close()
 
 
-@pytest.mark.xfail(reason="BUG: env.FlexibleStageEnv.observation_space Boxes are (-inf, inf); check_env warns "
-                          "'A Box observation space minimum value is -infinity'", strict=True)
 @pytest.mark.parametrize("name", CONFIGS)
 def test_check_env_without_warnings(name):
     _run_check_env(name, ())
@@ -152,9 +150,6 @@ def test_disturbance_changes_the_error_and_the_noise_level():
     assert np.max(np.abs(disturbed.step(theta_rational())[0]["e"] - e0)) > 0
 
 
-@pytest.mark.xfail(reason="BUG: FlexibleStageEnv cannot be pickled: it holds python-control StateSpace objects "
-                          "(controller, loop.plant, loop.controller) whose updfcn/outfcn are local lambdas",
-                   raises=(AttributeError, pickle.PicklingError, TypeError), strict=True)
 @pytest.mark.parametrize("unwrapped", [False, True], ids=["wrapped", "unwrapped"])
 def test_pickle_round_trip(unwrapped):
     env = make(noise_std=1e-8, disturbance=True)

@@ -107,14 +107,16 @@ def test_unpaired_complex_roots_are_refused():
         ZpkFilter([], [0.5], np.inf)
 
 
-@pytest.mark.xfail(reason="BUG: filters._pair_conjugates matches conjugates by sort order; two nearly conjugate "
-                          "pairs with (almost) equal real parts are refused", strict=True)
 def test_nearly_conjugate_pairs_with_equal_real_parts_are_accepted():
     # Each pair is conjugate to 1e-15 (well inside the documented rtol=1e-8), but the real parts of the two
     # pairs tie up to rounding, so sorting the upper and the mirrored lower roots orders them differently.
     poles = [0.5 + 0.3j, 0.5 + 1e-15 - 0.3j, 0.5 + 1e-15 + 0.6j, 0.5 - 0.6j]
     filt = ZpkFilter([], poles, 1.0)
-    np.testing.assert_allclose(np.sort_complex(filt.poles), np.sort_complex(np.array(poles)), atol=1e-14)
+    def by_imag(x):
+        x = np.asarray(x, dtype=complex)
+        return x[np.argsort(x.imag)]
+
+    np.testing.assert_allclose(by_imag(filt.poles), by_imag(poles), atol=1e-14)
 
 
 def test_sosfilt_flushed_equals_sosfilt_on_a_long_signal_with_a_zero_tail():
@@ -208,10 +210,6 @@ def test_discretize_continuous_plant_matches_zoh_sampling():
         assert abs(lti.evalfr(Pd, z) - expected) < 1e-10 * abs(expected)
 
 
-@pytest.mark.xfail(reason="BUG: lti.discretize returns exp(Ts * eigvals(A)); the rigid-body double eigenvalue 0 "
-                          "of the two-mass A is defective and eigvals returns +-sqrt(eps)-size values, so the "
-                          "'exact' z = 1 poles come out at 1 +- 3.5e-9 (wafer), one outside the unit circle",
-                   strict=True)
 @pytest.mark.parametrize("stage", ["wafer", "bolder"])
 def test_discretize_keeps_the_rigid_body_poles_exactly_at_one(stage_systems, stage):
     P, _, Ts = stage_systems[stage]
@@ -261,8 +259,6 @@ def test_discretize_refuses_a_bad_sample_time(Ts):
         lti.discretize(ct.tf([1.0], [1.0, 1.0]), Ts, "plant")
 
 
-@pytest.mark.xfail(reason="BUG: lti._to_ss converts a TransferFunction before any finiteness check; an inf "
-                          "denominator coefficient is normalised away by scipy into a zero system", strict=True)
 @pytest.mark.filterwarnings("ignore")
 def test_discretize_refuses_a_transfer_function_with_non_finite_coefficients():
     with pytest.raises(ValueError, match="non-finite"), np.errstate(all="ignore"):
