@@ -34,7 +34,10 @@ class BasisILC(Agent):
     = Blanken Procedure 1 for a rational basis).
 
     we, wf, wdf: weights of error (per sample, scalar or vector), feedforward and its change (N^-2
-    m^2 units: J is in m^2); gain: learning gain in (0, 1]; optimal: polish every update with
+    m^2 units: J is in m^2). wdf=None (default) is 0 for a polynomial basis and, for a rational one,
+    0.01 we max|SP_hat|^2: a trust region on the change of f, whose predicted effect is exactly where
+    the model is wrong (with 10 % model errors an undamped rational update can blow up a trial).
+    gain: learning gain in (0, 1]; optimal: polish every update with
     Levenberg-Marquardt on J itself (the SM fixed point is not a minimiser); prefilter: keep the
     frozen B^-1 weight (False gives the extended FIR of Bolder IV-B); max_iter, tol: inner iterations.
     """
@@ -42,19 +45,27 @@ class BasisILC(Agent):
     name = "ILC"
 
     def __init__(self, basis: Rational, controller, Ts: float, model, we: float | np.ndarray = 1.0,
-                 wf: float = 0.0, wdf: float = 0.0, gain: float = 1.0, optimal: bool = False,
+                 wf: float = 0.0, wdf: float | None = None, gain: float = 1.0, optimal: bool = False,
                  prefilter: bool = True, max_iter: int = 30, tol: float = 1e-10,
                  theta0: np.ndarray | None = None, reject_factor: float = 2.0):
         if not isinstance(basis, Rational):
             raise ValueError("BasisILC needs a Polynomial or Rational basis (use LiftedILC for Psi = I)")
         self.basis = basis.bind(Ts)
         self.model_loop = _model_loop(model, controller, Ts)
-        self.we, self.wf, self.wdf = we, float(wf), float(wdf)
+        self.we, self.wf = we, float(wf)
+        self.wdf = float(self.default_wdf() if wdf is None else wdf)
         self.optimal, self.prefilter = bool(optimal), bool(prefilter)
         self.max_iter, self.tol = int(max_iter), float(tol)
         kind = "rational" if self.basis.is_rational else "polynomial"
         self.name = ("ILC-optimal " if optimal else "ILC ") + kind if prefilter else "extended FIR"
         super().__init__(self.basis.n_params, theta0, gain, reject_factor)
+
+    def default_wdf(self) -> float:
+        """The default weight on the change of f (see the class doc)."""
+        if not self.basis.is_rational:
+            return 0.0
+        w = np.exp(1j * np.linspace(1e-4, np.pi, 2048))
+        return 0.01 * float(np.max(self.we)) * float(np.max(np.abs(self.model_loop.SP.freqresp(w)))) ** 2
 
     @classmethod
     def for_env(cls, env, model, **options) -> BasisILC:

@@ -56,7 +56,13 @@ class IVFeedforward(Agent):
     basis: the env's bound basis; controller: C_fb (discrete python-control system at Ts); optimal:
     see the module doc; method: "iv" (instruments of eq. 14) or "ls" (plain least squares, biased under
     noise: for comparison); max_iter/tol: inner iterations and their relative tolerance on theta;
-    weight: W of ||e||_W^2 (scalar or per-sample vector). Gain and reject_factor: see ``Agent``.
+    weight: W of ||e||_W^2 (scalar or per-sample vector); average: number of recent trials of the task
+    whose data are averaged (see below). gain and reject_factor: see ``Agent``.
+
+    Data averaging: without noise w = C^-1 y = S P r and e_tilde = S r do not depend on the theta of
+    the trial, so the learner averages them over the last ``average`` trials of the task (leaving out
+    feedback-only trials, whose C_fb^-1 y is far noisier, once others exist). The instruments stay
+    noise-free, so the estimate stays consistent while its variance falls with the number of trials.
     """
 
     name = "IV"
@@ -64,7 +70,7 @@ class IVFeedforward(Agent):
     def __init__(self, basis: Rational, controller, Ts: float, optimal: bool = False, method: str = "iv",
                  max_iter: int = 40, tol: float = 1e-5, weight: float | np.ndarray = 1.0,
                  theta0: np.ndarray | None = None, gain: float = 1.0, reject_factor: float = 2.0,
-                 history: int = 20):
+                 average: int = 10):
         if method not in ("iv", "ls"):
             raise ValueError(f"method must be 'iv' or 'ls', got {method!r}")
         if not isinstance(basis, Rational):
@@ -75,9 +81,11 @@ class IVFeedforward(Agent):
         self.optimal, self.method = bool(optimal), method
         self.max_iter, self.tol = int(max_iter), float(tol)
         self.weight = weight
-        self.history = int(history)
         self.name = ("IV-optimal" if optimal else ("LS" if method == "ls" else "IV")) + \
             (" rational" if self.basis.is_rational else " polynomial")
+        if int(average) < 1:
+            raise ValueError(f"average must be a positive number of trials, got {average}")
+        self.average = int(average)
         super().__init__(self.basis.n_params, theta0, gain, reject_factor)
 
     @classmethod
@@ -87,11 +95,20 @@ class IVFeedforward(Agent):
         return cls(u.basis, u.controller, u.Ts, weight=u.weight, **options)
 
     def _on_reset(self) -> None:
-        self._w_sum: np.ndarray | None = None
-        self._w_count = 0
+        self._data: list[tuple[np.ndarray, np.ndarray, bool]] = []
 
     def _on_new_task(self, r: np.ndarray) -> None:
-        self._w_sum, self._w_count = None, 0
+        self._data = []
+
+    def _averaged(self, w: np.ndarray, e_tilde: np.ndarray, feedback_only: bool):
+        """Store this trial's (w, e_tilde) and return the averages used by the update, and the mean w
+        of the earlier trials (None if there are none): the noise-independent estimate of S P r."""
+        earlier = [d for d in self._data if not d[2]]
+        w_prev = np.mean([d[0] for d in earlier], axis=0) if earlier else None
+        self._data.append((w, e_tilde, feedback_only))
+        self._data = self._data[-self.average :]
+        use = [d for d in self._data if not d[2]] or self._data[-1:]
+        return np.mean([d[0] for d in use], axis=0), np.mean([d[1] for d in use], axis=0), w_prev
 
     # ------------------------------------------------------------------ filters from what is known
     def controller_sum(self, theta: np.ndarray) -> ZpkFilter:
@@ -126,8 +143,9 @@ class IVFeedforward(Agent):
     # ------------------------------------------------------------------ the update
     def _update(self, r, e, y, theta_j, info):
         b = self.basis
-        w = self.controller_inverse(theta_j).apply(y)
-        e_tilde = e + b.apply(theta_j, w)
+        w_j = self.controller_inverse(theta_j).apply(y)
+        e_tilde_j = e + b.apply(theta_j, w_j)
+        w, e_tilde, w_prev = self._averaged(w_j, e_tilde_j, not np.any(b.split(theta_j)[0]))
         X = np.hstack([b.numerator_regressors(w), -b.denominator_regressors(e_tilde), e_tilde[:, None]])
         theta = theta_j.copy()
         best_theta, best_J = theta.copy(), self.predicted_cost(theta, w, e_tilde)
@@ -161,13 +179,10 @@ class IVFeedforward(Agent):
                     theta = new
         record = {"iterations": k, "status": status, "predicted_cost": best_J, "ls_start": ls_start,
                   "instruments": "regressors (ls)" if self.method == "ls" else "eq. 14"}
-        if self.optimal:
-            if self._w_count:
-                best_theta, lm = self._polish(best_theta, theta_j, e_tilde, self._w_sum / self._w_count)
-                record.update(lm)
-            if np.any(self.basis.split(theta_j)[0]):  # C_fb^-1 y of a feedback-only trial is too noisy
-                self._w_sum = w.copy() if self._w_sum is None else self._w_sum + w
-                self._w_count += 1
+        record["averaged_trials"] = len([d for d in self._data if not d[2]]) or 1
+        if self.optimal and w_prev is not None:
+            best_theta, lm = self._polish(best_theta, theta_j, e_tilde_j, w_prev)
+            record.update(lm)
         return best_theta, record
 
     def _iteration(self, theta, r, X):
