@@ -112,19 +112,22 @@ class LiftedILC(Agent):
 
     Each update solves min we ||e_tilde - SP_hat f||^2 + wf ||f||^2 + wdf ||f - f_j||^2 over the whole
     signal with LSQR, where SP_hat and its adjoint are applied by filtering (forward and time-reversed),
-    so no N x N matrix is formed. ``iter_lim`` caps LSQR (which also regularises the ill-conditioned
-    inverse when wf = wdf = 0). Needs an env with ``basis=FreeSignal()``; learns one reference only.
+    so no N x N matrix is formed. ``iter_lim`` caps LSQR. wdf=None (default) is 0.01 we max|SP_hat|^2,
+    the same trust region as ``BasisILC`` uses for rational bases: without it the inverse update is
+    ill-conditioned and, with a 10 % wrong model, alternates between good and bad trials. Needs an env
+    with ``basis=FreeSignal()``; learns one reference only.
     """
 
     name = "lifted ILC"
 
     def __init__(self, N: int, controller, Ts: float, model, we: float = 1.0, wf: float = 0.0,
-                 wdf: float = 0.0, gain: float = 1.0, iter_lim: int = 300, reject_factor: float = 2.0):
+                 wdf: float | None = None, gain: float = 1.0, iter_lim: int = 300, reject_factor: float = 2.0):
         self.model_loop = _model_loop(model, controller, Ts)
-        self.we, self.wf, self.wdf = float(we), float(wf), float(wdf)
-        self.iter_lim = int(iter_lim)
-        w = np.exp(1j * np.linspace(1e-4, np.pi, 512))
+        w = np.exp(1j * np.linspace(1e-4, np.pi, 2048))
         self._scale = float(np.max(np.abs(self.model_loop.SP.freqresp(w))))
+        self.we, self.wf = float(we), float(wf)
+        self.wdf = 0.01 * self.we * self._scale**2 if wdf is None else float(wdf)
+        self.iter_lim = int(iter_lim)
         super().__init__(N, None, gain, reject_factor)
 
     @classmethod

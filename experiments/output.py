@@ -1,0 +1,99 @@
+"""Writing results: atomic files, CSV tables, printed tables."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def out_dir(path: str | os.PathLike) -> Path:
+    """Create (if needed) and return an output folder."""
+    p = Path(path)
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write text to ``path`` atomically (temporary file in the same folder, then rename)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_csv(path: str | os.PathLike, rows: Sequence[dict], columns: Sequence[str] | None = None) -> None:
+    """Write dict rows as CSV atomically (columns: the union of keys in first-seen order by default)."""
+    if columns is None:
+        columns = []
+        for row in rows:
+            columns.extend(k for k in row if k not in columns)
+    import io
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: _plain(v) for k, v in row.items()})
+    atomic_write_text(path, buf.getvalue())
+
+
+def write_json(path: str | os.PathLike, data) -> None:
+    """Write JSON atomically."""
+    atomic_write_text(path, json.dumps(data, indent=2, default=_plain))
+
+
+def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> None:
+    """Save a matplotlib figure atomically."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _plain(v):
+    try:
+        import numpy as np
+
+        if isinstance(v, np.ndarray):
+            return " ".join(f"{x:.6g}" for x in v.ravel())
+        if isinstance(v, np.generic):
+            return v.item()
+    except ImportError:  # pragma: no cover
+        pass
+    return v
+
+
+def format_table(rows: Sequence[dict], columns: Sequence[str], formats: dict[str, str] | None = None) -> str:
+    """A plain-text table (markdown pipe style) of the given columns."""
+    formats = formats or {}
+
+    def cell(row, c):
+        v = row.get(c, "")
+        if isinstance(v, float) and c in formats:
+            return format(v, formats[c])
+        if isinstance(v, float):
+            return f"{v:.3g}"
+        return str(v)
+
+    body = [[cell(r, c) for c in columns] for r in rows]
+    widths = [max(len(c), *(len(b[i]) for b in body)) if body else len(c) for i, c in enumerate(columns)]
+    line = "| " + " | ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)) + " |"
+    sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
+    rows_txt = ["| " + " | ".join(b[i].ljust(w) for i, w in enumerate(widths)) + " |" for b in body]
+    return "\n".join([line, sep, *rows_txt])
