@@ -8,7 +8,7 @@ model-based learner is one call, e.g. ``wafer_stage_plant(m1=11.0, k=0.9 * WAFER
 Stages
 ------
 ``wafer_stage``  (default): rigid body plus the first flexible mode, anti-resonance 180 Hz, resonance
-    220 Hz, zeta = 0.01, Ts = 1/2500 s; PID + lead + low-pass, ZOH-discretised, crossover 19.9 Hz,
+    220 Hz, zeta = 0.01, Ts = 1/2500 s; PID + lead + low-pass, ZOH-discretised, crossover 19.8 Hz,
     max|S| = 5.3 dB.
 ``bolder_motion``: the fourth-order motion system of Bolder et al. (2015) section V, rebuilt from
     physical parameters (the printed matrices are rounded and do not reproduce the text): anti-resonance

@@ -1,0 +1,75 @@
+"""Timing, peak memory and atomic file writes."""
+
+from __future__ import annotations
+
+import gc
+import os
+import tempfile
+import time
+import tracemalloc
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Best and median wall time (s) of ``repeats`` calls, and the last call's result."""
+
+    best: float
+    median: float
+    repeats: int
+    result: Any = None
+
+
+def time_call(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, repeats: int = 5,
+              budget_s: float = 10.0) -> Timing:
+    """Time ``fn(*prepare())`` up to ``repeats`` times (at least once), stopping early once the calls
+    have taken ``budget_s`` in total; ``prepare`` (untimed) builds fresh arguments for each call."""
+    times, result = [], None
+    spent = 0.0
+    for _ in range(max(1, repeats)):
+        args = prepare() if prepare is not None else ()
+        gc.collect()
+        start = time.perf_counter()
+        result = fn(*args)
+        elapsed = time.perf_counter() - start
+        times.append(elapsed)
+        spent += elapsed
+        if spent >= budget_s:
+            break
+    ordered = sorted(times)
+    return Timing(ordered[0], ordered[len(ordered) // 2], len(times), result)
+
+
+def peak_mb(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None) -> tuple[float, Any]:
+    """Peak traced memory (MB, 1e6 bytes) allocated while running ``fn(*prepare())`` once, and its result.
+
+    ``tracemalloc`` sees numpy's array buffers as well as Python objects; memory held before the call
+    (e.g. the prepared arguments) is not counted. Pass the set-up inside ``fn`` to include it."""
+    args = prepare() if prepare is not None else ()
+    gc.collect()
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        result = fn(*args)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return peak / 1e6, result
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and os.replace."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
