@@ -1,32 +1,41 @@
-"""The learner updates written with N x N lifted matrices, as in the papers: the reference the O(N)
-filter implementation is measured against. For benchmarking only.
+"""The learner updates with N x N lifted matrices, as written in the papers: the reference that the
+O(N) filter implementation is measured against. For benchmarking only.
 
 In the lifted formulation every LTI operator on a trial of N samples is an N x N matrix: a causal filter
-H is the lower-triangular Toeplitz matrix of its impulse response, a two-sided (stably inverted) filter
-the full Toeplitz matrix of its two-sided impulse response, and the differentiator xi = (1 - z^-1)/tau
-the lower-bidiagonal matrix Xi, so that Psi_A x = [Xi^p1 x, Xi^p2 x, ...]. An update is then a chain
-of dense matrix products and a small linear solve. Each matrix is built here the fastest way a dense
-implementation can (impulse response by one O(N) filter pass, then a Toeplitz fill); the matrices that
-do not depend on theta (Xi, and SP_hat of the ILC model) are built once per task, outside the timed
-update, like the filter implementation's own per-task caches.
+H (SP, SP_hat) is the lower-triangular Toeplitz matrix of its impulse response, a two-sided (stably
+inverted) filter (B^-1, C^-1 = (C_fb + C_ff)^-1, the IV prefilter B^-1 C_fb C^-1) the full Toeplitz
+matrix of its two-sided impulse response, and the differentiator xi = (1 - z^-1)/tau the dense
+lower-bidiagonal matrix Xi, so that Psi_A x = [Xi^p1 x, Xi^p2 x, ...] and
 
-The iteration logic mirrors ``learners.iv.IVFeedforward`` (plain IV, optimal=False) and
-``learners.ilc.BasisILC`` (Steiglitz-McBride iterations, optimal=False) step for step, including the
-Anderson acceleration of IV, and runs a given number of inner iterations (the number the filter version
-took), so that both do the same mathematical work and end at (nearly) the same theta.
+    IV:   Phi = P_k [Psi_A w, -Psi_B e_tilde],  Z = P_k [Psi_A w_k, -Psi_B B_k^-1 A_k w_k],
+          w = C_j^-1 y,  w_k = C_k^-1 r,  theta = (Z^T Phi)^-1 Z^T P_k e_tilde;
+    ILC:  B_k^-1 [G Psi_A r, -Psi_B e_tilde] theta ~ B_k^-1 e_tilde (with the f rows), G = SP_hat,
+
+all dense matrix products and a small solve. Each matrix is built the fastest way a dense
+implementation can: impulse response by one O(N) filter pass, then a Toeplitz fill (O(N^2)). Matrices
+that do not depend on theta (Xi, and SP_hat of the ILC model) are built once per task, outside the
+timed update, like the filter implementation's own per-task caches.
+
+The update itself is the package's own code (``IVFeedforward._update``, ``BasisILC._update`` and
+``learners.nls``), run on a learner whose operators have been swapped for lifted ones: the basis'
+regressors and B^-1 (``LiftedRational``), C^-1 and the prefilter (``LiftedIV``), and SP_hat (``lifted_ilc``).
+The two versions therefore do the same mathematical work, iteration for iteration; only the way each
+operator is applied differs.
 """
 
 from __future__ import annotations
+
+import copy
+import dataclasses
 
 import numpy as np
 from scipy.linalg import toeplitz
 
 from learners.ilc import BasisILC
-from learners.iv import ACCELERATE_BELOW, IVFeedforward
-from learners.linalg import Anderson, SingularSystemError, scaled_iv, scaled_lstsq
+from learners.iv import IVFeedforward
 from ratff_gym.basis import Rational
 from ratff_gym.filters import ZpkFilter
-from ratff_gym.inversion import NoncausalFilter, UnitCircleRootError, inverse
+from ratff_gym.inversion import NoncausalFilter, decay_samples
 
 
 def matrix_gb(N: int) -> float:
@@ -41,232 +50,140 @@ def causal_matrix(filt: ZpkFilter, N: int) -> np.ndarray:
 
 
 def two_sided_matrix(filt: NoncausalFilter, N: int) -> np.ndarray:
-    """Toeplitz matrix of a two-sided filter's impulse response (lags -(N-1) .. N-1).
+    """The N x N matrix of a two-sided (stably inverted) filter on the window: M x = filt.apply(x).
 
-    Its last column is the response to a unit input held beyond the window, the boundary condition of
-    ``NoncausalFilter.apply`` (a signal at rest after the trial), so M x equals filt.apply(x) up to the
-    anticausal response before the first sample, which the filter drops (signals here are at rest
-    there)."""
+    Built as the Toeplitz matrix of the two-sided impulse response (lags -(N-1) .. N-1), with the
+    window's boundary conditions made exact: the first columns, whose anticipating (anticausal)
+    response would start before the first sample, which the filter drops, and the last column, the
+    response to a unit input held beyond the window (``NoncausalFilter.apply``'s signal at rest after
+    the trial), are the filter's responses to unit impulses (O(N) each)."""
     impulse = np.zeros(2 * N - 1)
     impulse[N - 1] = 1.0
     h = filt.apply(impulse, hold_end=False)
     M = toeplitz(h[N - 1 :], h[N - 1 :: -1])
+    lead = max(0, -filt.delay)
+    if filt.anticausal is not None:
+        lead += filt.anticausal.delay + decay_samples(float(np.max(np.abs(filt.anticausal.poles))), 1e-17)
+    first = min(N - 1, lead)
+    if first:
+        M[:, :first] = filt.apply(np.eye(first, N), hold_end=False).T
     M[:, -1] = filt.apply(np.eye(1, N, N - 1).ravel(), hold_end=True)
     return M
 
 
 def differentiator_matrix(N: int, tau: float) -> np.ndarray:
-    """Xi: the lifted xi = (1 - z^-1)/tau (lower bidiagonal, zero before the first sample)."""
+    """Xi: the lifted xi = (1 - z^-1)/tau (dense lower bidiagonal, zero before the first sample)."""
     col = np.zeros(N)
-    col[0], col[1] = 1.0 / tau, -1.0 / tau
+    col[0] = 1.0 / tau
+    if N > 1:
+        col[1] = -1.0 / tau
     return toeplitz(col, np.zeros(N))
 
 
-class LiftedBasis:
-    """Psi_A x and Psi_B x by products with the dense differentiator matrix Xi (one N x N matrix; the
-    powers of a column by repeated products, lowest first)."""
+def lifted_matrix(filt: ZpkFilter | NoncausalFilter, N: int) -> np.ndarray:
+    """The lifted matrix of a causal or two-sided filter."""
+    return two_sided_matrix(filt, N) if isinstance(filt, NoncausalFilter) else causal_matrix(filt, N)
 
-    def __init__(self, basis: Rational, N: int):
-        self.basis = basis
+
+class LiftedOperator:
+    """A filter applied by its N x N lifted matrix (built on the first ``apply``). Everything else (roots,
+    gain, tails, frequency response) is the filter's own, so code that reads them works unchanged."""
+
+    def __init__(self, filt: ZpkFilter | NoncausalFilter, N: int):
+        self.filt = filt
         self.N = int(N)
-        self.Xi = differentiator_matrix(self.N, basis.time_scale)
+        self.matrix: np.ndarray | None = None
 
-    def derivatives(self, x: np.ndarray, powers: tuple[int, ...]) -> np.ndarray:
-        """Columns Xi^p x for p in powers, shape (N, len(powers))."""
-        out = np.empty((self.N, len(powers)))
-        current, k = np.asarray(x, dtype=float), 0
-        for idx in np.argsort(powers):
-            for _ in range(powers[idx] - k):
-                current = self.Xi @ current
-            k = powers[idx]
-            out[:, idx] = current
+    def __getattr__(self, name: str):
+        if name.startswith("__") or name in ("filt", "N", "matrix"):
+            raise AttributeError(name)
+        return getattr(self.filt, name)
+
+    def apply(self, x: np.ndarray, **boundary) -> np.ndarray:
+        """M x along the last axis (like the filters); only the filters' default boundary conditions."""
+        if boundary and boundary not in ({"hold_end": True}, {"at_rest": False}):
+            raise NotImplementedError(f"the lifted matrix is built for the default boundary, not {boundary}")
+        if self.matrix is None:
+            self.matrix = lifted_matrix(self.filt, self.N)
+        x = np.asarray(x, dtype=float)
+        if x.shape[-1] != self.N:
+            raise ValueError(f"lifted operator is {self.N} x {self.N}, signal has {x.shape[-1]} samples")
+        return self.matrix @ x if x.ndim == 1 else np.matmul(x, self.matrix.T)
+
+
+class LiftedRational(Rational):
+    """A rational (or polynomial) basis whose regressors are products with the dense differentiator
+    matrix Xi (powers by repeated products, lowest first) and whose B(theta)^-1 is a lifted matrix (the
+    last two kept, as the filter version caches its B^-1 filters)."""
+
+    @classmethod
+    def of(cls, basis: Rational, N: int) -> LiftedRational:
+        out = cls(numerator=basis.numerator, denominator=basis.denominator, tau=basis.tau, Ts=basis.Ts)
+        object.__setattr__(out, "N", int(N))
+        object.__setattr__(out, "Xi", differentiator_matrix(int(N), out.time_scale))
+        object.__setattr__(out, "_lifted", {})
         return out
 
-    def numerator(self, x: np.ndarray) -> np.ndarray:
-        return self.derivatives(x, self.basis.numerator)
+    def _derivatives(self, x: np.ndarray, powers: tuple[int, ...]) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        out = np.empty(x.shape + (len(powers),))
+        rows = x.reshape(-1, x.shape[-1])
+        current, k = rows, 0
+        for idx in np.argsort(powers):
+            for _ in range(powers[idx] - k):
+                current = current @ self.Xi.T
+            k = powers[idx]
+            out[..., idx] = current.reshape(x.shape)
+        return out
 
-    def denominator(self, x: np.ndarray) -> np.ndarray:
-        return self.derivatives(x, self.basis.denominator)
-
-    def regressors(self, x: np.ndarray) -> np.ndarray:
-        """[Psi_A x, Psi_B x] from one chain of products over all powers."""
-        b = self.basis
-        powers = tuple(sorted(set(b.numerator) | set(b.denominator)))
-        cols = self.derivatives(x, powers)
-        index = {p: i for i, p in enumerate(powers)}
-        return cols[:, [index[p] for p in b.numerator + b.denominator]]
-
-
-class InverseDenominators:
-    """B(theta)^-1 as lifted matrices, the latest two kept (the filter version caches its B^-1 filters
-    by theta in the same way)."""
-
-    def __init__(self, basis: Rational, N: int):
-        self.basis, self.N = basis, N
-        self._cache: dict[bytes, np.ndarray] = {}
-
-    def __call__(self, theta: np.ndarray) -> np.ndarray:
-        key = np.asarray(theta, dtype=float).tobytes()
-        if key not in self._cache:
-            M = two_sided_matrix(self.basis.inverse_denominator(theta), self.N)
-            if len(self._cache) >= 2:
-                self._cache.pop(next(iter(self._cache)))
-            self._cache[key] = M
-        return self._cache[key]
-
-    def feedforward(self, theta: np.ndarray, psi_a_x: np.ndarray) -> np.ndarray:
-        """C_ff(theta) x = B^-1 (Psi_A x theta_A) from the numerator columns Psi_A x."""
-        ta, _ = self.basis.split(theta)
-        f = psi_a_x @ ta
-        return self(theta) @ f if self.basis.is_rational else f
+    def inverse_denominator(self, theta: np.ndarray, eps: float = 1e-10) -> LiftedOperator:
+        key = (np.asarray(theta, dtype=float).tobytes(), eps)
+        if key not in self._lifted:
+            if len(self._lifted) >= 2:
+                self._lifted.pop(next(iter(self._lifted)))
+            self._lifted[key] = LiftedOperator(super().inverse_denominator(theta, eps), self.N)
+        return self._lifted[key]
 
 
-def _sqrt_weight(weight) -> np.ndarray:
-    return np.sqrt(np.asarray(weight, dtype=float))
+class LiftedIV(IVFeedforward):
+    """``IVFeedforward`` with C^-1 (of the data and of the instruments) and the prefilter applied by
+    lifted matrices, and a ``LiftedRational`` basis; made from a filter learner by :func:`lifted_iv`."""
+
+    def controller_inverse(self, theta: np.ndarray) -> LiftedOperator:
+        return LiftedOperator(super().controller_inverse(theta), self.basis.N)
+
+    def _prefilter(self, C, theta):
+        return LiftedOperator(super()._prefilter(C, theta), self.basis.N)
+
+    def _instruments(self, theta, r, C_inv):
+        return super()._instruments(theta, r, LiftedOperator(C_inv, self.basis.N))
 
 
-def _rows(M: np.ndarray, sw: np.ndarray) -> np.ndarray:
-    return M * (sw[:, None] if sw.ndim and M.ndim == 2 else sw)
+def lifted_iv(learner: IVFeedforward, N: int, iterations: int | None = None) -> LiftedIV:
+    """A lifted copy of an IV learner with its state (data so far). With ``iterations`` it runs exactly
+    that many inner iterations (tolerance 0): the number the filter version took."""
+    out = copy.deepcopy(learner)
+    out.__class__ = LiftedIV
+    out.basis = LiftedRational.of(learner.basis, N)
+    if iterations is not None:
+        out.max_iter, out.tol = int(iterations), 0.0
+    return out
 
 
-def _invertible(basis: Rational, theta: np.ndarray) -> bool:
-    try:
-        basis.inverse_denominator(theta)
-    except (UnitCircleRootError, ValueError):
-        return False
-    return True
+def lifted_ilc(learner: BasisILC, r: np.ndarray, iterations: int | None = None) -> BasisILC:
+    """A lifted copy of a basis ILC learner: SP_hat and the basis lifted, and the per-task cache
+    (Psi_A r, SP_hat Psi_A r) recomputed with them (the per-task set-up). With ``iterations`` it runs
+    exactly that many Steiglitz-McBride iterations (no convergence test)."""
+    N = int(np.asarray(r).size)
+    out = copy.deepcopy(learner)
+    out.basis = LiftedRational.of(learner.basis, N)
+    out.model_loop = dataclasses.replace(out.model_loop, SP=LiftedOperator(learner.model_loop.SP, N))
+    out._on_new_task(np.asarray(r, dtype=float))
+    if iterations is not None:
+        out.max_iter, out.tol = int(iterations), -1.0
+    return out
 
 
-class LiftedIV:
-    """The IV update of ``IVFeedforward`` (data of one trial, optimal=False) with lifted matrices.
-
-    ``learner`` supplies only what is O(1) in N: the basis, C_fb, and the roots of C = C_fb + C_ff(theta)
-    and of the prefilter B^-1 C_fb C^-1; every signal operation is a dense product."""
-
-    def __init__(self, learner: IVFeedforward, N: int):
-        self.learner = learner
-        self.basis = learner.basis
-        self.N = int(N)
-        self.lb = LiftedBasis(self.basis, self.N)  # per task: theta-independent
-        self.binv = InverseDenominators(self.basis, self.N)
-
-    def update(self, r, e, y, theta_j, n_iter: int) -> tuple[np.ndarray, dict]:
-        """theta after ``n_iter`` inner iterations from the trial (r, e, y) run at theta_j."""
-        lrn, b, N, lb, binv = self.learner, self.basis, self.N, self.lb, self.binv
-        sw = _sqrt_weight(lrn.weight)
-        w = two_sided_matrix(lrn.controller_inverse(theta_j), N) @ y
-        psi_a_w = lb.numerator(w)
-        e_tilde = e + binv.feedforward(theta_j, psi_a_w)
-        X = np.hstack([psi_a_w, -lb.denominator(e_tilde), e_tilde[:, None]])
-
-        def cost(theta):
-            try:
-                with np.errstate(over="ignore", invalid="ignore"):
-                    J = float(np.sum(np.asarray(lrn.weight) * (e_tilde - binv.feedforward(theta, psi_a_w)) ** 2))
-            except UnitCircleRootError:
-                return np.inf
-            return J if np.isfinite(J) else np.inf
-
-        theta, best, accel, k = np.array(theta_j, dtype=float), np.array(theta_j, dtype=float), None, 0
-        best_J = cost(theta)
-        for k in range(1, n_iter + 1):  # noqa: B007 (k is reported after the loop)
-            C = lrn.controller_sum(theta)
-            cols = X
-            ta, _ = b.split(theta)
-            used_iv = lrn.method == "iv" and bool(np.any(ta))
-            if used_iv:  # instruments of eq. (14) from r alone
-                w_k = two_sided_matrix(inverse(C), N) @ r
-                psi_a_wk = lb.numerator(w_k)
-                Z = [psi_a_wk]
-                if b.is_rational:
-                    Z.append(-lb.denominator(binv.feedforward(theta, psi_a_wk)))
-                cols = np.hstack([X, *Z])
-            filtered = two_sided_matrix(lrn._prefilter(C, theta), N) @ cols
-            Xf, yf = filtered[:, : b.n_params], filtered[:, b.n_params]
-            try:
-                if used_iv:
-                    new = scaled_iv(_rows(filtered[:, b.n_params + 1 :], sw), _rows(Xf, sw), _rows(yf, sw))
-                else:
-                    new = scaled_lstsq(_rows(Xf, sw), _rows(yf, sw))
-            except (SingularSystemError, np.linalg.LinAlgError):
-                break
-            J = cost(new)
-            if not np.all(np.isfinite(new)) or not np.isfinite(J):
-                break
-            change = float(np.max(np.abs(new - theta) / (np.abs(new) + 1e-300)))
-            best, best_J = new.copy(), J
-            if not used_iv or (accel is None and change > ACCELERATE_BELOW):
-                theta = new
-            else:
-                accel = accel or Anderson(np.abs(new))
-                theta = accel.step(theta, new)
-                if b.is_rational and not _invertible(b, theta):
-                    accel.reset()
-                    theta = new
-        return best, {"iterations": k, "predicted_cost": best_J}
-
-
-class LiftedILC:
-    """The update of ``BasisILC`` (Steiglitz-McBride iterations, optimal=False) with lifted matrices:
-    SP_hat (of the learner's model) is the lower-triangular Toeplitz matrix G, built once per task with
-    Psi_A r and G Psi_A r."""
-
-    def __init__(self, learner: BasisILC, r: np.ndarray):
-        self.learner = learner
-        self.basis = learner.basis
-        self.N = int(r.size)
-        self.r = np.asarray(r, dtype=float)
-        self.lb = LiftedBasis(self.basis, self.N)  # per task: theta-independent
-        self.G = causal_matrix(learner.model_loop.SP, self.N)
-        self.psi = self.lb.numerator(self.r)
-        self.g_psi = self.G @ self.psi
-        self.binv = InverseDenominators(self.basis, self.N)
-
-    def update(self, e, theta_j, n_iter: int, rise_factor: float = 1.1) -> tuple[np.ndarray, dict]:
-        lrn, b, G, binv = self.learner, self.basis, self.G, self.binv
-        f_j = binv.feedforward(theta_j, self.psi)
-        e_tilde = e + G @ f_j
-        we, wf, wdf = lrn.we, lrn.wf, lrn.wdf
-        sw = _sqrt_weight(we)
-
-        def cost(theta):
-            try:
-                with np.errstate(over="ignore", invalid="ignore"):
-                    f = binv.feedforward(theta, self.psi)
-                    e_hat = e_tilde - G @ f
-                    J = float(np.sum(we * e_hat**2) + wf * np.sum(f**2) + wdf * np.sum((f - f_j) ** 2))
-            except UnitCircleRootError:
-                return np.inf
-            return J if np.isfinite(J) else np.inf
-
-        def sm_step(theta_k):
-            X = np.hstack([self.g_psi, -self.lb.denominator(e_tilde)])
-            Xf = np.hstack([self.psi, np.zeros((self.N, b.n_b))])
-            if b.is_rational and lrn.prefilter:
-                out = binv(theta_k) @ np.hstack([X, e_tilde[:, None], Xf])
-                X, y, Xf = out[:, : b.n_params], out[:, b.n_params], out[:, b.n_params + 1 :]
-            else:
-                y = e_tilde
-            rows, rhs = [_rows(X, sw)], [y * sw]
-            if wf > 0:
-                rows.append(np.sqrt(wf) * Xf)
-                rhs.append(np.zeros(self.N))
-            if wdf > 0:
-                rows.append(np.sqrt(wdf) * Xf)
-                rhs.append(np.sqrt(wdf) * f_j)
-            return scaled_lstsq(np.vstack(rows), np.concatenate(rhs))
-
-        theta = np.array(theta_j, dtype=float)
-        best, best_J, k = theta.copy(), cost(theta), 0
-        for k in range(1, n_iter + 1):  # noqa: B007 (k is reported after the loop)
-            try:
-                new = sm_step(theta)
-            except UnitCircleRootError:
-                break
-            J = cost(new)
-            if not np.isfinite(J) or J > rise_factor * best_J:
-                break
-            theta = new
-            if J < best_J:
-                best, best_J = new.copy(), J
-        return best, {"iterations": k, "predicted_cost": best_J}
+def regressors_lifted(basis: Rational, r: np.ndarray) -> np.ndarray:
+    """[Psi_A r, Psi_B r] with the lifted differentiator (its matrix built inside)."""
+    return LiftedRational.of(basis, np.asarray(r).size).regressors(r)

@@ -35,7 +35,7 @@ class BasisILC(Agent):
 
     we, wf, wdf: weights of error (per sample, scalar or vector), feedforward and its change (N^-2
     m^2 units: J is in m^2). wdf=None (default) is 0 for a polynomial basis and, for a rational one,
-    0.01 we max|SP_hat|^2: a trust region on the change of f, whose predicted effect is exactly where
+    1e-3 we max|SP_hat|^2: a trust region on the change of f, whose predicted effect is exactly where
     the model is wrong (with 10 % model errors an undamped rational update can blow up a trial).
     gain: learning gain in (0, 1]; optimal: polish every update with
     Levenberg-Marquardt on J itself (the SM fixed point is not a minimiser); prefilter: keep the
@@ -65,7 +65,7 @@ class BasisILC(Agent):
         if not self.basis.is_rational:
             return 0.0
         w = np.exp(1j * np.linspace(1e-4, np.pi, 2048))
-        return 0.01 * float(np.max(self.we)) * float(np.max(np.abs(self.model_loop.SP.freqresp(w)))) ** 2
+        return 1e-3 * float(np.max(self.we)) * float(np.max(np.abs(self.model_loop.SP.freqresp(w)))) ** 2
 
     @classmethod
     def for_env(cls, env, model, **options) -> BasisILC:
@@ -87,9 +87,12 @@ class BasisILC(Agent):
         e_tilde = e + self.model_loop.SP.apply(f_j)
         pred = Prediction(self.basis, self.model_loop.SP, r, e_tilde, f_j, self.we, self.wf, self.wdf, psi, g_psi)
         theta, record = sm_iterations(pred, theta_j, self.max_iter, self.tol, self.prefilter)
-        if self.optimal and self.basis.is_rational:
+        stalled = record["predicted_cost"] >= (1 - 1e-9) * pred.cost(theta_j)
+        if self.basis.is_rational and self.prefilter and (self.optimal or stalled):
+            # Steiglitz-McBride is no descent method: polish (optimal) or, when it could not lower the
+            # predicted cost at all, take a Levenberg-Marquardt step on J instead
             theta, lm = levenberg_marquardt(pred, theta)
-            record.update(lm)
+            record.update(lm, fallback="levenberg-marquardt" if stalled else "")
         return theta, record
 
 

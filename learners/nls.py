@@ -69,31 +69,36 @@ class Prediction:
         except UnitCircleRootError:
             return np.inf
 
-    def _stack(self, Xe: np.ndarray, te: np.ndarray, Xf: np.ndarray | None, tf0: np.ndarray | None,
-               tf1: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Rows sqrt(we) [Xe | te], sqrt(wf) [Xf | tf0], sqrt(wdf) [Xf | tf1]."""
+    def _stack(self, Xe: np.ndarray, te: np.ndarray, Xf: np.ndarray, tf: np.ndarray, Xdf: np.ndarray,
+               tdf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows sqrt(we) [Xe | te], sqrt(wf) [Xf | tf], sqrt(wdf) [Xdf | tdf] of one least-squares problem."""
         sw = np.sqrt(np.asarray(self.we, dtype=float))
         rows, rhs = [Xe * (sw[:, None] if sw.ndim else sw)], [te * sw]
         if self.wf > 0:
             rows.append(np.sqrt(self.wf) * Xf)
-            rhs.append(np.sqrt(self.wf) * tf0)
+            rhs.append(np.sqrt(self.wf) * tf)
         if self.wdf > 0:
-            rows.append(np.sqrt(self.wdf) * Xf)
-            rhs.append(np.sqrt(self.wdf) * tf1)
+            rows.append(np.sqrt(self.wdf) * Xdf)
+            rhs.append(np.sqrt(self.wdf) * tdf)
         return np.vstack(rows), np.concatenate(rhs)
 
     def sm_step(self, theta_k: np.ndarray, prefilter: bool = True) -> np.ndarray:
         """Minimiser of J with B(theta)^-1 replaced by the frozen B(theta_k)^-1 (Bolder Thm 4):
-        e_hat ~ B_k^-1 [e_tilde - (G Psi_A r) theta_A + (Psi_B e_tilde) theta_B],
-        f ~ B_k^-1 Psi_A r theta_A. ``prefilter=False`` drops B_k^-1 (extended FIR, Bolder IV-B)."""
+        e_hat ~ B_k^-1 [e_tilde - (G Psi_A r) theta_A + (Psi_B e_tilde) theta_B], f ~ B_k^-1 Psi_A r
+        theta_A and, for the change of f in the same equation-error form, f - f_j ~ B_k^-1 [Psi_A r
+        theta_A - f_j - (Psi_B f_j) theta_B]; all three are exact at a fixed point theta = theta_k.
+        ``prefilter=False`` drops B_k^-1 (extended FIR, Bolder IV-B)."""
         b = self.basis
-        X = np.hstack([self.g_psi_a_r, -b.denominator_regressors(self.e_tilde)])
-        Xf = np.hstack([self.psi_a_r, np.zeros((self.r.size, b.n_b))])
-        y = self.e_tilde
+        zeros_b = np.zeros((self.r.size, b.n_b))
+        cols = [np.hstack([self.g_psi_a_r, -b.denominator_regressors(self.e_tilde)]),
+                np.hstack([self.psi_a_r, zeros_b]),
+                np.hstack([self.psi_a_r, -b.denominator_regressors(self.f_prev)])]
+        targets = [self.e_tilde, np.zeros(self.r.size), self.f_prev]
         if prefilter and b.is_rational:
             inv = b.inverse_denominator(theta_k)
-            X, y, Xf = inv.apply(X.T).T, inv.apply(y), inv.apply(Xf.T).T
-        A, rhs = self._stack(X, y, Xf, np.zeros(self.r.size), self.f_prev)
+            cols = [inv.apply(c.T).T for c in cols]
+            targets = [inv.apply(t) for t in targets]
+        A, rhs = self._stack(cols[0], targets[0], cols[1], targets[1], cols[2], targets[2])
         return scaled_lstsq(A, rhs)
 
     def jacobian(self, theta: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -150,7 +155,7 @@ def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int
     lam, k, status = 1e-6, 0, "max_iter"
     for k in range(1, max_iter + 1):  # noqa: B007 (k is reported after the loop)
         de, df = pred.jacobian(theta, f)
-        A, rhs = pred._stack(-de, e_hat, -df, -f, pred.f_prev - f)
+        A, rhs = pred._stack(-de, e_hat, -df, -f, -df, pred.f_prev - f)
         s = np.linalg.norm(A, axis=0)
         s[s == 0] = 1.0
         As = A / s

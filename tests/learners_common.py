@@ -8,6 +8,7 @@ must treat the returned records as read-only.
 from __future__ import annotations
 
 import functools
+import types
 
 import control as ct
 import gymnasium as gym
@@ -108,3 +109,80 @@ def exact_env(basis, b: float = 0.0) -> gym.Env:
     loop = close_loop(plant, controller, TS)
     assert np.max(np.abs(loop.closed_loop_poles)) < 1.0
     return gym.make(WAFER_ID, plant=plant, controller=controller, basis=basis, noise_std=0.0)
+
+
+# ---------------------------------------------------------------------- the true plant is private
+class Poison:
+    """Stands in for the env's private simulator: any attribute access fails the test."""
+
+    def __init__(self, what: str):
+        object.__setattr__(self, "_what", what)
+
+    def __getattr__(self, name):
+        raise AssertionError(f"the learner read {object.__getattribute__(self, '_what')}.{name}")
+
+    def __setattr__(self, name, value):
+        raise AssertionError(f"the learner wrote {object.__getattribute__(self, '_what')}.{name}")
+
+
+def private_objects(env) -> dict[int, str]:
+    """id -> name of every env object that carries the true plant."""
+    u = env.unwrapped
+    runner, loop, task = u._runner, u._runner.loop, u._task
+    objs = {"env": u, "wrapper": env, "runner": runner, "loop": loop, "loop.plant": loop.plant, "loop.S": loop.S,
+            "loop.SP": loop.SP, "task": task, "task.Sr": task.Sr, "loop.closed_loop_poles": loop.closed_loop_poles}
+    if task.SP_Psi_r is not None:
+        objs["task.SP_Psi_r"] = task.SP_Psi_r
+    return {id(v): k for k, v in objs.items()}
+
+
+def reachable_private(agent, env) -> list[str]:
+    """Names of the env's private objects reachable from the agent's attributes (depth-first walk through
+    attributes, containers and closures; modules, classes and function globals are not followed)."""
+    private = private_objects(env)
+    found, seen, stack = [], set(), [agent]
+    while stack:
+        obj = stack.pop()
+        if id(obj) in seen:
+            continue
+        seen.add(id(obj))
+        if id(obj) in private:
+            found.append(private[id(obj)])
+            continue
+        if isinstance(obj, np.ndarray | str | bytes | int | float | complex | type(None) | type | types.ModuleType):
+            continue
+        if isinstance(obj, dict):
+            stack.extend(obj.keys())
+            stack.extend(obj.values())
+        elif isinstance(obj, list | tuple | set | frozenset):
+            stack.extend(obj)
+        elif isinstance(obj, types.FunctionType):
+            stack.extend(cell.cell_contents for cell in obj.__closure__ or ())
+        elif isinstance(obj, types.MethodType):
+            stack.extend([obj.__self__, obj.__func__])
+        elif hasattr(obj, "__dict__"):
+            stack.extend(vars(obj).values())
+    return found
+
+
+def manual_run(env, agent, trials: int, seed: int) -> list[np.ndarray]:
+    """learners.run by hand, with the env's simulator replaced by Poison during act() and observe()."""
+    u = env.unwrapped
+    agent.reset()
+    thetas = []
+    for k in range(trials):
+        obs, _ = env.reset(seed=seed if k == 0 else None)
+        saved = u._runner, u._task
+        u._runner, u._task = Poison("env._runner"), Poison("env._task")
+        try:
+            theta = np.asarray(agent.act(obs), dtype=float)
+        finally:
+            u._runner, u._task = saved
+        obs, reward, terminated, truncated, info = env.step(theta)
+        u._runner, u._task = Poison("env._runner"), Poison("env._task")
+        try:
+            agent.observe(obs, reward, terminated, truncated, info)
+        finally:
+            u._runner, u._task = saved
+        thetas.append(theta)
+    return thetas

@@ -1,0 +1,76 @@
+# Hyperparameters of the RL baselines (`ratff train-rl`), in the style of rl-baselines3-zoo:
+#   <algo>:
+#     <env id> | default:      # an env id's entry wins over `default`
+#       policy: MlpPolicy      # then the algorithm's keyword arguments
+#       ...
+# Differences from the zoo: one file for all algorithms (keyed by algorithm first), and `policy_kwargs`,
+# `wrapper_kwargs` and `env_kwargs` are YAML mappings, not Python strings to evaluate. Special keys (not passed
+# to the algorithm): `n_timesteps` (default trials when --trials is not given), `n_envs` (default --n-envs),
+# `noise_type` + `noise_std` (action noise of TD3/DDPG: normal or ornstein-uhlenbeck), `wrapper_kwargs`
+# (options of learners.rl.wrap_for_sb3), `env_kwargs` (gym.make keyword arguments). A learning rate written as
+# "lin_3.0e-4" decays linearly to zero, as in the zoo.
+#
+# Why these values. One trial is one episode and the policy acts before anything is measured, so on a fixed
+# task this is a continuous-armed bandit: gamma is irrelevant (every transition is terminal; 0 says so) and
+# the replay buffer holds every trial ever run (20,000 trials fit). The reward is -log10(J/J_fb), about
+# 0 (feedback only) to 8.4 (the default stage's basis optimum). Otherwise these are SB3's defaults (the
+# honest baseline: what a user gets without tuning on this problem) with learning_starts lowered from 100 to
+# a few hundred random trials, gradient_steps -1 (one gradient step per trial whatever --n-envs is), and a
+# buffer sized for the trial budget.
+
+sac:
+  default:
+    n_timesteps: 20000
+    policy: MlpPolicy
+    learning_rate: 3.0e-4
+    buffer_size: 100000
+    learning_starts: 500
+    batch_size: 256
+    tau: 0.005
+    gamma: 0.0
+    train_freq: 1
+    gradient_steps: -1
+    ent_coef: auto
+    policy_kwargs:
+      net_arch: [256, 256]
+    wrapper_kwargs:
+      mass_range: [1.0, 100.0]
+      resonance_range_hz: [50.0, 1000.0]
+
+td3:
+  default:
+    n_timesteps: 20000
+    policy: MlpPolicy
+    learning_rate: 1.0e-3
+    buffer_size: 100000
+    learning_starts: 500
+    batch_size: 256
+    tau: 0.005
+    gamma: 0.0
+    train_freq: 1
+    gradient_steps: -1
+    noise_type: normal
+    noise_std: 0.1
+    policy_kwargs:
+      net_arch: [256, 256]
+    wrapper_kwargs:
+      mass_range: [1.0, 100.0]
+      resonance_range_hz: [50.0, 1000.0]
+
+ppo:
+  default:
+    n_timesteps: 20000
+    policy: MlpPolicy
+    learning_rate: 3.0e-4
+    n_steps: 256          # trials per environment per update
+    batch_size: 64
+    n_epochs: 10
+    gamma: 0.0
+    gae_lambda: 1.0
+    ent_coef: 0.0
+    clip_range: 0.2
+    policy_kwargs:
+      net_arch: [64, 64]
+    wrapper_kwargs:
+      mass_range: [1.0, 100.0]
+      resonance_range_hz: [50.0, 1000.0]
