@@ -42,6 +42,11 @@ def read_rows(path: Path) -> list[dict]:
 
 def _append(path: Path, row: dict) -> None:
     line = json.dumps(row, default=float) + "\n"
+    if path.exists() and path.stat().st_size:
+        with open(path, "rb") as fh:  # a torn last line (an interrupted write) gets its own line
+            fh.seek(-1, os.SEEK_END)
+            if fh.read(1) != b"\n":
+                line = "\n" + line
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
         os.write(fd, line.encode())
