@@ -37,9 +37,10 @@ def motion_window(r: np.ndarray) -> tuple[int, int]:
 
 @dataclass(frozen=True)
 class Task:
-    """A reference prepared for trials: r (m) with its feedback-only error S r, that error's cost, and
-    for linear (polynomial) bases the regressors Psi r and their loop responses SP Psi r, so that a
-    trial costs O(N n) instead of a filter pass. Arrays carry optional leading batch axes."""
+    """A reference prepared for trials: r (m) with its feedback-only error S r, that error's cost, the
+    regressors Psi r (of the numerator for a rational basis) and, for linear (polynomial) bases, their
+    loop responses SP Psi r, so that a polynomial trial costs O(N n) instead of a filter pass. Arrays
+    carry optional leading batch axes."""
 
     r: np.ndarray
     Sr: np.ndarray
@@ -67,8 +68,10 @@ class TrialRunner:
         cost = weighted_cost(Sr, self.weight)
         if np.any(~(cost > 0)):
             raise ValueError("the reference gives zero feedback-only error (does it move?)")
-        if not self.basis.caches_regressors:
+        if isinstance(self.basis, FreeSignal):
             return Task(r, Sr, cost)
+        if self.basis.is_rational:  # A(theta) r = (Psi_A r) theta_A, then B^-1 and the loop per trial
+            return Task(r, Sr, cost, self.basis.numerator_regressors(r))
         Psi_r = self.basis.regressors(r)
         SP_Psi_r = np.moveaxis(self.loop.SP.apply(np.moveaxis(Psi_r, -1, -2)), -2, -1)
         return Task(r, Sr, cost, Psi_r, SP_Psi_r)
@@ -78,10 +81,13 @@ class TrialRunner:
         r = task.r
         roots = self.basis.denominator_info(theta)
         with np.errstate(over="ignore", invalid="ignore"):
-            if task.Psi_r is not None:
-                f = task.Psi_r @ theta
-            else:
+            if task.Psi_r is None:
                 f = self.basis.apply(theta, r, stable_inversion=self.stable_inversion)
+            elif self.basis.is_rational:
+                f = self.basis.inverse_denominator_apply(theta, task.Psi_r @ self.basis.split(theta)[0],
+                                                         self.stable_inversion)
+            else:
+                f = task.Psi_r @ theta
         start, end = motion_window(r)
         info = {
             "needs_stable_inversion": roots.needs_stable_inversion,

@@ -14,7 +14,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .env import FlexibleStageEnv
-from .trial import DIVERGED_VALUE, weighted_cost
+from .trial import DIVERGED_VALUE, Task, weighted_cost
 
 
 class FlexibleStageVectorEnv(VectorEnv):
@@ -86,8 +86,7 @@ class FlexibleStageVectorEnv(VectorEnv):
             if task.SP_Psi_r is not None:
                 E = task.Sr - np.einsum("bnk,bk->bn", task.SP_Psi_r, thetas)
             else:
-                F = np.stack([self.basis.apply(th, r, runner.stable_inversion) for th, r in zip(thetas, task.r,
-                                                                                              strict=True)])
+                F = np.stack([runner.feedforward(th, _row(task, i))[0] for i, th in enumerate(thetas)])
                 E = task.Sr - runner.loop.SP.apply(F)
             extra = runner.disturbance_error(task.r, self._rngs)
             if extra is not None:
@@ -104,3 +103,8 @@ class FlexibleStageVectorEnv(VectorEnv):
 
 
 __all__ = ["FlexibleStageVectorEnv"]
+
+
+def _row(task: Task, i: int) -> Task:
+    """Row i of a batched task as a single task."""
+    return Task(task.r[i], task.Sr[i], task.feedback_cost[i], None if task.Psi_r is None else task.Psi_r[i])
