@@ -35,7 +35,7 @@ from learners.ilc import BasisILC
 from learners.iv import IVFeedforward
 from ratff_gym.basis import Rational
 from ratff_gym.filters import ZpkFilter
-from ratff_gym.inversion import NoncausalFilter, decay_samples
+from ratff_gym.inversion import NoncausalFilter
 
 
 def matrix_gb(N: int) -> float:
@@ -49,24 +49,38 @@ def causal_matrix(filt: ZpkFilter, N: int) -> np.ndarray:
     return toeplitz(h, np.zeros(N))
 
 
+def _lower_times_upper(hc: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """L U for the lower-triangular Toeplitz L of hc and the upper-triangular Toeplitz U of g (both on
+    the window), in O(N^2): (L U)[n, j] = hc[n] g[j] + (L U)[n-1, j-1]."""
+    N = hc.size
+    P = np.empty((N, N))
+    P[0] = hc[0] * g
+    for n in range(1, N):
+        row, prev = P[n], P[n - 1]
+        np.multiply(g, hc[n], out=row)
+        row[1:] += prev[:-1]
+    return P
+
+
 def two_sided_matrix(filt: NoncausalFilter, N: int) -> np.ndarray:
     """The N x N matrix of a two-sided (stably inverted) filter on the window: M x = filt.apply(x).
 
-    Built as the Toeplitz matrix of the two-sided impulse response (lags -(N-1) .. N-1), with the
-    window's boundary conditions made exact: the first columns, whose anticipating (anticausal)
-    response would start before the first sample, which the filter drops, and the last column, the
-    response to a unit input held beyond the window (``NoncausalFilter.apply``'s signal at rest after
-    the trial), are the filter's responses to unit impulses (O(N) each)."""
-    impulse = np.zeros(2 * N - 1)
-    impulse[N - 1] = 1.0
-    h = filt.apply(impulse, hold_end=False)
-    M = toeplitz(h[N - 1 :], h[N - 1 :: -1])
-    lead = max(0, -filt.delay)
-    if filt.anticausal is not None:
-        lead += filt.anticausal.delay + decay_samples(float(np.max(np.abs(filt.anticausal.poles))), 1e-17)
-    first = min(N - 1, lead)
-    if first:
-        M[:, :first] = filt.apply(np.eye(first, N), hold_end=False).T
+    ``NoncausalFilter.apply`` advances the input (delay < 0), runs the anticausal part backward from
+    rest at the end of the window and the causal part forward from rest at its start, so M = L U S:
+    S the advance (a column shift), U the upper-triangular Toeplitz matrix of the anticausal part's
+    impulse response, L the lower-triangular one of the causal part; L U is formed directly in O(N^2).
+    The last column is the response to a unit input held beyond the window (the signal at rest after
+    the trial), one filter pass."""
+    unit = np.eye(1, N).ravel()
+    hc = filt.causal.apply(unit)
+    if filt.anticausal is None:
+        M = toeplitz(hc, np.zeros(N))
+    else:
+        M = _lower_times_upper(hc, filt.anticausal.apply(unit))
+    advance = max(0, -filt.delay)
+    if advance:
+        M[:, advance:] = M[:, : N - advance].copy()
+        M[:, :advance] = 0.0
     M[:, -1] = filt.apply(np.eye(1, N, N - 1).ravel(), hold_end=True)
     return M
 

@@ -73,3 +73,33 @@ def write_atomic(path: str | Path, text: str) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def measure(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, repeats: int = 5,
+            budget_s: float = 10.0, single_pass: bool = False, prepare_in_memory: bool = False
+            ) -> tuple[Timing, float]:
+    """(timing, peak MB) of ``fn(*prepare())``: the timing from ``time_call`` and the peak from one
+    more call under tracemalloc (with ``prepare_in_memory``, the memory ``prepare`` allocates counts
+    too: matrices built before the timed work but alive during it). ``single_pass``: one call only,
+    timed while traced (the quick variant; tracemalloc adds a little time)."""
+    if not single_pass:
+        timing = time_call(fn, prepare, repeats, budget_s)
+        if prepare_in_memory:
+            mb, _ = peak_mb(lambda: fn(*(prepare() if prepare is not None else ())))
+        else:
+            mb, _ = peak_mb(fn, prepare)
+        return timing, mb
+    args = () if prepare is None or prepare_in_memory else prepare()
+    gc.collect()
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        if prepare is not None and prepare_in_memory:
+            args = prepare()
+        start = time.perf_counter()
+        result = fn(*args)
+        elapsed = time.perf_counter() - start
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return Timing(elapsed, elapsed, 1, result), peak / 1e6

@@ -30,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 from .lifted import lifted_ilc, lifted_iv, matrix_gb, regressors_lifted
-from .measure import peak_mb, time_call
+from .measure import measure
 from .problems import NOISE_STD, Problem, basis_of, forced_response_error, make_env
 
 ENV_ID = "ratff_gym/FlexibleStage-v0"
@@ -58,6 +58,7 @@ class Config:
     lifted_max_n: int = 10_000
     cases: tuple[str, ...] = CASES
     seed: int = 0
+    single_pass: bool = False
     quick: bool = False
 
     def lifted_runs(self, N: int) -> bool:
@@ -65,7 +66,8 @@ class Config:
 
 
 FULL = Config()
-QUICK = Config(sizes=(600, 1_200), batches=(1, 16), sequential=16, repeats=1, budget_s=2.0, quick=True)
+QUICK = Config(sizes=(500, 1_000), batches=(1, 8), sequential=8, repeats=1, budget_s=1.0, lifted_max_n=500,
+               single_pass=True, quick=True)
 
 
 def rel_err(a: np.ndarray, b: np.ndarray) -> float:
@@ -102,8 +104,9 @@ class Runner:
         self.rng = np.random.default_rng(self.config.seed)
 
     # ------------------------------------------------------------------ helpers
-    def _time(self, fn: Callable, prepare: Callable | None = None):
-        return time_call(fn, prepare, self.config.repeats, self.config.budget_s)
+    def _measure(self, fn: Callable, prepare: Callable | None = None, prepare_in_memory: bool = False):
+        cfg = self.config
+        return measure(fn, prepare, cfg.repeats, cfg.budget_s, cfg.single_pass, prepare_in_memory)
 
     def _next_theta(self, p: Problem, kind: str) -> Callable[[], tuple]:
         return lambda: (p.thetas(kind, 1, self.rng)[0],)
@@ -125,13 +128,11 @@ class Runner:
             obs, _, _, _, info = quiet.step(p.theta(kind))
             checks[kind] = rel_err(forced_response_error(sys, p.r, info["f"], p.Ts), obs["e"])
             f_ref = info["f"] if f_ref is None else f_ref
-        ref = self._time(lambda: forced_response_error(sys, p.r, f_ref, p.Ts))
-        ref_mb, _ = peak_mb(lambda: forced_response_error(sys, p.r, f_ref, p.Ts))
+        ref, ref_mb = self._measure(lambda: forced_response_error(sys, p.r, f_ref, p.Ts))
         for kind in ("rational", "polynomial"):
             env = p.env(kind)
             env.reset(seed=self.config.seed)
-            ours = self._time(env.step, self._next_theta(p, kind))
-            ours_mb, _ = peak_mb(env.step, self._next_theta(p, kind))
+            ours, ours_mb = self._measure(env.step, self._next_theta(p, kind))
             self.rows.append(_row(
                 case="trial", basis=kind, N=p.N, ours_s=ours.best, ours_median_s=ours.median,
                 ours_repeats=ours.repeats, ours_mb=ours_mb, reference="control.forced_response", ref_s=ref.best,
@@ -142,13 +143,13 @@ class Runner:
 
     def regressors(self, p: Problem) -> None:
         basis = p.env("rational").unwrapped.basis
-        ours = self._time(lambda: basis.regressors(p.r))
-        ours_mb, filtered = peak_mb(lambda: basis.regressors(p.r))
+        ours, ours_mb = self._measure(lambda: basis.regressors(p.r))
+        filtered = ours.result
         row = dict(case="regressors", basis="rational", N=p.N, ours_s=ours.best, ours_median_s=ours.median,
                    ours_repeats=ours.repeats, ours_mb=ours_mb, reference="lifted Xi products")
         if self.config.lifted_runs(p.N):
-            ref = self._time(lambda: regressors_lifted(basis, p.r))
-            ref_mb, lifted = peak_mb(lambda: regressors_lifted(basis, p.r))
+            ref, ref_mb = self._measure(lambda: regressors_lifted(basis, p.r))
+            lifted = ref.result
             self.lifted_seen["regressors"] = (p.N, ref.best, ref_mb)
             check = float(np.max(np.abs(lifted - filtered) / np.max(np.abs(filtered), axis=0)))
             row.update(ref_s=ref.best, ref_median_s=ref.median, ref_repeats=ref.repeats, ref_mb=ref_mb,
@@ -176,16 +177,17 @@ class Runner:
             learner.observe(*snap.trial)
             return learner
 
-        ours = self._time(update, lambda: (snap.fresh(),))
-        ours_mb, learner = peak_mb(update, lambda: (snap.fresh(),))
+        ours, ours_mb = self._measure(update, lambda: (snap.fresh(),))
+        learner = ours.result
         iterations = int(learner.last_update["iterations"])
         row = dict(case=case, basis=kind, N=p.N, ours_s=ours.best, ours_median_s=ours.median,
                    ours_repeats=ours.repeats, ours_mb=ours_mb, reference="lifted N x N matrices",
                    iterations=iterations)
         key = f"{case} {kind}"
         if self.config.lifted_runs(p.N):
-            ref = self._time(update, lambda: (make_lifted(snap.learner, iterations),))
-            ref_mb, lifted = peak_mb(lambda: update(make_lifted(snap.learner, iterations)))
+            ref, ref_mb = self._measure(update, lambda: (make_lifted(snap.learner, iterations),),
+                                        prepare_in_memory=True)
+            lifted = ref.result
             self.lifted_seen[key] = (p.N, ref.best, ref_mb)
             row.update(ref_s=ref.best, ref_median_s=ref.median, ref_repeats=ref.repeats, ref_mb=ref_mb,
                        speedup=ref.best / ours.best, check=theta_diff(lifted.theta, learner.theta),
@@ -221,16 +223,14 @@ class Runner:
             def thetas(count, kind=kind):
                 return (p.thetas(kind, count, self.rng),)
 
-            seq = self._time(sequential, lambda: thetas(cfg.sequential))
-            seq_mb, _ = peak_mb(sequential, lambda: thetas(cfg.sequential))
+            seq, seq_mb = self._measure(sequential, lambda: thetas(cfg.sequential))
             seq_tps = cfg.sequential / seq.best
             env.close()
             for batch in cfg.batches:
                 venv = gym.make_vec(ENV_ID, num_envs=batch, vectorization_mode="vector_entry_point",
                                     reference=p.r, basis=basis_of(kind), noise_std=NOISE_STD)
                 venv.reset(seed=cfg.seed)
-                ours = self._time(venv.step, lambda b=batch: thetas(b))
-                ours_mb, _ = peak_mb(venv.step, lambda b=batch: thetas(b))
+                ours, ours_mb = self._measure(venv.step, lambda b=batch: thetas(b))
                 tps = batch / ours.best
                 self.rows.append(_row(
                     case="vector env", basis=kind, N=p.N, batch=batch, ours_s=ours.best, ours_median_s=ours.median,

@@ -106,7 +106,12 @@ class Agent:
         self.last_update = record
 
     def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
-        """stable-baselines3 policy interface: (action, state)."""
+        """stable-baselines3 policy interface: (action, state). A batched observation (arrays of shape
+        (n_envs, N), as a VecEnv gives them) gets one row of theta per environment."""
+        r = np.asarray(observation["r"]) if isinstance(observation, dict) and "r" in observation else None
+        if r is not None and r.ndim == 2:
+            rows = [{k: np.asarray(v)[i] for k, v in observation.items()} for i in range(r.shape[0])]
+            return np.stack([self.act(o) for o in rows]), state
         return self.act(observation), state
 
     # ------------------------------------------------------------------ hooks

@@ -123,13 +123,13 @@ class LiftedILC(Agent):
 
     name = "lifted ILC"
 
-    def __init__(self, N: int, controller, Ts: float, model, we: float = 1.0, wf: float = 0.0,
+    def __init__(self, N: int, controller, Ts: float, model, we: float | np.ndarray = 1.0, wf: float = 0.0,
                  wdf: float | None = None, gain: float = 1.0, iter_lim: int = 300, reject_factor: float = 2.0):
         self.model_loop = _model_loop(model, controller, Ts)
         w = np.exp(1j * np.linspace(1e-4, np.pi, 2048))
         self._scale = float(np.max(np.abs(self.model_loop.SP.freqresp(w))))
-        self.we, self.wf = float(we), float(wf)
-        self.wdf = 0.01 * self.we * self._scale**2 if wdf is None else float(wdf)
+        self.we, self.wf = np.asarray(we, dtype=float), float(wf)
+        self.wdf = 0.01 * float(np.max(self.we)) * self._scale**2 if wdf is None else float(wdf)
         self.iter_lim = int(iter_lim)
         super().__init__(N, None, gain, reject_factor)
 
@@ -139,6 +139,7 @@ class LiftedILC(Agent):
         u = env.unwrapped
         if not isinstance(u.basis, FreeSignal):
             raise ValueError("LiftedILC needs an env with basis=ratff_gym.FreeSignal() (theta is f itself)")
+        options.setdefault("we", u.weight)
         return cls(u.N, u.controller, u.Ts, model, **options)
 
     def _update(self, r, e, y, f_j, info):

@@ -156,7 +156,7 @@ class IVFeedforward(Agent):
             except UnitCircleRootError:
                 status = "stopped: B(theta) has a root on the unit circle"
                 break
-            except (SingularSystemError, np.linalg.LinAlgError) as exc:
+            except (ValueError, np.linalg.LinAlgError) as exc:
                 status = f"stopped: {exc}"
                 break
             ls_start = ls_start or (self.method == "iv" and not used_iv)
@@ -195,10 +195,13 @@ class IVFeedforward(Agent):
         cols = X if Z is None else np.hstack([X, Z])
         filtered = self._prefilter(C, theta).apply(cols.T).T
         Xf, yf = filtered[:, : b.n_params], filtered[:, b.n_params]
-        if Z is None:
-            return scaled_lstsq(self._weighted(Xf), self._weighted(yf)), False
-        Zf = filtered[:, b.n_params + 1 :]
-        return scaled_iv(self._weighted(Zf), self._weighted(Xf), self._weighted(yf)), True
+        if Z is not None:
+            Zf = filtered[:, b.n_params + 1 :]
+            try:
+                return scaled_iv(self._weighted(Zf), self._weighted(Xf), self._weighted(yf)), True
+            except SingularSystemError:
+                pass  # e.g. B = 1: the denominator instruments repeat numerator ones; take an LS step
+        return scaled_lstsq(self._weighted(Xf), self._weighted(yf)), False
 
     def _polish(self, theta_iv, theta_j, e_tilde, w_avg):
         """Minimise ||e_tilde - C_ff(theta) w_avg||_W^2 by Levenberg-Marquardt from the IV solution and

@@ -24,6 +24,7 @@ Reproducibility: the same seed, algorithm, hyperparameters, --n-envs and machine
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import json
 import math
@@ -98,7 +99,7 @@ class _Linear:
 def algorithm_kwargs(algo: str, hyperparams: dict, n_actions: int) -> dict:
     """Keyword arguments of the SB3 algorithm from a YAML entry (special keys removed, action noise and
     learning-rate schedules built)."""
-    kwargs = {k: v for k, v in hyperparams.items() if k not in SPECIAL_KEYS}
+    kwargs = copy.deepcopy({k: v for k, v in hyperparams.items() if k not in SPECIAL_KEYS})  # SB3 edits dicts
     kwargs.setdefault("policy", "MlpPolicy")
     for key in ("learning_rate", "clip_range"):
         if key in kwargs:
@@ -347,8 +348,12 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
           resume: bool = False, env_id: str = DEFAULT_ENV_ID, env_kwargs: dict | None = None,
           config: str | os.PathLike | None = None, overrides: dict | None = None, checkpoint_every: int = 2000,
           eval_every: int = 500, eval_episodes: int = 1, progress: bool = True, vec_env: str = "dummy",
-          tensorboard: bool = True, verbose: int = 0) -> TrainResult:
-    """Train ``algo`` for ``trials`` trials in total (see the module docstring for what is written)."""
+          tensorboard: bool = True, verbose: int = 0, torch_threads: int | None = 1) -> TrainResult:
+    """Train ``algo`` for ``trials`` trials in total (see the module docstring for what is written).
+
+    ``torch_threads``: torch's CPU threads while training (restored afterwards; None leaves it). One is the
+    default: the networks are small, and with two threads on a busy two-core machine a SAC update took
+    168 ms instead of 25 ms (measured), because the threads wait for each other."""
     import torch as th
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
     from stable_baselines3.common.utils import set_random_seed
@@ -370,8 +375,10 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
     trials_csv, eval_csv = out / "trials.csv", out / "eval.csv"
     cls = _algo_class(algo)
 
-    previous = th.are_deterministic_algorithms_enabled()
+    previous = th.are_deterministic_algorithms_enabled(), th.get_num_threads()
     th.use_deterministic_algorithms(True)
+    if torch_threads is not None:
+        th.set_num_threads(int(torch_threads))
     try:
         latest = latest_checkpoint(ckpt_dir) if resume else None
         if not resume and (trials_csv.exists() or latest_checkpoint(ckpt_dir)):
@@ -433,7 +440,8 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
         eval_env.close()
         return TrainResult(model, out, final, wall, interrupted)
     finally:
-        th.use_deterministic_algorithms(previous)
+        th.use_deterministic_algorithms(previous[0])
+        th.set_num_threads(previous[1])
 
 
 def _save_checkpoint(model, directory: Path, steps: int, buffer: bool) -> None:
@@ -501,6 +509,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-every", type=int, default=500, help="trials between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=1, help="trials per evaluation")
     parser.add_argument("--vec-env", choices=("dummy", "subproc"), default="dummy", help="SB3 vec env class")
+    parser.add_argument("--torch-threads", type=int, default=1, help="torch CPU threads (default: 1)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard logs")
     parser.add_argument("--verbose", type=int, default=0, help="SB3 verbosity")
@@ -518,7 +527,8 @@ def run(args: argparse.Namespace) -> int:
                        env_id=args.env, env_kwargs=env_kwargs, config=args.config, overrides=dict(args.hyperparam),
                        checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
                        eval_episodes=args.eval_episodes, progress=not args.no_progress, vec_env=args.vec_env,
-                       tensorboard=not args.no_tensorboard, verbose=args.verbose)
+                       tensorboard=not args.no_tensorboard, verbose=args.verbose,
+                       torch_threads=args.torch_threads)
     except (ValueError, FileExistsError, OSError) as exc:
         print(f"ratff train-rl: error: {exc}", file=sys.stderr)
         return 1

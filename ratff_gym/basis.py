@@ -201,11 +201,14 @@ class Rational:
         return np.roots(self._denominator_coefficients(theta)[::-1]).astype(complex)
 
     def _denominator_coefficients(self, theta: np.ndarray) -> np.ndarray:
-        """Coefficients of B(theta) in ascending powers of xi (the constant term is 1)."""
+        """Coefficients of B(theta) in ascending powers of xi (the constant term is 1). A term whose
+        largest gain |theta_q| (2/tau)^q (at Nyquist) is below 1e-9 of the constant 1 is dropped: it
+        cannot change f, but its root (near xi = infinity) would wreck the conditioning of B^-1."""
         _, tb = self.split(theta)
         coeffs = np.zeros(max(self.denominator, default=0) + 1)
         coeffs[0] = 1.0
-        coeffs[list(self.denominator)] = tb
+        q = np.array(self.denominator, dtype=float)
+        coeffs[list(self.denominator)] = np.where(np.abs(tb) * (2.0 / self.time_scale) ** q < 1e-9, 0.0, tb)
         return coeffs
 
     def inverse_denominator(self, theta: np.ndarray, eps: float = 1e-10) -> NoncausalFilter:

@@ -186,3 +186,23 @@ def manual_run(env, agent, trials: int, seed: int) -> list[np.ndarray]:
             u._runner, u._task = saved
         thetas.append(theta)
     return thetas
+
+
+class Recorder:
+    """Wraps an object and records the names of the attributes read through it."""
+
+    def __init__(self, target):
+        object.__setattr__(self, "_target", target)
+        object.__setattr__(self, "read", [])
+
+    def __getattr__(self, name):
+        object.__getattribute__(self, "read").append(name)
+        return getattr(object.__getattribute__(self, "_target"), name)
+
+
+def attributes_read_by(factory, env) -> set[str]:
+    """Names of the env attributes that ``factory(env)`` (e.g. ``IVFeedforward.for_env``) reads from
+    ``env.unwrapped``."""
+    recorder = Recorder(env.unwrapped)
+    factory(types.SimpleNamespace(unwrapped=recorder))
+    return set(recorder.read)

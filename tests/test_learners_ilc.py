@@ -17,6 +17,7 @@ from learners_common import (
     SEED,
     TS,
     WAFER_ID,
+    attributes_read_by,
     costs,
     feedback_cost,
     ilc_records,
@@ -56,7 +57,8 @@ def test_ilc_with_a_wrong_model_never_blows_up(basis):
 
 @pytest.mark.parametrize("basis", BASIS_NAMES)
 def test_ilc_with_a_wrong_model_gains_four_decades_by_trial_10(basis):
-    """Measured cost[10]/feedback: 1.3e-7 (polynomial), 3.0e-7 (rational)."""
+    """Measured cost[10]/feedback: 1.27e-7 (polynomial), 9.2e-8 (rational; its update falls back to
+    Levenberg-Marquardt from trial 5 on)."""
     c = costs(ilc_records(basis))
     assert c[10] / feedback_cost() <= 1e-4
     assert np.all(np.diff(c[:4]) < 0)  # the first trials improve monotonically
@@ -64,8 +66,9 @@ def test_ilc_with_a_wrong_model_gains_four_decades_by_trial_10(basis):
 
 @pytest.mark.parametrize("basis", BASIS_NAMES)
 def test_ilc_needs_more_trials_than_iv(basis):
-    """IV converges in one trial from data; ILC with a wrong model needs several (measured cost[1]: ILC
-    ~4e-3 x feedback, IV ~1e-7 (polynomial) and ~1.5e-8 (rational))."""
+    """IV converges in one trial from data; ILC with a wrong model needs several. Measured cost[1]: ILC
+    3.9e-3 (polynomial) and 3.6e-3 (rational) x feedback, IV 1.2e-7 and 1.5e-8: ratios 3e4 and 2e5;
+    cost[2] ratios 340 and 1450."""
     ilc, iv = costs(ilc_records(basis)), costs(iv_records(basis))
     assert ilc[1] >= 100 * iv[1]
     assert ilc[2] >= 10 * iv[2]
@@ -89,7 +92,8 @@ def test_basis_ilc_extrapolates_to_a_second_reference(basis):
 
 
 def test_default_trust_region():
-    """wdf defaults to 0 for a polynomial basis and to 0.01 we max|SP_hat|^2 > 0 for a rational one."""
+    """wdf defaults to 0 for a polynomial basis and to a positive trust region (``default_wdf()``, a
+    multiple of we max|SP_hat|^2) for a rational one."""
     model = wrong_wafer_model()
     poly = learners.BasisILC.for_env(wafer_env("polynomial"), model=model)
     rat = learners.BasisILC.for_env(wafer_env("rational"), model=model)
@@ -109,7 +113,8 @@ def test_polynomial_ilc_with_the_true_model_is_the_oracle_in_one_trial():
 
 
 def test_rational_ilc_with_the_true_model_and_no_trust_region_reaches_the_oracle():
-    """Rational, exact model, wdf = 0: measured 1.017, 1.010, 1.005 x oracle for trials 1-3."""
+    """Rational, exact model, wdf = 0: measured 1.017, 1.010, 1.005 x oracle for trials 1-3. (With the
+    default trust region the same run is slow: 540, 25, 21 x oracle.)"""
     env = wafer_env("rational")
     agent = learners.BasisILC.for_env(env, model=plants.WAFER.plant(), wdf=0.0)
     r = costs(learners.run(env, agent, 3, seed=SEED))[1:] / oracle_result("rational")[1]
@@ -241,7 +246,7 @@ NONCOLLOCATED_RISE_XFAIL = pytest.mark.xfail(
 ])
 def test_noncollocated_cost_never_grows_by_more_than_20_percent(noncollocated, learner, basis):
     """After the first update no trial costs more than 1.2 x the trial before (measured max ratio: IV
-    polynomial 1.001, ILC polynomial 1.000, ILC rational 1.000, IV rational 1.67)."""
+    polynomial 1.001, ILC polynomial 1.000, ILC rational 0.68 (monotone), IV rational 1.67)."""
     nc = noncollocated[learner, basis]
     assert max_rise(nc) <= 1.2, nc
     assert nc[-1] <= 1e-3, nc
@@ -250,12 +255,13 @@ def test_noncollocated_cost_never_grows_by_more_than_20_percent(noncollocated, l
 @pytest.mark.parametrize("learner", [
     "IV",
     pytest.param("ILC", marks=pytest.mark.xfail(
-        reason="known shortfall: rational ILC (10 %-wrong model) stalls at 8.0e-4 normalised on the "
-               "non-collocated stage, worse than polynomial ILC at 6.4e-8", strict=True)),
+        reason="known shortfall: rational ILC (10 %-wrong model) on the non-collocated stage is still at "
+               "2.0e-7 normalised after 9 updates (falling slowly: 7.6e-7, 4.9e-7, 3.2e-7, 2.0e-7), worse "
+               "than polynomial ILC at 6.4e-8 (converged from trial 6)", strict=True)),
 ])
 def test_noncollocated_rational_no_worse_than_polynomial(noncollocated, learner):
-    """Measured final normalised cost: IV rational 1.7e-11 vs polynomial 8.8e-8; ILC rational 8.0e-4 vs
-    polynomial 6.4e-8."""
+    """Measured final (trial 9) normalised cost: IV rational 1.7e-11 vs polynomial 8.8e-8; ILC rational
+    2.0e-7 vs polynomial 6.4e-8."""
     assert noncollocated[learner, "rational"][-1] <= noncollocated[learner, "polynomial"][-1]
 
 
@@ -269,6 +275,16 @@ def test_ilc_holds_its_model_not_the_true_plant():
     z = np.exp(1j * 2 * np.pi * 200 * TS)  # near the flexible mode the 10 % errors are large
     true_sp, model_sp = env.unwrapped._runner.loop.SP.freqresp(z), agent.model_loop.SP.freqresp(z)
     assert abs(model_sp - true_sp) > 0.1 * abs(true_sp)
+
+
+def test_for_env_reads_only_the_public_attributes():
+    """BasisILC/ExtendedFIR.for_env read controller, Ts, basis and weight; LiftedILC.for_env also N."""
+    model = wrong_wafer_model()
+    public = {"controller", "Ts", "basis", "weight", "N"}
+    for cls, env in ((learners.BasisILC, wafer_env("rational")), (learners.ExtendedFIR, wafer_env("rational")),
+                     (learners.LiftedILC, gym.make(WAFER_ID, basis=FreeSignal()))):
+        read = attributes_read_by(lambda e, cls=cls: cls.for_env(e, model=model), env)
+        assert read <= public and {"controller", "Ts"} <= read, (cls.__name__, read)
 
 
 @pytest.fixture(scope="module")

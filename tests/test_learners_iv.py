@@ -22,6 +22,7 @@ from learners_common import (
     TS,
     WAFER_ID,
     Poison,
+    attributes_read_by,
     costs,
     exact_env,
     feedback_cost,
@@ -86,6 +87,51 @@ def test_optimal_iv_reaches_the_oracle(basis):
     assert np.all(r[3:] <= 1.1), r
     assert np.all(r[1:] >= 1 - 1e-3), r
     np.testing.assert_allclose(r[1:3], ratios(iv_records(basis), basis)[1:3], rtol=1e-9)  # plain IV before that
+
+
+def test_learning_gain_quarters_the_cost_per_trial():
+    """Polynomial, noise-free, gain 0.5: theta closes half the gap to the fixed point per trial, so the excess
+    cost falls by 4 per trial (measured 1.084e7, 2.710e6, 6.775e5, 1.694e5 x oracle)."""
+    env = wafer_env("polynomial", 0.0)
+    c = costs(learners.run(env, learners.IVFeedforward.for_env(env, gain=0.5), 5, seed=SEED))
+    floor = costs(iv_records("polynomial", False, 0.0))[-1]
+    np.testing.assert_allclose((c[1:] - floor) / (c[:-1] - floor), 0.25, rtol=1e-3)
+
+
+def test_rational_iv_from_a_mass_guess():
+    """A physically motivated start (the mass roughly known, B = 1) must converge like the start from 0."""
+    env = wafer_env("rational", 0.0)
+    theta0 = np.zeros(7)
+    theta0[1] = 12.0
+    c = costs(learners.run(env, learners.IVFeedforward.for_env(env, theta0=theta0), 3, seed=SEED))
+    assert c[2] <= 5 * oracle_result("rational")[1]
+
+
+def test_polynomial_iv_from_a_mass_guess():
+    """The same start with the polynomial basis converges in one trial (measured 1.342 x oracle)."""
+    env = wafer_env("polynomial", 0.0)
+    theta0 = np.array([0.0, 12.0, 0.0, 0.0, 0.0])
+    c = costs(learners.run(env, learners.IVFeedforward.for_env(env, theta0=theta0), 3, seed=SEED))
+    assert np.all(c[1:] <= 1.5 * oracle_result("polynomial")[1])
+
+
+def test_iv_uses_the_env_weight():
+    """A weight vector of ones gives exactly the scalar-weight run; a ramp weight (0.1 -> 2) converges to
+    1.38 x its weighted oracle in one trial; with a weight that only counts the settling after the move,
+    plain IV is far from that oracle (measured 8.7e5 x) but optimal IV reaches it (measured 1.0000)."""
+    N = wafer_env().unwrapped.N
+    ones = gym.make(WAFER_ID, basis=Polynomial(), weight=np.ones(N))
+    records = learners.run(ones, learners.IVFeedforward.for_env(ones), 3, seed=SEED)
+    for a, b in zip(records, iv_records("polynomial", False, 0.0)[:3], strict=True):
+        np.testing.assert_array_equal(a["theta"], b["theta"])
+    ramp = gym.make(WAFER_ID, basis=Polynomial(), weight=np.linspace(0.1, 2.0, N))
+    best = learners.oracle(ramp)[1]
+    c = costs(learners.run(ramp, learners.IVFeedforward.for_env(ramp), 3, seed=SEED))
+    assert np.all(c[1:] <= 1.5 * best) and np.all(c[1:] >= best * (1 - 1e-9))
+    tail = gym.make(WAFER_ID, basis=Polynomial(), weight=np.where(np.arange(N) >= N // 2, 1.0, 0.0))
+    best = learners.oracle(tail)[1]
+    c = costs(learners.run(tail, learners.IVFeedforward.for_env(tail, optimal=True), 4, seed=SEED))
+    assert c[3] <= 1.01 * best
 
 
 # ---------------------------------------------------------------------- noise-free
@@ -154,12 +200,6 @@ def test_exact_rational_inverse_is_recovered():
     np.testing.assert_allclose(records[1]["theta"], [EXACT_D, EXACT_M, EXACT_B], rtol=1e-6)
 
 
-@pytest.mark.xfail(reason="BUG: the true theta_B is 0, the first LS step gives b1 ~ -2.5e-15 (B^-1 pole at "
-                          "z ~ -6e-12); IVFeedforward.controller_sum -> ratff_gym.lti.add_filters then raises "
-                          "ValueError 'roots do not reproduce the reference response (gain came out complex: "
-                          "6.26009e+07+3811.39j)', which the IV loop does not catch (it catches only "
-                          "SingularSystemError/LinAlgError/UnitCircleRootError): observe() crashes",
-                   raises=ValueError, strict=True)
 def test_exact_inverse_with_a_superfluous_denominator_is_recovered():
     """The same P = 1/(m xi^2 + d xi) learned with Rational([1, 2], [1]) (true b1 = 0, oracle 2.7e-23)."""
     env = exact_env(Rational([1, 2], [1]))
@@ -246,6 +286,13 @@ def test_iv_holds_no_reference_to_the_true_plant(basis):
     task = u._task
     holder = types.SimpleNamespace(a=[{"k": (u._runner.loop.SP,)}], f=lambda: task)
     assert sorted(reachable_private(holder, env)) == ["loop.SP", "task"]
+
+
+@pytest.mark.parametrize("basis", BASIS_NAMES)
+def test_for_env_reads_only_the_public_attributes(basis):
+    """IVFeedforward.for_env reads controller, Ts, basis and weight from the env, nothing else."""
+    read = attributes_read_by(learners.IVFeedforward.for_env, wafer_env(basis))
+    assert read == {"controller", "Ts", "basis", "weight"}
 
 
 @pytest.fixture(scope="module")

@@ -13,16 +13,20 @@
 # Why these values. One trial is one episode and the policy acts before anything is measured, so on a fixed
 # task this is a continuous-armed bandit: gamma is irrelevant (every transition is terminal; 0 says so) and
 # the replay buffer holds every trial ever run (20,000 trials fit). The reward is -log10(J/J_fb), about
-# 0 (feedback only) to 8.4 (the default stage's basis optimum). Otherwise these are SB3's defaults (the
-# honest baseline: what a user gets without tuning on this problem) with learning_starts lowered from 100 to
-# a few hundred random trials, gradient_steps -1 (one gradient step per trial whatever --n-envs is), and a
-# buffer sized for the trial budget.
+# 0 (feedback only) to 8.4 (the default stage's basis optimum). Otherwise these are SB3's defaults (what a
+# user gets without tuning) with learning_starts raised from 100 to 500 random trials, gradient_steps -1 (one
+# gradient step per trial whatever --n-envs is), and a buffer sized for the trial budget.
+# SAC was tuned lightly, on the default task itself (no held-out task, which favours SAC): three 3,000-trial
+# runs, seed 0. SB3 defaults: deterministic-policy cost 0.27 x feedback-only at 2,750 trials; target_entropy
+# -35 alone: 0.26 x; target_entropy -35 with learning_rate 1e-3: 0.002-0.013 x from 2,500 trials. The last
+# is used. TD3 and PPO are untuned.
 
 sac:
   default:
     n_timesteps: 20000
     policy: MlpPolicy
-    learning_rate: 3.0e-4
+    learning_rate: 1.0e-3
+    target_entropy: -35.0   # -5 per action dimension of the default seven-parameter basis (SB3: -1 per dim)
     buffer_size: 100000
     learning_starts: 500
     batch_size: 256

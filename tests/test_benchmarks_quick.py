@@ -1,0 +1,84 @@
+"""The quick benchmark variant runs end to end, so the benchmark code cannot rot.
+
+No timing is asserted (timings depend on the machine); only that the table is complete and finite, that
+the references are the same computation (forced_response gives the env's error, the lifted updates the
+filter updates' theta), and that the files are written.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+
+from benchmarks.__main__ import main
+from benchmarks.suite import QUICK
+
+UPDATE_CASES = [("IV update", "polynomial"), ("IV update", "rational"), ("ILC update", "rational")]
+CASES = [("trial", "rational"), ("trial", "polynomial"), ("regressors", "rational"), *UPDATE_CASES]
+
+
+def _float(value: str) -> float:
+    return float(value) if value != "" else math.nan
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("benchmarks")
+    assert main(["--quick", "--out", str(out), "--no-progress"]) == 0
+    with open(out / "results.csv", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    return out, rows
+
+
+def test_every_case_at_every_size(quick_run):
+    _, rows = quick_run
+    found = {(r["case"], r["basis"], int(r["N"]), r["batch"]) for r in rows}
+    for N in QUICK.sizes:
+        for case, basis in CASES:
+            assert (case, basis, N, "") in found
+        for basis in ("polynomial", "rational"):
+            for batch in QUICK.batches:
+                assert ("vector env", basis, N, str(batch)) in found
+    assert len(rows) == len(QUICK.sizes) * (len(CASES) + 2 * len(QUICK.batches))
+
+
+def test_numbers_are_finite_and_positive(quick_run):
+    _, rows = quick_run
+    for r in rows:
+        assert _float(r["ours_s"]) > 0 and _float(r["ours_mb"]) > 0, r
+        if r["case"] == "vector env":
+            assert _float(r["trials_per_s"]) > 0 and _float(r["ref_trials_per_s"]) > 0, r
+        if r["ref_s"] != "":
+            assert _float(r["ref_s"]) > 0 and _float(r["ref_mb"]) > 0 and _float(r["speedup"]) > 0, r
+        elif r["case"] != "vector env":  # a lifted reference too large to run: the estimate instead
+            assert int(r["N"]) > QUICK.lifted_max_n
+            assert _float(r["ref_est_gb"]) > 0 and _float(r["ref_est_s"]) > 0, r
+
+
+def test_references_compute_the_same_thing(quick_run):
+    _, rows = quick_run
+    lifted_ran = 0
+    for r in rows:
+        if r["case"] == "trial":
+            assert _float(r["check"]) < 1e-6, r  # forced_response's e equals the env's
+        if r["case"] == "regressors" and r["ref_s"] != "":
+            assert _float(r["check"]) < 1e-6, r
+        if (r["case"], r["basis"]) in UPDATE_CASES and r["ref_s"] != "":
+            lifted_ran += 1
+            assert int(r["iterations"]) >= 1
+            assert _float(r["check"]) < 1e-4, r  # lifted and filtered theta agree (the learners' tol is 1e-5)
+    assert lifted_ran == len(UPDATE_CASES) * sum(N <= QUICK.lifted_max_n for N in QUICK.sizes)
+
+
+def test_files_and_report(quick_run):
+    out, _ = quick_run
+    machine = json.loads((out / "machine.json").read_text(encoding="utf-8"))
+    for key in ("cpu", "cores", "python", "numpy", "scipy"):
+        assert machine[key]
+    report = (out / "results.md").read_text(encoding="utf-8")
+    for heading in ("## Machine", "## Against the references", "## Vector env throughput", "## Targets"):
+        assert heading in report
+    assert not list(out.glob("*.tmp"))  # atomic writes leave no temporary files
