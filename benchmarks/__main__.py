@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
         write_results(args.out, rows, info, command)
 
     rows = run(config, progress=not args.no_progress, on_row=save)
+    info["load_average_at_end"] = machine_info()["load_average_at_start"]
     paths = write_results(args.out, rows, info, command)
     print(report_markdown(rows, info, command))
     print(f"written: {', '.join(str(p) for p in paths.values())}")

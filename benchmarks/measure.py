@@ -78,17 +78,13 @@ def write_atomic(path: str | Path, text: str) -> None:
 def measure(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, repeats: int = 5,
             budget_s: float = 10.0, single_pass: bool = False, prepare_in_memory: bool = False
             ) -> tuple[Timing, float]:
-    """(timing, peak MB) of ``fn(*prepare())``: the timing from ``time_call`` and the peak from one
-    more call under tracemalloc (with ``prepare_in_memory``, the memory ``prepare`` allocates counts
-    too: matrices built before the timed work but alive during it). ``single_pass``: one call only,
-    timed while traced (the quick variant; tracemalloc adds a little time)."""
-    if not single_pass:
-        timing = time_call(fn, prepare, repeats, budget_s)
-        if prepare_in_memory:
-            mb, _ = peak_mb(lambda: fn(*(prepare() if prepare is not None else ())))
-        else:
-            mb, _ = peak_mb(fn, prepare)
-        return timing, mb
+    """(timing, peak MB) of ``fn(*prepare())``.
+
+    The peak comes from a first call under tracemalloc; with ``prepare_in_memory`` the memory that
+    ``prepare`` allocates counts too (matrices built before the timed work and alive during it). The
+    timing is ``time_call``'s, except when that traced call alone took ``budget_s`` or more (its
+    tracing overhead is then negligible) or ``single_pass`` is set (the quick variant): the traced call
+    is the timing."""
     args = () if prepare is None or prepare_in_memory else prepare()
     gc.collect()
     tracemalloc.start()
@@ -102,4 +98,8 @@ def measure(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, 
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    return Timing(elapsed, elapsed, 1, result), peak / 1e6
+    del args
+    if single_pass or elapsed >= budget_s:
+        return Timing(elapsed, elapsed, 1, result), peak / 1e6
+    del result
+    return time_call(fn, prepare, repeats, budget_s), peak / 1e6

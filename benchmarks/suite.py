@@ -16,8 +16,9 @@ Every case is measured at each N of the configuration against its reference, in 
   each batch size against a loop of sequential ``env.step`` calls.
 
 Times are the best of up to ``repeats`` calls (stopping once a measurement has used ``budget_s``);
-peak memory is measured in one extra call under ``tracemalloc``. Every trial uses a fresh theta, so no
-cache of an earlier trial is hit.
+peak memory is measured in one more call under ``tracemalloc``, which is also the timing when it alone
+takes ``budget_s`` or more (and in the quick variant: ``single_pass``). Every trial uses a fresh theta,
+as in RL or Monte Carlo, so no cache of an earlier trial is hit.
 """
 
 from __future__ import annotations
@@ -52,8 +53,8 @@ class Config:
     sizes: tuple[int, ...] = (1_000, 4_000, 10_000, 100_000)
     batches: tuple[int, ...] = (1, 16, 256)
     sequential: int = 256
-    repeats: int = 5
-    budget_s: float = 10.0
+    repeats: int = 25
+    budget_s: float = 5.0
     lifted_max_gb: float = 4.0
     lifted_max_n: int = 10_000
     cases: tuple[str, ...] = CASES

@@ -41,10 +41,12 @@ def _rl_agent(env, seed: int, quick: bool, folder: Path):
     path = os.environ.get("RATFF_RL_MODEL")
     if not path:
         run_dir = folder / f"sac_seed{seed}"
-        model_file = run_dir / "final_model.zip"
+        model_file = run_dir / "model.zip"
         if not model_file.exists():
-            args = rl_train.default_args(algo="sac", trials=300 if quick else 3000, seed=seed, out=str(run_dir))
-            rl_train.run(args)
+            args = rl_train.default_args(algo="sac", trials=300 if quick else 3000, seed=seed, out=str(run_dir),
+                                         resume=True)
+            if rl_train.run(args) != 0:
+                raise RuntimeError(f"SAC training in {run_dir} failed")
         path = str(model_file)
     return rl.RLAgent.load(path, env)
 

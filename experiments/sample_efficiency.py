@@ -22,8 +22,9 @@ policy measured by the evaluation callback every ``--eval-every`` trials on a se
 are not counted as used). The costs of the exploratory trials themselves are drawn faintly (a running
 median for SAC).
 
-Table (``table.md``, ``table.csv``): trials needed to reach 10x and 2x the oracle's cost on those curves
-(resolution: one trial, SAC one evaluation interval; "-" when never reached), the final cost and its ratio
+Table (``table.md``, ``table.csv``): trials needed to reach 1000x, 100x, 10x and 2x the oracle's cost on those
+curves (resolution: one trial, SAC one evaluation interval; "-" when never reached), the final cost (SAC: the
+saved model run through ``learners.run``, mean of five trials) and its ratio
 to the oracle, wall time per trial (everything: simulation and learning, on this machine, with whatever else
 was running) and the learner's own share (update or gradient steps; for SAC it is the wall time minus the
 measured simulation time).
@@ -50,7 +51,7 @@ import learners
 import ratff_gym  # noqa: F401  (registers the envs)
 from learners.blackbox import BlackBoxAgent
 from learners.rl import RLAgent
-from learners.rl_train import latest_checkpoint, read_csv, train
+from learners.rl_train import read_csv, train
 from ratff_gym import plants
 
 from .output import format_table, out_dir, save_figure, write_csv, write_json
@@ -58,8 +59,8 @@ from .output import format_table, out_dir, save_figure, write_csv, write_json
 ENV_ID = "ratff_gym/FlexibleStage-v0"
 NOISE_STD = 1e-8
 CURVE_COLUMNS = ("learner", "kind", "trials", "cost")
-TABLE_COLUMNS = ("learner", "trials_run", "trials_to_10x", "trials_to_2x", "final_cost", "final_vs_oracle",
-                 "wall_ms_per_trial", "learner_ms_per_trial")
+TABLE_COLUMNS = ("learner", "trials_run", "trials_to_1000x", "trials_to_100x", "trials_to_10x", "trials_to_2x",
+                 "final_cost", "final_vs_oracle", "wall_ms_per_trial", "learner_ms_per_trial")
 
 
 def make_env():
@@ -141,7 +142,6 @@ def run_loop_learner(name: str, agent, trials: int, seed: int, out: Path, recomm
 def run_sac(trials: int, seed: int, out: Path, eval_every: int, resume: bool, progress: bool) -> None:
     """Train SAC with the train-rl code, then run the saved model through learners.run."""
     sac_dir = out / "sac"
-    resume = resume and latest_checkpoint(sac_dir / "checkpoints") is not None
     result = train("sac", trials, sac_dir, seed=seed, env_kwargs={"noise_std": NOISE_STD}, resume=resume,
                    eval_every=eval_every, checkpoint_every=max(eval_every, 2000), progress=progress)
     if result.interrupted:
@@ -158,6 +158,11 @@ def run_sac(trials: int, seed: int, out: Path, eval_every: int, resume: bool, pr
     env = make_env()
     agent = RLAgent.load(sac_dir / "model.zip", env)
     check = learners.run(env, agent, 5, seed=seed + 7)
+    # the last point: the saved model in the comparison loop (the evaluation at the last trial ran before the
+    # last gradient step, so it can differ from the saved model)
+    curve.append({"learner": "sac", "kind": "recommended", "trials": len(rows) + 1,
+                  "cost": float(np.mean([r["cost"] for r in check]))})
+    write_csv(out / "sac_curve.csv", curve, CURVE_COLUMNS)
     sim = simulation_ms(make_env(), check[-1]["theta"])
     wall = rows[-1]["wall_s"] if rows else result.wall_s
     timing = {"learner": "sac", "trials_run": len(rows), "wall_s": wall,
@@ -197,15 +202,17 @@ def report(out: Path) -> list[dict]:
         timing_path = out / f"{name}_timing.json"
         timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
         n = int(timing.get("trials_run", rec[-1][0]))
-        t10, t2 = _first_at(rec, 10 * J_o), _first_at(rec, 2 * J_o)
-        rows.append({"learner": name, "trials_run": n, "trials_to_10x": t10 if t10 is not None else "-",
-                     "trials_to_2x": t2 if t2 is not None else "-", "final_cost": rec[-1][1],
+        row = {"learner": name, "trials_run": n}
+        for factor in (1000, 100, 10, 2):
+            reached = _first_at(rec, factor * J_o)
+            row[f"trials_to_{factor}x"] = reached if reached is not None else "-"
+        rows.append({**row, "final_cost": rec[-1][1],
                      "final_vs_oracle": rec[-1][1] / J_o,
                      "wall_ms_per_trial": 1e3 * timing["wall_s"] / n if timing else float("nan"),
                      "learner_ms_per_trial": 1e3 * timing["learner_s"] / n if timing else float("nan")})
-    rows.append({"learner": "oracle", "trials_run": "-", "trials_to_10x": "-", "trials_to_2x": "-",
-                 "final_cost": J_o, "final_vs_oracle": 1.0, "wall_ms_per_trial": float("nan"),
-                 "learner_ms_per_trial": float("nan")})
+    rows.append({"learner": "oracle", "trials_run": "-", "trials_to_1000x": "-", "trials_to_100x": "-",
+                 "trials_to_10x": "-", "trials_to_2x": "-", "final_cost": J_o, "final_vs_oracle": 1.0,
+                 "wall_ms_per_trial": float("nan"), "learner_ms_per_trial": float("nan")})
     write_csv(out / "table.csv", rows, TABLE_COLUMNS)
     formats = {"final_cost": ".3g", "final_vs_oracle": ".3g", "wall_ms_per_trial": ".3g",
                "learner_ms_per_trial": ".3g"}
@@ -286,10 +293,10 @@ def main(argv=None) -> int:
     J_fb = env.unwrapped.feedback_cost
     write_json(out / "oracle.json", {"cost": J_o, "theta": theta_o.tolist(), "feedback_cost": J_fb,
                                      "normalized_cost": J_o / J_fb})
-    write_json(out / "machine.json", {"platform": platform.platform(), "python": sys.version.split()[0],
-                                      "cpus": os.cpu_count(), "load_average_at_start": os.getloadavg(),
-                                      "command": " ".join(sys.argv), "simulation_ms_per_trial":
-                                      simulation_ms(make_env(), theta_o)})
+    machine = {"platform": platform.platform(), "python": sys.version.split()[0], "cpus": os.cpu_count(),
+               "load_average_at_start": os.getloadavg(), "command": " ".join(sys.argv),
+               "learners": sorted(todo), "simulation_ms_per_trial": simulation_ms(make_env(), theta_o)}
+    write_json(out / f"machine_{'_'.join(sorted(todo))}.json", machine)
     try:
         if "iv" in todo:
             run_loop_learner("iv", learners.IVFeedforward.for_env(env), args.iv_trials, args.seed, out, "trial",
@@ -312,7 +319,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted: partial results below (continue SAC with --resume)", file=sys.stderr)
     report(out)
-    write_json(out / "run_wall.json", {"wall_s": time.perf_counter() - start, "command": " ".join(sys.argv)})
+    write_json(out / f"run_wall_{'_'.join(sorted(todo))}.json",
+               {"wall_s": time.perf_counter() - start, "command": " ".join(sys.argv)})
     print((out / "table.md").read_text())
     print(f"plot: {out / 'sample_efficiency.png'}")
     return 0

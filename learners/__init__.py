@@ -2,13 +2,18 @@
 
 - ``IVFeedforward``: instrumental-variable iterative feedforward (data only; Blanken Procedure 2).
 - ``BasisILC``, ``ExtendedFIR``, ``LiftedILC``: model-based norm-optimal ILC (Bolder et al.).
+- ``BlackBoxAgent`` (CMA-ES, optuna) and ``RLAgent`` (a trained stable-baselines3 model), with
+  ``wrap_for_sb3`` (the wrappers SB3 needs) and ``learners.rl_train`` (``ratff train-rl``).
 - ``run``: the comparison loop; ``oracle``: the best theta of the env's basis (evaluation only).
 """
 
 from .agent import Agent, check_observation
+from .blackbox import BlackBoxAgent
 from .comparison import run
 from .ilc import BasisILC, ExtendedFIR, LiftedILC
 from .iv import IVFeedforward
 from .oracle import oracle
+from .rl import RLAgent, wrap_for_sb3
 
-__all__ = ["Agent", "BasisILC", "ExtendedFIR", "IVFeedforward", "LiftedILC", "check_observation", "oracle", "run"]
+__all__ = ["Agent", "BasisILC", "BlackBoxAgent", "ExtendedFIR", "IVFeedforward", "LiftedILC", "RLAgent",
+           "check_observation", "oracle", "run", "wrap_for_sb3"]

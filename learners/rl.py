@@ -136,9 +136,10 @@ class ThetaMap:
             raise ValueError(f"theta must have {self.n_params} entries, got {th.size}")
         a = np.sign(th) * np.log1p(np.abs(th) / self.low) / self._decades
         p = self.positive
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.log(np.where(th[p] > 0, th[p], self.low[p] * 1e-300) / self.low[p])
-        a[p] = 2.0 * ratio / np.log(self.high[p] / self.low[p]) - 1.0 if np.any(p) else a[p]
+        if np.any(p):
+            safe = np.where(th[p] > 0, th[p], self.low[p] * 1e-300)
+            with np.errstate(divide="ignore", invalid="ignore"):  # a mass range of one value: 0/0
+                a[p] = 2.0 * np.log(safe / self.low[p]) / np.log(self.high[p] / self.low[p]) - 1.0
         return np.clip(np.nan_to_num(a, nan=-1.0), -1.0, 1.0)
 
     def describe(self) -> list[dict[str, Any]]:
@@ -294,9 +295,7 @@ class WrapperOptions:
 
 def theta_map_for(env, **options) -> ThetaMap:
     """The :class:`ThetaMap` that ``wrap_for_sb3(env, **options)`` uses (also used by ``BlackBoxAgent``)."""
-    opts = WrapperOptions.from_dict({k: v for k, v in options.items()
-                                     if k in ("mass_range", "resonance_range_hz", "positive_mass")})
-    return opts.theta_map(env)
+    return WrapperOptions.from_dict(options).theta_map(env)
 
 
 def wrap_for_sb3(env: gym.Env, **options) -> gym.Env:
@@ -327,9 +326,12 @@ def _algo_class(algo: str):
 
 
 def detect_algo(path: str | Path) -> str:
-    """The SB3 algorithm ('sac', 'td3', ...) of a saved model zip, read from its policy class' module."""
+    """The SB3 algorithm ('sac', 'td3', ...) of a saved model zip: the name ``ratff train-rl`` stores with the
+    model, else the module of its policy class (which does not tell PPO from A2C)."""
     with zipfile.ZipFile(path) as zf:
         data = json.loads(zf.read("data").decode())
+    if str(data.get("ratff_algo", "")).lower() in _SB3_ALGOS:
+        return str(data["ratff_algo"]).lower()
     module = str(data.get("policy_class", {}).get("__module__", ""))
     for algo in _SB3_ALGOS:
         if f".{algo}." in module or module.endswith(f".{algo}"):

@@ -12,9 +12,11 @@ One env step is one trial, so SB3's timesteps are trials. Training writes into `
   off-policy algorithms; only the newest buffer is kept), and a final one. ``--resume`` loads the newest
   checkpoint (and buffer), cuts ``trials.csv``/``eval.csv`` back to it and continues the trial count
   (``reset_num_timesteps=False``) up to ``--trials`` in total: the CSV stays contiguous, no trial is
-  counted twice. Ctrl-C saves a checkpoint at the current trial first (the replay buffer may then miss
-  the last vectorised step's transitions). A resumed run continues the same random streams only
-  statistically: it is not bit-identical to an uninterrupted one.
+  counted twice. The checkpoint's hyperparameters and action map are used (YAML changes do not apply).
+  Ctrl-C saves a checkpoint at the current trial first (the replay buffer may then miss the last
+  vectorised step's transitions). A resumed run draws fresh, seeded random streams (seed + trials done):
+  it is reproducible but not bit-identical to an uninterrupted run. Without any checkpoint, --resume
+  starts over (the trials logged before the crash are discarded).
 - ``model.zip`` (final), ``best_model.zip`` (best evaluation), ``tb/`` (TensorBoard), ``run.json``.
 
 Reproducibility: the same seed, algorithm, hyperparameters, --n-envs and machine give the same trials
@@ -384,7 +386,12 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
         if not resume and (trials_csv.exists() or latest_checkpoint(ckpt_dir)):
             raise FileExistsError(f"{out} already holds a training run; pass --resume to continue it or "
                                   "choose another --out")
+        if resume and latest is None:  # nothing to resume from: trials logged before the crash are lost
+            trials_csv.unlink(missing_ok=True)
+            eval_csv.unlink(missing_ok=True)
         done = latest[0] if latest else 0
+        if latest:  # a resumed run keeps the action map and features it was trained with
+            wrapper_kwargs = _saved_attribute(latest[1], "ratff_wrapper") or wrapper_kwargs
         wall_offset = 0.0
         run_seed = seed + done  # a resumed run continues with fresh (but seeded) random streams
         set_random_seed(run_seed)
@@ -403,6 +410,7 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
             model = cls(env=env, seed=seed, device="cpu", tensorboard_log=tb, verbose=verbose, **kwargs)
         model.ratff_wrapper = wrapper_kwargs  # saved with every checkpoint: RLAgent.load rebuilds the map
         model.ratff_env = {"env_id": env_id, "env_kwargs": env_kwargs}
+        model.ratff_algo = algo
         _write_run_json(out, algo, trials, seed, n_envs, env_id, env_kwargs, hp, done)
         remaining = trials - done
         if remaining <= 0:
@@ -442,6 +450,14 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
     finally:
         th.use_deterministic_algorithms(previous[0])
         th.set_num_threads(previous[1])
+
+
+def _saved_attribute(path: Path, name: str):
+    """A JSON attribute saved with an SB3 model zip (None if absent)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        return json.loads(zf.read("data").decode()).get(name)
 
 
 def _save_checkpoint(model, directory: Path, steps: int, buffer: bool) -> None:
@@ -515,6 +531,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--verbose", type=int, default=0, help="SB3 verbosity")
 
 
+def default_args(**overrides) -> argparse.Namespace:
+    """The ``train-rl`` options with their defaults, updated with ``overrides`` (option names with
+    underscores, e.g. ``default_args(algo="sac", trials=3000, seed=1, out="runs/sac", resume=True)``), for
+    calling :func:`run` from code. ``out`` is required."""
+    parser = argparse.ArgumentParser(add_help=False)
+    add_arguments(parser)
+    for action in parser._actions:
+        action.required = False
+    args = parser.parse_args([])
+    unknown = set(overrides) - set(vars(args))
+    if unknown:
+        raise TypeError(f"unknown train-rl options {sorted(unknown)}")
+    vars(args).update(overrides)
+    if not args.out:
+        raise ValueError("default_args needs out=... (the output folder)")
+    return args
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``ratff train-rl``; returns the exit status (0 done, 1 error, 130 interrupted)."""
     env_kwargs: dict[str, Any] = {}
@@ -546,5 +580,6 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["ALGOS", "DEFAULT_ENV_ID", "TrainResult", "add_arguments", "algorithm_kwargs", "default_config_path",
+__all__ = ["ALGOS", "DEFAULT_ENV_ID", "TrainResult", "add_arguments", "algorithm_kwargs", "default_args",
+           "default_config_path",
            "latest_checkpoint", "load_hyperparams", "make_vec", "read_csv", "run", "train"]
