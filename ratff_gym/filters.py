@@ -88,6 +88,23 @@ def shift(x: np.ndarray, delay: int, hold_end: bool = False, hold_start: bool = 
     return out
 
 
+def _all_pole_sos(poles: np.ndarray, gain: float) -> np.ndarray:
+    """Sections of gain / prod(1 - p_i z^-1) (conjugate-closed poles, as from ``_pair_conjugates``):
+    one section per complex pair or per two real poles, the gain in the first. Faster than
+    ``zpk2sos`` for the low-order all-pole filters (B^-1) built in every trial."""
+    real = np.sort(poles[poles.imag == 0].real)
+    upper = poles[poles.imag > 0]
+    rows = [[1.0, 0.0, 0.0, 1.0, -2.0 * p.real, abs(p) ** 2] for p in upper]
+    for i in range(0, real.size - 1, 2):
+        a, b = real[i], real[i + 1]
+        rows.append([1.0, 0.0, 0.0, 1.0, -(a + b), a * b])
+    if real.size % 2:
+        rows.append([1.0, 0.0, 0.0, 1.0, -real[-1], 0.0])
+    sos = np.array(rows, dtype=float)
+    sos[0, 0] = gain
+    return sos
+
+
 def zpk_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, z) -> np.ndarray:
     """gain z^-delay prod(1 - z_i/z) / prod(1 - p_i/z) at complex points z."""
     z = np.asarray(z, dtype=complex)
@@ -126,10 +143,13 @@ class ZpkFilter:
     def sos(self) -> np.ndarray:
         """Second-order sections (built on first use)."""
         if not self._sos:
-            n = max(self.zeros.size, self.poles.size, 1)
-            zp = np.concatenate([self.zeros, np.zeros(n - self.zeros.size)])
-            pp = np.concatenate([self.poles, np.zeros(n - self.poles.size)])
-            self._sos.append(signal.zpk2sos(zp, pp, float(self.gain)))
+            if self.zeros.size == 0 and self.poles.size:
+                self._sos.append(_all_pole_sos(self.poles, float(self.gain)))
+            else:
+                n = max(self.zeros.size, self.poles.size, 1)
+                zp = np.concatenate([self.zeros, np.zeros(n - self.zeros.size)])
+                pp = np.concatenate([self.poles, np.zeros(n - self.poles.size)])
+                self._sos.append(signal.zpk2sos(zp, pp, float(self.gain)))
         return self._sos[0]
 
     @property

@@ -321,3 +321,12 @@ def test_add_filters_is_the_parallel_connection(first, second):
     np.testing.assert_allclose(total.freqresp(z), first.freqresp(z) + second.freqresp(z), rtol=1e-9)
     zero = ZpkFilter([], [], 0.0)
     assert lti.add_filters(first, zero) is first and lti.add_filters(zero, second) is second
+
+
+def test_all_pole_filter_matches_lfilter():
+    """The fast all-pole section builder (used for B^-1 in every trial) against lfilter."""
+    poles = np.array([0.9 * np.exp(0.4j), 0.9 * np.exp(-0.4j), 0.5, -0.3, 0.7])
+    x = np.random.default_rng(3).standard_normal(400)
+    den = np.real(np.poly(poles))
+    expected = signal.lfilter([2.5], den, x)
+    np.testing.assert_allclose(ZpkFilter([], poles, 2.5).apply(x), expected, rtol=1e-10, atol=1e-12)
