@@ -76,15 +76,16 @@ def write_atomic(path: str | Path, text: str) -> None:
 
 
 def measure(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, repeats: int = 5,
-            budget_s: float = 10.0, single_pass: bool = False, prepare_in_memory: bool = False
-            ) -> tuple[Timing, float]:
+            budget_s: float = 10.0, single_pass: bool = False, prepare_in_memory: bool = False,
+            traced_timing: bool = False) -> tuple[Timing, float]:
     """(timing, peak MB) of ``fn(*prepare())``.
 
     The peak comes from a first call under tracemalloc; with ``prepare_in_memory`` the memory that
     ``prepare`` allocates counts too (matrices built before the timed work and alive during it). The
-    timing is ``time_call``'s, except when that traced call alone took ``budget_s`` or more (its
-    tracing overhead is then negligible) or ``single_pass`` is set (the quick variant): the traced call
-    is the timing."""
+    timing is ``time_call``'s, except with ``single_pass`` (the quick variant) and, with
+    ``traced_timing``, when the traced call alone took ``budget_s`` or more: the traced call is then the
+    timing. Use ``traced_timing`` only for work made of a few large array operations (the lifted
+    products), where tracing costs nothing; it slows code with many small allocations several-fold."""
     args = () if prepare is None or prepare_in_memory else prepare()
     gc.collect()
     tracemalloc.start()
@@ -99,7 +100,7 @@ def measure(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, 
     finally:
         tracemalloc.stop()
     del args
-    if single_pass or elapsed >= budget_s:
+    if single_pass or (traced_timing and elapsed >= budget_s):
         return Timing(elapsed, elapsed, 1, result), peak / 1e6
     del result
     return time_call(fn, prepare, repeats, budget_s), peak / 1e6

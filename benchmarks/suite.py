@@ -17,8 +17,8 @@ Every case is measured at each N of the configuration against its reference, in 
 
 Times are the best of up to ``repeats`` calls (stopping once a measurement has used ``budget_s``);
 peak memory is measured in one more call under ``tracemalloc``, which is also the timing when it alone
-takes ``budget_s`` or more (and in the quick variant: ``single_pass``). Every trial uses a fresh theta,
-as in RL or Monte Carlo, so no cache of an earlier trial is hit.
+takes ``budget_s`` or more for a lifted reference (and always in the quick variant: ``single_pass``).
+Every trial uses a fresh theta, as in RL or Monte Carlo, so no cache of an earlier trial is hit.
 """
 
 from __future__ import annotations
@@ -105,9 +105,12 @@ class Runner:
         self.rng = np.random.default_rng(self.config.seed)
 
     # ------------------------------------------------------------------ helpers
-    def _measure(self, fn: Callable, prepare: Callable | None = None, prepare_in_memory: bool = False):
+    def _measure(self, fn: Callable, prepare: Callable | None = None, lifted: bool = False):
+        """Timing and peak MB; for a lifted reference the memory of its set-up counts and a call that
+        takes the whole budget is timed once (under tracemalloc, which costs nothing for its products)."""
         cfg = self.config
-        return measure(fn, prepare, cfg.repeats, cfg.budget_s, cfg.single_pass, prepare_in_memory)
+        return measure(fn, prepare, cfg.repeats, cfg.budget_s, cfg.single_pass, prepare_in_memory=lifted,
+                       traced_timing=lifted)
 
     def _next_theta(self, p: Problem, kind: str) -> Callable[[], tuple]:
         return lambda: (p.thetas(kind, 1, self.rng)[0],)
@@ -149,7 +152,7 @@ class Runner:
         row = dict(case="regressors", basis="rational", N=p.N, ours_s=ours.best, ours_median_s=ours.median,
                    ours_repeats=ours.repeats, ours_mb=ours_mb, reference="lifted Xi products")
         if self.config.lifted_runs(p.N):
-            ref, ref_mb = self._measure(lambda: regressors_lifted(basis, p.r))
+            ref, ref_mb = self._measure(lambda: regressors_lifted(basis, p.r), lifted=True)
             lifted = ref.result
             self.lifted_seen["regressors"] = (p.N, ref.best, ref_mb)
             check = float(np.max(np.abs(lifted - filtered) / np.max(np.abs(filtered), axis=0)))
@@ -186,8 +189,7 @@ class Runner:
                    iterations=iterations)
         key = f"{case} {kind}"
         if self.config.lifted_runs(p.N):
-            ref, ref_mb = self._measure(update, lambda: (make_lifted(snap.learner, iterations),),
-                                        prepare_in_memory=True)
+            ref, ref_mb = self._measure(update, lambda: (make_lifted(snap.learner, iterations),), lifted=True)
             lifted = ref.result
             self.lifted_seen[key] = (p.N, ref.best, ref_mb)
             row.update(ref_s=ref.best, ref_median_s=ref.median, ref_repeats=ref.repeats, ref_mb=ref_mb,
