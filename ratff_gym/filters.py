@@ -19,9 +19,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal
 
-#: State entries below this magnitude are set to zero between chunks. It keeps IIR states that decay
-#: towards zero (after a move has ended) out of the subnormal range, where arithmetic is ~20x slower.
-#: Signals here are physical (metres, newtons); 1e-200 is far below anything meaningful.
+from .fpu import flush_denormals
+
+#: Where the CPU's flush-to-zero mode cannot be used (``ratff_gym.fpu``), state entries below this
+#: magnitude are set to zero between chunks. It keeps IIR states that decay towards zero (after a move
+#: has ended) out of the subnormal range, where arithmetic is ~20x slower. Signals here are physical
+#: (metres, newtons); 1e-200 is far below anything meaningful.
 FLUSH_THRESHOLD = 1e-200
 #: Samples filtered between two flushes of the filter state.
 CHUNK = 8192
@@ -57,8 +60,9 @@ def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None
     n = x.shape[-1]
     if zi is None:
         zi = np.zeros((sos.shape[0],) + x.shape[:-1] + (2,))
-    if n <= CHUNK:
-        return signal.sosfilt(sos, x, axis=-1, zi=zi)[0]
+    with flush_denormals() as flushing:
+        if flushing or n <= CHUNK:
+            return signal.sosfilt(sos, x, axis=-1, zi=zi)[0]
     out = np.empty_like(x)
     for start in range(0, n, CHUNK):
         stop = min(start + CHUNK, n)
@@ -126,7 +130,7 @@ class ZpkFilter:
     poles: np.ndarray
     gain: float
     delay: int = 0
-    _sos: list = field(default_factory=list, init=False, repr=False, compare=False)
+    _sos: list = field(default_factory=list, init=False, repr=False, compare=False)  # [sos, unit zi] cache
 
     def __post_init__(self) -> None:
         z = _pair_conjugates(self.zeros, "zeros")
@@ -171,7 +175,9 @@ class ZpkFilter:
         x = np.asarray(x, dtype=float)
         zi = None
         if at_rest:
-            unit = signal.sosfilt_zi(self.sos).reshape((self.sos.shape[0],) + (1,) * (x.ndim - 1) + (2,))
+            if len(self._sos) < 2:
+                self._sos.append(signal.sosfilt_zi(self.sos))
+            unit = self._sos[1].reshape((self.sos.shape[0],) + (1,) * (x.ndim - 1) + (2,))
             zi = unit * x[..., 0][None, ..., None]
         return shift(sosfilt_flushed(self.sos, x, zi), self.delay, hold_start=at_rest)
 

@@ -330,3 +330,21 @@ def test_all_pole_filter_matches_lfilter():
     den = np.real(np.poly(poles))
     expected = signal.lfilter([2.5], den, x)
     np.testing.assert_allclose(ZpkFilter([], poles, 2.5).apply(x), expected, rtol=1e-10, atol=1e-12)
+
+
+def test_flush_to_zero_leaves_results_and_fpu_state_unchanged():
+    """The subnormal remedy: results equal plain sosfilt where no subnormal arises, and the FPU
+    environment is restored after the block."""
+    from ratff_gym import fpu
+
+    sos = signal.butter(6, 0.2, output="sos")
+    x = np.zeros(30_000)
+    x[:50] = np.random.default_rng(0).standard_normal(50)
+    ref = signal.sosfilt(sos, x)
+    out = sosfilt_flushed(sos, x)
+    big = np.abs(ref) > 1e-290
+    np.testing.assert_allclose(out[big], ref[big], rtol=1e-12, atol=0)
+    assert np.all(np.abs(out[~big]) <= 1e-290)
+    with fpu.flush_denormals():
+        pass
+    assert np.float64(1e-310) * 1.0 != 0.0  # subnormals are back to normal behaviour outside the block
