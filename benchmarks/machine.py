@@ -41,6 +41,21 @@ def _blas() -> str:
         return "unknown"
 
 
+def _commit() -> str:
+    """The repository's HEAD (short hash, '+ changes' when the work tree differs), or 'unknown'."""
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + (" + changes" if dirty else "")
+
+
 def machine_info() -> dict[str, str]:
     """A flat dict of strings describing the machine and software."""
     import control
@@ -56,6 +71,7 @@ def machine_info() -> dict[str, str]:
                if k in os.environ}
     return {
         "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "commit": _commit(),
         "cpu": _cpu_model(),
         "cores": str(os.cpu_count()),
         "memory_gb": str(_memory_gb()),

@@ -26,15 +26,21 @@ class Timing:
 def time_call(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, repeats: int = 5,
               budget_s: float = 10.0) -> Timing:
     """Time ``fn(*prepare())`` up to ``repeats`` times (at least once), stopping early once the calls
-    have taken ``budget_s`` in total; ``prepare`` (untimed) builds fresh arguments for each call."""
+    have taken ``budget_s`` in total; ``prepare`` (untimed) builds fresh arguments for each call. The
+    garbage collector is off during each call, as in ``timeit`` (a collection just before a short call
+    would also leave the caches cold: about 1 ms more per trial)."""
     times, result = [], None
     spent = 0.0
+    gc.collect()
     for _ in range(max(1, repeats)):
         args = prepare() if prepare is not None else ()
-        gc.collect()
-        start = time.perf_counter()
-        result = fn(*args)
-        elapsed = time.perf_counter() - start
+        gc.disable()
+        try:
+            start = time.perf_counter()
+            result = fn(*args)
+            elapsed = time.perf_counter() - start
+        finally:
+            gc.enable()
         times.append(elapsed)
         spent += elapsed
         if spent >= budget_s:
@@ -68,6 +74,7 @@ def write_atomic(path: str | Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are ordinary files
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

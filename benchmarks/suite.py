@@ -183,6 +183,9 @@ class Runner:
 
         ours, ours_mb = self._measure(update, lambda: (snap.fresh(),))
         learner = ours.result
+        if "iterations" not in learner.last_update:
+            raise RuntimeError(f"{case} ({kind}) at N = {p.N}: the learner did not update on its second trial "
+                               f"({learner.last_update}); the benchmark needs a trial it learns from")
         iterations = int(learner.last_update["iterations"])
         row = dict(case=case, basis=kind, N=p.N, ours_s=ours.best, ours_median_s=ours.median,
                    ours_repeats=ours.repeats, ours_mb=ours_mb, reference="lifted N x N matrices",
