@@ -9,27 +9,16 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from learners.files import atomic_write_text
+
+__all__ = ["atomic_write_text", "format_table", "out_dir", "save_figure", "write_csv", "write_json"]
+
 
 def out_dir(path: str | os.PathLike) -> Path:
     """Create (if needed) and return an output folder."""
     p = Path(path)
     p.mkdir(parents=True, exist_ok=True)
     return p
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write text to ``path`` atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_csv(path: str | os.PathLike, rows: Sequence[dict], columns: Sequence[str] | None = None) -> None:

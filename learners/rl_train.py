@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import copy
 import csv
+import io
 import json
 import math
 import os
@@ -44,6 +45,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from .files import atomic_write_text
 from .rl import WrapperOptions, _algo_class, wrap_for_sb3
 
 ALGOS = ("sac", "td3", "ppo")
@@ -178,18 +180,11 @@ def make_vec(env_id: str, env_kwargs: dict, wrapper_kwargs: dict, n_envs: int, s
 
 # ---------------------------------------------------------------------------------------------- files
 def _atomic_rows(path: Path, columns, rows) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(columns)
-            writer.writerows(rows)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    buf = io.StringIO()
+    writer = csv.writer(buf)
+    writer.writerow(columns)
+    writer.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
 
 
 def read_csv(path: str | os.PathLike) -> list[dict[str, float]]:
