@@ -35,7 +35,6 @@ import os
 import platform
 import re
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from importlib import resources
@@ -484,10 +483,7 @@ def _write_run_json(out: Path, algo, trials, seed, n_envs, env_id, env_kwargs, h
             "resumed_from": done, "python": sys.version.split()[0], "platform": platform.platform(),
             "stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
             "torch_threads": torch.get_num_threads()}
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=".run.json.", suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(info, fh, indent=2, default=str)
-    os.replace(tmp, out / "run.json")
+    atomic_write_text(out / "run.json", json.dumps(info, indent=2, default=str))
 
 
 # ---------------------------------------------------------------------------------------------- command

@@ -161,10 +161,6 @@ class ZpkFilter:
         """Number of poles."""
         return int(self.poles.size)
 
-    def is_stable(self, margin: float = 0.0) -> bool:
-        """True when all poles lie strictly inside the circle of radius 1 - margin."""
-        return bool(self.poles.size == 0 or np.max(np.abs(self.poles)) < 1.0 - margin)
-
     def apply(self, x: np.ndarray, at_rest: bool = False) -> np.ndarray:
         """Filter ``x`` along its last axis. Shape is preserved.
 

@@ -103,7 +103,7 @@ class TrialRunner:
     def loop_response(self, theta: np.ndarray, f: np.ndarray, task: Task) -> np.ndarray:
         """SP f: from the cached SP Psi r for a linear basis, else by filtering f."""
         if task.SP_Psi_r is not None:
-            return task.SP_Psi_r @ theta if theta.ndim == 1 else np.einsum("...nk,...k->...n", task.SP_Psi_r, theta)
+            return task.SP_Psi_r @ theta
         return self.loop.SP.apply(f)
 
     def disturbance_error(self, r: np.ndarray, rngs) -> np.ndarray | None:
