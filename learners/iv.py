@@ -16,6 +16,13 @@ are not (here prefiltered by B_k^-1 like the regressors, the refined-IV form). A
 block vanishes (C_ff = 0): the first iteration then uses the regressors themselves (a least-squares
 start) and the IV iterations take over from its theta.
 
+Safeguard (beyond the papers): from the second update of a task on (without ``optimal``, whose
+polish keeps the better of the IV solution and theta_j by the same measure), a step that would raise the
+predicted cost ||e_tilde - C_ff(theta) w||_W^2 on the averaged data above that of the theta just applied
+is halved until it does not, or refused (``step`` in the record: 1 = the full IV step, 0 = refused).
+Near the noise floor the IV estimate scatters around a fixed point that is no minimiser, so without
+this a new estimate can be worse than the last.
+
 ``optimal=True`` (beyond the papers): the IV fixed point satisfies Z^T e_hat = 0, which is a stationary
 point of ||e||^2 only when Z is the gradient of e_hat, i.e. when w_k equals S P r: true only if the
 basis contains the plant inverse. From the second trial of a task on, the optimal variant therefore
@@ -179,11 +186,36 @@ class IVFeedforward(Agent):
                     theta = new
         record = {"iterations": k, "status": status, "predicted_cost": best_J, "ls_start": ls_start,
                   "instruments": "regressors (ls)" if self.method == "ls" else "eq. 14"}
-        record["averaged_trials"] = len([d for d in self._data if not d[2]]) or 1
-        if self.optimal and w_prev is not None:
+        with_feedforward = [d for d in self._data if not d[2]]
+        record["averaged_trials"] = len(with_feedforward) or 1
+        if self.optimal and w_prev is not None:  # LM from the IV solution and from theta_j: never worse
             best_theta, lm = self._polish(best_theta, theta_j, e_tilde_j, w_prev)
             record.update(lm)
+        elif with_feedforward:
+            best_theta, record["step"], record["predicted_cost"] = self._checked_step(
+                theta_j, best_theta, w, e_tilde)
         return best_theta, record
+
+    def _checked_step(self, theta_j, theta_new, w, e_tilde, halvings: int = 4):
+        """Safeguard: the step theta_j -> theta_new, shortened (halved up to ``halvings`` times) until the
+        predicted cost on the averaged data does not rise, or no step at all: (theta, step length in
+        [0, 1], its predicted cost). The record reports the step length as ``step``.
+
+        The IV fixed point is not a minimiser of the cost (module doc): near the noise floor the estimate
+        scatters around it, and a new estimate can be worse than the theta just applied. On data from trials
+        with C_ff != 0 the predicted cost ranks candidates to well below the noise floor (the noise in w is
+        (C_fb + C_ff)^-1 S v, not amplified by C_ff), so a step that raises it is refused. Feedback-only
+        data are not used for this check: there the noise in w = C_fb^-1 y is amplified by |C_ff / C_fb|
+        (about 500 at Nyquist on the wafer stage) and would rank candidates by their high-frequency gain."""
+        J_j = self.predicted_cost(theta_j, w, e_tilde)
+        alpha = 1.0
+        for _ in range(halvings + 1):
+            candidate = theta_j + alpha * (theta_new - theta_j)
+            J = self.predicted_cost(candidate, w, e_tilde)
+            if J <= J_j:
+                return candidate, alpha, J
+            alpha *= 0.5
+        return theta_j.copy(), 0.0, J_j
 
     def _iteration(self, theta, r, X):
         """One IV (or LS) step from iterate theta: (new theta, whether instruments were used).

@@ -218,46 +218,57 @@ def _noncollocated_model():
     return plants.TwoMass(W.m1 * 1.1, W.m2 * 1.1, W.k * 0.9, W.c * 1.1, sensor=1.3).plant()
 
 
+#: Every deterministic learner on the non-collocated stage: name -> (basis, agent factory given env and model).
+NONCOLLOCATED_LEARNERS = {
+    ("IV", "polynomial"): (Polynomial, lambda env, model: learners.IVFeedforward.for_env(env)),
+    ("IV", "rational"): (Rational, lambda env, model: learners.IVFeedforward.for_env(env)),
+    ("IV-optimal", "polynomial"): (Polynomial, lambda env, model: learners.IVFeedforward.for_env(env, optimal=True)),
+    ("IV-optimal", "rational"): (Rational, lambda env, model: learners.IVFeedforward.for_env(env, optimal=True)),
+    ("ILC", "polynomial"): (Polynomial, lambda env, model: learners.BasisILC.for_env(env, model=model)),
+    ("ILC", "rational"): (Rational, lambda env, model: learners.BasisILC.for_env(env, model=model)),
+    ("extended FIR", "rational"): (Rational, lambda env, model: learners.ExtendedFIR.for_env(env, model=model)),
+    ("lifted ILC", "free"): (FreeSignal, lambda env, model: learners.LiftedILC.for_env(env, model=model)),
+}
+
+
 @pytest.fixture(scope="module")
 def noncollocated():
-    """{(learner, basis): normalised costs} of 10 trials on the non-collocated stage (noise 1e-8)."""
+    """{(learner, basis): records} of 20 trials on the non-collocated stage (noise 1e-8, 10 %-wrong model)."""
     model = _noncollocated_model()
     out = {}
-    for basis_name, basis in (("polynomial", Polynomial), ("rational", Rational)):
-        for learner in ("IV", "ILC"):
-            env = gym.make(NONCOLLOCATED_ID, basis=basis(), noise_std=NOISE)
-            agent = learners.IVFeedforward.for_env(env) if learner == "IV" else \
-                learners.BasisILC.for_env(env, model=model)
-            out[learner, basis_name] = normalized(learners.run(env, agent, 20, seed=SEED))
+    for key, (basis, make_agent) in NONCOLLOCATED_LEARNERS.items():
+        env = gym.make(NONCOLLOCATED_ID, basis=basis(), noise_std=NOISE)
+        out[key] = learners.run(env, make_agent(env, model), 20, seed=SEED)
     return out
 
 
-NONCOLLOCATED_RISE_XFAIL = pytest.mark.xfail(
-    reason="known shortfall: rational IV on the non-collocated stage fluctuates at the noise floor "
-           "(noise 1e-8): normalised cost 9.9e-12 -> 1.65e-11 from trial 4 to 5, a 1.67x rise (limit 1.2x)",
-    strict=True)
-
-
-@pytest.mark.parametrize("learner, basis", [
-    ("IV", "polynomial"),
-    pytest.param("IV", "rational", marks=NONCOLLOCATED_RISE_XFAIL),
-    ("ILC", "polynomial"),
-    ("ILC", "rational"),
-])
-def test_noncollocated_cost_never_grows_by_more_than_20_percent(noncollocated, learner, basis):
-    """After the first update no trial costs more than 1.2 x the trial before (measured max ratio: IV
-    polynomial 1.001, ILC polynomial 1.000, ILC rational 0.68 (monotone), IV rational 1.67)."""
-    nc = noncollocated[learner, basis]
+@pytest.mark.parametrize("key", list(NONCOLLOCATED_LEARNERS), ids=lambda k: " ".join(k))
+def test_noncollocated_cost_never_grows_by_more_than_20_percent(noncollocated, key):
+    """After the first update no trial costs more than 1.2 x the trial before. Measured max ratio (seed 1):
+    IV polynomial 1.000, IV rational 1.059, IV-optimal 1.001 / 1.082, ILC polynomial 1.000, ILC rational
+    0.97, extended FIR 1.000, lifted ILC 0.93 (seeds 2-4: IV rational at most 1.09)."""
+    nc = normalized(noncollocated[key])
     assert max_rise(nc) <= 1.2, nc
     assert nc[-1] <= 1e-3, nc
 
 
-@pytest.mark.parametrize("learner", ["IV", "ILC"])
+def test_noncollocated_iv_refuses_steps_that_raise_the_predicted_cost(noncollocated):
+    """What keeps rational IV from fluctuating at the noise floor: near the floor a new IV estimate can be
+    worse than the theta just applied (plain IV's fixed point is no minimiser), and the step check refuses
+    or shortens it. Without the check this run rose 1.67x from trial 4 to 5."""
+    records = noncollocated["IV", "rational"]
+    steps = [r["step"] for r in records[1:]]
+    assert records[0].get("step") is None  # feedback-only data: no check (their noise is amplified)
+    assert min(steps) < 1.0 and all(0.0 <= s <= 1.0 for s in steps), steps
+
+
+@pytest.mark.parametrize("learner", ["IV", "IV-optimal", "ILC"])
 def test_noncollocated_rational_no_worse_than_polynomial(noncollocated, learner):
     """After convergence (trial 19) rational is no worse. Measured normalised cost at trial 19: IV
-    rational ~1e-11 vs polynomial 8.8e-8; ILC rational 2.7e-8 vs polynomial 6.4e-8 (rational ILC
-    converges more slowly under its trust region: 2.0e-7 at trial 9)."""
-    assert noncollocated[learner, "rational"][-1] <= noncollocated[learner, "polynomial"][-1]
+    rational 8.1e-12 vs polynomial 8.7e-8; IV-optimal 5.7e-12 vs 6.2e-8; ILC rational 2.7e-8 vs
+    polynomial 6.4e-8 (rational ILC converges more slowly under its trust region: 2.0e-7 at trial 9)."""
+    rational, polynomial = (normalized(noncollocated[learner, b]) for b in ("rational", "polynomial"))
+    assert rational[-1] <= polynomial[-1]
 
 
 # ---------------------------------------------------------------------- ILC uses only its explicit model

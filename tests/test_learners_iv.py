@@ -48,7 +48,7 @@ def ratios(records, basis: str) -> np.ndarray:
 # ---------------------------------------------------------------------- convergence (noise 1e-8)
 @pytest.mark.parametrize("basis", BASIS_NAMES)
 def test_iv_converges_in_one_trial(basis):
-    """Measured cost/oracle for trials 1..5: polynomial 1.34 (constant), rational 3.40, 3.23, 3.25, 3.25, 3.26."""
+    """Measured cost/oracle for trials 1..5: polynomial 1.34 (constant), rational 3.40, 3.23, 3.23, 3.22, 3.23."""
     c = costs(iv_records(basis))
     assert c[1] <= 1.1 * np.min(c[1:6])
     assert np.max(c[1:6]) <= 1.1 * np.min(c[1:6])  # nothing left to learn after the first update
