@@ -15,7 +15,7 @@ def _parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("compare", help="head-to-head of the deterministic learners on the default stage",
                        description="Run every deterministic learner (lifted ILC, polynomial and rational ILC with "
-                                   "a 10 %% wrong model, extended FIR, IV with and without optimal=True) on the "
+                                   "a 10 % wrong model, extended FIR, IV with and without optimal=True) on the "
                                    "default wafer stage, then apply each learned theta to a task it never saw. "
                                    "Prints a table, writes CSVs and compare.png.")
     c.add_argument("--out", default="results/compare", help="output folder (default: %(default)s)")

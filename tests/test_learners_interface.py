@@ -382,7 +382,7 @@ def test_evaluate_policy_accepts_an_agent(trained_iv):
 
 
 class _RowWise:
-    """What predict should do with a batched observation: act on each row (the fix the xfail asks for)."""
+    """A predict that acts row by row through the single-observation call (what Agent.predict does itself)."""
 
     def __init__(self, agent):
         self.agent = agent
