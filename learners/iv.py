@@ -16,12 +16,12 @@ are not (here prefiltered by B_k^-1 like the regressors, the refined-IV form). A
 block vanishes (C_ff = 0): the first iteration then uses the regressors themselves (a least-squares
 start) and the IV iterations take over from its theta.
 
-Safeguard (beyond the papers): from the second update of a task on (without ``optimal``, whose
-polish keeps the better of the IV solution and theta_j by the same measure), a step that would raise the
-predicted cost ||e_tilde - C_ff(theta) w||_W^2 on the averaged data above that of the theta just applied
-is halved until it does not, or refused (``step`` in the record: 1 = the full IV step, 0 = refused).
-Near the noise floor the IV estimate scatters around a fixed point that is no minimiser, so without
-this a new estimate can be worse than the last.
+Safeguard (beyond the papers; with ``optimal`` for the update that has no earlier trial to polish
+with): from the second update of a task on, a step whose estimated cost is higher than that of the
+theta just applied is halved until it is not, or refused (``step`` in the record: 1 = the full IV step,
+0 = refused). Near the noise floor the IV estimate scatters around a fixed point that is no minimiser,
+so without this a new estimate can be worse than the last. The cost estimate keeps the measurement
+noise from favouring one candidate over another (see ``_checked_step``).
 
 ``optimal=True`` (beyond the papers): the IV fixed point satisfies Z^T e_hat = 0, which is a stationary
 point of ||e||^2 only when Z is the gradient of e_hat, i.e. when w_k equals S P r: true only if the
@@ -33,7 +33,10 @@ polishes the IV solution by Levenberg-Marquardt on
 where w_avg is the mean of w = C^-1 y over the earlier trials of the task: an estimate of S P r that is
 independent of the current trial's noise, so the current noise enters only additively (no
 errors-in-variables bias), and that is exact without noise, so the minimiser is the minimiser of the
-trial cost within the basis.
+trial cost within the basis. The noise of w_avg still adds ||C_ff(theta) n_avg||^2, which depends on
+theta (measured: a first polish 1.36x the oracle instead of 1.00x); a second stage therefore minimises
+the cross product <e_hat_j, e_hat_prev>_W of this trial's data and the earlier trials' data, whose noise
+is independent: an unbiased estimate of the noise-free cost (``_polish``).
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ from ratff_gym.lti import add_filters, zpk_of
 
 from .agent import Agent
 from .linalg import Anderson, SingularSystemError, scaled_iv, scaled_lstsq
-from .nls import Prediction, levenberg_marquardt
+from .nls import Prediction, cross_cost, cross_levenberg_marquardt, levenberg_marquardt
 
 #: Anderson acceleration starts once the plain IV iteration changes theta by less than this
 #: (relative): early acceleration can jump to another fixed point.
@@ -156,7 +159,7 @@ class IVFeedforward(Agent):
         X = np.hstack([b.numerator_regressors(w), -b.denominator_regressors(e_tilde), e_tilde[:, None]])
         theta = theta_j.copy()
         best_theta, best_J = theta.copy(), self.predicted_cost(theta, w, e_tilde)
-        status, ls_start, k, accel = "max_iter", False, 0, None
+        status, ls_start, k, accel, valid_theta = "max_iter", False, 0, None, theta_j.copy()
         for k in range(1, self.max_iter + 1):  # noqa: B007 (k is reported after the loop)
             try:
                 new, used_iv = self._iteration(theta, r, X)
@@ -166,6 +169,7 @@ class IVFeedforward(Agent):
             except (ValueError, np.linalg.LinAlgError) as exc:
                 status = f"stopped: {exc}"
                 break
+            valid_theta = theta.copy()  # C_fb + C_ff(theta) could be formed and inverted
             ls_start = ls_start or (self.method == "iv" and not used_iv)
             J = self.predicted_cost(new, w, e_tilde)
             if not np.all(np.isfinite(new)) or not np.isfinite(J):
@@ -184,38 +188,94 @@ class IVFeedforward(Agent):
                 if b.is_rational and not _invertible(b, theta):
                     accel.reset()
                     theta = new
+        if not self._formable(best_theta):  # the last step left the set where C_fb + C_ff can be formed
+            best_theta, best_J = valid_theta, self.predicted_cost(valid_theta, w, e_tilde)
         record = {"iterations": k, "status": status, "predicted_cost": best_J, "ls_start": ls_start,
                   "instruments": "regressors (ls)" if self.method == "ls" else "eq. 14"}
         with_feedforward = [d for d in self._data if not d[2]]
         record["averaged_trials"] = len(with_feedforward) or 1
         if self.optimal and w_prev is not None:  # LM from the IV solution and from theta_j: never worse
-            best_theta, lm = self._polish(best_theta, theta_j, e_tilde_j, w_prev)
-            record.update(lm)
-        elif with_feedforward:
-            best_theta, record["step"], record["predicted_cost"] = self._checked_step(
-                theta_j, best_theta, w, e_tilde)
+            polished, lm = self._polish(best_theta, theta_j, w_j, e_tilde_j)
+            if self._formable(polished):
+                best_theta = polished
+                record.update(lm)
+            else:
+                record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
+        elif with_feedforward and self._data[-1][2] is False:  # this trial had feedforward
+            best_theta, record["step"] = self._checked_step(theta_j, best_theta, with_feedforward)
         return best_theta, record
 
-    def _checked_step(self, theta_j, theta_new, w, e_tilde, halvings: int = 4):
-        """Safeguard: the step theta_j -> theta_new, shortened (halved up to ``halvings`` times) until the
-        predicted cost on the averaged data does not rise, or no step at all: (theta, step length in
-        [0, 1], its predicted cost). The record reports the step length as ``step``.
+    def _checked_step(self, theta_j, theta_new, data, halvings: int = 4) -> tuple[np.ndarray, float]:
+        """Safeguard: the step theta_j -> theta_new, halved up to ``halvings`` times until the estimated
+        cost does not rise, or no step at all; returns (theta, step length in [0, 1]).
 
         The IV fixed point is not a minimiser of the cost (module doc): near the noise floor the estimate
-        scatters around it, and a new estimate can be worse than the theta just applied. On data from trials
-        with C_ff != 0 the predicted cost ranks candidates to well below the noise floor (the noise in w is
-        (C_fb + C_ff)^-1 S v, not amplified by C_ff), so a step that raises it is refused. Feedback-only
-        data are not used for this check: there the noise in w = C_fb^-1 y is amplified by |C_ff / C_fb|
-        (about 500 at Nyquist on the wafer stage) and would rank candidates by their high-frequency gain."""
-        J_j = self.predicted_cost(theta_j, w, e_tilde)
+        scatters around it, and a new estimate can be worse than the theta just applied. The predicted
+        error of the data of a trial at theta_j is the noise-free error plus -(C(theta)/C_j) S v_j, noise
+        whose energy depends on theta: ranking candidates by ||e_hat||^2 would favour the theta that
+        amplifies the measured noise least. The costs compared are therefore
+
+        - with two or more stored trials with feedforward, split into interleaved halves A and B:
+          <e_hat_A(theta), e_hat_B(theta)>_W, unbiased (the noise of A and B is independent);
+        - with only this trial: ||(C_j / C(theta)) e_hat(theta)||_W^2, whose noise term is -S v_j for
+          every theta (it weights the noise-free error by |C_j / C(theta)|^2, which is 1 at theta_j and
+          close to 1 for the small steps near the noise floor where the check matters).
+        """
+        if len(data) >= 2:
+            halves = [self._mean_data(data[0::2]), self._mean_data(data[1::2])]
+            cost = lambda theta: self.cross_cost(theta, halves)  # noqa: E731
+        else:
+            w_j, e_tilde_j, _ = data[0]
+            C_j = self.controller_sum(theta_j)
+            cost = lambda theta: self.whitened_cost(theta, C_j, w_j, e_tilde_j)  # noqa: E731
+        J_j = cost(theta_j)
         alpha = 1.0
         for _ in range(halvings + 1):
             candidate = theta_j + alpha * (theta_new - theta_j)
-            J = self.predicted_cost(candidate, w, e_tilde)
-            if J <= J_j:
-                return candidate, alpha, J
+            if cost(candidate) <= J_j:
+                return candidate, alpha
             alpha *= 0.5
-        return theta_j.copy(), 0.0, J_j
+        return theta_j.copy(), 0.0
+
+    def whitened_cost(self, theta, C_j: ZpkFilter, w_j, e_tilde_j) -> float:
+        """||(C_j / C(theta)) (e_tilde_j - C_ff(theta) w_j)||_W^2 for the data of one trial taken with
+        C_j = C_fb + C_ff(theta_j): the predicted error with the trial's noise made independent of theta
+        (inf if C(theta) cannot be formed or inverted)."""
+        try:
+            C = self.controller_sum(theta)
+            zeros, poles = _cancel_common(np.concatenate([C_j.zeros, C.poles]),
+                                          np.concatenate([C_j.poles, C.zeros]))
+            ratio = NoncausalFilter(zeros, poles, C_j.gain / C.gain, C_j.delay - C.delay)
+            with np.errstate(over="ignore", invalid="ignore"):
+                e_hat = ratio.apply(e_tilde_j - self.basis.apply(theta, w_j))
+                J = float(np.sum(np.asarray(self.weight) * e_hat**2))
+        except (UnitCircleRootError, ValueError):
+            return np.inf
+        return J if np.isfinite(J) else np.inf
+
+    def _formable(self, theta) -> bool:
+        """True when C_fb + C_ff(theta) can be formed accurately and inverted (the next update needs it)."""
+        try:
+            self.controller_inverse(theta)
+        except (UnitCircleRootError, ValueError):
+            return False
+        return True
+
+    @staticmethod
+    def _mean_data(data) -> tuple[np.ndarray, np.ndarray]:
+        return np.mean([d[0] for d in data], axis=0), np.mean([d[1] for d in data], axis=0)
+
+    def cross_cost(self, theta, halves) -> float:
+        """<e_hat_A(theta), e_hat_B(theta)>_W for two independent data sets (w, e_tilde): an estimate of
+        the noise-free trial cost at theta without the noise term (inf if B(theta) is not invertible)."""
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                (wa, ea), (wb, eb) = halves
+                J = float(np.sum(np.asarray(self.weight) * (ea - self.basis.apply(theta, wa))
+                                 * (eb - self.basis.apply(theta, wb))))
+        except UnitCircleRootError:
+            return np.inf
+        return J if np.isfinite(J) else np.inf
 
     def _iteration(self, theta, r, X):
         """One IV (or LS) step from iterate theta: (new theta, whether instruments were used).
@@ -235,17 +295,36 @@ class IVFeedforward(Agent):
                 pass  # e.g. B = 1: the denominator instruments repeat numerator ones; take an LS step
         return scaled_lstsq(self._weighted(Xf), self._weighted(yf)), False
 
-    def _polish(self, theta_iv, theta_j, e_tilde, w_avg):
-        """Minimise ||e_tilde - C_ff(theta) w_avg||_W^2 by Levenberg-Marquardt from the IV solution and
-        from theta_j, where w_avg (the mean of C^-1 y over earlier trials of this task) is independent of
-        this trial's noise; keep the better result."""
-        pred = Prediction(self.basis, IDENTITY, w_avg, e_tilde, np.zeros_like(e_tilde), self.weight)
+    def _polish(self, theta_iv, theta_j, w_j, e_tilde_j):
+        """Minimise the cost of theta estimated from data, in two stages, and keep the better result.
+
+        1. Levenberg-Marquardt on ||e_tilde_j - C_ff(theta) w_prev||_W^2 from the IV solution and from
+           theta_j, with w_prev the mean of C^-1 y over the earlier trials of the task (independent of
+           this trial's noise, so no errors-in-variables bias; but its own noise adds
+           ||C_ff(theta) n_prev||^2, which depends on theta and can pull the minimiser off).
+        2. From that result, minimise the cross cost <e_hat_j, e_hat_prev>_W of this trial's data and the
+           earlier trials' (``nls.cross_levenberg_marquardt``), unbiased for the noise-free cost. Its
+           result is kept if it lowers the cross cost and its stage-1 objective is at most twice that of
+           stage 1 (the cross cost is no sum of squares: far from the data's support the noise cross
+           terms can make it look low).
+        """
+        earlier = [d for d in self._data[:-1] if not d[2]]
+        w_prev, e_prev = self._mean_data(earlier)
+        zero = np.zeros_like(e_tilde_j)
+        squares = Prediction(self.basis, IDENTITY, w_prev, e_tilde_j, zero, self.weight)
         best = None
         for start in (theta_iv, theta_j):
-            theta, rec = levenberg_marquardt(pred, start)
+            theta, rec = levenberg_marquardt(squares, start)
             if best is None or rec["predicted_cost"] < best[1]["predicted_cost"]:
                 best = (theta, rec)
-        return best[0], {**best[1], "instruments": "eq. 14 + LM on averaged data"}
+        theta_sq, rec_sq = best
+        pred_j = Prediction(self.basis, IDENTITY, w_j, e_tilde_j, zero, self.weight)
+        pred_prev = Prediction(self.basis, IDENTITY, w_prev, e_prev, zero, self.weight)
+        theta_x, rec_x = cross_levenberg_marquardt(pred_j, pred_prev, theta_sq)
+        if rec_x["predicted_cost"] < cross_cost(pred_j, pred_prev, theta_sq) and \
+                squares.cost(theta_x) <= 2.0 * rec_sq["predicted_cost"]:
+            return theta_x, {**rec_x, "instruments": "eq. 14 + LM + cross-fitted LM"}
+        return theta_sq, {**rec_sq, "instruments": "eq. 14 + LM on averaged data"}
 
     def _instruments(self, theta, r, C_inv):
         """Unfiltered instruments of eq. (14) at iterate theta, or None when they would be singular

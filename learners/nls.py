@@ -182,3 +182,63 @@ def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int
             status = "converged"
             break
     return theta, {"lm_iterations": k, "lm_status": status, "predicted_cost": J}
+
+
+def cross_cost(pred_a: Prediction, pred_b: Prediction, theta: np.ndarray) -> float:
+    """<e_hat_a, e_hat_b>_we at theta for two predictions from data with independent noise: an unbiased
+    estimate of the noise-free ||e||^2_we (inf where B(theta) cannot be inverted)."""
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            J = float(np.sum(pred_a.we * pred_a.residuals(theta)[0] * pred_b.residuals(theta)[0]))
+    except UnitCircleRootError:
+        return np.inf
+    return J if np.isfinite(J) else np.inf
+
+
+def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_start: np.ndarray,
+                              max_iter: int = 50, tol: float = 1e-12) -> tuple[np.ndarray, dict]:
+    """Minimise the cross cost <e_hat_a, e_hat_b>_we (``cross_cost``) by damped Gauss-Newton steps.
+
+    With e_a ~ a + D_a d and e_b ~ b + D_b d the cross cost is <a, b> + g^T d + d^T H d with
+    g = D_a^T b + D_b^T a and H = (D_a^T D_b + D_b^T D_a) / 2; each step solves (H + lam I) d = -g / 2 in
+    scaled columns and is taken only if it lowers the cross cost. Squares of one data set would carry
+    the noise energy ||C_ff(theta) n_w||^2, which depends on theta and biases the minimiser; the cross
+    product of independent data sets has no such term. Only we is used (wf = wdf = 0)."""
+    theta = np.array(theta_start, dtype=float)
+    J = cross_cost(pred_a, pred_b, theta)
+    lam, k, status = 1e-6, 0, "max_iter"
+    sw = np.asarray(pred_a.we, dtype=float)
+    for k in range(1, max_iter + 1):  # noqa: B007 (k is reported after the loop)
+        e_a, f_a, _ = pred_a.residuals(theta)
+        e_b, f_b, _ = pred_b.residuals(theta)
+        D_a, D_b = pred_a.jacobian(theta, f_a)[0], pred_b.jacobian(theta, f_b)[0]
+        s = np.sqrt(np.linalg.norm(D_a, axis=0) * np.linalg.norm(D_b, axis=0))
+        s[s == 0] = 1.0
+        D_a, D_b = D_a / s, D_b / s
+        g = (D_a * sw[..., None] if sw.ndim else D_a * sw).T @ e_b + \
+            (D_b * sw[..., None] if sw.ndim else D_b * sw).T @ e_a
+        H = (D_a * sw[..., None] if sw.ndim else D_a * sw).T @ D_b
+        H = 0.5 * (H + H.T)
+        improved = False
+        while lam < 1e10:
+            try:
+                step = np.linalg.solve(H + lam * np.eye(H.shape[0]), -0.5 * g)
+            except np.linalg.LinAlgError:
+                lam *= 5
+                continue
+            cand = theta + step / s
+            J_c = cross_cost(pred_a, pred_b, cand)
+            if J_c < J:
+                gain_rel = (J - J_c) / abs(J)
+                theta, J = cand, J_c
+                lam = max(lam / 3, 1e-12)
+                improved = True
+                break
+            lam *= 5
+        if not improved:
+            status = "converged: no step lowers the cost"
+            break
+        if gain_rel < tol:
+            status = "converged"
+            break
+    return theta, {"lm_iterations": k, "lm_status": status, "predicted_cost": J}

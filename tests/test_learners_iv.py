@@ -48,7 +48,7 @@ def ratios(records, basis: str) -> np.ndarray:
 # ---------------------------------------------------------------------- convergence (noise 1e-8)
 @pytest.mark.parametrize("basis", BASIS_NAMES)
 def test_iv_converges_in_one_trial(basis):
-    """Measured cost/oracle for trials 1..5: polynomial 1.34 (constant), rational 3.40, 3.23, 3.23, 3.22, 3.23."""
+    """Measured cost/oracle for trials 1..5: polynomial 1.34 (constant), rational 3.40, 3.41, 3.25, 3.24, 3.25."""
     c = costs(iv_records(basis))
     assert c[1] <= 1.1 * np.min(c[1:6])
     assert np.max(c[1:6]) <= 1.1 * np.min(c[1:6])  # nothing left to learn after the first update
@@ -323,3 +323,42 @@ def test_iv_sees_only_controller_basis_and_data(iv_theta_sequences, name):
     assert np.any(ref[1] != 0)
     for k, (a, b) in enumerate(zip(iv_theta_sequences[name], ref, strict=True)):
         np.testing.assert_array_equal(a, b, err_msg=f"trial {k}")
+
+
+# ---------------------------------------------------------------------- cross-fitted cost estimates
+def test_cross_cost_removes_the_noise_energy():
+    """At noise 1e-7 the squared predicted error of one trial's data carries ||(C(theta)/C_j) S v||^2
+    (measured 9.6e-7 m^2 at the oracle theta, whose true cost is 2.9e-11); the cross product of two
+    trials' data is unbiased (measured 3.6e-10): at least 100x closer to the true cost at every theta."""
+    from learners import nls
+    from learners.iv import IDENTITY
+
+    env = wafer_env("rational", 1e-7)
+    clean = wafer_env("rational", 0.0)
+    theta_o, _ = oracle_result("rational")
+    agent = learners.IVFeedforward.for_env(env)
+    learners.run(env, agent, 3, seed=SEED)
+    (w1, e1, _), (w2, e2, _) = [d for d in agent._data if not d[2]][:2]
+    p1, p2 = (nls.Prediction(agent.basis, IDENTITY, w, e, np.zeros_like(e)) for w, e in ((w1, e1), (w2, e2)))
+    for theta in (theta_o, 1.01 * theta_o, agent.theta):
+        clean.reset(seed=SEED)
+        true = clean.step(theta)[4]["cost"]
+        assert abs(nls.cross_cost(p1, p2, theta) - true) <= 0.01 * abs(p1.cost(theta) - true)
+
+
+def test_cross_levenberg_marquardt_on_one_data_set_is_levenberg_marquardt():
+    """With the same data twice the cross cost is the sum of squares: both solvers reach the noise-free
+    rational optimum from plain IV's fixed point (3.25 x oracle)."""
+    from learners import nls
+    from learners.iv import IDENTITY
+
+    env = wafer_env("rational", 0.0)
+    agent = learners.IVFeedforward.for_env(env)
+    learners.run(env, agent, 2, seed=SEED)
+    w, e, _ = agent._data[-1]
+    pred = nls.Prediction(agent.basis, IDENTITY, w, e, np.zeros_like(e))
+    _, rec_lm = nls.levenberg_marquardt(pred, agent.theta)
+    _, rec_x = nls.cross_levenberg_marquardt(pred, pred, agent.theta)
+    best = oracle_result("rational")[1]
+    assert rec_x["predicted_cost"] == pytest.approx(rec_lm["predicted_cost"], rel=1e-3)
+    assert rec_x["predicted_cost"] <= 1.01 * best
