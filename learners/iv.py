@@ -222,8 +222,8 @@ class IVFeedforward(Agent):
           close to 1 for the small steps near the noise floor where the check matters).
         """
         if len(data) >= 2:
-            halves = [self._mean_data(data[0::2]), self._mean_data(data[1::2])]
-            cost = lambda theta: self.cross_cost(theta, halves)  # noqa: E731
+            half_a, half_b = (self._prediction(*self._mean_data(half)) for half in (data[0::2], data[1::2]))
+            cost = lambda theta: cross_cost(half_a, half_b, theta)  # noqa: E731
         else:
             w_j, e_tilde_j, _ = data[0]
             C_j = self.controller_sum(theta_j)
@@ -265,17 +265,9 @@ class IVFeedforward(Agent):
     def _mean_data(data) -> tuple[np.ndarray, np.ndarray]:
         return np.mean([d[0] for d in data], axis=0), np.mean([d[1] for d in data], axis=0)
 
-    def cross_cost(self, theta, halves) -> float:
-        """<e_hat_A(theta), e_hat_B(theta)>_W for two independent data sets (w, e_tilde): an estimate of
-        the noise-free trial cost at theta without the noise term (inf if B(theta) is not invertible)."""
-        try:
-            with np.errstate(over="ignore", invalid="ignore"):
-                (wa, ea), (wb, eb) = halves
-                J = float(np.sum(np.asarray(self.weight) * (ea - self.basis.apply(theta, wa))
-                                 * (eb - self.basis.apply(theta, wb))))
-        except UnitCircleRootError:
-            return np.inf
-        return J if np.isfinite(J) else np.inf
+    def _prediction(self, w: np.ndarray, e_tilde: np.ndarray) -> Prediction:
+        """The data-based prediction e_hat(theta) = e_tilde - C_ff(theta) w as an ``nls.Prediction``."""
+        return Prediction(self.basis, IDENTITY, w, e_tilde, np.zeros_like(e_tilde), self.weight)
 
     def _iteration(self, theta, r, X):
         """One IV (or LS) step from iterate theta: (new theta, whether instruments were used).
@@ -310,16 +302,14 @@ class IVFeedforward(Agent):
         """
         earlier = [d for d in self._data[:-1] if not d[2]]
         w_prev, e_prev = self._mean_data(earlier)
-        zero = np.zeros_like(e_tilde_j)
-        squares = Prediction(self.basis, IDENTITY, w_prev, e_tilde_j, zero, self.weight)
+        squares = self._prediction(w_prev, e_tilde_j)
         best = None
         for start in (theta_iv, theta_j):
             theta, rec = levenberg_marquardt(squares, start)
             if best is None or rec["predicted_cost"] < best[1]["predicted_cost"]:
                 best = (theta, rec)
         theta_sq, rec_sq = best
-        pred_j = Prediction(self.basis, IDENTITY, w_j, e_tilde_j, zero, self.weight)
-        pred_prev = Prediction(self.basis, IDENTITY, w_prev, e_prev, zero, self.weight)
+        pred_j, pred_prev = self._prediction(w_j, e_tilde_j), self._prediction(w_prev, e_prev)
         theta_x, rec_x = cross_levenberg_marquardt(pred_j, pred_prev, theta_sq)
         if rec_x["predicted_cost"] < cross_cost(pred_j, pred_prev, theta_sq) and \
                 squares.cost(theta_x) <= 2.0 * rec_sq["predicted_cost"]:
