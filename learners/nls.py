@@ -146,31 +146,28 @@ def sm_iterations(pred: Prediction, theta_start: np.ndarray, max_iter: int = 30,
     return best_theta, {"iterations": k, "status": status, "predicted_cost": best_J}
 
 
-def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int = 50,
-                        tol: float = 1e-12) -> tuple[np.ndarray, dict]:
-    """Minimise J by Levenberg-Marquardt with the analytic Jacobian and scaled columns; only steps
-    that lower J are taken."""
-    theta = np.array(theta_start, dtype=float)
-    e_hat, f, J = pred.residuals(theta)
+def _damped_descent(theta: np.ndarray, J: float, state, linearise, evaluate, max_iter: int,
+                    tol: float) -> tuple[np.ndarray, dict]:
+    """The Levenberg-Marquardt loop shared by the solvers below: ``linearise(theta, state)`` gives a
+    function lam -> step (None if that damped system is singular), ``evaluate(theta)`` gives (J, state);
+    a step is taken only if it lowers J (lam / 3), otherwise lam grows 5x until 1e10."""
     lam, k, status = 1e-6, 0, "max_iter"
+    if state is None:
+        return theta, {"lm_iterations": 0, "lm_status": "stopped: B(theta) cannot be inverted at the start",
+                       "predicted_cost": J}
     for k in range(1, max_iter + 1):  # noqa: B007 (k is reported after the loop)
-        de, df = pred.jacobian(theta, f)
-        A, rhs = pred._stack(-de, e_hat, -df, -f, -df, pred.f_prev - f)
-        s = np.linalg.norm(A, axis=0)
-        s[s == 0] = 1.0
-        As = A / s
+        damped_step = linearise(theta, state)
         improved = False
         while lam < 1e10:
-            M = np.vstack([As, np.sqrt(lam) * np.eye(As.shape[1])])
-            step, *_ = np.linalg.lstsq(M, np.concatenate([rhs, np.zeros(As.shape[1])]), rcond=None)
-            cand = theta + step / s
-            try:
-                e_c, f_c, J_c = pred.residuals(cand)
-            except UnitCircleRootError:
-                J_c = np.inf
+            step = damped_step(lam)
+            if step is None:
+                lam *= 5
+                continue
+            cand = theta + step
+            J_c, state_c = evaluate(cand)
             if J_c < J:
-                gain_rel = (J - J_c) / J
-                theta, e_hat, f, J = cand, e_c, f_c, J_c
+                gain_rel = (J - J_c) / abs(J)
+                theta, J, state = cand, J_c, state_c
                 lam = max(lam / 3, 1e-12)
                 improved = True
                 break
@@ -184,15 +181,52 @@ def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int
     return theta, {"lm_iterations": k, "lm_status": status, "predicted_cost": J}
 
 
+def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int = 50,
+                        tol: float = 1e-12) -> tuple[np.ndarray, dict]:
+    """Minimise J by Levenberg-Marquardt with the analytic Jacobian and scaled columns; only steps
+    that lower J are taken."""
+
+    def evaluate(theta):
+        try:
+            e_hat, f, J = pred.residuals(theta)
+        except UnitCircleRootError:
+            return np.inf, None
+        return J, (e_hat, f)
+
+    def linearise(theta, state):
+        e_hat, f = state
+        de, df = pred.jacobian(theta, f)
+        A, rhs = pred._stack(-de, e_hat, -df, -f, -df, pred.f_prev - f)
+        s = np.linalg.norm(A, axis=0)
+        s[s == 0] = 1.0
+        As = A / s
+
+        def damped_step(lam):
+            M = np.vstack([As, np.sqrt(lam) * np.eye(As.shape[1])])
+            step, *_ = np.linalg.lstsq(M, np.concatenate([rhs, np.zeros(As.shape[1])]), rcond=None)
+            return step / s
+        return damped_step
+
+    theta = np.array(theta_start, dtype=float)
+    e_hat, f, J = pred.residuals(theta)
+    return _damped_descent(theta, J, (e_hat, f), linearise, evaluate, max_iter, tol)
+
+
 def cross_cost(pred_a: Prediction, pred_b: Prediction, theta: np.ndarray) -> float:
     """<e_hat_a, e_hat_b>_we at theta for two predictions from data with independent noise: an unbiased
     estimate of the noise-free ||e||^2_we (inf where B(theta) cannot be inverted)."""
+    return _cross_residuals(pred_a, pred_b, theta)[0]
+
+
+def _cross_residuals(pred_a: Prediction, pred_b: Prediction, theta: np.ndarray):
+    """(cross cost, (e_a, f_a, e_b, f_b)) at theta; (inf, None) where B(theta) cannot be inverted."""
     try:
         with np.errstate(over="ignore", invalid="ignore"):
-            J = float(np.sum(pred_a.we * pred_a.residuals(theta)[0] * pred_b.residuals(theta)[0]))
+            (e_a, f_a, _), (e_b, f_b, _) = pred_a.residuals(theta), pred_b.residuals(theta)
+            J = float(np.sum(pred_a.we * e_a * e_b))
     except UnitCircleRootError:
-        return np.inf
-    return J if np.isfinite(J) else np.inf
+        return np.inf, None
+    return (J if np.isfinite(J) else np.inf), (e_a, f_a, e_b, f_b)
 
 
 def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_start: np.ndarray,
@@ -204,41 +238,30 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
     scaled columns and is taken only if it lowers the cross cost. Squares of one data set would carry
     the noise energy ||C_ff(theta) n_w||^2, which depends on theta and biases the minimiser; the cross
     product of independent data sets has no such term. Only we is used (wf = wdf = 0)."""
-    theta = np.array(theta_start, dtype=float)
-    J = cross_cost(pred_a, pred_b, theta)
-    lam, k, status = 1e-6, 0, "max_iter"
-    sw = np.asarray(pred_a.we, dtype=float)
-    for k in range(1, max_iter + 1):  # noqa: B007 (k is reported after the loop)
-        e_a, f_a, _ = pred_a.residuals(theta)
-        e_b, f_b, _ = pred_b.residuals(theta)
+    we = np.asarray(pred_a.we, dtype=float)
+
+    def evaluate(theta):
+        return _cross_residuals(pred_a, pred_b, theta)
+
+    def linearise(theta, state):
+        e_a, f_a, e_b, f_b = state
         D_a, D_b = pred_a.jacobian(theta, f_a)[0], pred_b.jacobian(theta, f_b)[0]
         s = np.sqrt(np.linalg.norm(D_a, axis=0) * np.linalg.norm(D_b, axis=0))
         s[s == 0] = 1.0
         D_a, D_b = D_a / s, D_b / s
-        g = (D_a * sw[..., None] if sw.ndim else D_a * sw).T @ e_b + \
-            (D_b * sw[..., None] if sw.ndim else D_b * sw).T @ e_a
-        H = (D_a * sw[..., None] if sw.ndim else D_a * sw).T @ D_b
+        W_a = D_a * (we[:, None] if we.ndim else we)
+        W_b = D_b * (we[:, None] if we.ndim else we)
+        g = W_a.T @ e_b + W_b.T @ e_a
+        H = W_a.T @ D_b
         H = 0.5 * (H + H.T)
-        improved = False
-        while lam < 1e10:
+
+        def damped_step(lam):
             try:
-                step = np.linalg.solve(H + lam * np.eye(H.shape[0]), -0.5 * g)
+                return np.linalg.solve(H + lam * np.eye(H.shape[0]), -0.5 * g) / s
             except np.linalg.LinAlgError:
-                lam *= 5
-                continue
-            cand = theta + step / s
-            J_c = cross_cost(pred_a, pred_b, cand)
-            if J_c < J:
-                gain_rel = (J - J_c) / abs(J)
-                theta, J = cand, J_c
-                lam = max(lam / 3, 1e-12)
-                improved = True
-                break
-            lam *= 5
-        if not improved:
-            status = "converged: no step lowers the cost"
-            break
-        if gain_rel < tol:
-            status = "converged"
-            break
-    return theta, {"lm_iterations": k, "lm_status": status, "predicted_cost": J}
+                return None
+        return damped_step
+
+    theta = np.array(theta_start, dtype=float)
+    J, state = evaluate(theta)
+    return _damped_descent(theta, J, state, linearise, evaluate, max_iter, tol)
