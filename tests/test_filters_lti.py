@@ -6,6 +6,8 @@ import control as ct
 import numpy as np
 import pytest
 from conftest import rel_err
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import signal
 
 from ratff_gym import filters, lti, plants
@@ -117,6 +119,62 @@ def test_nearly_conjugate_pairs_with_equal_real_parts_are_accepted():
         return x[np.argsort(x.imag)]
 
     np.testing.assert_allclose(by_imag(filt.poles), by_imag(poles), atol=1e-14)
+
+
+# ---------------------------------------------------------------------- root order does not matter
+#: Points on the unit circle where the responses are compared (0 < w < pi rad/sample).
+_W_TEST = np.exp(1j * np.array([0.01, 0.2, 0.7, 1.3, 2.2, 3.1]))
+_X_TEST = np.random.default_rng(7).standard_normal(300)
+
+
+def _root_set(data: st.DataObject, label: str) -> list[complex]:
+    """A conjugate-closed root set inside |z| < 0.95: real roots (some with a 1e-14 imaginary round-off)
+    and complex pairs (some only nearly conjugate: the lower root off by ~1e-12 relative), listed
+    pair-by-pair side by side."""
+    roots: list[complex] = []
+    for _ in range(data.draw(st.integers(0, 2), label=f"{label}: real roots")):
+        x = data.draw(st.floats(-0.95, 0.95), label=f"{label}: real root")
+        fuzz = data.draw(st.sampled_from([0.0, 1e-14, -1e-14]), label=f"{label}: imaginary round-off")
+        roots.append(complex(x, fuzz * max(1.0, abs(x))))
+    for _ in range(data.draw(st.integers(1, 3), label=f"{label}: complex pairs")):
+        radius = data.draw(st.floats(0.1, 0.95), label=f"{label}: radius")
+        angle = data.draw(st.floats(0.05, np.pi - 0.05), label=f"{label}: angle")
+        upper = radius * np.exp(1j * angle)
+        off = data.draw(st.sampled_from([0.0, 1e-12, -1e-12, 1e-12j]), label=f"{label}: conjugate mismatch")
+        roots += [upper, np.conj(upper) * (1.0 + off)]
+    return roots
+
+
+def _assert_same_filter(got: ZpkFilter, ref: ZpkFilter) -> None:
+    np.testing.assert_allclose(got.freqresp(_W_TEST), ref.freqresp(_W_TEST), rtol=1e-10, atol=0)
+    assert rel_err(got.apply(_X_TEST), ref.apply(_X_TEST)) < 1e-10
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_any_order_of_a_conjugate_closed_root_set_gives_the_same_filter(data):
+    """Conjugates are paired by distance, not by position: permuting the zeros and the poles (a user may
+    list them in any order, e.g. sorted by magnitude) changes neither the response nor the output."""
+    zeros, poles = _root_set(data, "zeros"), _root_set(data, "poles")
+    ref = ZpkFilter(zeros, poles, 1.7, 1)
+    shuffled_zeros = data.draw(st.permutations(zeros), label="zero order")
+    shuffled_poles = data.draw(st.permutations(poles), label="pole order")
+    _assert_same_filter(ZpkFilter(shuffled_zeros, shuffled_poles, 1.7, 1), ref)
+    _assert_same_filter(ZpkFilter([], shuffled_poles, 1.7), ZpkFilter([], poles, 1.7))  # the all-pole path
+
+
+@pytest.mark.parametrize("mismatch", [0.0, 1e-12, -3e-12j], ids=["exact", "nearly-1e-12", "nearly-3e-12j"])
+def test_mirrored_root_order_gives_the_same_filter(mismatch):
+    """[a, b, conj(b), conj(a)]: the order np.roots-like tools and hand-written lists produce."""
+    def orders(a, b):
+        side_by_side = [a, np.conj(a) * (1 + mismatch), b, np.conj(b) * (1 + mismatch)]
+        mirrored = [a, b, np.conj(b) * (1 + mismatch), np.conj(a) * (1 + mismatch)]
+        return side_by_side, mirrored
+
+    zeros, zeros_mirrored = orders(0.9 * np.exp(0.5j), 0.3 * np.exp(2.5j))
+    poles, poles_mirrored = orders(0.8 * np.exp(0.3j), 0.6 * np.exp(1.9j))
+    _assert_same_filter(ZpkFilter(zeros_mirrored, poles_mirrored, 0.4, 2), ZpkFilter(zeros, poles, 0.4, 2))
+    _assert_same_filter(ZpkFilter([], poles_mirrored, 0.4), ZpkFilter([], poles, 0.4))
 
 
 def test_sosfilt_flushed_equals_sosfilt_on_a_long_signal_with_a_zero_tail():
