@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import subprocess
+import tempfile
 from math import comb
+from pathlib import Path
 
 import matplotlib
 import numpy as np
 import pytest
+from hypothesis.configuration import set_hypothesis_home_dir
 from scipy import signal
 
 import ratff_gym  # noqa: F401  (registers the environments)
@@ -17,6 +21,76 @@ from ratff_gym.loop import close_loop
 def pytest_configure(config):
     # Off-screen drawing: render checks (including check_env's "human" mode) must not need a display.
     matplotlib.use("Agg")
+    config.stash[_BEFORE] = (_tree_entries(config.rootpath), _dedicated_tmp_entries())
+    if hasattr(config, "cache"):
+        # Hypothesis keeps its example database (failing examples are replayed first) and a cache in the
+        # working directory by default; pytest's cache directory is the place for state kept between runs.
+        set_hypothesis_home_dir(config.cache.mkdir("hypothesis"))
+
+
+# ---------------------------------------------------------------------- tests write only under tmp dirs
+_BEFORE = pytest.StashKey[tuple[set[str] | None, set[str] | None]]()
+#: Written by the tools themselves (pytest's --lf cache, Python's bytecode, ruff's cache), not by tests.
+_TOOL_ARTEFACTS = (".pytest_cache", "__pycache__", ".ruff_cache")
+
+
+def _tree_entries(root: Path) -> set[str] | None:
+    """What is in the source tree besides its committed contents: ``git status --porcelain --ignored``
+    lines (new, changed and ignored files) and the top-level entries (git does not list empty
+    directories). None outside a git checkout."""
+    try:
+        status = subprocess.run(["git", "status", "--porcelain", "--ignored", "--untracked-files=all"], cwd=root,
+                                capture_output=True, text=True, check=True, timeout=60).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    entries = {line for line in status.splitlines()
+               if not any(part in _TOOL_ARTEFACTS for part in Path(line[3:].strip('"')).parts)}
+    return entries | {f"top-level {p.name}" for p in root.iterdir() if p.name not in _TOOL_ARTEFACTS}
+
+
+def _dedicated_tmp_entries() -> set[str] | None:
+    """The entries of the temp directory the suite started with, if it is dedicated to this run (holds
+    nothing but pytest's own ``pytest-of-*`` directories, e.g. ``TMPDIR=$(mktemp -d) pytest``); None
+    for a shared one such as /tmp, where other programs come and go."""
+    root = Path(tempfile.gettempdir())
+    entries = {p.name for p in root.iterdir() if not p.name.startswith("pytest-of-")}
+    return None if entries else {str(root)}
+
+
+def _written_outside(before: tuple[set[str] | None, set[str] | None], rootpath: Path) -> list[str]:
+    tree_before, tmp_before = before
+    tree_after = _tree_entries(rootpath)
+    new = sorted(tree_after - tree_before) if tree_before is not None and tree_after is not None else []
+    if tmp_before is not None:
+        (tmp_root,) = tmp_before
+        new += sorted(str(p) for p in Path(tmp_root).iterdir() if not p.name.startswith("pytest-of-"))
+    return new
+
+
+@pytest.fixture(scope="session", autouse=True)
+def temporary_files_in_pytest_tmp(tmp_path_factory, pytestconfig):
+    """Keep everything the suite writes under pytest's temporary directory, and fail if it did not.
+
+    Libraries write scratch files to the system temp directory on their own: stable-baselines3 creates an
+    ``SB3-<date>`` folder for every ``learn()`` without a log folder, torch its compile cache, Ray its
+    session files. TMPDIR (read by ``tempfile`` and by these libraries, also in worker processes) points
+    into this session's pytest temporary directory. At the end of the session the source tree is
+    compared with its state at start-up, and so is the temp directory the suite started with if it was
+    dedicated to the run: a file that appeared there (a test writing to a relative or package path, or a
+    library that read TMPDIR before this fixture ran) is reported as an error of the session's last test.
+    """
+    scratch = tmp_path_factory.mktemp("tmpdir")
+    patch = pytest.MonkeyPatch()
+    patch.setenv("TMPDIR", str(scratch))
+    patch.setattr(tempfile, "tempdir", str(scratch))
+    yield scratch
+    patch.undo()
+    new = _written_outside(pytestconfig.stash[_BEFORE], pytestconfig.rootpath)
+    if new:
+        listing = "\n  ".join(new)
+        pytest.fail(f"the test session wrote outside pytest's temporary directories:\n  {listing}\n"
+                    "write to the tmp_path fixture instead (and pass explicit log folders to libraries)",
+                    pytrace=False)
 
 
 def xi_power(x: np.ndarray, p: int, tau: float) -> np.ndarray:
