@@ -21,7 +21,7 @@ from ratff_gym.loop import close_loop
 def pytest_configure(config):
     # Off-screen drawing: render checks (including check_env's "human" mode) must not need a display.
     matplotlib.use("Agg")
-    config.stash[_BEFORE] = (_tree_entries(config.rootpath), _dedicated_tmp_entries())
+    config.stash[_BEFORE] = (_tree_entries(config.rootpath), _dedicated_tmp())
     if hasattr(config, "cache"):
         # Hypothesis keeps its example database (failing examples are replayed first) and a cache in the
         # working directory by default; pytest's cache directory is the place for state kept between runs.
@@ -29,7 +29,7 @@ def pytest_configure(config):
 
 
 # ---------------------------------------------------------------------- tests write only under tmp dirs
-_BEFORE = pytest.StashKey[tuple[set[str] | None, set[str] | None]]()
+_BEFORE = pytest.StashKey[tuple[set[str] | None, Path | None]]()
 #: Written by the tools themselves (pytest's --lf cache, Python's bytecode, ruff's cache), not by tests.
 _TOOL_ARTEFACTS = (".pytest_cache", "__pycache__", ".ruff_cache")
 
@@ -48,22 +48,21 @@ def _tree_entries(root: Path) -> set[str] | None:
     return entries | {f"top-level {p.name}" for p in root.iterdir() if p.name not in _TOOL_ARTEFACTS}
 
 
-def _dedicated_tmp_entries() -> set[str] | None:
-    """The entries of the temp directory the suite started with, if it is dedicated to this run (holds
-    nothing but pytest's own ``pytest-of-*`` directories, e.g. ``TMPDIR=$(mktemp -d) pytest``); None
-    for a shared one such as /tmp, where other programs come and go."""
+def _dedicated_tmp() -> Path | None:
+    """The temp directory the suite started with if it is dedicated to this run (holds nothing but
+    pytest's own ``pytest-of-*`` directories, e.g. ``TMPDIR=$(mktemp -d) pytest``); None for a shared one
+    such as /tmp, where other programs come and go."""
     root = Path(tempfile.gettempdir())
-    entries = {p.name for p in root.iterdir() if not p.name.startswith("pytest-of-")}
-    return None if entries else {str(root)}
+    return None if any(not p.name.startswith("pytest-of-") for p in root.iterdir()) else root
 
 
-def _written_outside(before: tuple[set[str] | None, set[str] | None], rootpath: Path) -> list[str]:
-    tree_before, tmp_before = before
+def _written_outside(before: tuple[set[str] | None, Path | None], rootpath: Path) -> list[str]:
+    """What appeared in the source tree and in a dedicated temp directory since ``before``."""
+    tree_before, dedicated_tmp = before
     tree_after = _tree_entries(rootpath)
     new = sorted(tree_after - tree_before) if tree_before is not None and tree_after is not None else []
-    if tmp_before is not None:
-        (tmp_root,) = tmp_before
-        new += sorted(str(p) for p in Path(tmp_root).iterdir() if not p.name.startswith("pytest-of-"))
+    if dedicated_tmp is not None:
+        new += sorted(str(p) for p in dedicated_tmp.iterdir() if not p.name.startswith("pytest-of-"))
     return new
 
 
