@@ -39,6 +39,37 @@ def check_observation(obs: Any, n: int | None = None) -> tuple[np.ndarray, np.nd
     return arrays[0], arrays[1], arrays[2]
 
 
+def predict_with(act, observation: Any, state=None) -> tuple[np.ndarray, Any]:
+    """The stable-baselines3 policy call ``(action, state)`` of any agent, given its ``act``.
+
+    The one implementation behind every agent's ``predict`` (``Agent``, ``BlackBoxAgent``, ``RLAgent``), so
+    that ``stable_baselines3.common.evaluation.evaluate_policy`` accepts each of them like an RL model. A
+    single observation (a dict of 1-D arrays, as the env gives it) gets ``act(observation)``; a batched one
+    (a dict whose ``'r'`` has shape (n_envs, N), as a VecEnv gives it) is split into rows and gets one row of
+    theta per environment, shape (n_envs, n_params). ``state`` is passed through unchanged (the agents have
+    no recurrent state).
+
+    Parameters
+    ----------
+    act : callable
+        The agent's ``act(obs) -> theta`` for one observation.
+    observation : dict
+        One observation or a batch of them.
+    state : Any
+        Passed through.
+
+    Returns
+    -------
+    (numpy.ndarray, Any)
+        theta (float64, 1-D for one observation, 2-D for a batch) and ``state``.
+    """
+    r = np.asarray(observation["r"]) if isinstance(observation, dict) and "r" in observation else None
+    if r is not None and r.ndim == 2:
+        rows = [{k: np.asarray(v)[i] for k, v in observation.items()} for i in range(r.shape[0])]
+        return np.stack([np.asarray(act(o), dtype=float) for o in rows]), state
+    return np.asarray(act(observation), dtype=float), state
+
+
 class Agent:
     """Base class of the feedforward learners: holds theta and the trial-level safeguard.
 
@@ -106,13 +137,8 @@ class Agent:
         self.last_update = record
 
     def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
-        """stable-baselines3 policy interface: (action, state). A batched observation (arrays of shape
-        (n_envs, N), as a VecEnv gives them) gets one row of theta per environment."""
-        r = np.asarray(observation["r"]) if isinstance(observation, dict) and "r" in observation else None
-        if r is not None and r.ndim == 2:
-            rows = [{k: np.asarray(v)[i] for k, v in observation.items()} for i in range(r.shape[0])]
-            return np.stack([self.act(o) for o in rows]), state
-        return self.act(observation), state
+        """stable-baselines3 policy interface: (action, state); see :func:`predict_with`."""
+        return predict_with(self.act, observation, state)
 
     # ------------------------------------------------------------------ hooks
     def _on_reset(self) -> None:

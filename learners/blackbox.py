@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .agent import check_observation
+from .agent import check_observation, predict_with
 from .rl import DEFAULT_MASS_RANGE, DEFAULT_RESONANCE_RANGE_HZ, ThetaMap
 
 #: The objective of a trial whose cost is not finite (diverged), in log10 of the normalised cost.
@@ -131,8 +131,9 @@ class BlackBoxAgent:
         self.last_update = record
 
     def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
-        """stable-baselines3 policy interface: (theta, state)."""
-        return self.act(observation), state
+        """stable-baselines3 policy interface: (theta, state), one row per environment for a batched
+        observation (:func:`learners.agent.predict_with`). All rows get the current candidate."""
+        return predict_with(self.act, observation, state)
 
     @property
     def mean_theta(self) -> np.ndarray:

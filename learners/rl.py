@@ -32,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .agent import check_observation
+from .agent import check_observation, predict_with
 
 #: Default physical priors of the action map: the total moving mass lies between 1 kg and 100 kg and the
 #: flexible dynamics that feedforward should handle lie between 50 Hz and 1 kHz. These describe a class of
@@ -397,8 +397,9 @@ class RLAgent:
         self.last_update = {"learning": False}
 
     def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
-        """stable-baselines3 policy interface on the raw env: (theta, state)."""
-        return self.act(observation), state
+        """stable-baselines3 policy interface on the raw env: (theta, state), one row per environment for a
+        batched observation (:func:`learners.agent.predict_with`)."""
+        return predict_with(self.act, observation, state)
 
 
 __all__ = ["DEFAULT_MASS_RANGE", "DEFAULT_RESONANCE_RANGE_HZ", "LogCostReward", "NormalizedThetaAction",
