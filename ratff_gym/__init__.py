@@ -3,7 +3,8 @@
 ``import ratff_gym`` registers ``ratff_gym/FlexibleStage-v0`` (and the Bolder and non-collocated
 variants). Modules: ``plants`` (stages as python-control objects), ``references`` (fourth-order moves),
 ``basis`` (polynomial and rational feedforward), ``inversion`` (stable inversion), ``loop`` (O(N)
-closed-loop simulation), ``env`` and ``vector_env``.
+closed-loop simulation), ``env`` and ``vector_env``; ``iterative_env`` registers
+``ratff_gym/IterativeTuning-v0`` (one episode = one task of K trials).
 """
 
 from gymnasium.envs.registration import register, registry
@@ -11,6 +12,7 @@ from gymnasium.envs.registration import register, registry
 from .basis import FreeSignal, Polynomial, Rational
 from .env import FlexibleStageEnv
 from .inversion import NoncausalFilter, UnitCircleRootError
+from .iterative_env import IterativeTuningEnv
 from .loop import UnstableLoopError
 
 __version__ = "0.1.0"
@@ -27,5 +29,13 @@ for _id, _kwargs in ENV_IDS.items():
         register(id=_id, entry_point="ratff_gym.env:FlexibleStageEnv",
                  vector_entry_point="ratff_gym.vector_env:FlexibleStageVectorEnv", kwargs=_kwargs)
 
-__all__ = ["ENV_IDS", "FlexibleStageEnv", "FreeSignal", "NoncausalFilter", "Polynomial", "Rational",
-           "UnitCircleRootError", "UnstableLoopError"]
+#: Registered ids of the iterative-tuning env (one episode = one task of K trials; ``gym.make_vec`` gives a
+#: ``SyncVectorEnv`` of them) and their keyword arguments.
+ITERATIVE_ENV_IDS = {"ratff_gym/IterativeTuning-v0": {}}
+
+for _id, _kwargs in ITERATIVE_ENV_IDS.items():
+    if _id not in registry:
+        register(id=_id, entry_point="ratff_gym.iterative_env:IterativeTuningEnv", kwargs=_kwargs)
+
+__all__ = ["ENV_IDS", "ITERATIVE_ENV_IDS", "FlexibleStageEnv", "FreeSignal", "IterativeTuningEnv", "NoncausalFilter",
+           "Polynomial", "Rational", "UnitCircleRootError", "UnstableLoopError"]

@@ -1,0 +1,150 @@
+"""The iterative-tuning loop: any agent, deterministic or RL, on ``ratff_gym/IterativeTuning-v0``.
+
+One loop for every learner: at each step the agent's stable-baselines3 policy call ``predict(obs)`` gives
+theta, the env runs the trial, and an agent that learns online (``observe``: IV, ILC, CMA-ES) is told the
+outcome. The deterministic agents therefore run unchanged next to RL policies, on the same stages and seeds,
+and :func:`per_trial_table` compares them trial by trial.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from .oracle import oracle as basis_oracle
+
+
+def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_agent: bool = True,
+                 oracle: bool = False, progress: bool = False) -> list[dict]:
+    """Run ``episodes`` tasks of ``agent`` on an iterative-tuning env; one record per trial.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A ``ratff_gym/IterativeTuning-v0`` env (or anything with its interface).
+    agent : object
+        Has ``predict(obs, state, episode_start, deterministic) -> (theta, state)`` (every agent of this
+        package, or an SB3 model trained on this env); ``observe(obs, reward, terminated, truncated, info)``
+        and ``reset()`` are called when it has them.
+    episodes : int
+        Number of tasks (episodes); each runs until the env truncates it.
+    seed : int or None
+        Seeds the env once, at the first reset (later episodes continue its generator, so a run is
+        reproducible and episode k's stage is the same for every agent).
+    reset_agent : bool
+        Reset the agent at the start of every episode (a new task: the learner starts from scratch).
+    oracle : bool
+        Also compute, per episode, the best cost of the basis on that task with the true plant
+        (``learners.oracle``, evaluation only) and store it as ``oracle_cost``.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    list of dict
+        Per trial: ``episode``, ``trial``, ``plant_seed``, ``cost`` (m^2), ``normalized_cost``, ``reward``
+        (the env's -log10 reward), ``raw_reward``, ``theta`` (applied), ``update_s`` (wall time of
+        ``observe``, s), ``oracle_cost`` when asked, and what the agent reported about its update.
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) or episodes < 1:
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    observe = getattr(agent, "observe", None)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=int(episodes), desc=getattr(agent, "name", type(agent).__name__), leave=False)
+    records: list[dict] = []
+    for episode in range(int(episodes)):
+        obs, info = env.reset(seed=seed if episode == 0 else None)
+        if reset_agent and hasattr(agent, "reset"):
+            agent.reset()
+        best = basis_oracle(env.unwrapped.stage_env)[1] if oracle else None
+        state, start_flag, done = None, True, False
+        while not done:
+            theta, state = agent.predict(obs, state=state, episode_start=np.array([start_flag]), deterministic=True)
+            theta = np.asarray(theta, dtype=float).reshape(-1)
+            start_flag = False
+            next_obs, reward, terminated, truncated, info = env.step(theta)
+            elapsed = 0.0
+            if observe is not None:
+                start = time.perf_counter()
+                observe(next_obs, reward, terminated, truncated, info)
+                elapsed = time.perf_counter() - start
+            extra = {k: v for k, v in getattr(agent, "last_update", {}).items() if k != "update_s"}
+            record: dict[str, Any] = {
+                "episode": episode, "trial": int(info["trial"]), "plant_seed": info.get("plant_seed"),
+                "cost": float(info["cost"]), "normalized_cost": float(info["normalized_cost"]),
+                "reward": float(reward), "raw_reward": float(info.get("raw_reward", np.nan)),
+                "theta": theta.copy(), "update_s": elapsed, **extra}
+            if best is not None:
+                record["oracle_cost"] = float(best)
+            records.append(record)
+            obs, done = next_obs, bool(terminated or truncated)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return records
+
+
+def compare(make_env: Callable[[], Any], agents: Mapping[str, Callable[[Any], Any]], episodes: int = 1,
+            seed: int | None = 0, oracle: bool = False, progress: bool = False) -> dict[str, list[dict]]:
+    """Run every agent on the same stages and seeds: ``{name: run_episodes(...) records}``.
+
+    Parameters
+    ----------
+    make_env : callable
+        Builds a fresh iterative-tuning env (one per agent, so that no agent sees another's noise).
+    agents : mapping
+        ``name -> factory(env) -> agent``.
+    episodes, seed, oracle, progress
+        As in :func:`run_episodes`; the same ``seed`` for every agent gives every agent the same stages
+        and noise streams.
+
+    Returns
+    -------
+    dict
+        The records of each agent.
+    """
+    out = {}
+    for name, factory in agents.items():
+        env = make_env()
+        out[name] = run_episodes(env, factory(env), episodes, seed=seed, oracle=oracle, progress=progress)
+        env.close()
+    return out
+
+
+def per_trial_table(results: Mapping[str, list[dict]]) -> list[dict]:
+    """One row per agent and trial index: median and worst (largest) cost over the episodes.
+
+    Parameters
+    ----------
+    results : mapping
+        ``{name: records}`` as :func:`compare` returns them.
+
+    Returns
+    -------
+    list of dict
+        ``learner``, ``trial``, ``episodes``, ``median_normalized_cost``, ``worst_normalized_cost`` and, when
+        the records carry ``oracle_cost``, ``median_vs_oracle`` and ``worst_vs_oracle`` (cost / oracle cost).
+    """
+    rows = []
+    for name, records in results.items():
+        for k in sorted({r["trial"] for r in records}):
+            recs = [r for r in records if r["trial"] == k]
+            norm = np.array([r["normalized_cost"] for r in recs])
+            row: dict[str, Any] = {"learner": name, "trial": k, "episodes": len(recs),
+                                   "median_normalized_cost": float(np.median(norm)),
+                                   "worst_normalized_cost": float(np.max(norm))}
+            if all("oracle_cost" in r for r in recs):
+                ratio = np.array([r["cost"] / r["oracle_cost"] for r in recs])
+                row.update(median_vs_oracle=float(np.median(ratio)), worst_vs_oracle=float(np.max(ratio)))
+            rows.append(row)
+    return rows
+
+
+__all__ = ["compare", "per_trial_table", "run_episodes"]
