@@ -4,12 +4,16 @@ What a practitioner would try before RL for a handful of parameters: treat one t
 evaluation of theta and run a derivative-free optimiser, one candidate per trial, through the same agent
 interface as the other learners so that ``learners.run`` compares them trial by trial.
 
-The search space is the normalised action a in [-1, 1]^n of the RL baseline, mapped to theta by the same
-:class:`learners.rl.ThetaMap` (scales from physical priors only: a mass range, a resonance range and the
-basis' Ts). The objective is log10 of the normalised cost J/J_fb of the trial (a diverged trial counts as
-1e6): the cost spans ten decades and CMA-ES ranks candidates anyway, while the model of optuna's samplers
-is far better behaved on the log scale. Normalising by the task's feedback-only cost keeps trials on
-different references comparable, but the optimiser still assumes a fixed task.
+The search space (``coordinates``): by default ``"physical"``, the well-conditioned coordinates u of
+:class:`learners.coordinates.SearchCoordinates` (log mass and scaled relative coefficients, each scaled so
+that one unit changes the prior model's predicted error about equally; from the basis, Ts, the controller,
+the reference and prior ranges only); or ``"action"``, the normalised action a in [-1, 1]^n of the RL
+baseline (:class:`learners.rl.ThetaMap`, per-coefficient log/symlog maps of the same priors). Neither uses
+the true plant or another learner's solution. The objective is log10 of the normalised cost J/J_fb of the
+trial (a diverged trial counts as 1e6): the cost spans ten decades and CMA-ES ranks candidates anyway, while
+the model of optuna's samplers is far better behaved on the log scale. Normalising by the task's
+feedback-only cost keeps trials on different references comparable, but the optimiser still assumes a fixed
+task.
 """
 
 from __future__ import annotations
@@ -19,48 +23,60 @@ from typing import Any
 import numpy as np
 
 from .agent import check_observation, predict_with
+from .coordinates import SearchCoordinates
 from .rl import DEFAULT_MASS_RANGE, DEFAULT_RESONANCE_RANGE_HZ, ThetaMap
 
 #: The objective of a trial whose cost is not finite (diverged), in log10 of the normalised cost.
 DIVERGED_OBJECTIVE = 6.0
 METHODS = ("cmaes", "optuna")
+#: The search spaces of :meth:`BlackBoxAgent.for_env`.
+COORDINATES = ("physical", "action")
 
 
 class BlackBoxAgent:
-    """CMA-ES (``method="cmaes"``, the ``cma`` package) or optuna (``method="optuna"``) over normalised theta.
+    """CMA-ES (``method="cmaes"``, the ``cma`` package) or optuna (``method="optuna"``) over search coordinates.
 
-    CMA-ES: starts at ``x0`` (default a = 0: the geometric-mean mass of the prior range, everything else
-    zero) with step size ``sigma0`` (default 0.3 of the half-range), the default population size
-    4 + 3 ln n (9 for the default seven-parameter rational basis), box bounds [-1, 1] handled by cma's
-    boundary transformation, and cma's default termination criteria; when they fire the search restarts
-    from x0 with twice the population (IPOP-CMA-ES) unless ``restarts=False`` (then it keeps proposing the
-    best theta found). ``act`` returns the next candidate of the current population (the same one until
-    ``observe`` records its cost); the population is told to CMA-ES once all its candidates are measured.
+    ``theta_map``: the map from search coordinates x to theta, with ``to_theta(x)``, ``n_params`` and a box
+    ``bounds = (lower, upper)`` (a :class:`learners.coordinates.SearchCoordinates`; a
+    :class:`learners.rl.ThetaMap`, whose box is [-1, 1]^n). :meth:`for_env` builds either.
+
+    CMA-ES: starts at ``x0`` (default x = 0: the prior's nominal stage, a rigid body of the geometric-mean
+    prior mass) with step size ``sigma0`` (in units of x; default 0.3), the default population size
+    4 + 3 ln n (9 for the default seven-parameter rational basis), the box bounds handled by cma's boundary
+    transformation, and cma's default termination criteria; when they fire the search restarts from x0 with
+    twice the population (IPOP-CMA-ES) unless ``restarts=False`` (then it keeps proposing the best theta
+    found). ``act`` returns the next candidate of the current population (the same one until ``observe``
+    records its cost); the population is told to CMA-ES once all its candidates are measured.
 
     optuna: ``sampler="tpe"`` (default, ``TPESampler(seed=seed)``) or ``"gp"`` (``GPSampler``), one
     ``study.ask()`` per trial over the same box; needs ``pip install optuna`` (the ``bayes`` extra).
 
     Deterministic given ``seed``: CMA-ES draws its samples from the agent's own ``numpy.random.Generator``
-    (cma's ``randn`` option; the global numpy state is neither used nor changed), and ``reset()`` restarts the search
-    from scratch with the same seed. ``best_theta``/``best_cost`` are the best trial so far: what a
-    practitioner would deploy after the search.
+    (cma's ``randn`` option; the global numpy state is neither used nor changed), and ``reset()`` restarts the
+    search from scratch with the same seed. ``best_theta``/``best_cost`` are the best trial so far: what a
+    practitioner would deploy after the search. ``observe`` refuses (ValueError) an ``info["theta"]`` of the
+    wrong length or with NaN/inf entries, and a cost that is NaN.
     """
 
     name = "cma-es"
 
-    def __init__(self, theta_map: ThetaMap, method: str = "cmaes", seed: int = 0, sigma0: float = 0.3,
-                 x0: np.ndarray | None = None, popsize: int | None = None, restarts: bool = True,
-                 sampler: str = "tpe", cma_options: dict[str, Any] | None = None):
+    def __init__(self, theta_map: ThetaMap | SearchCoordinates, method: str = "cmaes", seed: int = 0,
+                 sigma0: float = 0.3, x0: np.ndarray | None = None, popsize: int | None = None,
+                 restarts: bool = True, sampler: str = "tpe", cma_options: dict[str, Any] | None = None):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-        if not 0 < sigma0 <= 2:
-            raise ValueError(f"sigma0 must be in (0, 2] (the box is [-1, 1]), got {sigma0}")
         self.theta_map = theta_map
         self.n_params = theta_map.n_params
+        lower, upper = _bounds_of(theta_map)
+        self.lower, self.upper = lower, upper
+        if not (np.isfinite(sigma0) and sigma0 > 0):
+            raise ValueError(f"sigma0 must be a positive step size in search coordinates, got {sigma0}")
+        if isinstance(theta_map, ThetaMap) and not sigma0 <= 2:
+            raise ValueError(f"sigma0 must be in (0, 2] (the box is [-1, 1]), got {sigma0}")
         self.method = method
         self.seed = int(seed)
         self.sigma0 = float(sigma0)
-        self.x0 = np.zeros(self.n_params) if x0 is None else np.clip(np.asarray(x0, dtype=float), -1, 1)
+        self.x0 = np.zeros(self.n_params) if x0 is None else np.clip(np.asarray(x0, dtype=float), lower, upper)
         if self.x0.shape != (self.n_params,):
             raise ValueError(f"x0 must have {self.n_params} entries")
         self.popsize = None if popsize is None else int(popsize)
@@ -73,11 +89,20 @@ class BlackBoxAgent:
         self.reset()
 
     @classmethod
-    def for_env(cls, env, method: str = "cmaes", seed: int = 0, mass_range=DEFAULT_MASS_RANGE,
-                resonance_range_hz=DEFAULT_RESONANCE_RANGE_HZ, positive_mass: bool = True,
-                **options) -> BlackBoxAgent:
-        """An agent for env's basis with the action map of ``learners.rl.wrap_for_sb3`` (same priors)."""
-        theta_map = ThetaMap.for_basis(env.unwrapped.basis, mass_range, resonance_range_hz, positive_mass)
+    def for_env(cls, env, method: str = "cmaes", seed: int = 0, coordinates: str = "physical",
+                mass_range=DEFAULT_MASS_RANGE, resonance_range_hz=DEFAULT_RESONANCE_RANGE_HZ,
+                positive_mass: bool = True, **options) -> BlackBoxAgent:
+        """An agent for env's basis searching in ``coordinates``: ``"physical"`` (default,
+        :meth:`learners.coordinates.SearchCoordinates.for_env`: built from env's public basis, Ts, controller
+        and current reference) or ``"action"`` (the action map of ``learners.rl.wrap_for_sb3``). Both use
+        the priors ``mass_range`` (kg) and ``resonance_range_hz`` (Hz); ``positive_mass`` only applies to
+        ``"action"`` (the physical coordinates always take the log of a positive mass)."""
+        if coordinates == "physical":
+            theta_map = SearchCoordinates.for_env(env, mass_range, resonance_range_hz)
+        elif coordinates == "action":
+            theta_map = ThetaMap.for_basis(env.unwrapped.basis, mass_range, resonance_range_hz, positive_mass)
+        else:
+            raise ValueError(f"coordinates must be one of {COORDINATES}, got {coordinates!r}")
         return cls(theta_map, method=method, seed=seed, **options)
 
     # ------------------------------------------------------------------ interface
@@ -109,13 +134,23 @@ class BlackBoxAgent:
         """Record the cost of the candidate just run; tell the optimiser when its batch is complete."""
         _, e, _ = check_observation(obs)
         a = self._candidate()
+        applied = None
+        if "theta" in info:
+            applied = np.asarray(info["theta"], dtype=float).reshape(-1)
+            if applied.shape != (self.n_params,):
+                raise ValueError(f"info['theta'] has {applied.size} entries but this agent searches "
+                                 f"{self.n_params} parameters; run it on an env with the basis it was built for")
+            if not np.all(np.isfinite(applied)):
+                raise ValueError(f"info['theta'] has NaN or inf entries ({applied}); pass the theta that was applied")
         cost = float(info["cost"]) if "cost" in info else float(np.sum(e * e))
+        if np.isnan(cost):
+            raise ValueError("the trial's cost is NaN; a diverged trial must report a finite or infinite cost")
         ratio = float(info["normalized_cost"]) if "normalized_cost" in info else cost
         value = float(np.log10(ratio)) if np.isfinite(ratio) and ratio > 0 else DIVERGED_OBJECTIVE
         value = min(value, DIVERGED_OBJECTIVE)
         self.trials += 1
         if np.isfinite(cost) and cost < self.best_cost:
-            applied = np.asarray(info.get("theta", self.theta_map.to_theta(a)), dtype=float)
+            applied = self.theta_map.to_theta(a) if applied is None else applied
             self.best_cost, self.best_theta, self.best_action = cost, applied.copy(), a.copy()
         record: dict[str, Any] = {"objective": value, "best_cost": self.best_cost}
         if self.method == "cmaes":
@@ -139,15 +174,15 @@ class BlackBoxAgent:
     def mean_theta(self) -> np.ndarray:
         """theta of the current CMA-ES mean (the best trial for optuna)."""
         if self.method == "cmaes":
-            return self.theta_map.to_theta(np.clip(self._es.mean, -1, 1))
+            return self.theta_map.to_theta(np.clip(self._es.mean, self.lower, self.upper))
         return self.best_theta if self.best_theta is not None else self.theta_map.to_theta(self.x0)
 
     # ------------------------------------------------------------------ CMA-ES
     def _new_es(self):
         import cma
 
-        opts = {"bounds": [-1.0, 1.0], "seed": np.nan, "randn": _Randn(self._rng), "verbose": -9, "verb_log": 0,
-                "verb_disp": 0}
+        opts = {"bounds": [list(self.lower), list(self.upper)], "seed": np.nan, "randn": _Randn(self._rng),
+                "verbose": -9, "verb_log": 0, "verb_disp": 0}
         if self._lambda is not None:
             opts["popsize"] = self._lambda
         opts.update(self.cma_options)
@@ -170,13 +205,13 @@ class BlackBoxAgent:
         if self.method == "optuna":
             if self._optuna_trial is None:
                 self._optuna_trial = self._study.ask()
-                self._pending = [np.array([self._optuna_trial.suggest_float(f"a{i}", -1.0, 1.0)
-                                           for i in range(self.n_params)])]
+                self._pending = [np.array([self._optuna_trial.suggest_float(f"a{i}", float(lo), float(hi))
+                                           for i, (lo, hi) in enumerate(zip(self.lower, self.upper, strict=True))])]
             return self._pending[0]
         if self._finished:
             return self.best_action if self.best_action is not None else self.x0.copy()
         if not self._pending:
-            self._pending = [np.clip(np.asarray(x, dtype=float), -1, 1) for x in self._es.ask()]
+            self._pending = [np.clip(np.asarray(x, dtype=float), self.lower, self.upper) for x in self._es.ask()]
         return self._pending[len(self._values)]
 
     # ------------------------------------------------------------------ optuna
@@ -191,6 +226,17 @@ class BlackBoxAgent:
         study = optuna.create_study(direction="minimize", sampler=sampler)
         study.enqueue_trial({f"a{i}": float(v) for i, v in enumerate(self.x0)})
         return study
+
+
+def _bounds_of(theta_map) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) of a search map: its ``bounds``, or [-1, 1]^n for a ``ThetaMap``."""
+    if isinstance(theta_map, ThetaMap):
+        n = theta_map.n_params
+        return -np.ones(n), np.ones(n)
+    lower, upper = (np.asarray(b, dtype=float).copy() for b in theta_map.bounds)
+    if lower.shape != (theta_map.n_params,) or upper.shape != lower.shape or not np.all(lower < upper):
+        raise ValueError("the search map's bounds must be two vectors of n_params entries with lower < upper")
+    return lower, upper
 
 
 class _Randn:
@@ -212,4 +258,4 @@ def _import_optuna():
     return optuna
 
 
-__all__ = ["BlackBoxAgent", "DIVERGED_OBJECTIVE", "METHODS"]
+__all__ = ["BlackBoxAgent", "COORDINATES", "DIVERGED_OBJECTIVE", "METHODS"]

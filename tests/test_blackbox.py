@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import learners
-from learners.blackbox import BlackBoxAgent
+from learners.blackbox import COORDINATES, BlackBoxAgent
+from learners.coordinates import SearchCoordinates
 from learners.rl import theta_map_for
 
 ENV_ID = "ratff_gym/FlexibleStage-v0"
@@ -49,15 +50,21 @@ def test_cmaes_leaves_the_global_numpy_random_state_alone():
     assert np.array_equal(np.random.get_state()[1], state)  # noqa: NPY002
 
 
-def test_candidates_are_in_the_prior_box_and_act_is_idempotent_until_observe():
+@pytest.mark.parametrize("coordinates", COORDINATES)
+def test_candidates_are_in_the_prior_box_and_act_is_idempotent_until_observe(coordinates):
     env = gym.make(ENV_ID)
-    agent = BlackBoxAgent.for_env(env, seed=0)
+    agent = BlackBoxAgent.for_env(env, seed=0, coordinates=coordinates)
     m = theta_map_for(env)
+    lower, upper = SearchCoordinates.for_env(env).bounds
     obs, _ = env.reset(seed=0)
     for _ in range(25):
         theta = agent.act(obs)
         np.testing.assert_array_equal(agent.act(obs), theta)
-        assert np.all(np.abs(theta) <= m.high * (1 + 1e-12))
+        if coordinates == "action":
+            assert np.all(np.abs(theta) <= m.high * (1 + 1e-12))
+        else:
+            u = agent.theta_map.to_coordinates(theta)
+            assert np.all(u >= lower - 1e-9) and np.all(u <= upper + 1e-9)
         next_obs, reward, term, trunc, info = env.step(theta)
         agent.observe(next_obs, reward, term, trunc, info)
         obs, _ = env.reset()
@@ -67,14 +74,38 @@ def test_candidates_are_in_the_prior_box_and_act_is_idempotent_until_observe():
     assert np.all(np.isfinite(agent.mean_theta))
 
 
-def test_cmaes_uses_the_rl_action_map_and_bad_options_are_refused():
+def test_cmaes_uses_the_physical_coordinates_or_the_rl_action_map_and_bad_options_are_refused():
     env = gym.make(ENV_ID)
-    agent = BlackBoxAgent.for_env(env, mass_range=(2.0, 50.0))
+    agent = BlackBoxAgent.for_env(env, mass_range=(2.0, 50.0), coordinates="action")
     np.testing.assert_array_equal(agent.theta_map.high, theta_map_for(env, mass_range=(2.0, 50.0)).high)
+    physical = BlackBoxAgent.for_env(env, mass_range=(2.0, 50.0))
+    assert isinstance(physical.theta_map, SearchCoordinates) and physical.theta_map.mass_range == (2.0, 50.0)
+    np.testing.assert_allclose(physical.mean_theta[1], 10.0, rtol=1e-12)  # starts at the prior's geometric mean
     with pytest.raises(ValueError, match="method"):
         BlackBoxAgent.for_env(env, method="random")
     with pytest.raises(ValueError, match="sigma0"):
         BlackBoxAgent.for_env(env, sigma0=0.0)
+    with pytest.raises(ValueError, match="sigma0"):
+        BlackBoxAgent.for_env(env, sigma0=3.0, coordinates="action")
+    with pytest.raises(ValueError, match="coordinates"):
+        BlackBoxAgent.for_env(env, coordinates="raw")
+
+
+def test_observe_refuses_a_theta_of_the_wrong_length_or_with_nan():
+    """Issue 13: what the agent is told must be the theta of its own basis."""
+    env = gym.make(ENV_ID)
+    agent = BlackBoxAgent.for_env(env, seed=0)
+    obs, _ = env.reset(seed=0)
+    next_obs, reward, term, trunc, info = env.step(agent.act(obs))
+    for bad, match in ((info["theta"][:5], "has 5 entries but this agent searches 7"),
+                       (np.r_[info["theta"][:6], np.nan], "NaN or inf")):
+        with pytest.raises(ValueError, match=match):
+            agent.observe(next_obs, reward, term, trunc, {**info, "theta": bad})
+    assert agent.trials == 0  # nothing was recorded
+    with pytest.raises(ValueError, match="cost is NaN"):
+        agent.observe(next_obs, reward, term, trunc, {**info, "cost": float("nan")})
+    agent.observe(next_obs, reward, term, trunc, info)  # the agent is still usable
+    assert agent.trials == 1 and agent.best_cost == info["cost"]
 
 
 def test_optuna_option_runs_and_is_reproducible():
@@ -84,6 +115,6 @@ def test_optuna_option_runs_and_is_reproducible():
     first = learners.run(env, agent, 25, seed=0)
     second = learners.run(env, agent, 25, seed=0)
     assert _costs(first) == _costs(second)
-    # the first trial is the prior centre a = 0, as for CMA-ES' start
-    np.testing.assert_allclose(first[0]["theta"], theta_map_for(env).to_theta(np.zeros(7)))
+    # the first trial is the prior centre x = 0, as for CMA-ES' start
+    np.testing.assert_allclose(first[0]["theta"], agent.theta_map.to_theta(np.zeros(7)))
     assert agent.best_cost < env.unwrapped.feedback_cost

@@ -1,0 +1,79 @@
+"""CMA-ES in the physical search coordinates against IV and the oracle (issue 11, point 3).
+
+    python -m experiments.blackbox_coordinates [--trials 2000] [--seeds 0 1 2 3 4] [--stage wafer]
+                                               [--coordinates physical action] [--noise 1e-8]
+
+For each stage and seed: IV (data only, 20 trials) gives the reference "IV converged" cost (the noise-free
+cost of its last theta); the oracle (``learners.oracle``, true plant, evaluation only) the best cost of the
+basis; CMA-ES (``learners.BlackBoxAgent``, one candidate per trial, measurement noise ``--noise``) runs
+``--trials`` trials in each ``--coordinates`` space. Printed per run: the noise-free cost of CMA-ES' best
+trial (lowest measured cost) after 400 and after ``--trials`` trials, as ratios to IV's converged cost and to
+the oracle, and the wall time. Targets (default stage): best of 400 within 3x IV, best of 2,000 within 1.1x
+the oracle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import learners
+import ratff_gym  # noqa: F401  (registers the envs)
+from learners.blackbox import COORDINATES, BlackBoxAgent
+
+IDS = {"wafer": "ratff_gym/FlexibleStage-v0", "noncollocated": "ratff_gym/NoncollocatedStage-v0",
+       "bolder": "ratff_gym/BolderMotion-v0"}
+CHECKPOINTS = (400,)
+
+
+def noise_free_cost(clean_env, theta: np.ndarray) -> float:
+    """||e||^2 (m^2) of theta on the noise-free twin of the env."""
+    clean_env.reset(seed=0)
+    return float(clean_env.step(theta)[4]["cost"])
+
+
+def best_theta(records: list[dict], upto: int) -> np.ndarray:
+    """theta of the trial with the lowest measured cost among the first ``upto`` trials."""
+    recs = records[:upto]
+    return recs[int(np.argmin([r["cost"] for r in recs]))]["theta"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--trials", type=int, default=2000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--stage", nargs="+", choices=sorted(IDS), default=["wafer"])
+    parser.add_argument("--coordinates", nargs="+", choices=COORDINATES, default=["physical"])
+    parser.add_argument("--noise", type=float, default=1e-8)
+    args = parser.parse_args(argv)
+    for stage in args.stage:
+        env_id = IDS[stage]
+        clean = gym.make(env_id, noise_std=0.0)
+        clean.reset(seed=0)
+        _, oracle_cost = learners.oracle(clean)
+        noisy = gym.make(env_id, noise_std=args.noise)
+        iv = learners.run(noisy, learners.IVFeedforward.for_env(noisy), 20, seed=0)
+        iv_cost = noise_free_cost(clean, iv[-1]["theta"])
+        print(f"{stage}: feedback {clean.unwrapped.feedback_cost:.3e} m^2, oracle {oracle_cost:.3e} m^2, "
+              f"IV converged (trial 20) {iv_cost:.3e} m^2 = {iv_cost / oracle_cost:.2f}x oracle")
+        for coords in args.coordinates:
+            for seed in args.seeds:
+                agent = BlackBoxAgent.for_env(noisy, seed=seed, coordinates=coords)
+                start = time.perf_counter()
+                records = learners.run(noisy, agent, args.trials, seed=seed)
+                wall = time.perf_counter() - start
+                parts = []
+                for n in (*[c for c in CHECKPOINTS if c < args.trials], args.trials):
+                    cost = noise_free_cost(clean, best_theta(records, n))
+                    parts.append(f"best of {n}: {cost:.3e} m^2 = {cost / iv_cost:.3g}x IV = "
+                                 f"{cost / oracle_cost:.4g}x oracle")
+                print(f"  CMA-ES {coords:8s} seed {seed}: " + "; ".join(parts) +
+                      f"; {agent.n_restarts} restarts; {wall:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
