@@ -31,6 +31,8 @@ DIVERGED_OBJECTIVE = 6.0
 METHODS = ("cmaes", "optuna")
 #: The search spaces of :meth:`BlackBoxAgent.for_env`.
 COORDINATES = ("physical", "action")
+#: CMA-ES' initial step size in each search space (tuned on the default stage; experiments.blackbox_coordinates).
+DEFAULT_SIGMA0 = {"physical": 0.15, "action": 0.3}
 
 
 class BlackBoxAgent:
@@ -41,7 +43,9 @@ class BlackBoxAgent:
     :class:`learners.rl.ThetaMap`, whose box is [-1, 1]^n). :meth:`for_env` builds either.
 
     CMA-ES: starts at ``x0`` (default x = 0: the prior's nominal stage, a rigid body of the geometric-mean
-    prior mass) with step size ``sigma0`` (in units of x; default 0.3), the default population size
+    prior mass) with step size ``sigma0`` (in units of x; default 0.15 in the physical coordinates, 0.3 in
+    the action box), initial standard deviations min(sigma0, w_i / 4) for a box of width w_i (a coordinate
+    whose prior range is narrow starts inside it instead of folded over its bounds), the default population size
     4 + 3 ln n (9 for the default seven-parameter rational basis), the box bounds handled by cma's boundary
     transformation, and cma's default termination criteria; when they fire the search restarts from x0 with
     twice the population (IPOP-CMA-ES) unless ``restarts=False`` (then it keeps proposing the best theta
@@ -61,7 +65,7 @@ class BlackBoxAgent:
     name = "cma-es"
 
     def __init__(self, theta_map: ThetaMap | SearchCoordinates, method: str = "cmaes", seed: int = 0,
-                 sigma0: float = 0.3, x0: np.ndarray | None = None, popsize: int | None = None,
+                 sigma0: float | None = None, x0: np.ndarray | None = None, popsize: int | None = None,
                  restarts: bool = True, sampler: str = "tpe", cma_options: dict[str, Any] | None = None):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -69,6 +73,8 @@ class BlackBoxAgent:
         self.n_params = theta_map.n_params
         lower, upper = _bounds_of(theta_map)
         self.lower, self.upper = lower, upper
+        if sigma0 is None:
+            sigma0 = DEFAULT_SIGMA0["action" if isinstance(theta_map, ThetaMap) else "physical"]
         if not (np.isfinite(sigma0) and sigma0 > 0):
             raise ValueError(f"sigma0 must be a positive step size in search coordinates, got {sigma0}")
         if isinstance(theta_map, ThetaMap) and not sigma0 <= 2:
@@ -183,6 +189,9 @@ class BlackBoxAgent:
 
         opts = {"bounds": [list(self.lower), list(self.upper)], "seed": np.nan, "randn": _Randn(self._rng),
                 "verbose": -9, "verb_log": 0, "verb_disp": 0}
+        stds = np.minimum(1.0, (self.upper - self.lower) / (4.0 * self.sigma0))
+        if np.any(stds < 1.0):
+            opts["CMA_stds"] = list(stds)
         if self._lambda is not None:
             opts["popsize"] = self._lambda
         opts.update(self.cma_options)
