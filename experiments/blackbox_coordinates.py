@@ -10,6 +10,12 @@ basis; CMA-ES (``learners.BlackBoxAgent``, one candidate per trial, measurement 
 trial (lowest measured cost) after 400 and after ``--trials`` trials, as ratios to IV's converged cost and to
 the oracle, and the wall time. Targets (default stage): best of 400 within 3x IV, best of 2,000 within 1.1x
 the oracle.
+
+``--quadratic`` also runs the same CMA-ES (same start, step size and coordinates, no noise, no bounds) on the
+local quadratic model of the cost at the oracle's theta, J* + (u - u*)^T H (u - u*) with H the Gauss-Newton
+Hessian (finite differences of the noise-free trial error through ``env.step``): the best case for any
+coordinates, which separates what the coordinates can fix (conditioning: the condition number of H is
+printed) from the distance CMA-ES has to cover from its start.
 """
 
 from __future__ import annotations
@@ -41,6 +47,42 @@ def best_theta(records: list[dict], upto: int) -> np.ndarray:
     return recs[int(np.argmin([r["cost"] for r in recs]))]["theta"]
 
 
+def gauss_newton_hessian(clean_env, to_theta, x: np.ndarray) -> np.ndarray:
+    """(J^T J) / J_fb of the noise-free trial error at search coordinates x (central differences)."""
+    def error(v):
+        clean_env.reset(seed=0)
+        return clean_env.step(to_theta(v))[0]["e"]
+
+    cols = []
+    for i in range(x.size):
+        h = 1e-7 * max(1.0, abs(x[i]))
+        d = np.zeros(x.size)
+        d[i] = h
+        cols.append((error(x + d) - error(x - d)) / (2 * h))
+    jac = np.array(cols).T
+    return jac.T @ jac / clean_env.unwrapped.feedback_cost
+
+
+def quadratic_model_run(agent: BlackBoxAgent, H: np.ndarray, x_star: np.ndarray, j_star: float, trials: int,
+                        seed: int) -> list[float]:
+    """Best-so-far normalised cost / j_star of CMA-ES (the agent's start and step sizes, no bounds) on the
+    quadratic model j_star + (x - x*)^T H (x - x*), after each evaluation."""
+    import cma
+
+    stds = np.minimum(1.0, (agent.upper - agent.lower) / (4.0 * agent.sigma0))
+    es = cma.CMAEvolutionStrategy(agent.x0.copy(), agent.sigma0, {"seed": seed + 1, "verbose": -9,
+                                                                  "CMA_stds": list(stds)})
+    best, out = np.inf, []
+    while len(out) < trials:
+        xs = es.ask()
+        values = [j_star + float((x - x_star) @ H @ (x - x_star)) for x in xs]
+        es.tell(xs, values)
+        for v in values:
+            best = min(best, v)
+            out.append(best / j_star)
+    return out[:trials]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=2000)
@@ -48,12 +90,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stage", nargs="+", choices=sorted(IDS), default=["wafer"])
     parser.add_argument("--coordinates", nargs="+", choices=COORDINATES, default=["physical"])
     parser.add_argument("--noise", type=float, default=1e-8)
+    parser.add_argument("--quadratic", action="store_true", help="also run CMA-ES on the local quadratic model")
     args = parser.parse_args(argv)
     for stage in args.stage:
         env_id = IDS[stage]
         clean = gym.make(env_id, noise_std=0.0)
         clean.reset(seed=0)
-        _, oracle_cost = learners.oracle(clean)
+        oracle_theta, oracle_cost = learners.oracle(clean)
         noisy = gym.make(env_id, noise_std=args.noise)
         iv = learners.run(noisy, learners.IVFeedforward.for_env(noisy), 20, seed=0)
         iv_cost = noise_free_cost(clean, iv[-1]["theta"])
@@ -72,6 +115,19 @@ def main(argv: list[str] | None = None) -> int:
                                  f"{cost / oracle_cost:.4g}x oracle")
                 print(f"  CMA-ES {coords:8s} seed {seed}: " + "; ".join(parts) +
                       f"; {agent.n_restarts} restarts; {wall:.1f} s")
+            if args.quadratic:
+                agent = BlackBoxAgent.for_env(noisy, coordinates=coords)
+                to_x = agent.theta_map.to_coordinates if coords == "physical" else agent.theta_map.to_action
+                x_star = to_x(oracle_theta)
+                H = gauss_newton_hessian(clean, agent.theta_map.to_theta, x_star)
+                j_star = oracle_cost / clean.unwrapped.feedback_cost
+                print(f"  quadratic model in {coords} coordinates: cond(H) = {np.linalg.cond(H):.3g}, "
+                      f"diag(H) = {np.array2string(np.diag(H), precision=2)}")
+                for seed in args.seeds:
+                    curve = quadratic_model_run(agent, H, x_star, j_star, args.trials, seed)
+                    marks = [c for c in CHECKPOINTS if c < args.trials] + [args.trials]
+                    print(f"    CMA-ES on it, seed {seed}: " + "; ".join(f"best of {n}: {curve[n - 1]:.4g}x optimum"
+                                                                      for n in marks))
     return 0
 
 
