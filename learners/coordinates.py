@@ -52,7 +52,7 @@ import control as ct
 import numpy as np
 
 from ratff_gym.basis import Rational
-from ratff_gym.loop import close_loop
+from ratff_gym.loop import UnstableLoopError, close_loop
 
 #: Default priors (the same as the RL and black-box action map of ``learners.rl``): total moving mass 1..100
 #: kg, flexible dynamics 50..1000 Hz.
@@ -456,7 +456,12 @@ def _nominal(phys: PhysicalCoordinates, m0: float) -> np.ndarray:
 def _prior_model(controller, Ts: float, m0: float, r: np.ndarray):
     """(G0 = S0 P0 filter, ||S0 r||) of the prior rigid body 1/(m0 s^2) in the known loop."""
     P0 = ct.ss([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0 / m0]], [[1.0, 0.0]], [[0.0]])
-    loop = close_loop(P0, controller, Ts)
+    try:
+        loop = close_loop(P0, controller, Ts)
+    except UnstableLoopError as exc:
+        raise ValueError(f"the prior model (a rigid body of {m0:.4g} kg, the geometric mean of mass_range) is not "
+                         f"stabilised by the feedback controller ({exc}); give a mass_range around the stage's "
+                         "mass") from exc
     return loop.SP, float(np.linalg.norm(loop.S.apply(r)))
 
 

@@ -118,6 +118,8 @@ def test_bad_input_is_refused_with_the_reason():
     env = gym.make(WAFER_ID)
     with pytest.raises(ValueError, match="mass_range"):
         SearchCoordinates.for_env(env, mass_range=(0.0, 10.0))
+    with pytest.raises(ValueError, match="not stabilised by the feedback controller"):
+        SearchCoordinates.for_env(gym.make("ratff_gym/BolderMotion-v0"), mass_range=(1e3, 1e5))
 
 
 # ---------------------------------------------------------------------------------------------- search coordinates
