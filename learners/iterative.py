@@ -18,7 +18,7 @@ from .oracle import oracle as basis_oracle
 
 
 def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_agent: bool = True,
-                 oracle: bool = False, progress: bool = False) -> list[dict]:
+                 oracle: bool = False, progress: bool = False, oracle_cache: dict | None = None) -> list[dict]:
     """Run ``episodes`` tasks of ``agent`` on an iterative-tuning env; one record per trial.
 
     Parameters
@@ -41,11 +41,14 @@ def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_a
         (``learners.oracle``, evaluation only) and store it as ``oracle_cost``.
     progress : bool
         Show a progress bar.
+    oracle_cache : dict or None
+        Oracle costs already computed, by (plant seed, reference bytes); filled in (``compare`` shares one
+        between the agents, which see the same tasks).
 
     Returns
     -------
     list of dict
-        Per trial: ``episode``, ``trial``, ``plant_seed``, ``cost`` (m^2), ``normalized_cost``, ``reward``
+        Per trial: ``episode``, ``trial``, ``plant_seed``, ``cost`` (measured, m^2), ``normalized_cost``, ``reward``
         (the env's -log10 reward), ``raw_reward``, ``theta`` (applied), ``update_s`` (wall time of
         ``observe``, s), ``oracle_cost`` when asked, and what the agent reported about its update.
     """
@@ -62,7 +65,14 @@ def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_a
         obs, info = env.reset(seed=seed if episode == 0 else None)
         if reset_agent and hasattr(agent, "reset"):
             agent.reset()
-        best = basis_oracle(env.unwrapped.stage_env)[1] if oracle else None
+        best = None
+        if oracle:
+            stage = env.unwrapped.stage_env
+            key = (info.get("plant_seed"), np.asarray(stage.reference).tobytes())
+            cache = {} if oracle_cache is None else oracle_cache
+            if key not in cache:
+                cache[key] = float(basis_oracle(stage)[1])
+            best = cache[key]
         state, start_flag, done = None, True, False
         while not done:
             theta, state = agent.predict(obs, state=state, episode_start=np.array([start_flag]), deterministic=True)
@@ -110,10 +120,12 @@ def compare(make_env: Callable[[], Any], agents: Mapping[str, Callable[[Any], An
     dict
         The records of each agent.
     """
-    out = {}
+    out: dict[str, list[dict]] = {}
+    cache: dict = {}
     for name, factory in agents.items():
         env = make_env()
-        out[name] = run_episodes(env, factory(env), episodes, seed=seed, oracle=oracle, progress=progress)
+        out[name] = run_episodes(env, factory(env), episodes, seed=seed, oracle=oracle, progress=progress,
+                                 oracle_cache=cache)
         env.close()
     return out
 

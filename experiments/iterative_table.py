@@ -1,0 +1,68 @@
+"""Per-trial table of every learner in the iterative-tuning env (issue 11, point 2).
+
+    python -m experiments.iterative_table [--episodes 5] [--trials 10] [--basis rational] [--noise 1e-8]
+                                          [--reference random] [--seed 0]
+
+Each learner runs through ``learners.iterative.compare``: one loop (predict, step, observe) for all, the same
+episodes (tasks, and stages once the random family exists) and noise streams for every learner, the agent
+reset at each episode. Printed: per learner and trial, the median and worst cost over the episodes as a
+ratio to the oracle of that episode's task (``learners.oracle``, evaluation only), and the wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+
+import learners
+import ratff_gym  # noqa: F401  (registers the envs)
+from learners.blackbox import BlackBoxAgent
+from learners.iterative import compare, per_trial_table
+from ratff_gym import Polynomial, Rational, plants
+
+from .output import format_table
+
+BASES = {"rational": Rational, "polynomial": Polynomial}
+
+
+def ilc_model():
+    """The ILC's plant model: the wafer stage with mass +10 %, stiffness -10 %, damping +10 %."""
+    return plants.WAFER.perturbed(mass=1.1, stiffness=0.9, damping=1.1).plant()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--trials", type=int, default=10)
+    parser.add_argument("--basis", choices=sorted(BASES), default="rational")
+    parser.add_argument("--noise", type=float, default=1e-8)
+    parser.add_argument("--reference", choices=("default", "random"), default="random")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    kwargs = {"trials": args.trials, "basis": BASES[args.basis](), "noise_std": args.noise}
+    if args.reference == "random":
+        kwargs["reference"] = "random"
+
+    def make_env():
+        return gym.make("ratff_gym/IterativeTuning-v0", **kwargs)
+
+    agents = {
+        "IV": learners.IVFeedforward.for_env,
+        "IV-optimal": lambda env: learners.IVFeedforward.for_env(env, optimal=True),
+        "ILC (model 10 % off)": lambda env: learners.BasisILC.for_env(env, model=ilc_model()),
+        "CMA-ES": lambda env: BlackBoxAgent.for_env(env, seed=args.seed),
+    }
+    start = time.perf_counter()
+    results = compare(make_env, agents, episodes=args.episodes, seed=args.seed, oracle=True)
+    rows = per_trial_table(results)
+    columns = ("learner", "trial", "episodes", "median_vs_oracle", "worst_vs_oracle")
+    print(format_table([{k: row[k] for k in columns} for row in rows], columns))
+    print(f"{args.episodes} episodes of {args.trials} trials, {args.basis} basis, noise {args.noise} m, "
+          f"reference {args.reference}: {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
