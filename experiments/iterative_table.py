@@ -5,8 +5,10 @@
 
 Each learner runs through ``learners.iterative.compare``: one loop (predict, step, observe) for all, the same
 episodes (tasks, and stages once the random family exists) and noise streams for every learner, the agent
-reset at each episode. Printed: per learner and trial, the median and worst cost over the episodes as a
-ratio to the oracle of that episode's task (``learners.oracle``, evaluation only), and the wall time.
+reset at each episode. Printed: per learner and trial, the median and worst measured cost over the episodes
+as a ratio to the noise-free oracle of that episode's task (``learners.oracle``, evaluation only; noise
+1e-8 m adds N sigma^2 = 2.4e-13 m^2 to a measured wafer-stage cost, under 1 % of the default oracle), and the
+wall time. CMA-ES restarts at each task, so ten trials show its exploration only.
 """
 
 from __future__ import annotations
