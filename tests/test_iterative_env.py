@@ -240,3 +240,14 @@ def test_evaluate_policy_with_a_monitor_keeps_the_iterative_return_visible():
     returns, lengths = evaluate_policy(agent, venv, n_eval_episodes=2, warn=False, return_episode_rewards=True)
     assert list(lengths) == [2, 2]
     assert all(ret > 2 * 6.0 for ret in returns)  # two trials of ~8 decades below feedback only
+
+
+def test_any_plant_and_controller_the_stage_env_accepts_work_here():
+    plant = ratff_gym.plants.WAFER.perturbed(mass=1.2, stiffness=0.8).plant()
+    env = IterativeTuningEnv(trials=2, plant=plant, controller=ratff_gym.plants.wafer_stage_controller(),
+                             basis=Polynomial())
+    default = IterativeTuningEnv(trials=2, basis=Polynomial())
+    _, info = env.reset(seed=0)
+    assert info["feedback_cost"] != default.reset(seed=0)[1]["feedback_cost"]
+    assert env.unwrapped.stage_env.stage == "custom" and env.controller is env.stage_env.controller
+    assert np.isfinite(env.step(np.array([0.0, 18.0, 0, 0, 0]))[1])
