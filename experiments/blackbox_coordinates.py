@@ -1,0 +1,135 @@
+"""CMA-ES in the physical search coordinates against IV and the oracle (issue 11, point 3).
+
+    python -m experiments.blackbox_coordinates [--trials 2000] [--seeds 0 1 2 3 4] [--stage wafer]
+                                               [--coordinates physical action] [--noise 1e-8]
+
+For each stage and seed: IV (data only, 20 trials) gives the reference "IV converged" cost (the noise-free
+cost of its last theta); the oracle (``learners.oracle``, true plant, evaluation only) the best cost of the
+basis; CMA-ES (``learners.BlackBoxAgent``, one candidate per trial, measurement noise ``--noise``) runs
+``--trials`` trials in each ``--coordinates`` space. Printed per run: the noise-free cost of CMA-ES' best
+trial (lowest measured cost) after 400 and after ``--trials`` trials, as ratios to IV's converged cost and to
+the oracle, and the wall time. Targets (default stage): best of 400 within 3x IV, best of 2,000 within 1.1x
+the oracle.
+
+``--quadratic`` also runs the same CMA-ES (same start, step size and coordinates, no noise, no bounds) on the
+local quadratic model of the cost at the oracle's theta, J* + (u - u*)^T H (u - u*) with H the Gauss-Newton
+Hessian (finite differences of the noise-free trial error through ``env.step``): the best case for any
+coordinates, which separates what the coordinates can fix (conditioning: the condition number of H is
+printed) from the distance CMA-ES has to cover from its start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import learners
+import ratff_gym  # noqa: F401  (registers the envs)
+from learners.blackbox import COORDINATES, BlackBoxAgent
+
+IDS = {"wafer": "ratff_gym/FlexibleStage-v0", "noncollocated": "ratff_gym/NoncollocatedStage-v0",
+       "bolder": "ratff_gym/BolderMotion-v0"}
+CHECKPOINTS = (400,)
+
+
+def noise_free_cost(clean_env, theta: np.ndarray) -> float:
+    """||e||^2 (m^2) of theta on the noise-free twin of the env."""
+    clean_env.reset(seed=0)
+    return float(clean_env.step(theta)[4]["cost"])
+
+
+def best_theta(records: list[dict], upto: int) -> np.ndarray:
+    """theta of the trial with the lowest measured cost among the first ``upto`` trials."""
+    recs = records[:upto]
+    return recs[int(np.argmin([r["cost"] for r in recs]))]["theta"]
+
+
+def gauss_newton_hessian(clean_env, to_theta, x: np.ndarray) -> np.ndarray:
+    """(J^T J) / J_fb of the noise-free trial error at search coordinates x (central differences)."""
+    def error(v):
+        clean_env.reset(seed=0)
+        return clean_env.step(to_theta(v))[0]["e"]
+
+    cols = []
+    for i in range(x.size):
+        h = 1e-7 * max(1.0, abs(x[i]))
+        d = np.zeros(x.size)
+        d[i] = h
+        cols.append((error(x + d) - error(x - d)) / (2 * h))
+    jac = np.array(cols).T
+    return jac.T @ jac / clean_env.unwrapped.feedback_cost
+
+
+def quadratic_model_run(agent: BlackBoxAgent, H: np.ndarray, x_star: np.ndarray, j_star: float, trials: int,
+                        seed: int) -> list[float]:
+    """Best-so-far normalised cost / j_star of CMA-ES (the agent's start and step sizes, no bounds) on the
+    quadratic model j_star + (x - x*)^T H (x - x*), after each evaluation."""
+    import cma
+
+    stds = np.minimum(1.0, (agent.upper - agent.lower) / (4.0 * agent.sigma0))
+    es = cma.CMAEvolutionStrategy(agent.x0.copy(), agent.sigma0, {"seed": seed + 1, "verbose": -9,
+                                                                  "CMA_stds": list(stds)})
+    best, out = np.inf, []
+    while len(out) < trials:
+        xs = es.ask()
+        values = [j_star + float((x - x_star) @ H @ (x - x_star)) for x in xs]
+        es.tell(xs, values)
+        for v in values:
+            best = min(best, v)
+            out.append(best / j_star)
+    return out[:trials]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--trials", type=int, default=2000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--stage", nargs="+", choices=sorted(IDS), default=["wafer"])
+    parser.add_argument("--coordinates", nargs="+", choices=COORDINATES, default=["physical"])
+    parser.add_argument("--noise", type=float, default=1e-8)
+    parser.add_argument("--quadratic", action="store_true", help="also run CMA-ES on the local quadratic model")
+    args = parser.parse_args(argv)
+    for stage in args.stage:
+        env_id = IDS[stage]
+        clean = gym.make(env_id, noise_std=0.0)
+        clean.reset(seed=0)
+        oracle_theta, oracle_cost = learners.oracle(clean)
+        noisy = gym.make(env_id, noise_std=args.noise)
+        iv = learners.run(noisy, learners.IVFeedforward.for_env(noisy), 20, seed=0)
+        iv_cost = noise_free_cost(clean, iv[-1]["theta"])
+        print(f"{stage}: feedback {clean.unwrapped.feedback_cost:.3e} m^2, oracle {oracle_cost:.3e} m^2, "
+              f"IV converged (trial 20) {iv_cost:.3e} m^2 = {iv_cost / oracle_cost:.2f}x oracle")
+        for coords in args.coordinates:
+            for seed in args.seeds:
+                agent = BlackBoxAgent.for_env(noisy, seed=seed, coordinates=coords)
+                start = time.perf_counter()
+                records = learners.run(noisy, agent, args.trials, seed=seed)
+                wall = time.perf_counter() - start
+                parts = []
+                for n in (*[c for c in CHECKPOINTS if c < args.trials], args.trials):
+                    cost = noise_free_cost(clean, best_theta(records, n))
+                    parts.append(f"best of {n}: {cost:.3e} m^2 = {cost / iv_cost:.3g}x IV = "
+                                 f"{cost / oracle_cost:.4g}x oracle")
+                print(f"  CMA-ES {coords:8s} seed {seed}: " + "; ".join(parts) +
+                      f"; {agent.n_restarts} restarts; {wall:.1f} s")
+            if args.quadratic:
+                agent = BlackBoxAgent.for_env(noisy, coordinates=coords)
+                to_x = agent.theta_map.to_coordinates if coords == "physical" else agent.theta_map.to_action
+                x_star = to_x(oracle_theta)
+                H = gauss_newton_hessian(clean, agent.theta_map.to_theta, x_star)
+                j_star = oracle_cost / clean.unwrapped.feedback_cost
+                print(f"  quadratic model in {coords} coordinates: cond(H) = {np.linalg.cond(H):.3g}, "
+                      f"diag(H) = {np.array2string(np.diag(H), precision=2)}")
+                for seed in args.seeds:
+                    curve = quadratic_model_run(agent, H, x_star, j_star, args.trials, seed)
+                    marks = [c for c in CHECKPOINTS if c < args.trials] + [args.trials]
+                    print(f"    CMA-ES on it, seed {seed}: " + "; ".join(f"best of {n}: {curve[n - 1]:.4g}x optimum"
+                                                                      for n in marks))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
