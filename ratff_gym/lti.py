@@ -11,6 +11,7 @@ state-space realisation (never from high-order polynomial coefficients):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import control as ct
@@ -31,10 +32,20 @@ def _require_siso(sys: ct.LTI, name: str) -> None:
         raise ValueError(f"{name} must be SISO, got {sys.noutputs} outputs x {sys.ninputs} inputs")
 
 
+def _tf_coefficients(sys: ct.TransferFunction) -> tuple[np.ndarray, np.ndarray]:
+    """(num, den) of a SISO transfer function, descending powers, leading zeros removed."""
+    num = np.atleast_1d(np.squeeze(np.asarray(sys.num[0][0])))
+    den = np.atleast_1d(np.squeeze(np.asarray(sys.den[0][0])))
+    return np.trim_zeros(num, "f"), np.trim_zeros(den, "f")
+
+
 def _to_ss(sys: ct.LTI, name: str) -> ct.StateSpace:
     if isinstance(sys, ct.TransferFunction):
-        num = np.atleast_1d(np.squeeze(np.asarray(sys.num[0][0], dtype=float)))
-        den = np.atleast_1d(np.squeeze(np.asarray(sys.den[0][0], dtype=float)))
+        num, den = _tf_coefficients(sys)
+        if np.iscomplexobj(num) or np.iscomplexobj(den):
+            raise ValueError(f"{name} has complex transfer-function coefficients; a physical system has "
+                             "real ones")
+        num, den = num.astype(float), den.astype(float)
         if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
             raise ValueError(f"{name} has non-finite transfer-function coefficients")
         num = np.trim_zeros(num, "f")
@@ -44,10 +55,169 @@ def _to_ss(sys: ct.LTI, name: str) -> ct.StateSpace:
         if num.size > den.size:
             raise ValueError(f"{name} is improper (numerator degree {num.size - 1} > denominator degree "
                              f"{den.size - 1}); only proper systems can be simulated")
-        return ct.ss(sys)
+        if num.size == 0:
+            raise ValueError(f"{name} is identically zero (its numerator is 0)")
+        return tf_realization(num, den, sys.dt, name)
     if isinstance(sys, ct.StateSpace):
         return sys
     raise ValueError(f"{name}: unsupported LTI type {type(sys).__name__}")
+
+
+def polynomial_roots(coeffs: np.ndarray) -> np.ndarray:
+    """Roots of a polynomial (coefficients in descending powers), computed on a rescaled variable.
+
+    Roots at 0 (trailing zero coefficients) are returned exactly. The other roots are those of the
+    polynomial in x / sigma, sigma the geometric mean of their magnitudes (|c_n / c_0|^(1/n)), whose
+    coefficients are of comparable size: a continuous motion plant's denominator has coefficients
+    from 1 to (2 pi 1000 Hz)^6 and more, which an unscaled companion matrix handles poorly.
+    """
+    c = np.trim_zeros(np.asarray(coeffs, dtype=float), "f")
+    if c.size == 0:
+        raise ValueError("the zero polynomial has no roots")
+    n_zero = c.size - np.trim_zeros(c, "b").size
+    c = np.trim_zeros(c, "b")
+    n = c.size - 1
+    if n == 0:
+        return np.zeros(n_zero, dtype=complex)
+    sigma = float(np.exp((np.log(abs(c[-1])) - np.log(abs(c[0]))) / n))
+    scaled = c / c[0] / sigma ** np.arange(n + 1, dtype=float)  # p(sigma x) / (c_0 sigma^n)
+    if not np.all(np.isfinite(scaled)):
+        raise ValueError("polynomial coefficients span too many orders of magnitude to find its roots")
+    roots = _precise_roots(scaled) if n >= 3 else np.roots(scaled).astype(complex)
+    return np.concatenate([roots * sigma, np.zeros(n_zero, dtype=complex)])
+
+
+def _precise_roots(coeffs: np.ndarray) -> np.ndarray:
+    """Roots of a polynomial whose (float) coefficients are taken as exact, found in 40-digit
+    arithmetic (mpmath) so that clustered and multiple roots - the double pole at z = 1 of a sampled
+    rigid body, poles crowded near z = 1 at short Ts - come out as accurately as a double can hold
+    them; a double-precision companion matrix puts them off by ~sqrt(eps). Falls back to
+    ``np.roots`` if mpmath does not converge."""
+    return np.array(_precise_roots_cached(np.asarray(coeffs, dtype=float).tobytes()), dtype=complex)
+
+
+@functools.lru_cache(maxsize=256)
+def _precise_roots_cached(key: bytes) -> tuple[complex, ...]:
+    import mpmath
+
+    coeffs = np.frombuffer(key, dtype=float)
+    try:
+        with mpmath.workdps(40):
+            roots = mpmath.polyroots([mpmath.mpf(float(x)) for x in coeffs], maxsteps=400, extraprec=80)
+        return tuple(complex(r) for r in roots)
+    except mpmath.libmp.NoConvergence:
+        return tuple(complex(r) for r in np.roots(coeffs))
+
+
+def tf_realization(num: np.ndarray, den: np.ndarray, dt, name: str = "system") -> ct.StateSpace:
+    """A well-conditioned state-space realisation of num/den (descending coefficients, proper).
+
+    python-control's own conversion gives the controllable canonical (companion) form, whose
+    conditioning ruins the poles, zeros and ZOH sampling of motion plants and of controllers with
+    poles clustered near z = 1. Here the roots of numerator and denominator are computed (on a
+    rescaled variable, :func:`polynomial_roots`) and realised as first- and second-order sections in
+    series (:func:`ss_from_roots`); the gain is the ratio of the leading coefficients.
+    """
+    num = np.trim_zeros(np.asarray(num, dtype=float), "f")
+    den = np.trim_zeros(np.asarray(den, dtype=float), "f")
+    zeros, poles = polynomial_roots(num), polynomial_roots(den)
+    if not (np.all(np.isfinite(zeros)) and np.all(np.isfinite(poles))):
+        raise ValueError(f"{name}: the roots of its transfer function could not be computed (coefficients "
+                         "overflow); give it as a state-space system with scaled states")
+    gain = float(num[0] / den[0])
+    real = modal_realization(zeros, poles, gain, int(den.size - num.size))
+    if real is None:  # clustered poles: modal residues would be ill-conditioned
+        real = ss_from_roots(zeros, poles, gain)
+    A, B, C = balance_realization(real.A, real.B, real.C)
+    return ct.ss(A, B, C, real.D, dt)
+
+
+def modal_realization(zeros: np.ndarray, poles: np.ndarray, gain: float, relative_degree: int,
+                      cluster_rtol: float = 1e-6) -> Realization | None:
+    """The parallel (modal) realisation of gain prod(x - z_i) / prod(x - p_i): one block per real pole
+    or complex pole pair with its residue, and a chain of integrators (a Jordan block at 0) for a
+    multiple pole at exactly x = 0 (the rigid body of a continuous plant). Its eigenvalues are as
+    well-conditioned as the poles allow, unlike those of a series or companion form.
+
+    Returns None when two poles other than those at 0 are closer than ``cluster_rtol`` (relative):
+    their residues would be huge and cancel.
+    """
+    zeros = np.asarray(zeros, dtype=complex)
+    poles = np.asarray(poles, dtype=complex)
+    at_zero_p = poles == 0
+    at_zero_z = zeros == 0
+    if at_zero_p.any() and at_zero_z.any():
+        return None  # a pole and a zero at the origin cancel: leave it to the series form
+    common = 0
+    m = int(at_zero_p.sum())
+    other = poles[~at_zero_p]
+    if other.size > 1:
+        gaps = np.abs(other[:, None] - other[None, :]) + np.where(np.eye(other.size) > 0, np.inf, 0.0)
+        if np.any(gaps < cluster_rtol * np.maximum(np.abs(other)[:, None], 1e-300)):
+            return None
+    if np.any(np.abs(other) < 1e-12 * max(np.max(np.abs(poles)), 1.0)):
+        return None
+    blocks_a, blocks_b, blocks_c = [], [], []
+    if m:
+        # principal part at 0: sum_k c_k / x^k, c_k the Taylor coefficients of g = gain prod(x - z)/prod(x - p)
+        # over the other poles, from log g = log g(0) + sum_k a_k x^k, a_k = (sum p^-k - sum z^-k)/k
+        if np.any(zeros == 0):
+            return None
+        g0 = gain * np.prod(-zeros) / np.prod(-other) if other.size else gain * np.prod(-zeros)
+        a = [(np.sum(other ** -float(k)) - np.sum(zeros ** -float(k))) / k for k in range(1, m)]
+        series = [complex(g0)]  # exp of the series, by the recurrence n s_n = sum_k k a_k s_(n-k)
+        for n in range(1, m):
+            series.append(sum(k * a[k - 1] * series[n - k] for k in range(1, n + 1)) / n)
+        coeff = np.real(np.array(series))  # x^0..x^(m-1) of g; c_k = coeff[m - k]
+        J = np.diag(np.ones(m - 1), 1)  # x1' = x2, ..., xm' = u: x1 = u / x^m
+        B = np.zeros((m, 1))
+        B[-1, 0] = 1.0
+        C = coeff[None, :]  # x_j = u / x^(m-j+1) carries c_(m-j+1) = coeff[j-1]
+        blocks_a.append(J)
+        blocks_b.append(B)
+        blocks_c.append(C)
+    taken = np.zeros(other.size, dtype=bool)
+    for i, p in enumerate(other):
+        if taken[i] or (p.imag < 0 and abs(p.imag) > 1e-12 * abs(p)):
+            continue
+        taken[i] = True
+        rest = np.delete(poles, np.flatnonzero(~at_zero_p)[i])
+        res = gain * np.prod(p - zeros) / np.prod(p - rest)
+        if abs(p.imag) <= 1e-12 * abs(p):
+            s = np.sqrt(abs(res.real)) or 1.0
+            blocks_a.append(np.array([[p.real]]))
+            blocks_b.append(np.array([[s]]))
+            blocks_c.append(np.array([[res.real / s]]))
+        else:
+            j = int(np.argmin(np.abs(other - np.conj(p)) + np.where(taken, np.inf, 0.0)))
+            taken[j] = True
+            s = np.sqrt(abs(res)) or 1.0
+            blocks_a.append(np.array([[p.real, -p.imag], [p.imag, p.real]]))
+            blocks_b.append(np.array([[s], [0.0]]))
+            blocks_c.append(np.array([[2 * res.real / s, -2 * res.imag / s]]))
+    n = sum(b.shape[0] for b in blocks_a)
+    if n != poles.size - common:
+        return None
+    D = np.array([[gain if relative_degree == 0 else 0.0]])
+    if not blocks_a:
+        return Realization(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), D)
+    A = sla.block_diag(*blocks_a)
+    return Realization(A, np.vstack(blocks_b), np.hstack(blocks_c), D)
+
+
+def balance_realization(A: np.ndarray, B: np.ndarray, C: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T^-1 A T, T^-1 B, C T) with T the diagonal balancing of A (``scipy.linalg.matrix_balance``,
+    no permutation), then B and C scaled to equal norms by one more diagonal factor: the same system,
+    with rows and columns of comparable size (better eigenvalues, zeros and matrix exponentials)."""
+    A = np.asarray(A, dtype=float)
+    if A.size == 0:
+        return A, np.asarray(B, dtype=float), np.asarray(C, dtype=float)
+    Ab, T = sla.matrix_balance(A, permute=False, separate=True)
+    scale = T[0]
+    Bb = np.asarray(B, dtype=float) / scale[:, None]
+    Cb = np.asarray(C, dtype=float) * scale[None, :]
+    return Ab, Bb, Cb
 
 
 def _check_finite(sys: ct.StateSpace, name: str) -> None:
@@ -81,16 +251,29 @@ def discretize(sys: ct.LTI, Ts: float, name: str) -> tuple[ct.StateSpace, np.nda
         raise ValueError(f"Ts must be a positive finite sample time in seconds, got {Ts}")
     ss = _to_ss(sys, name)
     _check_finite(ss, name)
+    # poles: of a transfer function its denominator roots (found precisely), else the eigenvalues
+    roots = polynomial_roots(_tf_coefficients(sys)[1]) if isinstance(sys, ct.TransferFunction) else None
+    poles_c = None
+    if roots is not None and roots.size == ss.nstates:
+        poles_c = roots
+    elif not is_discrete(ss) and ss.nstates:
+        poles_c = continuous_poles(ss)
+    A, B, C = balance_realization(ss.A, ss.B, ss.C)
+    ss = ct.ss(A, B, C, ss.D, ss.dt)
+    _check_finite(ss, name)
     if is_discrete(ss):
         dt = sample_time_of(ss)
         if dt is not None and abs(dt - Ts) > DT_RTOL * Ts:
             raise ValueError(f"{name} has sample time {dt} s but the environment runs at Ts = {Ts} s "
                              "(sample-time mismatch); pass a continuous system or one sampled at Ts")
         ssd = ct.ss(ss.A, ss.B, ss.C, ss.D, Ts)
-        poles = np.linalg.eigvals(ssd.A) if ssd.nstates else np.zeros(0)
+        if poles_c is not None:
+            poles = poles_c
+        else:
+            poles = np.linalg.eigvals(ssd.A) if ssd.nstates else np.zeros(0)
     else:
         ssd = ct.sample_system(ss, Ts, method="zoh")
-        poles = np.exp(Ts * continuous_poles(ss)) if ss.nstates else np.zeros(0)
+        poles = np.exp(Ts * poles_c) if ss.nstates else np.zeros(0)
     return ssd, poles.astype(complex)
 
 
