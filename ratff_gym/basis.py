@@ -39,10 +39,25 @@ def differentiate(x: np.ndarray, power: int, tau: float) -> np.ndarray:
     return y
 
 
+#: Largest power of xi a basis may hold. xi^p has gain (2/tau)^p at Nyquist: beyond p ~ 40 its columns
+#: leave double precision for any practical tau (and forming xi^p x costs p passes over x).
+MAX_POWER = 40
+
+
 def _powers(values, name: str, allow_empty: bool) -> tuple[int, ...]:
+    if isinstance(values, str | bytes) or not hasattr(values, "__iter__"):
+        raise ValueError(f"{name} powers must be a sequence of non-negative integers, got {values!r}")
+    values = list(values)
+    if any(isinstance(v, bool) or not isinstance(v, int | np.integer | float | np.floating) for v in values):
+        raise ValueError(f"{name} powers must be integers, got {values!r}")
+    if any(not np.isfinite(v) for v in values):
+        raise ValueError(f"{name} powers must be finite integers, got {values!r}")
     out = tuple(int(p) for p in values)
     if any(p != v for p, v in zip(out, values, strict=True)):
         raise ValueError(f"{name} powers must be integers, got {list(values)}")
+    if any(p > MAX_POWER for p in out):
+        raise ValueError(f"{name} powers must be <= {MAX_POWER}, got {list(out)}: xi^p has gain (2/tau)^p, "
+                         "which leaves double precision far below that; use low powers")
     if not allow_empty and not out:
         raise ValueError(f"{name} needs at least one power")
     if any(p < 0 for p in out) or len(set(out)) != len(out):
@@ -50,6 +65,19 @@ def _powers(values, name: str, allow_empty: bool) -> tuple[int, ...]:
     if name == "denominator" and 0 in out:
         raise ValueError("denominator powers must be >= 1 (B = 1 + sum theta xi^q has a fixed constant 1)")
     return out
+
+
+def _real_vector(value, name: str) -> np.ndarray:
+    """``value`` as a float64 array; ValueError for complex or non-numeric input (never cast silently)."""
+    raw = np.asarray(value)
+    if np.iscomplexobj(raw):
+        raise ValueError(f"{name} must be real; got a complex array (its imaginary part would be dropped)")
+    if raw.dtype.kind not in "biuf":
+        try:
+            raw = raw.astype(float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{name} must be a numeric array, got dtype {raw.dtype}: {exc}") from exc
+    return raw.astype(float)
 
 
 @dataclass(frozen=True)
@@ -82,7 +110,8 @@ class Rational:
         object.__setattr__(self, "denominator", _powers(self.denominator, "denominator", True))
         for name in ("tau", "Ts"):
             value = getattr(self, name)
-            if value is not None and not (np.isfinite(value) and value > 0):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int | float | np.number)
+                                      or not (np.isfinite(value) and value > 0)):
                 raise ValueError(f"{name} must be a positive time in seconds, got {value}")
 
     # ----------------------------------------------------------------- structure
@@ -146,7 +175,7 @@ class Rational:
 
     def check_theta(self, theta) -> np.ndarray:
         """theta as a float64 vector of length n_params; ValueError on a wrong shape or non-finite entry."""
-        arr = np.asarray(theta, dtype=float)
+        arr = _real_vector(theta, "theta")
         if arr.shape != (self.n_params,):
             raise ValueError(f"theta must have shape ({self.n_params},) for basis {self.names}, got {arr.shape}")
         if not np.all(np.isfinite(arr)):
@@ -331,7 +360,7 @@ class Polynomial(Rational):
     """Polynomial (FIR) feedforward basis C_ff = sum_i theta_i xi^p_i (B = 1)."""
 
     def __init__(self, powers=(1, 2, 3, 4, 5), tau: float | None = None, Ts: float | None = None):
-        super().__init__(numerator=tuple(powers), denominator=(), tau=tau, Ts=Ts)
+        super().__init__(numerator=powers, denominator=(), tau=tau, Ts=Ts)
 
     @property
     def powers(self) -> tuple[int, ...]:
@@ -384,7 +413,7 @@ class FreeSignal:
 
     def check_theta(self, theta) -> np.ndarray:
         """theta as a float64 vector of length N; ValueError on a wrong shape or non-finite entry."""
-        arr = np.asarray(theta, dtype=float)
+        arr = _real_vector(theta, "theta (the feedforward signal)")
         if arr.shape != (self.n_params,):
             raise ValueError(f"theta (the feedforward signal) must have shape ({self.n_params},), got {arr.shape}")
         if not np.all(np.isfinite(arr)):

@@ -91,6 +91,7 @@ class FlexibleStageEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
                              f"got {render_mode!r}")
         self.render_mode = render_mode
+        _check_arguments(stage, noise_std, stable_inversion, Ts)
         plant, controller, Ts, self.stage = _resolve_system(stage, plant, controller, Ts)
         loop = close_loop(plant, controller, Ts)
         self.Ts = float(Ts)
@@ -103,8 +104,6 @@ class FlexibleStageEnv(gym.Env):
             raise ValueError("basis must be a ratff_gym.basis.Rational, Polynomial or FreeSignal, "
                              f"got {type(basis).__name__}")
         self.basis = basis.bind(self.Ts).for_length(self.N)
-        if not (np.isfinite(noise_std) and noise_std >= 0):
-            raise ValueError(f"noise_std must be a non-negative number of metres, got {noise_std}")
         self.noise_std = float(noise_std)
         self._runner = TrialRunner(loop, self.basis, _check_weight(weight, self.N), self.noise_std,
                                    as_disturbance(disturbance), bool(stable_inversion))
@@ -138,8 +137,16 @@ class FlexibleStageEnv(gym.Env):
         return self.basis.parameter_scale(PRIOR_MASS, 2 * np.pi * PRIOR_LOW_HZ, nyquist)
 
     def _set_task(self, r: np.ndarray) -> None:
+        _check_basis_range(self.basis, r)
+        try:
+            task = self._runner.prepare(r)
+        except ValueError as exc:
+            raise ValueError(_explain_zero_feedback_cost(self._runner, r) or str(exc)) from exc
+        if not np.isfinite(task.feedback_cost):
+            raise ValueError(f"the feedback-only cost of this reference overflows ({float(task.feedback_cost)}); "
+                             "lower the weight or the reference's size")
         r.flags.writeable = False
-        self._task = self._runner.prepare(r)
+        self._task = task
         self.feedback_cost = float(self._task.feedback_cost)
 
     @property
@@ -213,6 +220,55 @@ class FlexibleStageEnv(gym.Env):
     def __setstate__(self, state):
         self.__dict__.update(state)
         self._task.r.flags.writeable = False
+
+
+#: Largest measurement-noise level (m): far above any sensor, far below where the noise alone would make
+#: every trial count as diverged (1e30 m) or its squared cost overflow.
+MAX_NOISE_STD = 1e9
+
+
+def _check_arguments(stage, noise_std, stable_inversion, Ts) -> None:
+    """Type and range checks of the scalar constructor arguments (ValueError naming the argument)."""
+    if Ts is not None and (isinstance(Ts, bool) or not isinstance(Ts, int | float | np.integer | np.floating)
+                           or not (np.isfinite(Ts) and Ts > 0)):
+        raise ValueError(f"Ts must be None or a positive finite sample time in seconds, got {Ts!r}")
+    if not isinstance(stage, str):
+        raise ValueError(f"stage must be a string naming a built-in stage ({sorted(plants.STAGES)}), "
+                         f"got {stage!r}")
+    if isinstance(noise_std, bool) or not isinstance(noise_std, int | float | np.integer | np.floating):
+        raise ValueError(f"noise_std must be a non-negative number of metres (a scalar), got {noise_std!r}")
+    if not (np.isfinite(noise_std) and 0 <= noise_std <= MAX_NOISE_STD):
+        raise ValueError(f"noise_std must be a non-negative number of metres <= {MAX_NOISE_STD:g}, "
+                         f"got {noise_std!r}")
+    if not isinstance(stable_inversion, bool | np.bool_):
+        raise ValueError(f"stable_inversion must be True or False, got {stable_inversion!r}")
+
+
+def _check_basis_range(basis, r: np.ndarray) -> None:
+    """Refuse a basis whose regressors xi^p r overflow for this reference (every trial would diverge)."""
+    if not isinstance(basis, Rational):
+        return
+    with np.errstate(over="ignore", invalid="ignore"):
+        columns = basis.regressors(r)
+        peak = np.max(np.abs(columns), axis=tuple(range(columns.ndim - 1)))
+    bad = [name for name, value in zip(basis.names, peak, strict=True) if not value < 1e100]
+    if bad:
+        raise ValueError(f"basis terms {bad} overflow on this reference (xi^p r reaches "
+                         f"{float(np.max(peak)):.3g}; xi^p has gain (2/tau)^p = {(2 / basis.time_scale):.3g}^p): "
+                         "use lower powers or a larger tau")
+
+
+def _explain_zero_feedback_cost(runner: TrialRunner, r: np.ndarray) -> str | None:
+    """Why a reference has zero feedback-only cost: a weight that is zero where the error is not."""
+    w = runner.weight
+    if np.ndim(w) == 0:
+        return None
+    Sr = runner.loop.S.apply(np.asarray(r, dtype=float))
+    moving = np.flatnonzero(Sr != 0)
+    if moving.size == 0:
+        return None
+    return (f"the weight is zero wherever the feedback-only error is nonzero (samples {moving[0]}..{moving[-1]}): "
+            "the cost could never change; put weight on the samples where the move happens")
 
 
 def _resolve_system(stage, plant, controller, Ts):

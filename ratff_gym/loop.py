@@ -111,13 +111,18 @@ def close_loop(plant: ct.LTI, controller: ct.LTI, Ts: float) -> ClosedLoop:
     Cd, c_poles = discretize(controller, Ts, "controller")
     if Pd.nstates == 0:
         raise ValueError("plant has no dynamics (a static gain); a motion plant needs states")
-    acl = closed_loop_matrix(Pd, Cd)
+    with np.errstate(all="ignore"):
+        acl = closed_loop_matrix(Pd, Cd)
+    if not np.all(np.isfinite(acl)):
+        raise ValueError("the loop gain P*C_fb overflows (the closed-loop state matrix has inf/NaN entries): "
+                         "plant and controller gains are out of range; check their units (N to m, N/m)")
     cl_poles = np.linalg.eigvals(acl).astype(complex)
     rho = float(np.max(np.abs(cl_poles)))
     if not rho < STABILITY_RADIUS:
         raise UnstableLoopError(
             f"the closed loop of plant and controller is unstable: largest closed-loop pole magnitude "
-            f"{rho:.6f} >= 1 at Ts = {Ts} s; retune the controller (lower its bandwidth)"
+            f"{rho:.6g} >= 1 at Ts = {Ts} s; retune the controller (lower its bandwidth) or check the "
+            "plant's and controller's gains and units (N to m, N/m)"
         )
     z0 = np.exp(0.37j)
     p_zeros = transmission_zeros(Pd)

@@ -217,6 +217,11 @@ def balance_realization(A: np.ndarray, B: np.ndarray, C: np.ndarray
     scale = T[0]
     Bb = np.asarray(B, dtype=float) / scale[:, None]
     Cb = np.asarray(C, dtype=float) * scale[None, :]
+    nb, nc = np.max(np.abs(Bb)), np.max(np.abs(Cb))
+    if nb > 0 and nc > 0 and np.isfinite(nb) and np.isfinite(nc):
+        # one scalar factor: a plant scaled by 1e300 gets 1e150 in B and C, not 1e300 in C
+        k = np.exp(0.5 * (np.log(nc) - np.log(nb)))
+        Bb, Cb = Bb * k, Cb / k
     return Ab, Bb, Cb
 
 
@@ -247,8 +252,9 @@ def discretize(sys: ct.LTI, Ts: float, name: str) -> tuple[ct.StateSpace, np.nda
     improper, has non-finite entries, or its sample time does not match.
     """
     _require_siso(sys, name)
-    if not (np.isfinite(Ts) and Ts > 0):
-        raise ValueError(f"Ts must be a positive finite sample time in seconds, got {Ts}")
+    if isinstance(Ts, bool) or not isinstance(Ts, int | float | np.integer | np.floating) \
+            or not (np.isfinite(Ts) and Ts > 0):
+        raise ValueError(f"Ts must be a positive finite sample time in seconds, got {Ts!r}")
     ss = _to_ss(sys, name)
     _check_finite(ss, name)
     # poles: of a transfer function its denominator roots (found precisely), else the eigenvalues
@@ -272,8 +278,21 @@ def discretize(sys: ct.LTI, Ts: float, name: str) -> tuple[ct.StateSpace, np.nda
         else:
             poles = np.linalg.eigvals(ssd.A) if ssd.nstates else np.zeros(0)
     else:
-        ssd = ct.sample_system(ss, Ts, method="zoh")
+        fastest = float(np.max(np.abs(poles_c))) if ss.nstates else 0.0
+        if Ts * fastest > 700.0:  # exp(Ts * pole) overflows: the sampled system is not representable
+            raise ValueError(f"{name}: ZOH sampling at Ts = {Ts:g} s overflows: its fastest pole ({fastest:.3g} "
+                             f"rad/s) decays or grows by exp({Ts * fastest:.3g}) per sample; choose Ts well "
+                             "below the system's time scales")
+        nb = float(np.max(np.abs(ss.B), initial=0.0)) or 1.0  # the exponential of [[A, B], [0, 0]] Ts needs B ~ A
+        with np.errstate(all="ignore"):
+            ssd = ct.sample_system(ct.ss(ss.A, ss.B / nb, ss.C, ss.D), Ts, method="zoh")
+            ssd = ct.ss(ssd.A, ssd.B * nb, ssd.C, ssd.D, Ts)
         poles = np.exp(Ts * poles_c) if ss.nstates else np.zeros(0)
+        if not all(np.all(np.isfinite(m)) for m in (ssd.A, ssd.B, ssd.C, ssd.D)):
+            raise ValueError(f"{name}: ZOH sampling at Ts = {Ts:g} s overflowed; choose Ts well below the "
+                             "system's time scales or scale its states")
+        A, B, C = balance_realization(ssd.A, ssd.B, ssd.C)  # sampling mixes the scales again
+        ssd = ct.ss(A, B, C, ssd.D, Ts)
     return ssd, poles.astype(complex)
 
 

@@ -42,6 +42,10 @@ __all__ = [
     "validate_reference",
 ]
 
+#: Largest |r| (m) a reference may reach: far above any motion stage, far below where a trial's errors
+#: (diverged beyond 1e30 m) and squared costs stop being representable.
+MAX_REFERENCE = 1e9
+
 # Relative slack (in samples) used when rounding durations to whole samples and when locating sample
 # times on interval edges, so that floating-point noise such as 0.073 / 0.001 = 73.00000000000001 does
 # not add a spurious sample.
@@ -108,6 +112,9 @@ def validate_reference(r: np.ndarray) -> np.ndarray:
     Raises ValueError if `r` is not numeric, not 1-D (shape), has fewer than 2 samples (length) or contains
     NaN/inf (the message gives the first non-finite index).
     """
+    if np.iscomplexobj(r) or (isinstance(r, list | tuple) and any(isinstance(x, complex) for x in r)):
+        raise ValueError("reference r must be real (m); got complex values (their imaginary part would be "
+                         "dropped)")
     try:
         arr = np.array(r, dtype=np.float64, copy=True)
     except (TypeError, ValueError) as exc:
@@ -119,6 +126,11 @@ def validate_reference(r: np.ndarray) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(arr))
     if bad.size:
         raise ValueError(f"reference r contains a non-finite value at index {int(bad[0])} ({arr[bad[0]]})")
+    peak = float(np.max(np.abs(arr)))
+    if peak > MAX_REFERENCE:
+        raise ValueError(f"reference r reaches {peak:.3g} m; references must stay within +-{MAX_REFERENCE:g} m "
+                         "(beyond that the trial's errors and costs cannot be told from a diverged trial or "
+                         "overflow); express r in metres")
     return arr
 
 
