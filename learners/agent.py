@@ -82,6 +82,7 @@ class Agent:
         """Learn from a finished trial: obs holds the measured r, e, y; info['theta'] (if present) the
         theta that was applied, info['cost'] the measured cost."""
         r, e, y = check_observation(obs)
+        self._check_trial_length(r.size)
         applied = np.asarray(info.get("theta", self.theta), dtype=float)
         start = time.perf_counter()
         if self._task is None or self._task.shape != r.shape or not np.array_equal(self._task, r):
@@ -113,6 +114,18 @@ class Agent:
             rows = [{k: np.asarray(v)[i] for k, v in observation.items()} for i in range(r.shape[0])]
             return np.stack([self.act(o) for o in rows]), state
         return self.act(observation), state
+
+    #: Trial length N (samples) this learner learns from: fixed by its first observation (or set by the
+    #: caller) and kept across ``reset``; an observation of another length is refused.
+    n_samples: int | None = None
+
+    def _check_trial_length(self, n: int) -> None:
+        if self.n_samples is None:
+            self.n_samples = int(n)
+        elif n != self.n_samples:
+            raise ValueError(f"observation has {n} samples but {self.name} learns from trials of N = "
+                             f"{self.n_samples} samples (built for another env?); make a new learner for "
+                             "this env")
 
     # ------------------------------------------------------------------ hooks
     def _on_reset(self) -> None:

@@ -2,10 +2,45 @@
 
 from __future__ import annotations
 
+import numbers
 import time
 from collections.abc import Sequence
 
 import numpy as np
+
+
+def _basis_signature(basis) -> tuple:
+    """What makes two bases the same for a learner: kind, powers, differentiator time scale, length."""
+    if hasattr(basis, "numerator"):
+        tau = basis.tau if basis.tau is not None else basis.Ts
+        return ("rational", tuple(basis.numerator), tuple(basis.denominator), None if tau is None else float(tau))
+    return (type(basis).__name__, getattr(basis, "n_samples", None))
+
+
+def check_agent_matches_env(agent, env) -> None:
+    """Raise ValueError when ``agent`` was built for another env than ``env``: a different number of
+    parameters, sample time Ts, basis (powers, tau) or trial length N. Attributes the agent does not
+    have are not checked (a learner without a model of the env, e.g. a random search, matches any)."""
+    u = getattr(env, "unwrapped", env)
+    name = getattr(agent, "name", type(agent).__name__)
+    remedy = "build the learner for this env (e.g. Learner.for_env(env))"
+    n_params = getattr(agent, "n_params", None)
+    dim = int(np.prod(u.action_space.shape)) if getattr(u, "action_space", None) is not None else None
+    if n_params is not None and dim is not None and int(n_params) != dim:
+        raise ValueError(f"{name} has {n_params} parameters but this env's theta has {dim}; {remedy}")
+    basis, env_basis = getattr(agent, "basis", None), getattr(u, "basis", None)
+    ts = getattr(agent, "Ts", None) or getattr(basis, "Ts", None)
+    env_ts = getattr(u, "Ts", None)
+    if ts is not None and env_ts is not None and abs(float(ts) - float(env_ts)) > 1e-9 * float(env_ts):
+        raise ValueError(f"{name} was built for Ts = {ts} s but this env runs at Ts = {env_ts} s; {remedy}")
+    if basis is not None and env_basis is not None:
+        if _basis_signature(basis) != _basis_signature(env_basis):
+            raise ValueError(f"{name} learns with basis {basis!r} but this env applies {env_basis!r} "
+                             f"(powers or tau differ); {remedy}")
+    n_samples = getattr(agent, "n_samples", None)
+    if n_samples is not None and getattr(u, "N", None) is not None and int(n_samples) != int(u.N):
+        raise ValueError(f"{name} learns from trials of N = {n_samples} samples but this env's trials have "
+                         f"N = {u.N}; {remedy}")
 
 
 def run(env, agent, trials: int, seed: int | None = None, references: Sequence[np.ndarray] | None = None,
@@ -21,8 +56,9 @@ def run(env, agent, trials: int, seed: int | None = None, references: Sequence[n
     ``reward``, ``theta`` (applied), ``update_s`` (wall time of the agent's update, s) and what the
     agent reported about its update.
     """
-    if trials < 1:
-        raise ValueError(f"trials must be positive, got {trials}")
+    if isinstance(trials, bool) or not isinstance(trials, numbers.Integral) or trials < 1:
+        raise ValueError(f"trials must be a positive integer (number of trials), got {trials!r}")
+    check_agent_matches_env(agent, env)
     if references is not None and len(references) < trials:
         raise ValueError(f"references has {len(references)} entries for {trials} trials")
     agent.reset()

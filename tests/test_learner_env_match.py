@@ -1,0 +1,69 @@
+"""learners.run and Agent.observe refuse a learner built for another env (trial length, Ts, basis)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from learners.comparison import check_agent_matches_env, run
+from learners.iv import IVFeedforward
+from ratff_gym.basis import Polynomial
+from ratff_gym.env import FlexibleStageEnv
+
+
+@pytest.fixture(scope="module")
+def wafer():
+    return FlexibleStageEnv(basis=Polynomial())
+
+
+@pytest.fixture(scope="module")
+def bolder():
+    return FlexibleStageEnv(stage="bolder", basis=Polynomial())
+
+
+def test_a_learner_for_another_stage_is_refused(wafer, bolder):
+    agent = IVFeedforward.for_env(wafer)
+    with pytest.raises(ValueError, match="Ts"):
+        run(bolder, agent, 1)
+    assert len(run(wafer, agent, 2)) == 2  # its own env is fine
+
+
+def test_a_learner_with_other_powers_is_refused(wafer):
+    other = FlexibleStageEnv(basis=Polynomial(powers=(0, 1, 2, 3, 4)))
+    agent = IVFeedforward.for_env(other)
+    with pytest.raises(ValueError, match="basis"):
+        run(wafer, agent, 1)
+
+
+def test_a_learner_with_another_tau_or_size_is_refused(wafer):
+    agent = IVFeedforward(Polynomial(tau=1.0), wafer.controller, wafer.Ts)
+    with pytest.raises(ValueError, match="basis"):
+        check_agent_matches_env(agent, wafer)
+    agent = IVFeedforward(Polynomial(powers=(1, 2)), wafer.controller, wafer.Ts)
+    with pytest.raises(ValueError, match="parameters"):
+        check_agent_matches_env(agent, wafer)
+
+
+@pytest.mark.parametrize("trials", [2.5, "3", None, 0, -1, True, np.nan])
+def test_trials_must_be_a_positive_integer(wafer, trials):
+    agent = IVFeedforward.for_env(wafer)
+    with pytest.raises(ValueError, match="trials"):
+        run(wafer, agent, trials)
+
+
+def test_numpy_integer_trials_are_accepted(wafer):
+    assert len(run(wafer, IVFeedforward.for_env(wafer), np.int64(1))) == 1
+
+
+def test_observe_refuses_an_observation_of_another_length(wafer):
+    agent = IVFeedforward.for_env(wafer)
+    obs, _ = wafer.reset(seed=0)
+    obs, reward, term, trunc, info = wafer.step(agent.act(obs))
+    agent.observe(obs, reward, term, trunc, info)
+    assert agent.n_samples == wafer.N
+    short = {k: v[:100] for k, v in obs.items()}
+    with pytest.raises(ValueError, match=f"N = {wafer.N}"):
+        agent.observe(short, reward, term, trunc, {**info, "cost": float(np.sum(short["e"] ** 2))})
+    agent.reset()  # the trial length is part of what the learner was built for: kept across reset
+    with pytest.raises(ValueError, match="samples"):
+        agent.observe(short, reward, term, trunc, info)
