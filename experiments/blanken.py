@@ -14,7 +14,7 @@ import numpy as np
 import learners
 import ratff_gym
 from ratff_gym import plants
-from ratff_gym.references import default_move, make4, padding_for, profile
+from ratff_gym.references import default_move, make4_rounded_together, padding_for, profile
 from ratff_gym.trial import motion_window
 
 from .lineup import wafer_model
@@ -109,7 +109,7 @@ def _figures(folder, runs, ilc_costs, r, Ts, f_cps, cps_poly, cps_rat, f_optimal
     import matplotlib.pyplot as plt
 
     move = default_move()
-    t4, d = make4(move.p, move.v, move.a, move.j, move.d, Ts)
+    t4, d = make4_rounded_together(move.p, move.v, move.a, move.j, move.d, Ts)  # the tasks' rule
     prof = profile(t4, d, Ts)
     fig, axes = plt.subplots(5, 1, figsize=(7, 8), sharex=True)
     tt = np.arange(prof["x"].size) * Ts

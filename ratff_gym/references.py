@@ -35,6 +35,7 @@ __all__ = [
     "default_move",
     "fourth_order_reference",
     "make4",
+    "make4_rounded_together",
     "padding_for",
     "profile",
     "random_move",
@@ -203,18 +204,7 @@ def _round_up(t: np.ndarray, Ts: float) -> np.ndarray:
     return np.maximum(counts, 0.0) * Ts
 
 
-def make4(
-    p: float, v: float, a: float, j: float, d: float, Ts: float | None = None
-) -> tuple[np.ndarray, float]:
-    """Durations t = [t1, t2, t3, t4] (s) and d_used (m/s^4) of the time-optimal snap-limited move.
-
-    Bounds: distance p (m; only |p| is used, the sign is applied by the caller), velocity v (m/s),
-    acceleration a (m/s^2), jerk j (m/s^3) and snap d (m/s^4).
-
-    Ts=None: continuous time, d_used = d. Otherwise each duration is a whole multiple of Ts (rounded up) and
-    d_used <= d is recomputed from the distance formula so that |p| is met exactly. Because each rounded
-    duration is >= the continuous one, the rounded profile respects all of v, a, j and d.
-    """
+def _check_bounds(p, v, a, j, d, Ts) -> tuple[float, float, float, float, float, float | None]:
     p_abs = abs(_check_nonzero("p", p))
     v = _check_positive("v", v)
     a = _check_positive("a", a)
@@ -222,18 +212,81 @@ def make4(
     d = _check_positive("d", d)
     if Ts is not None:
         Ts = _check_positive("Ts", Ts)
+    return p_abs, v, a, j, d, Ts
 
+
+def _continuous_durations(p_abs: float, v: float, a: float, j: float, d: float) -> np.ndarray:
     t1 = _t1(p_abs, v, a, j, d)
     t2 = _t2(t1, p_abs, v, a, d)
     t3 = _t3(t1, t2, p_abs, v, d)
     t4 = _t4(t1, t2, t3, p_abs, d)
+    return np.array([t1, t2, t3, t4], dtype=np.float64)
+
+
+def _ceil_samples(t: float, Ts: float) -> float:
+    """t (s) rounded up to whole samples, ignoring a residue below 1e-9 sample (make4.m's round-off bug:
+    ceil of a 4e-19 s residue became a whole sample)."""
+    return max(math.ceil(t / Ts - _SAMPLE_SLACK), 0) * Ts
+
+
+def make4(
+    p: float, v: float, a: float, j: float, d: float, Ts: float | None = None
+) -> tuple[np.ndarray, float]:
+    """Durations t = [t1, t2, t3, t4] (s) and d_used (m/s^4) of the time-optimal snap-limited move, by the
+    rule of Lambrechts' ``make4.m``.
+
+    Bounds: distance p (m; only |p| is used, the sign is applied by the caller), velocity v (m/s),
+    acceleration a (m/s^2), jerk j (m/s^3) and snap d (m/s^4).
+
+    Ts=None: continuous time, d_used = d. Otherwise the durations are fixed one after the other, as in
+    ``make4.m``: t1 from the bounds, rounded up to whole samples, then d lowered so that the bound that
+    fixed t1 holds with equality; t2 from the remaining bounds with that lowered d, rounded up, d lowered
+    again; likewise t3 and t4. The final d meets |p| exactly. Every bound holds. Unlike ``make4.m``, a
+    duration within 1e-9 sample of a whole number is not rounded up by one more sample (its round-off
+    bug). For the default wafer move at Ts = 0.4 ms this gives t/Ts = [5, 8, 57, 357] (543 intervals);
+    :func:`make4_rounded_together`, the rule of the built-in stages' tasks, gives 546.
+    """
+    p_abs, v, a, j, d, Ts = _check_bounds(p, v, a, j, d, Ts)
+    if Ts is None:
+        return _continuous_durations(p_abs, v, a, j, d), d
+    # t1: the first bound (distance, velocity, acceleration, jerk) it meets; d from that bound's equation
+    t1 = _t1(p_abs, v, a, j, d)
+    t1 = _ceil_samples(t1, Ts)
+    d = min(d, p_abs / (8 * t1**4), v / (2 * t1**3), a / t1**2, j / t1)
+    # t2 with t3 = t4 = 0 (distance, velocity, acceleration), then d from the distance factor so far
+    t2 = _ceil_samples(_t2(t1, p_abs, v, a, d), Ts)
+    d = min(d, p_abs / (2 * t1 * (t1 + t2) * (2 * t1 + t2) ** 2), v / (t1 * (t1 + t2) * (2 * t1 + t2)),
+            a / (t1 * (t1 + t2)))
+    # t3 with t4 = 0 (distance, velocity)
+    t3 = _ceil_samples(_t3(t1, t2, p_abs, v, d), Ts)
+    s = 2 * t1 + t2
+    d = min(d, p_abs / (t1 * (t1 + t2) * (s + t3) * (2 * s + t3)), v / (t1 * (t1 + t2) * (s + t3)))
+    # t4: the rest of the distance at the peak velocity; d meets p exactly
+    t4 = _ceil_samples(_t4(t1, t2, t3, p_abs, d), Ts)
     t = np.array([t1, t2, t3, t4], dtype=np.float64)
+    return t, min(d, p_abs / _distance_factor(t))
+
+
+def make4_rounded_together(
+    p: float, v: float, a: float, j: float, d: float, Ts: float | None = None
+) -> tuple[np.ndarray, float]:
+    """Durations and d_used of the snap-limited move by the rule of the built-in stages' tasks: the four
+    continuous-time durations (computed with the original d) are each rounded up to whole samples, and d
+    is lowered once so that |p| is met exactly. Because each rounded duration is >= the continuous one,
+    every bound holds; the move is a few samples longer than :func:`make4`'s (546 vs 543 intervals for
+    the default wafer move). Arguments and returns as :func:`make4`; Ts=None gives the same as make4.
+    """
+    p_abs, v, a, j, d, Ts = _check_bounds(p, v, a, j, d, Ts)
+    t = _continuous_durations(p_abs, v, a, j, d)
     if Ts is None:
         return t, d
-
     t = _round_up(t, Ts)
     d_used = min(d, p_abs / _distance_factor(t))
     return t, d_used
+
+
+#: Discrete duration rules by name (``fourth_order_reference(..., rule=...)``).
+DURATION_RULES = {"make4": make4, "rounded_together": make4_rounded_together}
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -347,19 +400,24 @@ def padding_for(Ts: float, seconds: float) -> int:
     return max(0, math.ceil(sec / Ts - _SAMPLE_SLACK))
 
 
-def fourth_order_reference(move: Move, Ts: float, pre: int = 0, post: int = 0, dwell: int = 0) -> np.ndarray:
+def fourth_order_reference(move: Move, Ts: float, pre: int = 0, post: int = 0, dwell: int = 0,
+                           rule: str = "rounded_together") -> np.ndarray:
     """Sampled position reference (m), float64, for `move` at sample time `Ts` (s).
 
-    Layout: `pre` samples at 0, then the n_move = T/Ts + 1 samples of the move (durations from make4 with
-    Ts, so sample 0 of the move is 0 and its last sample is move.p exactly), then move.p held for
-    `dwell + post` samples. Returns shape (pre + n_move + dwell + post,).
+    Layout: `pre` samples at 0, then the n_move = T/Ts + 1 samples of the move (durations whole multiples
+    of Ts, so sample 0 of the move is 0 and its last sample is move.p exactly), then move.p held for
+    `dwell + post` samples. Returns shape (pre + n_move + dwell + post,). ``rule``: how durations are
+    rounded to samples, "rounded_together" (:func:`make4_rounded_together`, the default: the built-in
+    stages' tasks) or "make4" (:func:`make4`, the rule of make4.m).
     """
+    if rule not in DURATION_RULES:
+        raise ValueError(f"rule must be one of {sorted(DURATION_RULES)}, got {rule!r}")
     if not isinstance(move, Move):
         raise ValueError(f"move must be a Move, got {type(move).__name__}")
     pre = _check_count("pre", pre)
     post = _check_count("post", post)
     dwell = _check_count("dwell", dwell)
-    t, d_used = make4(move.p, move.v, move.a, move.j, move.d, Ts)
+    t, d_used = DURATION_RULES[rule](move.p, move.v, move.a, move.j, move.d, Ts)
     x = profile(t, d_used, Ts)["x"]
     x[-1] = abs(move.p)
     x = math.copysign(1.0, move.p) * x

@@ -11,7 +11,7 @@ from .references import (
     Move,
     default_move,
     fourth_order_reference,
-    make4,
+    make4_rounded_together,
     padding_for,
     random_move,
     second_move,
@@ -30,7 +30,7 @@ class TaskSet:
     spread: float = 0.3
 
     def _duration(self, move: Move, Ts: float) -> int:
-        t, _ = make4(move.p, move.v, move.a, move.j, move.d, Ts)
+        t, _ = make4_rounded_together(move.p, move.v, move.a, move.j, move.d, Ts)
         return int(round(float(np.dot([8, 4, 2, 1], t)) / Ts)) + 1
 
     def move_samples(self, Ts: float) -> int:

@@ -12,6 +12,7 @@ from ratff_gym.references import (
     default_move,
     fourth_order_reference,
     make4,
+    make4_rounded_together,
     padding_for,
     profile,
     random_move,
@@ -146,7 +147,7 @@ def test_negative_distance_uses_magnitude() -> None:
 def test_sampled_durations(bounds: tuple[float, ...], Ts: float) -> None:
     p, v, a, j, d = bounds
     t_cont, _ = make4(*bounds)
-    t, d_used = make4(*bounds, Ts=Ts)
+    t, d_used = make4_rounded_together(*bounds, Ts=Ts)
     counts = t / Ts
     np.testing.assert_allclose(counts, np.round(counts), rtol=0, atol=1e-9)
     assert np.all(t >= t_cont * (1 - 1e-12))
@@ -180,7 +181,7 @@ def sampled_default() -> tuple[dict[str, np.ndarray], np.ndarray, float, float]:
     """Profile of the default move at 2500 Hz: (profile, durations, d_used, Ts)."""
     m = default_move()
     Ts = 1 / 2500
-    t, d_used = make4(m.p, m.v, m.a, m.j, m.d, Ts=Ts)
+    t, d_used = make4_rounded_together(m.p, m.v, m.a, m.j, m.d, Ts=Ts)
     return profile(t, d_used, Ts), t, d_used, Ts
 
 
@@ -236,7 +237,7 @@ def test_finite_difference_velocity_off_grid() -> None:
 
 
 def test_profile_holds_after_end_and_truncates() -> None:
-    t, d = make4(*HAND, Ts=1e-3)
+    t, d = make4_rounded_together(*HAND, Ts=1e-3)
     full = profile(t, d, 1e-3)
     n = full["x"].size
     longer = profile(t, d, 1e-3, n_samples=n + 50)
@@ -265,7 +266,7 @@ def test_profile_large_n_is_fast_enough() -> None:
 
 def test_fourth_order_reference_padding() -> None:
     m, Ts = default_move(), 1 / 2500
-    t, d_used = make4(m.p, m.v, m.a, m.j, m.d, Ts=Ts)
+    t, d_used = make4_rounded_together(m.p, m.v, m.a, m.j, m.d, Ts=Ts)
     move_x = profile(t, d_used, Ts)["x"]
     n_move = move_x.size
     r = fourth_order_reference(m, Ts, pre=7, post=11, dwell=5)
@@ -303,7 +304,7 @@ def test_reference_pair() -> None:
 
 def test_default_move_duration() -> None:
     m = default_move()
-    t, _ = make4(m.p, m.v, m.a, m.j, m.d, Ts=1 / 2500)
+    t, _ = make4_rounded_together(m.p, m.v, m.a, m.j, m.d, Ts=1 / 2500)
     assert 0.15 < WEIGHTS @ t < 0.5
     assert np.all(t > 0)
 
@@ -410,3 +411,66 @@ def test_other_bad_inputs() -> None:
         padding_for(1e-3, -1.0)
     with pytest.raises(ValueError, match="Ts"):
         padding_for(0.0, 1.0)
+
+
+# ------------------------------------------------------------------------------------------------------
+# make4.m's discrete rule (make4) against the tasks' rule (make4_rounded_together)
+# ------------------------------------------------------------------------------------------------------
+
+
+def test_make4_gives_make4m_durations_for_the_default_move() -> None:
+    """NOTES.md (make4.m under GNU Octave): the default wafer move at Ts = 0.4 ms has t/Ts = [5, 8, 57, 357]."""
+    m = default_move()
+    Ts = 4e-4
+    t, d_used = make4(m.p, m.v, m.a, m.j, m.d, Ts=Ts)
+    np.testing.assert_array_equal(np.round(t / Ts), [5, 8, 57, 357])
+    np.testing.assert_allclose(t / Ts, np.round(t / Ts), atol=1e-9)
+    assert closed_forms(t, d_used)[3] == pytest.approx(m.p, rel=1e-12)
+    t_tasks, _ = make4_rounded_together(m.p, m.v, m.a, m.j, m.d, Ts=Ts)
+    assert round(WEIGHTS @ t / Ts) == 543 and round(WEIGHTS @ t_tasks / Ts) == 546
+
+
+@pytest.mark.parametrize("Ts", [1e-3, 1 / 2500, 1e-4])
+@pytest.mark.parametrize("bounds", BOUND_SETS + [HAND])
+def test_make4_discrete_rule_respects_every_bound_and_is_not_longer(bounds, Ts) -> None:
+    p, v, a, j, d = bounds
+    t, d_used = make4(*bounds, Ts=Ts)
+    np.testing.assert_allclose(t / Ts, np.round(t / Ts), rtol=0, atol=1e-9)
+    assert t[0] > 0 and np.all(t >= 0) and 0 < d_used <= d
+    jerk, acc, vel, dist = closed_forms(t, d_used)
+    assert dist == pytest.approx(p, rel=1e-12)
+    assert jerk <= j * (1 + 1e-12) and acc <= a * (1 + 1e-12) and vel <= v * (1 + 1e-12)
+    t_tasks, _ = make4_rounded_together(*bounds, Ts=Ts)
+    assert WEIGHTS @ t <= WEIGHTS @ t_tasks + 1e-9 * Ts  # the sequential rule is never longer here
+
+
+def test_make4_does_not_add_a_sample_for_a_round_off_residue() -> None:
+    """make4.m's bug: ceil(t/Ts) of a duration that is a whole number of samples up to 1e-19 s adds a
+    sample. A distance-limited move whose t1 is exactly 3 samples keeps t1 = 3 samples."""
+    for Ts in (1e-3, 4e-4, 1e-4):
+        t1 = 3 * Ts
+        t, d_used = make4(8.0 * 1e3 * t1**4, 1e9, 1e9, 1e9, 1e3, Ts=Ts)
+        assert round(t[0] / Ts) == 3 and np.all(t[1:] == 0)
+        assert d_used == pytest.approx(1e3, rel=1e-9)
+    t, d_used = make4(*HAND, Ts=1e-3)  # continuous durations already on the grid
+    np.testing.assert_allclose(t, [0.002, 0.023, 0.073, 0.073], rtol=1e-12)
+    assert d_used == pytest.approx(HAND[4], rel=1e-12)
+
+
+def test_continuous_make4_rules_agree() -> None:
+    for bounds in BOUND_SETS:
+        np.testing.assert_array_equal(make4(*bounds)[0], make4_rounded_together(*bounds)[0])
+
+
+def test_tasks_keep_the_rounded_together_rule() -> None:
+    """The built-in stages' default tasks (and every README figure) use make4_rounded_together."""
+    m = default_move()
+    Ts = 1 / 2500
+    t, d = make4_rounded_together(m.p, m.v, m.a, m.j, m.d, Ts=Ts)
+    np.testing.assert_array_equal(fourth_order_reference(m, Ts), fourth_order_reference(m, Ts, rule="rounded_together"))
+    x = fourth_order_reference(m, Ts)
+    assert x.size == 547 and x[-1] == m.p
+    np.testing.assert_allclose(x[:-1], profile(t, d, Ts)["x"][:-1], rtol=0, atol=1e-15)
+    assert fourth_order_reference(m, Ts, rule="make4").size == 544
+    with pytest.raises(ValueError, match="rule"):
+        fourth_order_reference(m, Ts, rule="ceil")
