@@ -21,7 +21,7 @@ import control as ct
 import numpy as np
 
 from .filters import ZpkFilter, zpk_from_roots
-from .lti import check_zpk, discretize, evalfr, transmission_zeros
+from .lti import check_zpk, discrete_zeros, discretize, evalfr
 
 #: Closed-loop poles must lie inside the circle of this radius.
 STABILITY_RADIUS = 1.0 - 1e-9
@@ -102,6 +102,55 @@ def closed_loop_matrix(plant: ct.StateSpace, controller: ct.StateSpace) -> np.nd
     return np.vstack([top, bottom])
 
 
+def refine_closed_loop_poles(poles: np.ndarray, plant: ZpkFilter, controller: ZpkFilter,
+                             steps: int = 4) -> np.ndarray:
+    """Closed-loop poles polished by Newton steps on 1 + P(z) C(z) = 0, with P and C evaluated in
+    product form from their roots.
+
+    Eigenvalues of a closed-loop state matrix lose accuracy when poles crowd near z = 1 (short Ts, a
+    rigid body, an integrator) or the realisation is far from normal (a transfer function with a
+    nearly double pole): 1e-7 off was measured, enough to put e 1e-5 off. The characteristic
+    polynomial D_P D_C + k N_P N_C, evaluated as products of (z - root) factors, does not suffer from
+    either. A step is taken as (1 + L) / (sum_p 1/(z - p) + L sum_z 1/(z - z_i)) (Newton on that
+    polynomial, finite next to an open-loop pole); a pole is only moved when the residual falls, and
+    the whole set is kept unless refinement leaves every pole distinct and conjugate-closed.
+    """
+    zeros = np.concatenate([plant.zeros, controller.zeros])
+    open_poles = np.concatenate([plant.poles, controller.poles])
+    if zeros.size != open_poles.size - plant.delay - controller.delay:
+        return poles
+    gain = plant.gain * controller.gain
+
+    def loop_gain(z):
+        return gain * np.prod(z - zeros) / np.prod(z - open_poles)
+
+    refined = np.array(poles, dtype=complex)
+    for i, z in enumerate(refined):
+        if abs(z.imag) <= 1e-12 * max(abs(z), 1.0):
+            z = complex(z.real)
+        best = abs(1.0 + loop_gain(z))
+        for _ in range(steps):
+            L = loop_gain(z)
+            denom = np.sum(1.0 / (z - open_poles)) + L * np.sum(1.0 / (z - zeros))
+            if not (np.isfinite(L) and np.isfinite(denom)) or denom == 0:
+                break
+            candidate = z - (1.0 + L) / denom
+            if isinstance(z, complex) and z.imag == 0:
+                candidate = complex(candidate.real)
+            residual = abs(1.0 + loop_gain(candidate))
+            if not residual < best or abs(candidate - z) > 1e-6 * max(abs(z), 1e-300):
+                break
+            z, best = candidate, residual
+        refined[i] = z
+    # keep the refinement only if it did not merge poles or break conjugate symmetry
+    gaps_before = np.abs(poles[:, None] - poles[None, :]) + np.where(np.eye(poles.size) > 0, np.inf, 0.0)
+    gaps_after = np.abs(refined[:, None] - refined[None, :]) + np.where(np.eye(poles.size) > 0, np.inf, 0.0)
+    if np.any(gaps_after < 0.5 * gaps_before) or not np.allclose(np.sort_complex(refined),
+                                                                 np.sort_complex(np.conj(refined)), atol=1e-12):
+        return poles
+    return refined
+
+
 def close_loop(plant: ct.LTI, controller: ct.LTI, Ts: float) -> ClosedLoop:
     """Discretise and validate plant and controller, check stability, and build the loop filters.
 
@@ -125,7 +174,10 @@ def close_loop(plant: ct.LTI, controller: ct.LTI, Ts: float) -> ClosedLoop:
             "plant's and controller's gains and units (N to m, N/m)"
         )
     z0 = np.exp(0.37j)
-    p_zeros = transmission_zeros(Pd)
+    p_zeros = discrete_zeros(plant, Pd)
+    cl_poles = refine_closed_loop_poles(
+        cl_poles, zpk_from_roots(p_zeros, p_poles, z0, evalfr(Pd, z0)),
+        zpk_from_roots(discrete_zeros(controller, Cd), c_poles, z0, evalfr(Cd, z0)))
     loop = ClosedLoop(Pd, Cd, Ts, ZpkFilter([], [], 1.0), ZpkFilter([], [], 1.0), cl_poles)
     S = zpk_from_roots(np.concatenate([p_poles, c_poles]), cl_poles, z0, loop.sensitivity_response(z0))
     SP = zpk_from_roots(np.concatenate([p_zeros, c_poles]), cl_poles, z0,

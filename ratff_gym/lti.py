@@ -80,31 +80,38 @@ def polynomial_roots(coeffs: np.ndarray) -> np.ndarray:
     if n == 0:
         return np.zeros(n_zero, dtype=complex)
     sigma = float(np.exp((np.log(abs(c[-1])) - np.log(abs(c[0]))) / n))
-    scaled = c / c[0] / sigma ** np.arange(n + 1, dtype=float)  # p(sigma x) / (c_0 sigma^n)
-    if not np.all(np.isfinite(scaled)):
-        raise ValueError("polynomial coefficients span too many orders of magnitude to find its roots")
-    roots = _precise_roots(scaled) if n >= 3 else np.roots(scaled).astype(complex)
-    return np.concatenate([roots * sigma, np.zeros(n_zero, dtype=complex)])
+    if n >= 3:  # the scaling is done in extended precision: rounding it would perturb clustered roots
+        roots = _precise_roots(c, sigma)
+    else:
+        scaled = c / c[0] / sigma ** np.arange(n + 1, dtype=float)  # p(sigma x) / (c_0 sigma^n)
+        if not np.all(np.isfinite(scaled)):
+            raise ValueError("polynomial coefficients span too many orders of magnitude to find its roots")
+        roots = np.roots(scaled).astype(complex) * sigma
+    return np.concatenate([roots, np.zeros(n_zero, dtype=complex)])
 
 
-def _precise_roots(coeffs: np.ndarray) -> np.ndarray:
+def _precise_roots(coeffs: np.ndarray, sigma: float) -> np.ndarray:
     """Roots of a polynomial whose (float) coefficients are taken as exact, found in 40-digit
-    arithmetic (mpmath) so that clustered and multiple roots - the double pole at z = 1 of a sampled
-    rigid body, poles crowded near z = 1 at short Ts - come out as accurately as a double can hold
-    them; a double-precision companion matrix puts them off by ~sqrt(eps). Falls back to
-    ``np.roots`` if mpmath does not converge."""
-    return np.array(_precise_roots_cached(np.asarray(coeffs, dtype=float).tobytes()), dtype=complex)
+    arithmetic (mpmath) on the variable x / sigma, so that clustered and multiple roots - the double
+    pole at z = 1 of a sampled rigid body, poles crowded near z = 1 at short Ts - come out as
+    accurately as a double can hold them; a double-precision companion matrix puts them off by up to
+    ~sqrt(eps). Falls back to ``np.roots`` if mpmath does not converge."""
+    key = np.asarray(coeffs, dtype=float).tobytes()
+    return np.array(_precise_roots_cached(key, float(sigma)), dtype=complex)
 
 
 @functools.lru_cache(maxsize=256)
-def _precise_roots_cached(key: bytes) -> tuple[complex, ...]:
+def _precise_roots_cached(key: bytes, sigma: float) -> tuple[complex, ...]:
     import mpmath
 
     coeffs = np.frombuffer(key, dtype=float)
     try:
         with mpmath.workdps(40):
-            roots = mpmath.polyroots([mpmath.mpf(float(x)) for x in coeffs], maxsteps=400, extraprec=80)
-        return tuple(complex(r) for r in roots)
+            s = mpmath.mpf(sigma)
+            c0 = mpmath.mpf(float(coeffs[0]))
+            scaled = [mpmath.mpf(float(x)) / c0 / s**k for k, x in enumerate(coeffs)]
+            roots = mpmath.polyroots(scaled, maxsteps=400, extraprec=80)
+            return tuple(complex(r * s) for r in roots)
     except mpmath.libmp.NoConvergence:
         return tuple(complex(r) for r in np.roots(coeffs))
 
@@ -343,6 +350,17 @@ def transmission_zeros(sys) -> np.ndarray:
     alpha, beta = ab[0], ab[1]
     finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
     return (alpha[finite] / beta[finite]).astype(complex)
+
+
+def discrete_zeros(sys: ct.LTI, sampled: ct.StateSpace) -> np.ndarray:
+    """Zeros of a system after :func:`discretize`: of a discrete transfer function its numerator roots
+    (found precisely from the coefficients given), else the transmission zeros of the sampled
+    realisation ``sampled``."""
+    if isinstance(sys, ct.TransferFunction) and is_discrete(sys):
+        roots = polynomial_roots(_tf_coefficients(sys)[0].astype(float))
+        if roots.size <= sampled.nstates:
+            return roots
+    return transmission_zeros(sampled)
 
 
 def check_zpk(filt: ZpkFilter, response, Ts: float, name: str, rtol: float = 1e-7) -> None:
