@@ -103,7 +103,7 @@ def closed_loop_matrix(plant: ct.StateSpace, controller: ct.StateSpace) -> np.nd
 
 
 def refine_closed_loop_poles(poles: np.ndarray, plant: ZpkFilter, controller: ZpkFilter,
-                             steps: int = 4) -> np.ndarray:
+                             steps: int = 8) -> np.ndarray:
     """Closed-loop poles polished by Newton steps on 1 + P(z) C(z) = 0, with P and C evaluated in
     product form from their roots.
 
@@ -138,7 +138,7 @@ def refine_closed_loop_poles(poles: np.ndarray, plant: ZpkFilter, controller: Zp
             if isinstance(z, complex) and z.imag == 0:
                 candidate = complex(candidate.real)
             residual = abs(1.0 + loop_gain(candidate))
-            if not residual < best or abs(candidate - z) > 1e-6 * max(abs(z), 1e-300):
+            if not residual < best or abs(candidate - z) > 1e-3 * max(abs(z), 1e-300):
                 break
             z, best = candidate, residual
         refined[i] = z

@@ -242,3 +242,29 @@ def test_property_bad_or_odd_actions_never_break_the_env(env, theta):
     else:  # a valid (finite, right-sized) theta: a finite reward, never NaN
         assert np.isfinite(reward) and np.all(np.isfinite(info["f"]))
     assert env.step(np.zeros(7))[1] == pytest.approx(-1.0)
+
+
+@pytest.mark.slow
+def test_acceptance_rate_of_random_stable_loops():
+    """All of 100 random stable pairs accepted as state space and as (continuous or discrete) transfer
+    functions, except discrete transfer functions whose own closed loop is unstable."""
+    result = stable_loops.measure(100, seed=11, n_samples=200)
+    for form in ("ss", "tf"):
+        assert result[form]["accepted"] == 100, result[form]["reasons"]
+        assert result[form]["max_rel_err"] < 1e-9
+    assert result["tfd"]["max_rel_err"] < 1e-8
+    assert all("unstable" in reason for reason in result["tfd"]["reasons"])
+
+
+@pytest.mark.parametrize("stage", sorted(plants.STAGES))
+def test_builtin_stages_given_as_python_control_transfer_functions(stage):
+    """ct.tf() of a built-in plant is a slightly different system (its rigid-body poles split to +-1e-5
+    rad/s, a spurious zero near -1e12 rad/s): it must be accepted, and its loop must agree with the
+    stage's to what those coefficients allow (refused before: "sensitivity S ... roots are inaccurate")."""
+    P, C, Ts = plants.STAGES[stage]()
+    env = FlexibleStageEnv(plant=ct.tf(P), controller=ct.tf(C), Ts=Ts, reference=FlexibleStageEnv(stage).reference)
+    assert env.feedback_cost == pytest.approx(FlexibleStageEnv(stage).feedback_cost, rel=1e-5)
+    r, f = stable_loops.test_signals(stable_loops.RandomStage(1.0, (), (), (), Ts, 1.0), 150)
+    systems = (ct.tf(P), ct.tf(C), Ts)
+    # 1e-8..3e-8 measured: the sampled counterpart of the spurious zero at -1e12 rad/s limits the pencil
+    assert _rel(close_loop(*systems).error(r, f), stable_loops.exact_error(*systems, r, f)) < 1e-7
