@@ -129,7 +129,7 @@ class FlexibleStageEnv(gym.Env):
 
     def _bounds(self, action_bounds) -> np.ndarray:
         if action_bounds is not None:
-            b = np.asarray(action_bounds, dtype=float)
+            b = _real_array(action_bounds, "action_bounds")
             if b.shape != (self.basis.n_params,) or not np.all(np.isfinite(b)) or np.any(b <= 0):
                 raise ValueError(f"action_bounds must be {self.basis.n_params} positive finite half-widths")
             return b
@@ -290,10 +290,20 @@ def _resolve_system(stage, plant, controller, Ts):
     return plant, controller, float(Ts), "custom"
 
 
+def _real_array(value, name: str) -> np.ndarray:
+    """``value`` as a float array; ValueError naming ``name`` for complex or non-numeric input."""
+    if np.iscomplexobj(value):
+        raise ValueError(f"{name} must be real, got complex values")
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a real number or array, got {value!r}") from exc
+
+
 def _check_weight(weight, N: int) -> float | np.ndarray:
     if weight is None:
         return 1.0
-    w = np.asarray(weight, dtype=float)
+    w = _real_array(weight, "weight")
     if w.ndim == 0:
         if not (np.isfinite(w) and w > 0):
             raise ValueError(f"weight must be positive and finite, got {weight}")
