@@ -299,6 +299,32 @@ def exact_error(plant: ct.LTI, controller: ct.LTI, Ts: float, r: np.ndarray, f: 
         mp.dps = old
 
 
+def exact_closed_loop_radius(plant: ct.TransferFunction, controller: ct.TransferFunction, dps: int = 40) -> float:
+    """Spectral radius of the loop of two discrete transfer functions, from the roots of their exact
+    characteristic polynomial den_P den_C + num_P num_C (mpmath, ``dps`` digits)."""
+    import mpmath
+
+    def coeffs(poly) -> list:
+        return [mpmath.mpf(float(x)) for x in np.atleast_1d(np.squeeze(poly))]
+
+    def mul(a, b):
+        out = [mpmath.mpf(0)] * (len(a) + len(b) - 1)
+        for i, x in enumerate(a):
+            for j, y in enumerate(b):
+                out[i + j] += x * y
+        return out
+
+    with mpmath.workdps(dps):
+        den = mul(coeffs(plant.den[0][0]), coeffs(controller.den[0][0]))
+        num = mul(coeffs(plant.num[0][0]), coeffs(controller.num[0][0]))
+        num = [mpmath.mpf(0)] * (len(den) - len(num)) + num
+        char = [a + b for a, b in zip(den, num, strict=True)]
+        while char and char[0] == 0:
+            char.pop(0)
+        roots = mpmath.polyroots(char, maxsteps=500, extraprec=4 * dps)
+        return float(max(abs(r) for r in roots))
+
+
 if __name__ == "__main__":
     import sys
 

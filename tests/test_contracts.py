@@ -102,6 +102,25 @@ def test_property_random_stable_loops_are_accepted_and_accurate(seed, form):
     assert _rel(loop.error(r, f), ref) < 1e-8
 
 
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_property_discrete_transfer_functions_accepted_iff_their_loop_is_stable(seed):
+    """python-control's discrete transfer function of a sampled plant is a slightly different system
+    (its rigid-body double pole splits, sometimes outside the circle): accepted and accurate when its own
+    closed loop is stable, refused as unstable exactly when it is not."""
+    stage = stable_loops.draw_stage(np.random.default_rng(seed))
+    systems = stage.systems("tfd")
+    radius = stable_loops.exact_closed_loop_radius(systems[0], systems[1])
+    if radius > 1 + 1e-9:
+        with pytest.raises(UnstableLoopError):
+            close_loop(*systems)
+        return
+    if radius < 1 - 1e-7:  # clearly stable (closer to 1 either answer is within round-off)
+        loop = close_loop(*systems)
+        r, f = stable_loops.test_signals(stage, 150, seed=seed % 1000)
+        assert _rel(loop.error(r, f), stable_loops.exact_error(*systems, r, f)) < 1e-8
+
+
 def test_rescaled_default_loops_are_the_default_loop():
     """1e300 P with 1e-300 C and 1e-300 P with 1e300 C have the default loop's S: accepted, same feedback
     cost; 1e300 P with the default C is a loop gain of 1e300: refused as unstable, with a hint on units."""
@@ -155,6 +174,10 @@ BAD_CONSTRUCTION = {
     "plant improper": (lambda: FlexibleStageEnv(plant=ct.tf([1.0, 0, 0, 0], [1.0, 0, 0]), controller=_C),
                        "improper"),
     "tau str": (lambda: Rational(tau="1"), "tau"),
+    "weight complex": (lambda: FlexibleStageEnv(weight=1j), "weight"),
+    "weight dict": (lambda: FlexibleStageEnv(weight={}), "weight"),
+    "action_bounds complex": (lambda: FlexibleStageEnv(action_bounds=np.ones(7) * 1j), "action_bounds"),
+    "action_bounds str": (lambda: FlexibleStageEnv(action_bounds="big"), "action_bounds"),
     "render mode": (lambda: FlexibleStageEnv(render_mode="ansi"), "render_mode"),
 }
 
