@@ -6,7 +6,17 @@ import argparse
 import sys
 import time
 
-EXPERIMENTS = ("bolder", "blanken", "head-to-head", "noise")
+from .sweep import BACKENDS
+
+#: The experiments of ``ratff experiment NAME``: name -> one-line description (module experiments/NAME.py,
+#: dashes as underscores, with ``main(out=, quick=, resume=, backend=, jobs=, progress=) -> str``).
+#: One entry per line, in alphabetical order.
+EXPERIMENTS = {
+    "blanken": "Blanken et al. VII",
+    "bolder": "Bolder et al. V",
+    "head-to-head": "all learners incl. black-box/RL",
+    "noise": "Monte Carlo over noise levels",
+}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -18,23 +28,33 @@ def _parser() -> argparse.ArgumentParser:
                                    "a 10 % wrong model, extended FIR, IV with and without optimal=True) on the "
                                    "default wafer stage, then apply each learned theta to a task it never saw. "
                                    "Prints a table, writes CSVs and compare.png.")
-    c.add_argument("--out", default="results/compare", help="output folder (default: %(default)s)")
+    c.add_argument("--out", type=_folder, default="results/compare", help="output folder (default: %(default)s)")
     c.add_argument("--trials", type=_positive_int, default=10, help="trials per learner (default: %(default)s)")
-    c.add_argument("--seed", type=int, default=0, help="seed of the noise (default: %(default)s)")
+    c.add_argument("--seed", type=_seed, default=0, help="seed of the noise (default: %(default)s)")
     c.add_argument("--noise", type=_non_negative_float, default=1e-8,
                    help="measurement noise std on y in metres (default: %(default)s)")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     e = sub.add_parser("experiment", help="reproduce a paper's figures or run a study",
-                       description="Experiments: bolder (Bolder et al. V), blanken (Blanken et al. VII), "
-                                   "head-to-head (all learners incl. black-box/RL), noise (Monte Carlo).")
-    e.add_argument("name", choices=EXPERIMENTS, help="which experiment")
-    e.add_argument("--out", default=None, help="output folder (default: results/NAME)")
+                       description="Experiments: " + ", ".join(f"{k} ({v})" for k, v in EXPERIMENTS.items())
+                                   + ". Sweeps stream each finished cell to OUT/cells/results.jsonl; they refuse "
+                                   "a folder that already holds results unless --resume or --overwrite is given, "
+                                   "and a second sweep into the same folder while one runs.")
+    e.add_argument("name", choices=sorted(EXPERIMENTS), help="which experiment")
+    e.add_argument("--out", type=_folder, default=None, help="output folder (default: results/NAME)")
     e.add_argument("--quick", action="store_true", help="a smaller, faster version")
     e.add_argument("--resume", action="store_true", help="(sweeps) continue an interrupted run in --out")
-    e.add_argument("--backend", default="loky", choices=("loky", "threading", "ray"),
-                   help="(sweeps) joblib backend: local processes (default) or an existing Ray cluster")
-    e.add_argument("--jobs", type=int, default=2, help="(sweeps) parallel workers (default: %(default)s)")
+    e.add_argument("--overwrite", action="store_true",
+                   help="(sweeps) replace the results already in --out (without it they are kept and refused)")
+    e.add_argument("--backend", default="loky", choices=BACKENDS,
+                   help="(sweeps) loky: local processes (default); threading; ray: Ray tasks, on a private "
+                        "local instance or, with --address, on a running cluster")
+    e.add_argument("--address", default=None,
+                   help="(sweeps, --backend ray) the Ray cluster to join: 'auto' or HOST:PORT of a head started "
+                        "with `ray start --head` (default: start a local Ray for this sweep)")
+    e.add_argument("--jobs", type=_jobs, default=2,
+                   help="(sweeps) cells run at once: worker processes, or Ray tasks in flight; -1 = one per CPU "
+                        "(default: %(default)s)")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     try:
@@ -48,14 +68,46 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _positive_int(text: str) -> int:
-    value = int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
     return value
 
 
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (numpy seeds are non-negative), got {text}")
+    return value
+
+
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer or -1, got {text!r}") from None
+    if value < 1 and value != -1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer or -1 (one per CPU), got {text}")
+    return value
+
+
+def _folder(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must name a folder, got an empty string")
+    return text
+
+
 def _non_negative_float(text: str) -> float:
-    value = float(text)
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}") from None
     if not value >= 0:
         raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text}")
     return value
@@ -96,11 +148,18 @@ def _compare(args) -> int:
 def _experiment(args) -> int:
     import importlib
 
+    from .sweep import sweep_settings
+
+    if args.address is not None and args.backend != "ray":
+        raise ValueError("--address joins a Ray cluster; add --backend ray")
+    if args.resume and args.overwrite:
+        raise ValueError("give --resume (continue the run in --out) or --overwrite (replace it), not both")
     module = importlib.import_module(f"experiments.{args.name.replace('-', '_')}")
     out = args.out or f"results/{args.name}"
     start = time.perf_counter()
-    text = module.main(out=out, quick=args.quick, resume=args.resume, backend=args.backend, jobs=args.jobs,
-                       progress=not args.no_progress)
+    with sweep_settings(overwrite=args.overwrite, address=args.address):
+        text = module.main(out=out, quick=args.quick, resume=args.resume, backend=args.backend, jobs=args.jobs,
+                           progress=not args.no_progress)
     print(text)
     print(f"\nwrote {out} ({time.perf_counter() - start:.0f} s)")
     return 0

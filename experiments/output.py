@@ -1,15 +1,14 @@
-"""Writing results: atomic files, CSV tables, printed tables."""
+"""Writing results: CSV tables, JSON, figures (all atomically, through :mod:`learners.files`), printed tables."""
 
 from __future__ import annotations
 
 import csv
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from learners.files import atomic_write_text
+from learners.files import atomic_path, atomic_write_text
 
 __all__ = ["atomic_write_text", "format_table", "out_dir", "save_figure", "write_csv", "write_json"]
 
@@ -45,14 +44,8 @@ def write_json(path: str | os.PathLike, data) -> None:
 def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> None:
     """Save a matplotlib figure atomically."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=path.suffix) as tmp:  # the suffix tells matplotlib the format
         fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _plain(v):
