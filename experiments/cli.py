@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 
 from .sweep import BACKENDS
 
@@ -58,12 +59,13 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     try:
-        from learners import rl_train
+        from learners import rl_cli
     except ImportError:  # the RL extras are part of the core install; this only guards a broken torch
-        rl_train = None
-    if rl_train is not None:
-        t = sub.add_parser("train-rl", help="train a stable-baselines3 agent on the default stage")
-        rl_train.add_arguments(t)
+        rl_cli = None
+    if rl_cli is not None:
+        t = sub.add_parser("train-rl", help="train a stable-baselines3 agent on the default stage",
+                           description=rl_cli.DESCRIPTION, epilog=rl_cli.SECURITY_NOTE)
+        rl_cli.add_arguments(t)
     return p
 
 
@@ -117,20 +119,27 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code."""
     parser = _parser()
     args = parser.parse_args(argv)
+    previous, warnings.formatwarning = warnings.formatwarning, _one_line_warning
     try:
         if args.command == "compare":
             return _compare(args)
         if args.command == "experiment":
             return _experiment(args)
         if args.command == "train-rl":
-            from learners import rl_train
+            from learners import rl_cli
 
-            return rl_train.run(args)
+            return rl_cli.run(args)
     except (ValueError, OSError) as exc:
         print(f"ratff: error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        warnings.formatwarning = previous
     parser.error(f"unknown command {args.command}")
     return 2
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    return f"ratff: warning: {message}\n"
 
 
 def _compare(args) -> int:

@@ -298,8 +298,8 @@ def _execute_ray(todo: list[dict], fn, jobs: int, address: str | None) -> Iterat
     if not ray.is_initialized():
         runtime_env = {"env_vars": {**WORKER_ENV, "PYTHONPATH": _python_path()}}
         if address is None:
-            ray.init(num_cpus=jobs if jobs > 0 else None, include_dashboard=False, runtime_env=runtime_env,
-                     log_to_driver=False, configure_logging=False)
+            ray.init(address="local", num_cpus=jobs if jobs > 0 else None, include_dashboard=False,
+                     runtime_env=runtime_env, log_to_driver=False, configure_logging=False)
         else:
             ray.init(address=address, runtime_env=runtime_env, log_to_driver=False, configure_logging=False)
         started = True

@@ -33,6 +33,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .agent import check_observation
+from .rl_algos import ALGORITHMS, algorithm_class
 
 #: Default physical priors of the action map: the total moving mass lies between 1 kg and 100 kg and the
 #: flexible dynamics that feedforward should handle lie between 50 Hz and 1 kHz. These describe a class of
@@ -53,9 +54,6 @@ TYPICAL_ERROR = 1e-6
 ERROR_FLOOR = 1e-15
 #: Bound of every feature (the Box is [-5, 5]); features are clipped to it.
 FEATURE_BOUND = 5.0
-
-_SB3_ALGOS = ("sac", "td3", "ppo", "a2c", "ddpg")
-
 
 # ---------------------------------------------------------------------------------------------- action map
 @dataclass(frozen=True)
@@ -316,24 +314,15 @@ def wrap_for_sb3(env: gym.Env, **options) -> gym.Env:
 
 
 # ---------------------------------------------------------------------------------------------- agent
-def _algo_class(algo: str):
-    import stable_baselines3 as sb3
-
-    name = algo.lower()
-    if name not in _SB3_ALGOS:
-        raise ValueError(f"unknown algorithm {algo!r}; supported: {list(_SB3_ALGOS)}")
-    return getattr(sb3, name.upper())
-
-
 def detect_algo(path: str | Path) -> str:
     """The SB3 algorithm ('sac', 'td3', ...) of a saved model zip: the name ``ratff train-rl`` stores with the
     model, else the module of its policy class (which does not tell PPO from A2C)."""
     with zipfile.ZipFile(path) as zf:
         data = json.loads(zf.read("data").decode())
-    if str(data.get("ratff_algo", "")).lower() in _SB3_ALGOS:
+    if str(data.get("ratff_algo", "")).lower() in ALGORITHMS:
         return str(data["ratff_algo"]).lower()
     module = str(data.get("policy_class", {}).get("__module__", ""))
-    for algo in _SB3_ALGOS:
+    for algo in ALGORITHMS:
         if f".{algo}." in module or module.endswith(f".{algo}"):
             return algo
     if ".common." in module:  # PPO and A2C share the common on-policy policies
@@ -375,7 +364,7 @@ class RLAgent:
         if not path.exists() and path.with_suffix(".zip").exists():
             path = path.with_suffix(".zip")
         algo = algo or detect_algo(path)
-        model = _algo_class(algo).load(str(path), device="cpu")
+        model = algorithm_class(algo).load(str(path), device="cpu")
         return cls(model, env, deterministic, **options)
 
     def reset(self) -> None:

@@ -1,0 +1,90 @@
+"""The envs ``ratff train-rl`` trains and evaluates on: SB3's own vectorised env of the raw env, wrapped
+for SB3 by :func:`learners.rl.wrap_for_sb3`, with an optional record of the raw cost of every trial.
+
+Env ids follow Gymnasium's rules: ``"module:EnvName-v0"`` imports ``module`` first (running its code) so
+that it can register the env.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+
+from .rl import wrap_for_sb3
+
+__all__ = ["CostMemory", "EnvFactory", "check_env_id", "make_vec"]
+
+
+def check_env_id(env_id: str) -> None:
+    """ValueError (naming the id and the registered ratff ids) unless Gymnasium can make ``env_id``."""
+    import importlib
+
+    import ratff_gym  # noqa: F401  (registers the envs)
+
+    module, _, name = env_id.rpartition(":")
+    try:
+        if module:  # Gymnasium's convention: import the module that registers the env (runs its code)
+            importlib.import_module(module)
+        gym.spec(name)
+    except (gym.error.Error, ModuleNotFoundError) as exc:
+        ours = sorted(k for k in gym.registry if k.startswith("ratff_gym/"))
+        raise ValueError(f"--env {env_id!r} is not a registered Gymnasium env ({' '.join(str(exc).split())}); "
+                         f"ratff envs: {ours}") from None
+
+
+@dataclass(frozen=True)
+class EnvFactory:
+    """A picklable ``gym.make(env_id, **env_kwargs)`` (for SubprocVecEnv)."""
+
+    env_id: str
+    env_kwargs: dict = field(default_factory=dict)
+
+    def __call__(self) -> gym.Env:
+        import ratff_gym  # noqa: F401  (registers the envs in subprocesses)
+
+        return gym.make(self.env_id, **self.env_kwargs)
+
+
+class CostMemory(gym.Wrapper):
+    """Remembers the raw cost of every finished trial (read by the evaluation log)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.costs: list[tuple[float, float, float]] = []
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.costs.append((float(info["cost"]), float(info["normalized_cost"]), float(reward)))
+        return obs, reward, terminated, truncated, info
+
+    def pop_costs(self) -> list[tuple[float, float, float]]:
+        """The (cost m^2, normalised cost, reward) of the trials since the last call."""
+        out, self.costs = self.costs, []
+        return out
+
+
+@dataclass(frozen=True)
+class SB3Wrap:
+    """The picklable ``wrapper_class`` of :func:`make_vec`: SB3's wrappers, then optionally a CostMemory."""
+
+    options: dict
+    memory: bool = False
+
+    def __call__(self, env: gym.Env) -> gym.Env:
+        wrapped = wrap_for_sb3(env, **self.options)
+        return CostMemory(wrapped) if self.memory else wrapped
+
+
+def make_vec(env_id: str, env_kwargs: dict, wrapper_kwargs: dict, n_envs: int, seed: int | None,
+             vec_env: str = "dummy", memory: bool = False):
+    """SB3's own vectorised env: ``make_vec_env`` of the raw env, each copy in a ``Monitor`` (which sees
+    the raw reward) and then :func:`learners.rl.wrap_for_sb3`; copy i is seeded with seed + i."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    classes = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
+    if vec_env not in classes:
+        raise ValueError(f"vec_env must be one of {sorted(classes)}, got {vec_env!r}")
+    return make_vec_env(EnvFactory(env_id, dict(env_kwargs)), n_envs=n_envs, seed=seed,
+                        vec_env_cls=classes[vec_env], wrapper_class=SB3Wrap(dict(wrapper_kwargs), memory))
