@@ -157,8 +157,9 @@ def _compare(args) -> int:
 def _experiment(args) -> int:
     import importlib
 
-    from .sweep import sweep_settings
+    from .sweep import check_jobs, sweep_settings
 
+    check_jobs(args.jobs, args.backend)
     if args.address is not None and args.backend != "ray":
         raise ValueError("--address joins a Ray cluster; add --backend ray")
     if args.resume and args.overwrite:

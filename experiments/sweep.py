@@ -43,8 +43,8 @@ from pathlib import Path
 
 from learners.files import OutputLock, atomic_write_text
 
-__all__ = ["BACKENDS", "DamagedResultsWarning", "SweepSettings", "finished_keys", "read_rows", "run_sweep",
-           "sweep_settings"]
+__all__ = ["BACKENDS", "DamagedResultsWarning", "SweepSettings", "check_jobs", "finished_keys", "read_rows",
+           "run_sweep", "sweep_settings"]
 
 BACKENDS = ("loky", "threading", "ray")
 RESULTS = "results.jsonl"
@@ -210,7 +210,7 @@ def run_sweep(cells: Sequence[dict], fn: Callable[[dict], dict], out: str | os.P
         raise ValueError(f"--address joins a Ray cluster; it needs --backend ray (got backend {backend!r})")
     if resume and overwrite:
         raise ValueError("give --resume (continue the sweep) or --overwrite (replace it), not both")
-    workers = _check_jobs(jobs, backend)
+    workers = check_jobs(jobs, backend)
     folder = Path(out)
     path = folder / RESULTS
     with OutputLock(folder, "sweep"):
@@ -241,8 +241,9 @@ def run_sweep(cells: Sequence[dict], fn: Callable[[dict], dict], out: str | os.P
     return [by_key[k] for k in keys if k in by_key]
 
 
-def _check_jobs(jobs, backend: str) -> int:
-    """Number of workers (-1 for 'one per CPU', resolved later for Ray); a clear error for bad values."""
+def check_jobs(jobs, backend: str) -> int:
+    """The number of workers ``jobs`` asks for on ``backend`` (-1: one per CPU; for Ray resolved when the
+    cluster is known), or ValueError saying what is allowed."""
     if isinstance(jobs, bool) or not isinstance(jobs, int) or (jobs < 1 and jobs != -1):
         raise ValueError(f"jobs must be a positive integer or -1 (one per CPU), got {jobs!r}")
     if backend == "ray":

@@ -25,6 +25,8 @@ __all__ = ["DEFAULT_ENV_ID", "SPECIAL_KEYS", "algorithm_kwargs", "default_config
 DEFAULT_ENV_ID = "ratff_gym/FlexibleStage-v0"
 #: Keys of a YAML entry that are not keyword arguments of the algorithm.
 SPECIAL_KEYS = ("n_timesteps", "n_envs", "noise_type", "noise_std", "wrapper_kwargs", "env_kwargs")
+#: Keyword arguments of the algorithm that train-rl sets itself (not hyperparameters).
+RESERVED = frozenset({"env", "seed", "device", "tensorboard_log", "verbose"})
 
 
 def default_config_path() -> Path:
@@ -53,7 +55,7 @@ def load_hyperparams(algo: str, env_id: str = DEFAULT_ENV_ID, path: str | os.Pat
     data = {} if data is None else data
     if not isinstance(data, dict):
         raise ValueError(f"config {path} must map algorithm names to entries (e.g. 'sac: {{default: {{...}}}}'), "
-                         f"got a {type(data).__name__}")
+                         f"got {type(data).__name__} {str(data)[:40]!r}")
     if algo not in data:
         raise ValueError(f"{path} has no entry for algorithm {algo!r} (has {sorted(map(str, data))})")
     section = data[algo] or {}
@@ -130,7 +132,11 @@ def algorithm_kwargs(algo: str, hyperparams: dict, n_actions: int) -> dict:
         the valid ones), a bad learning rate or clip range, or a bad action noise.
     """
     cls = algorithm_class(algo)
-    accepted = set(inspect.signature(cls.__init__).parameters) - {"self", "env"}
+    reserved = sorted(k for k in hyperparams if k in RESERVED)
+    if reserved:
+        raise ValueError(f"hyperparameter(s) {reserved} are set by train-rl itself (use --seed, --verbose, "
+                         "--no-tensorboard); remove them from -p/the YAML")
+    accepted = {k for k in inspect.signature(cls.__init__).parameters if not k.startswith("_")} - RESERVED - {"self"}
     unknown = sorted(k for k in hyperparams if k not in accepted and k not in SPECIAL_KEYS)
     if unknown:
         raise ValueError(f"unknown hyperparameter(s) {unknown} for {cls.__name__}; valid keys: "

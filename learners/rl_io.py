@@ -116,9 +116,12 @@ def prepare_log(path: str | os.PathLike, columns: Sequence[str], key: str, limit
     kept = [by_key[k] for k in sorted(by_key)]
     if key == "trial" and limit > 0:
         lost = limit - len(kept)
-        if lost:
-            state = "is missing" if not path.exists() else "has no rows" if not rows else f"lacks {lost} of"
-            problems.append(f"{state} the {limit} trials before the checkpoint (lost from the log; training "
+        if lost and len(kept):
+            problems.append(f"lacks {lost} of the {limit} trials before the checkpoint (lost from the log; "
+                            "training continues from the checkpoint)")
+        elif lost:
+            state = "is missing" if not path.exists() else "has no rows"
+            problems.append(f"{state}: the {limit} trials before the checkpoint are lost from the log (training "
                             "continues from the checkpoint)")
     if problems and not quiet:
         warnings.warn(f"{path}: " + "; ".join(problems), DamagedLogWarning, stacklevel=2)

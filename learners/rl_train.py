@@ -132,6 +132,7 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
     _positive("trials", trials)
     _positive("n_envs", n_envs)
     trials, n_envs = int(trials), int(n_envs)
+    algorithm_kwargs(algo, hp, 1)  # a bad hyperparameter is refused before anything is written
     env_kwargs = {**(hp.get("env_kwargs") or {}), **(env_kwargs or {})}
     wrapper_kwargs = WrapperOptions.from_dict(hp.get("wrapper_kwargs")).to_dict()
     out = Path(out)
@@ -160,7 +161,6 @@ def _train_locked(algo, trials, out: Path, seed, n_envs, resume, env_id, env_kwa
                               "choose another --out")
     off_policy = algo in OFF_POLICY
     cls = algorithm_class(algo)
-    algorithm_kwargs(algo, hp, 1)  # a bad hyperparameter is refused before anything changes global state
 
     previous = th.are_deterministic_algorithms_enabled(), th.get_num_threads()
     th.use_deterministic_algorithms(True)
