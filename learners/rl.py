@@ -359,7 +359,8 @@ class RLAgent:
     @classmethod
     def load(cls, path: str | Path, env, algo: str | None = None, deterministic: bool = True, **options) -> RLAgent:
         """Restore a model saved by ``ratff train-rl`` (or ``model.save``) for the raw ``env``; the wrapper
-        options saved with the model are used unless overridden."""
+        options saved with the model are used unless overridden. Security: the zip is loaded with
+        (cloud)pickle, which runs code of whoever wrote it; load only models you trust."""
         path = Path(path)
         if not path.exists() and path.with_suffix(".zip").exists():
             path = path.with_suffix(".zip")

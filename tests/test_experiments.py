@@ -99,3 +99,13 @@ def test_compare_smoke_writes_outputs(tmp_path, capsys):
     header = summary[0].split(",")
     col = header.index("cost_trial1")
     assert all(float(line.split(",")[col]) < 1e-3 for line in summary[1:])
+
+
+def test_readme_test_command_is_the_one_ci_runs():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    readme = [line for line in (root / "README.md").read_text().splitlines() if "python3 -m pytest -q" in line]
+    ci = (root / ".ci" / "run").read_text().splitlines()
+    assert readme and readme[0] in ci  # keep README.md and .ci/run in sync
+    assert '".[test,ray]"' in readme[0]  # CI installs Ray: the Ray sweep test runs on a real local cluster
