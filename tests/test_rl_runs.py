@@ -54,6 +54,16 @@ def test_checkpoints_and_models_are_whole_with_ordinary_modes(run30):
     assert not list(run30.rglob(".*.tmp"))
 
 
+def _complete_zip(path: Path) -> bool:
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return zf.testzip() is None and "data" in zf.namelist()
+    except zipfile.BadZipFile:
+        return False
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -132,6 +142,8 @@ def test_kill_9_while_checkpointing_never_loses_the_run(tmp_path):
     """A real train-rl process, checkpointing its 100k-transition replay buffer every 5 trials (so most of
     its time is spent writing checkpoints), is killed with SIGKILL five times; every resume works and the
     log ends contiguous."""
+    from stable_baselines3.common.save_util import load_from_pkl
+
     out = tmp_path / "run"
     rng = random.Random(0)
     cmd = [sys.executable, "-m", "experiments.cli", "train-rl", "--algo", "sac", "--trials", "400", "--out", str(out),
@@ -140,17 +152,24 @@ def test_kill_9_while_checkpointing_never_loses_the_run(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     kills_during_write = 0
     for attempt in range(5):
+        start = latest_checkpoint(out / "checkpoints") if attempt else None
         proc = subprocess.Popen(cmd + (["--resume"] if attempt else []), env=env, stderr=subprocess.PIPE)
         end = time.monotonic() + 120
-        while not list((out / "checkpoints").glob(".*.tmp")) if (out / "checkpoints").is_dir() else True:
+        # wait until this process has loaded the checkpoint and trains (it is past one more checkpoint)
+        while max(_trials(out), default=-1) < (start[0] if start else 0) + 6:
             assert proc.poll() is None and time.monotonic() < end, proc.stderr.read().decode()
             time.sleep(0.01)
-        time.sleep(rng.uniform(0.0, 0.5))
+        time.sleep(rng.uniform(0.0, 1.0))
         kills_during_write += bool(list((out / "checkpoints").glob(".*.tmp")))
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         proc.stderr.close()
-        assert latest_checkpoint(out / "checkpoints") is not None or attempt == 0
+        # nothing under a checkpoint's name is ever partial: every zip is whole, the newest buffer unpickles
+        for zip_path in (out / "checkpoints").glob("model_*_steps.zip"):
+            assert _complete_zip(zip_path), zip_path
+        latest = latest_checkpoint(out / "checkpoints")
+        if latest is not None and latest[2] is not None:
+            assert load_from_pkl(latest[2]).size() > 0
     assert kills_during_write >= 1  # at least one kill hit a checkpoint being written
     done = subprocess.run(cmd + ["--resume"], env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
