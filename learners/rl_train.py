@@ -136,51 +136,76 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
     env_kwargs = {**(hp.get("env_kwargs") or {}), **(env_kwargs or {})}
     wrapper_kwargs = WrapperOptions.from_dict(hp.get("wrapper_kwargs")).to_dict()
     out = Path(out)
+    plan = _Plan(algo, trials, out, int(seed), n_envs, bool(resume), env_id, env_kwargs, hp, wrapper_kwargs,
+                 int(checkpoint_every), int(eval_every), int(eval_episodes), bool(progress), vec_env,
+                 bool(tensorboard), int(verbose), torch_threads)
     with OutputLock(out, "train-rl"):
-        return _train_locked(algo, trials, out, seed, n_envs, resume, env_id, env_kwargs, hp, wrapper_kwargs,
-                             checkpoint_every, eval_every, eval_episodes, progress, vec_env, tensorboard, verbose,
-                             torch_threads)
+        return _train_locked(plan)
 
 
-def _train_locked(algo, trials, out: Path, seed, n_envs, resume, env_id, env_kwargs, hp, wrapper_kwargs,
-                  checkpoint_every, eval_every, eval_episodes, progress, vec_env, tensorboard, verbose,
-                  torch_threads) -> TrainResult:
+@dataclass(frozen=True)
+class _Plan:
+    """The checked arguments of one :func:`train` call."""
+
+    algo: str
+    trials: int
+    out: Path
+    seed: int
+    n_envs: int
+    resume: bool
+    env_id: str
+    env_kwargs: dict
+    hyperparams: dict
+    wrapper_kwargs: dict
+    checkpoint_every: int
+    eval_every: int
+    eval_episodes: int
+    progress: bool
+    vec_env: str
+    tensorboard: bool
+    verbose: int
+    torch_threads: int | None
+
+
+def _train_locked(p: _Plan) -> TrainResult:
     import torch as th
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
     from stable_baselines3.common.utils import set_random_seed
 
     from .rl_callbacks import Checkpoints, EvalLog, SaveBest, TrialLog
 
-    ckpt_dir = out / "checkpoints"
+    ckpt_dir = p.out / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     remove_temporaries(ckpt_dir)  # left by a run killed while writing (we hold the lock: nobody else writes)
-    remove_temporaries(out)
-    trials_csv, eval_csv = out / "trials.csv", out / "eval.csv"
-    if not resume and (trials_csv.exists() or any(ckpt_dir.glob("model_*_steps.zip"))):
-        raise FileExistsError(f"{out} already holds a training run; pass --resume to continue it or "
+    remove_temporaries(p.out)
+    trials_csv, eval_csv = p.out / "trials.csv", p.out / "eval.csv"
+    if not p.resume and (trials_csv.exists() or any(ckpt_dir.glob("model_*_steps.zip"))):
+        raise FileExistsError(f"{p.out} already holds a training run; pass --resume to continue it or "
                               "choose another --out")
-    off_policy = algo in OFF_POLICY
-    cls = algorithm_class(algo)
+    off_policy = p.algo in OFF_POLICY
+    cls = algorithm_class(p.algo)
 
     previous = th.are_deterministic_algorithms_enabled(), th.get_num_threads()
     th.use_deterministic_algorithms(True)
-    if torch_threads is not None:
-        th.set_num_threads(int(torch_threads))
+    if p.torch_threads is not None:
+        th.set_num_threads(int(p.torch_threads))
     env = eval_env = None
     try:
-        latest = latest_checkpoint(ckpt_dir) if resume else None
-        if resume and latest is None:  # nothing to resume from: trials logged before the crash are lost
+        latest = latest_checkpoint(ckpt_dir) if p.resume else None
+        if p.resume and latest is None:  # nothing to resume from: trials logged before the crash are lost
             trials_csv.unlink(missing_ok=True)
             eval_csv.unlink(missing_ok=True)
         done = latest[0] if latest else 0
+        wrapper_kwargs = p.wrapper_kwargs
         if latest:  # a resumed run keeps the action map and features it was trained with
-            wrapper_kwargs = saved_attribute(latest[1], "ratff_wrapper") or wrapper_kwargs
+            wrapper_kwargs = saved_attribute(latest[1], "ratff_wrapper") or p.wrapper_kwargs
         wall_offset = 0.0
-        run_seed = seed + done  # a resumed run continues with fresh (but seeded) random streams
+        run_seed = p.seed + done  # a resumed run continues with fresh (but seeded) random streams
         set_random_seed(run_seed)
-        env = make_vec(env_id, env_kwargs, wrapper_kwargs, n_envs, run_seed, vec_env)
-        eval_env = make_vec(env_id, env_kwargs, wrapper_kwargs, 1, seed + 10_000 + done, "dummy", memory=True)
-        tb = str(out / "tb") if tensorboard else None
+        env = make_vec(p.env_id, p.env_kwargs, wrapper_kwargs, p.n_envs, run_seed, p.vec_env)
+        eval_env = make_vec(p.env_id, p.env_kwargs, wrapper_kwargs, 1, p.seed + 10_000 + done, "dummy",
+                            memory=True)
+        tb = str(p.out / "tb") if p.tensorboard else None
         if latest:
             model = cls.load(str(latest[1]), env=env, device="cpu", tensorboard_log=tb, print_system_info=False)
             if latest[2] is not None and off_policy:
@@ -189,28 +214,28 @@ def _train_locked(algo, trials, out: Path, seed, n_envs, resume, env_id, env_kwa
             wall_offset = prepare_log(trials_csv, TRIAL_COLUMNS, "trial", done)
             prepare_log(eval_csv, EVAL_COLUMNS, "trials", done + 1)
         else:
-            kwargs = algorithm_kwargs(algo, hp, env.action_space.shape[0])
-            model = cls(env=env, seed=seed, device="cpu", tensorboard_log=tb, verbose=verbose, **kwargs)
+            kwargs = algorithm_kwargs(p.algo, p.hyperparams, env.action_space.shape[0])
+            model = cls(env=env, seed=p.seed, device="cpu", tensorboard_log=tb, verbose=p.verbose, **kwargs)
         model.ratff_wrapper = wrapper_kwargs  # saved with every checkpoint: RLAgent.load rebuilds the map
-        model.ratff_env = {"env_id": env_id, "env_kwargs": env_kwargs}
-        model.ratff_algo = algo
-        write_run_json(out, algo, trials, seed, n_envs, env_id, env_kwargs, hp, done)
-        remaining = trials - done
+        model.ratff_env = {"env_id": p.env_id, "env_kwargs": p.env_kwargs}
+        model.ratff_algo = p.algo
+        write_run_json(p.out, p.algo, p.trials, p.seed, p.n_envs, p.env_id, p.env_kwargs, p.hyperparams, done)
+        remaining = p.trials - done
         if remaining <= 0:
-            return TrainResult(model, out, done, wall_offset)
+            return TrainResult(model, p.out, done, wall_offset)
 
         trial_log = TrialLog(trials_csv, wall_offset)
         eval_log = EvalLog(eval_csv, eval_env, trial_log)
-        evaluation = EvalCallback(eval_env, callback_after_eval=eval_log, n_eval_episodes=eval_episodes,
-                                  eval_freq=max(eval_every // n_envs, 1), best_model_save_path=None,
-                                  callback_on_new_best=SaveBest(out / "best_model.zip"),
-                                  log_path=str(out / "eval"), deterministic=True, verbose=0)
-        checkpoint = Checkpoints(max(checkpoint_every // n_envs, 1), ckpt_dir, buffer=off_policy)
+        evaluation = EvalCallback(eval_env, callback_after_eval=eval_log, n_eval_episodes=p.eval_episodes,
+                                  eval_freq=max(p.eval_every // p.n_envs, 1), best_model_save_path=None,
+                                  callback_on_new_best=SaveBest(p.out / "best_model.zip"),
+                                  log_path=str(p.out / "eval"), deterministic=True, verbose=0)
+        checkpoint = Checkpoints(max(p.checkpoint_every // p.n_envs, 1), ckpt_dir, buffer=off_policy)
         interrupted = False
         try:
             model.learn(total_timesteps=remaining, callback=CallbackList([trial_log, evaluation, checkpoint]),
-                        reset_num_timesteps=not latest, tb_log_name=algo.upper(), progress_bar=progress,
-                        log_interval=max(250 // n_envs, 1) if off_policy else 1)
+                        reset_num_timesteps=not latest, tb_log_name=p.algo.upper(), progress_bar=p.progress,
+                        log_interval=max(250 // p.n_envs, 1) if off_policy else 1)
         except KeyboardInterrupt:
             interrupted = True
             trial_log.close()
@@ -225,8 +250,8 @@ def _train_locked(algo, trials, out: Path, seed, n_envs, resume, env_id, env_kwa
             last = read_csv(eval_csv)
             if not last or int(last[-1]["trials"]) != final:
                 _final_evaluation(model, eval_env, eval_csv, final, wall)
-            save_model(model, out / "model.zip")
-        return TrainResult(model, out, final, wall, interrupted)
+            save_model(model, p.out / "model.zip")
+        return TrainResult(model, p.out, final, wall, interrupted)
     finally:
         for vec in (env, eval_env):
             if vec is not None:
