@@ -78,7 +78,7 @@ def test_cli_rerun_without_resume_is_one_line_error(tmp_path, capsys, monkeypatc
 
 
 def test_damaged_result_lines_are_skipped_said_and_recomputed(tmp_path):
-    run_sweep(_cells(4), _square, tmp_path, backend="threading", progress=False)
+    run_sweep(_cells(4), _square, tmp_path, backend="threading", jobs=1, progress=False)  # lines in cell order
     path = tmp_path / "results.jsonl"
     lines = path.read_text().splitlines()
     good = json.loads(lines[0])
@@ -162,19 +162,12 @@ def _start_slow_sweep(tmp_path, sleep: float, name: str = "out") -> tuple[subpro
 
 
 def test_a_second_writer_into_the_same_folder_is_refused(tmp_path):
-    proc, folder, pids = _start_slow_sweep(tmp_path, 6)
+    """The sweep runs in a child process; this process is the second writer."""
+    proc, folder, pids = _start_slow_sweep(tmp_path, 2)
     try:
         _wait_for(lambda: any(pids.iterdir()) or proc.poll() is not None, 120, "the first sweep's workers")
-        second = _python(f"""
-            from experiments.sweep import run_sweep
-            run_sweep([{{"key": "x"}}], lambda c: {{}}, {str(folder)!r}, resume=True, backend="threading",
-                      progress=False)
-            """, stderr=subprocess.PIPE)
-        err = second.communicate(timeout=120)[1].decode()
-        assert second.returncode != 0
-        assert "OutputInUseError" in err and f"pid {proc.pid}" in err and "choose another --out" in err
-        with pytest.raises(OutputInUseError):  # and from this process too
-            OutputLock(folder).acquire()
+        with pytest.raises(OutputInUseError, match=rf"in use by another sweep \(pid {proc.pid}\).*another --out"):
+            run_sweep([{"key": "c0", "sleep": 0}], _square, folder, resume=True, backend="threading", progress=False)
         assert proc.poll() is None  # the refusal came while the first sweep was still running
         err = proc.communicate(timeout=120)[1].decode()
         assert proc.returncode == 0, err
