@@ -274,12 +274,17 @@ def _execute(todo: list[dict], fn, backend: str, jobs: int, address: str | None)
         executor = ProcessPoolExecutor(max_workers=workers, initializer=_watch_parent, initargs=(os.getpid(),),
                                        env=WORKER_ENV)
     clean = False
+    pending: set = set()
     try:
         pending = {executor.submit(_cell, fn, c) for c in todo}
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for future in finished:
-                yield future.result()
+            failed = [f for f in finished if f.exception() is not None]
+            for future in finished:  # rows that finished with a failing one are still written
+                if future.exception() is None:
+                    yield future.result()
+            if failed:
+                raise failed[0].exception()
         clean = True
     finally:
         for future in pending if not clean else ():

@@ -236,3 +236,18 @@ def test_ray_cluster_gives_the_same_rows_as_local_processes(tmp_path):
     first = run_sweep(cells[:1], cell, tmp_path / "ray-local", backend="ray", jobs=2, progress=False)
     rows = run_sweep(cells, cell, tmp_path / "ray-local", resume=True, backend="ray", jobs=2, progress=False)
     assert first == local[:1] and rows == local
+
+
+def _fails_on_three(cell):
+    if cell["x"] == 3:
+        raise ValueError("cell 3 fails")
+    return _square(cell)
+
+
+def test_a_failing_cell_stops_the_sweep_but_keeps_the_finished_rows(tmp_path):
+    with pytest.raises(ValueError, match="cell 3 fails"):
+        run_sweep(_cells(4), _fails_on_three, tmp_path, backend="loky", jobs=2, progress=False)
+    kept = {r["key"] for r in read_rows(tmp_path / "results.jsonl")}
+    assert "c3" not in kept and kept <= {"c0", "c1", "c2"}
+    rows = run_sweep(_cells(4), _square, tmp_path, resume=True, backend="threading", progress=False)
+    assert [r["value"] for r in rows] == [0, 1, 4, 9]
