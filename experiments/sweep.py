@@ -11,7 +11,9 @@ Backends (the ``backend`` argument, ``--backend`` on the command line):
   sweep's process dies, even by ``kill -9``, so an interrupted sweep leaves no processes behind.
 - ``"threading"``: threads in this process (for cheap cells and tests).
 - ``"ray"``: Ray tasks (``ray.remote`` + ``ray.wait``; ``pip install 'ratff-gym[ray]'``). Without
-  ``address`` a private local Ray instance is started for the sweep and stopped after it; with
+  ``address`` a private local Ray head (``ray start --head --block``, a child process that stops its Ray
+  processes when the sweep's process dies, even by ``kill -9``) is started for the sweep and stopped after
+  it; with
   ``address`` (e.g. ``"auto"`` or ``"10.0.0.1:6379"``, a cluster started by ``ray start --head``) the
   sweep joins that cluster and the driver keeps streaming rows to its own disk. Every node needs the
   project importable (``pip install -e .`` there).
@@ -33,6 +35,7 @@ import contextvars
 import json
 import os
 import sys
+import tempfile
 import threading
 import time
 import warnings
@@ -300,16 +303,15 @@ def _execute_ray(todo: list[dict], fn, jobs: int, address: str | None) -> Iterat
         import ray
     except ImportError as exc:
         raise ValueError("backend 'ray' needs Ray: pip install 'ratff-gym[ray]'") from exc
-    started = False
-    if not ray.is_initialized():
-        runtime_env = {"env_vars": {**WORKER_ENV, "PYTHONPATH": _python_path()}}
-        if address is None:
-            ray.init(address="local", num_cpus=jobs if jobs > 0 else None, include_dashboard=False,
-                     runtime_env=runtime_env, log_to_driver=False, configure_logging=False)
-        else:
-            ray.init(address=address, runtime_env=runtime_env, log_to_driver=False, configure_logging=False)
-        started = True
+    head = None
+    connected = False
     try:
+        if not ray.is_initialized():
+            if address is None:
+                head, address = _start_local_head(jobs if jobs > 0 else os.cpu_count() or 1)
+            runtime_env = {"env_vars": {**WORKER_ENV, "PYTHONPATH": _python_path()}}
+            _connect(ray, address, runtime_env, head)
+            connected = True
         limit = jobs if jobs > 0 else max(int(ray.cluster_resources().get("CPU", 1)), 1)
         task = ray.remote(num_cpus=1)(_cell)
         fn_ref = ray.put(fn)
@@ -330,8 +332,67 @@ def _execute_ray(todo: list[dict], fn, jobs: int, address: str | None) -> Iterat
             for ref in pending:
                 ray.cancel(ref, force=True)
     finally:
-        if started:
+        if connected:
             ray.shutdown()
+        if head is not None:
+            _stop_local_head(head)
+
+
+def _start_local_head(cpus: int):
+    """A private Ray head for one sweep: ``ray start --head --block`` as a child process that gets SIGTERM
+    (and then stops every Ray process it started) when this process dies, even by ``kill -9``."""
+    import signal
+    import socket
+    import subprocess
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+
+    def end_with_parent() -> None:  # runs in the child before exec
+        if sys.platform.startswith("linux"):
+            import ctypes
+
+            ctypes.CDLL(None).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
+
+    cmd = [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", f"--port={port}",
+           f"--num-cpus={cpus}", "--include-dashboard=false", "--disable-usage-stats"]
+    log = tempfile.TemporaryFile()  # not a pipe: a chatty head must never block on a full pipe
+    head = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                            preexec_fn=end_with_parent)
+    head.log = log
+    return head, f"127.0.0.1:{port}"
+
+
+def _connect(ray, address: str, runtime_env: dict, head, timeout: float = 180.0) -> None:
+    """``ray.init(address=...)``; for our own head, retried until it is up (or has failed)."""
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            ray.init(address=address, runtime_env=runtime_env, log_to_driver=False, configure_logging=False)
+            return
+        except ConnectionError:
+            if head is None or time.monotonic() > end:
+                raise
+            if head.poll() is not None:
+                head.log.seek(0)
+                err = head.log.read().decode(errors="replace").strip().splitlines()[-3:]
+                raise RuntimeError(f"the local Ray head failed to start: {' '.join(err)}") from None
+            time.sleep(0.5)
+
+
+def _stop_local_head(head) -> None:
+    import signal
+    import subprocess
+
+    if head.poll() is None:
+        head.send_signal(signal.SIGTERM)  # ray start --block stops the processes it started
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            head.kill()
+            head.wait()
+    head.log.close()
 
 
 def _python_path() -> str:

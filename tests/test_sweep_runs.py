@@ -148,15 +148,17 @@ def slow(cell):
     time.sleep(float(cell["sleep"]))
     return {"pid": os.getpid()}
 
-run_sweep([{"key": f"c{i}", "sleep": sys.argv[3]} for i in range(4)], slow, folder, backend="loky", jobs=2,
+run_sweep([{"key": f"c{i}", "sleep": sys.argv[3]} for i in range(4)], slow, folder, backend=BACKEND, jobs=2,
           progress=False)
 """
 
 
-def _start_slow_sweep(tmp_path, sleep: float, name: str = "out") -> tuple[subprocess.Popen, Path, Path]:
+def _start_slow_sweep(tmp_path, sleep: float, name: str = "out",
+                      backend: str = "loky") -> tuple[subprocess.Popen, Path, Path]:
     folder, pids = tmp_path / name, tmp_path / f"{name}-pids"
     pids.mkdir()
     code = SLOW_SWEEP.replace("sys.argv[1]", repr(str(folder))).replace("sys.argv[2]", repr(str(pids)))
+    code = code.replace("BACKEND", repr(backend))
     proc = _python(code.replace("sys.argv[3]", repr(str(sleep))), stderr=subprocess.PIPE if sleep < 10 else None)
     return proc, folder, pids
 
@@ -251,3 +253,41 @@ def test_a_failing_cell_stops_the_sweep_but_keeps_the_finished_rows(tmp_path):
     assert "c3" not in kept and kept <= {"c0", "c1", "c2"}
     rows = run_sweep(_cells(4), _square, tmp_path, resume=True, backend="threading", progress=False)
     assert [r["value"] for r in rows] == [0, 1, 4, 9]
+
+
+def _descendants(pid: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError, IndexError):
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            if child not in found:
+                found.add(child)
+                todo.append(child)
+    return found
+
+
+@pytest.mark.slow
+def test_kill_9_of_a_ray_sweep_leaves_no_ray_processes(tmp_path):
+    """The private local Ray head of a sweep, and every process it started, ends with the sweep."""
+    pytest.importorskip("ray")
+    if not sys.platform.startswith("linux"):
+        pytest.skip("process tree read from /proc")
+    proc, folder, pids = _start_slow_sweep(tmp_path, 120, backend="ray")
+    try:
+        _wait_for(lambda: len(list(pids.iterdir())) >= 2 or proc.poll() is not None, 240, "two Ray tasks")
+        tree = _descendants(proc.pid)
+        workers = {int(p.name) for p in pids.iterdir()}
+        assert workers <= tree and len(tree) > 4  # head, GCS, raylet, agents, workers
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        _wait_for(lambda: not any(_alive(p) for p in tree), 90, f"Ray's processes {sorted(tree)} to end")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
