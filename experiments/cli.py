@@ -7,6 +7,8 @@ import sys
 import time
 import warnings
 
+from learners.cli_types import folder, non_negative_float, positive_int, seed
+
 from .sweep import BACKENDS
 
 #: The experiments of ``ratff experiment NAME``: name -> one-line description (module experiments/NAME.py,
@@ -29,10 +31,10 @@ def _parser() -> argparse.ArgumentParser:
                                    "a 10 % wrong model, extended FIR, IV with and without optimal=True) on the "
                                    "default wafer stage, then apply each learned theta to a task it never saw. "
                                    "Prints a table, writes CSVs and compare.png.")
-    c.add_argument("--out", type=_folder, default="results/compare", help="output folder (default: %(default)s)")
-    c.add_argument("--trials", type=_positive_int, default=10, help="trials per learner (default: %(default)s)")
-    c.add_argument("--seed", type=_seed, default=0, help="seed of the noise (default: %(default)s)")
-    c.add_argument("--noise", type=_non_negative_float, default=1e-8,
+    c.add_argument("--out", type=folder, default="results/compare", help="output folder (default: %(default)s)")
+    c.add_argument("--trials", type=positive_int, default=10, help="trials per learner (default: %(default)s)")
+    c.add_argument("--seed", type=seed, default=0, help="seed of the noise (default: %(default)s)")
+    c.add_argument("--noise", type=non_negative_float, default=1e-8,
                    help="measurement noise std on y in metres (default: %(default)s)")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -42,7 +44,7 @@ def _parser() -> argparse.ArgumentParser:
                                    "a folder that already holds results unless --resume or --overwrite is given, "
                                    "and a second sweep into the same folder while one runs.")
     e.add_argument("name", choices=sorted(EXPERIMENTS), help="which experiment")
-    e.add_argument("--out", type=_folder, default=None, help="output folder (default: results/NAME)")
+    e.add_argument("--out", type=folder, default=None, help="output folder (default: results/NAME)")
     e.add_argument("--quick", action="store_true", help="a smaller, faster version")
     e.add_argument("--resume", action="store_true", help="(sweeps) continue an interrupted run in --out")
     e.add_argument("--overwrite", action="store_true",
@@ -69,26 +71,6 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (numpy seeds are non-negative), got {text}")
-    return value
-
-
 def _jobs(text: str) -> int:
     try:
         value = int(text)
@@ -96,22 +78,6 @@ def _jobs(text: str) -> int:
         raise argparse.ArgumentTypeError(f"must be a positive integer or -1, got {text!r}") from None
     if value < 1 and value != -1:
         raise argparse.ArgumentTypeError(f"must be a positive integer or -1 (one per CPU), got {text}")
-    return value
-
-
-def _folder(text: str) -> str:
-    if not text.strip():
-        raise argparse.ArgumentTypeError("must name a folder, got an empty string")
-    return text
-
-
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text}")
     return value
 
 

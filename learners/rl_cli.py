@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import Any
 
+from .cli_types import folder, non_negative_float, positive_int, seed
 from .rl_algos import TRAINABLE
 from .rl_config import DEFAULT_ENV_ID, parse_override
 from .rl_io import read_csv
@@ -21,32 +22,6 @@ SECURITY_NOTE = ("Security: --resume loads the checkpoint (SB3 zip and replay bu
                  "Python module 'module' (Gymnasium's convention), which runs its code.")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text}")
-    return value
-
-
-def _folder(text: str) -> str:
-    if not text.strip():
-        raise argparse.ArgumentTypeError("must name a folder, got an empty string")
-    return text
-
-
 def _override(text: str) -> tuple[str, Any]:
     try:
         return parse_override(text)
@@ -54,42 +29,32 @@ def _override(text: str) -> tuple[str, Any]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _noise(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number >= 0 (m), got {text!r}") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be a number >= 0 (m), got {text}")
-    return value
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``ratff train-rl``."""
     parser.add_argument("--algo", choices=TRAINABLE, default="sac", help="SB3 algorithm (default: sac)")
-    parser.add_argument("--trials", type=_positive_int, default=None,
+    parser.add_argument("--trials", type=positive_int, default=None,
                         help="total training trials (env steps), counting those before a --resume "
                              "(default: n_timesteps of the YAML entry)")
-    parser.add_argument("--seed", type=_seed, default=0, help="random seed (default: 0)")
-    parser.add_argument("--n-envs", type=_positive_int, default=None,
+    parser.add_argument("--seed", type=seed, default=0, help="random seed (default: 0)")
+    parser.add_argument("--n-envs", type=positive_int, default=None,
                         help="parallel envs (SB3 vec env; default 1)")
-    parser.add_argument("--out", type=_folder, required=True,
+    parser.add_argument("--out", type=folder, required=True,
                         help="output folder (CSV, checkpoints, TensorBoard logs)")
     parser.add_argument("--resume", action="store_true",
                         help="continue from the newest complete checkpoint in --out (loads it with pickle: "
                              "only resume runs you trust)")
     parser.add_argument("--env", default=DEFAULT_ENV_ID,
                         help=f"Gymnasium env id (default: {DEFAULT_ENV_ID}); 'module:Env-v0' imports module")
-    parser.add_argument("--noise-std", type=_noise, default=None, help="measurement noise of the env (m)")
+    parser.add_argument("--noise-std", type=non_negative_float, default=None, help="measurement noise of the env (m)")
     parser.add_argument("--random-tasks", action="store_true", help="a new random reference every trial")
     parser.add_argument("--config", default=None, help="hyperparameter YAML (default: the packaged one)")
     parser.add_argument("--hyperparam", "-p", action="append", type=_override, default=[], metavar="KEY=VALUE",
                         help="override a hyperparameter (YAML value), e.g. -p learning_rate=1e-3")
-    parser.add_argument("--checkpoint-every", type=_positive_int, default=2000, help="trials between checkpoints")
-    parser.add_argument("--eval-every", type=_positive_int, default=500, help="trials between evaluations")
-    parser.add_argument("--eval-episodes", type=_positive_int, default=1, help="trials per evaluation")
+    parser.add_argument("--checkpoint-every", type=positive_int, default=2000, help="trials between checkpoints")
+    parser.add_argument("--eval-every", type=positive_int, default=500, help="trials between evaluations")
+    parser.add_argument("--eval-episodes", type=positive_int, default=1, help="trials per evaluation")
     parser.add_argument("--vec-env", choices=("dummy", "subproc"), default="dummy", help="SB3 vec env class")
-    parser.add_argument("--torch-threads", type=_positive_int, default=1, help="torch CPU threads (default: 1)")
+    parser.add_argument("--torch-threads", type=positive_int, default=1, help="torch CPU threads (default: 1)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard logs")
     parser.add_argument("--verbose", type=int, default=0, help="SB3 verbosity")

@@ -1,0 +1,48 @@
+"""argparse ``type=`` checks shared by the ``ratff`` commands: each refuses a bad value with a one-line
+message that names what is allowed (argparse adds the option's name)."""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["folder", "non_negative_float", "positive_int", "seed"]
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def seed(text: str) -> int:
+    """A random seed: an integer >= 0 (numpy and Gymnasium refuse negative seeds)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (numpy seeds are non-negative), got {text}")
+    return value
+
+
+def folder(text: str) -> str:
+    """A folder name that is not empty."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must name a folder, got an empty string")
+    return text
+
+
+def non_negative_float(text: str) -> float:
+    """A number >= 0 (not NaN)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text}")
+    return value
