@@ -349,11 +349,15 @@ def _start_local_head(cpus: int):
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
 
-    def end_with_parent() -> None:  # runs in the child before exec
-        if sys.platform.startswith("linux"):
-            import ctypes
+    end_with_parent = None
+    if sys.platform.startswith("linux"):
+        import ctypes
 
-            ctypes.CDLL(None).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
+        prctl = ctypes.CDLL(None).prctl  # looked up here: the child must not import between fork and exec
+        sigterm = int(signal.SIGTERM)
+
+        def end_with_parent() -> None:
+            prctl(1, sigterm)  # PR_SET_PDEATHSIG = 1
 
     cmd = [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", f"--port={port}",
            f"--num-cpus={cpus}", "--include-dashboard=false", "--disable-usage-stats"]
