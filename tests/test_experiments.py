@@ -65,7 +65,8 @@ def test_sweep_ignores_a_torn_last_line_and_redoes_that_cell(tmp_path):
     with open(tmp_path / "results.jsonl", "a") as fh:
         fh.write('{"key": "b", "val')  # an interrupted write
     assert finished_keys(tmp_path / "results.jsonl") == {"a"}
-    rows = run_sweep(cells, _square, tmp_path, resume=True, backend="threading", jobs=1, progress=False)
+    with pytest.warns(UserWarning, match="skipped 1 damaged line"):
+        rows = run_sweep(cells, _square, tmp_path, resume=True, backend="threading", jobs=1, progress=False)
     assert [r["value"] for r in rows] == [4, 9]
     assert all(json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()[-1:])
     assert len(read_rows(tmp_path / "results.jsonl")) == 2

@@ -76,8 +76,10 @@ def test_resume_falls_back_to_the_newest_complete_checkpoint(run30, tmp_path):
     (out / "checkpoints" / "model_20_steps.zip").write_bytes(
         (out / "checkpoints" / "model_10_steps.zip").read_bytes()[:-100])  # cut short
     (out / "checkpoints" / ".model_40_steps.zip.abc.tmp").write_bytes(b"partial")  # an unfinished atomic write
-    with pytest.warns(DamagedLogWarning, match="model_30_steps.zip is damaged"):
+    with pytest.warns(DamagedLogWarning) as record:
         assert latest_checkpoint(out / "checkpoints")[0] == 10
+    assert ["model_30_steps.zip is damaged" in str(w.message) for w in record] == [True, False]
+    assert "model_20_steps.zip is damaged" in str(record[1].message)
     with pytest.warns(DamagedLogWarning):
         result = _train(out, 40, resume=True)
     assert result.trials == 40 and _trials(out) == list(range(40))
