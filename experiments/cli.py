@@ -48,7 +48,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--quick", action="store_true", help="a smaller, faster version")
     e.add_argument("--resume", action="store_true", help="(sweeps) continue an interrupted run in --out")
     e.add_argument("--overwrite", action="store_true",
-                   help="(sweeps) replace the results already in --out (without it they are kept and refused)")
+                   help="(sweeps) replace the results already in --out (without it such a folder is refused)")
     e.add_argument("--backend", default="loky", choices=BACKENDS,
                    help="(sweeps) loky: local processes (default); threading; ray: Ray tasks, on a private "
                         "local instance or, with --address, on a running cluster")
