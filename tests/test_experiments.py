@@ -65,7 +65,8 @@ def test_sweep_ignores_a_torn_last_line_and_redoes_that_cell(tmp_path):
     with open(tmp_path / "results.jsonl", "a") as fh:
         fh.write('{"key": "b", "val')  # an interrupted write
     assert finished_keys(tmp_path / "results.jsonl") == {"a"}
-    rows = run_sweep(cells, _square, tmp_path, resume=True, backend="threading", jobs=1, progress=False)
+    with pytest.warns(UserWarning, match="skipped 1 damaged line"):
+        rows = run_sweep(cells, _square, tmp_path, resume=True, backend="threading", jobs=1, progress=False)
     assert [r["value"] for r in rows] == [4, 9]
     assert all(json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()[-1:])
     assert len(read_rows(tmp_path / "results.jsonl")) == 2
@@ -99,3 +100,13 @@ def test_compare_smoke_writes_outputs(tmp_path, capsys):
     header = summary[0].split(",")
     col = header.index("cost_trial1")
     assert all(float(line.split(",")[col]) < 1e-3 for line in summary[1:])
+
+
+def test_readme_test_command_is_the_one_ci_runs():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    readme = [line for line in (root / "README.md").read_text().splitlines() if "python3 -m pytest -q" in line]
+    ci = (root / ".ci" / "run").read_text().splitlines()
+    assert readme and readme[0] in ci  # keep README.md and .ci/run in sync
+    assert '".[test,ray]"' in readme[0]  # CI installs Ray: the Ray sweep test runs on a real local cluster
