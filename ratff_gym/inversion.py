@@ -12,6 +12,16 @@ Backward filtering starts from rest at the end of the window, so the output anti
 this is the pre-actuation of rational feedforward (Blanken et al. section VI). ``n_pre`` and ``n_post``
 give how many samples the noncausal (anti-stable) and causal (stable) tails need to decay to a relative
 ``eps``. A pole on the unit circle has no bounded inverse in either direction and is refused.
+
+Exactness on a finite window: the output of the anti-stable part does not stop at the first sample of
+the window (its pre-actuation starts earlier when the input moves early), and that earlier part sets
+the state of the causal part when the window begins. Starting the causal part from rest at the window
+would drop it (a relative error of 6.6e-8 at the default stage's rational optimum). The backward pass is
+therefore continued before the window (with zero input) until its tail is below ``EXTENSION_EPS`` of its
+size, and the causal part starts from rest there: on the window the result equals the modal (parallel)
+split H = H_stable + H_antistable applied to the input to float rounding. The continuation is capped at
+``max_extension(N)`` samples for poles extremely close to the circle; ``extension_samples`` reports the
+relative size of what a cap leaves out (``tail``).
 """
 
 from __future__ import annotations
@@ -30,11 +40,30 @@ class UnitCircleRootError(ValueError):
     """A pole lies on (or numerically at) the unit circle: no bounded inverse exists."""
 
 
+#: Relative size below which the anticausal tail before the window is left out (below float rounding).
+EXTENSION_EPS = 1e-18
+
+
 def decay_samples(rho: float, eps: float) -> int:
     """Samples for a geometric tail with ratio rho (< 1) to fall below eps (0 when rho is 0)."""
     if rho <= 0.0:
         return 0
     return int(np.ceil(np.log(eps) / np.log(rho)))
+
+
+def max_extension(N: int) -> int:
+    """Most samples the backward pass is continued before a window of N samples."""
+    return max(4 * int(N), 100_000)
+
+
+def extension_samples(rho: float, N: int) -> tuple[int, float]:
+    """(samples, tail): how far before a window of N samples the anticausal part with slowest reversed-time
+    pole magnitude rho (< 1; 0 for none) is continued, and the relative size rho^samples of what is still
+    left out (<= ``EXTENSION_EPS`` unless the cap ``max_extension(N)`` applies; 0 for rho = 0)."""
+    if rho <= 0.0:
+        return 0, 0.0
+    n = min(decay_samples(rho, EXTENSION_EPS), max_extension(N))
+    return n, float(rho**n)
 
 
 @dataclass(frozen=True)
@@ -94,18 +123,32 @@ class NoncausalFilter:
         p = self.causal.poles
         return decay_samples(float(np.max(np.abs(p))), self.eps) if p.size else 0
 
+    def extension(self, N: int) -> tuple[int, float]:
+        """(samples, tail) of the backward pass's continuation before a window of N samples (see
+        :func:`extension_samples`); (0, 0.0) without anti-stable poles."""
+        if self.anticausal is None:
+            return 0, 0.0
+        return extension_samples(float(np.max(np.abs(self.anticausal.poles))), N)
+
     def apply(self, x: np.ndarray, hold_end: bool = True) -> np.ndarray:
-        """Filter ``x`` along its last axis: the anti-stable part backward from the end of the window,
-        then the causal part forward from zero state at the start. Beyond the end the input is taken at
-        rest at its last value (``hold_end=True``, the default: a motion that has settled) or zero; this
-        sets the time advance (delay < 0) and the backward pass's initial state. The backward pass runs
-        first, on the raw input, so that this assumption is exact for a settled signal."""
+        """Filter ``x`` along its last axis, exactly as the two-sided filter on the window with the
+        input zero before it: the anti-stable part backward from the end of the window and on before it
+        (see the module doc), then the causal part forward from rest. Beyond the end the input is taken
+        at rest at its last value (``hold_end=True``, the default: a motion that has settled) or zero;
+        this sets the time advance (delay < 0) and the backward pass's initial state. The backward pass
+        runs first, on the raw input, so that this assumption is exact for a settled signal."""
         x = np.asarray(x, dtype=float)
         if self.delay < 0:
             x = shift(x, self.delay, hold_end=hold_end)
-        if self.anticausal is not None:
-            x = self.anticausal.apply(x[..., ::-1], at_rest=hold_end)[..., ::-1]
-        return np.ascontiguousarray(self.causal.apply(x))
+        if self.anticausal is None:
+            return np.ascontiguousarray(self.causal.apply(x))
+        n = x.shape[-1]
+        ext, _ = self.extension(n)
+        reversed_x = x[..., ::-1]
+        if ext:
+            reversed_x = np.concatenate([reversed_x, np.zeros(x.shape[:-1] + (ext,))], axis=-1)
+        u = self.anticausal.apply(reversed_x, at_rest=hold_end)[..., ::-1]
+        return np.ascontiguousarray(self.causal.apply(u)[..., ext:])
 
     def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
         """The transfer function H(z) at complex points (the same for the two-sided realisation)."""

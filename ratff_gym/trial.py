@@ -1,7 +1,10 @@
 """One trial (or a batch of trials) of feedforward on a closed loop: f = C_ff(theta) r through the loop.
 
-Shared by the single and the vector environment; it knows the true plant (through the loop) and is
-therefore private to the environment.
+Shared by the single and the vector environment (both call :meth:`TrialRunner.run_batch`, so a row of
+the vector env is the single env's trial and carries the same info); it knows the true plant (through
+the loop) and is therefore private to the environment. Trials run in the compiled kernel of
+:mod:`ratff_gym.kernels`; :meth:`TrialRunner.run_reference` is the pure scipy path the kernel is tested
+against.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .basis import FreeSignal, Rational
 from .disturbances import CableSlab
 from .loop import ClosedLoop
@@ -40,13 +44,54 @@ class Task:
     """A reference prepared for trials: r (m) with its feedback-only error S r, that error's cost, the
     regressors Psi r (of the numerator for a rational basis) and, for linear (polynomial) bases, their
     loop responses SP Psi r, so that a polynomial trial costs O(N n) instead of a filter pass. Arrays
-    carry optional leading batch axes."""
+    carry optional leading batch axes. ``window``: (first, last) sample of the motion per row
+    (:func:`motion_window`), as an array of shape r.shape[:-1] + (2,)."""
 
     r: np.ndarray
     Sr: np.ndarray
     feedback_cost: np.ndarray
     Psi_r: np.ndarray | None = None
     SP_Psi_r: np.ndarray | None = None
+    window: np.ndarray | None = None
+
+    def row(self, i: int) -> Task:
+        """Row i of a batched task as a single task."""
+        def pick(a):
+            return None if a is None else a[i]
+        return Task(self.r[i], self.Sr[i], self.feedback_cost[i], pick(self.Psi_r), pick(self.SP_Psi_r),
+                    pick(self.window))
+
+
+#: Keys of a trial's info dict (after ``step``), in order.
+INFO_KEYS = ("needs_stable_inversion", "stable_inversion_used", "n_pre_needed", "n_post_needed", "n_pre_available",
+             "n_post_available", "preactuation_truncated", "inversion_tail", "cost", "normalized_cost",
+             "feedback_cost", "f", "theta", "diverged")
+
+
+@dataclass
+class BatchResult:
+    """Trials of a batch of rows: e, y (m) and f (N) of shape (rows, N), ``info`` of arrays with one
+    entry per row (the keys ``INFO_KEYS``), and ``reward`` (rows,)."""
+
+    e: np.ndarray
+    y: np.ndarray
+    reward: np.ndarray
+    info: dict
+
+    def single(self) -> tuple[np.ndarray, np.ndarray, float, float, dict]:
+        """Row 0 as the single env's (e, y, cost, reward, info), with Python scalars in info."""
+        info = {}
+        for key in INFO_KEYS:
+            value = self.info[key][0]
+            if isinstance(value, np.ndarray):
+                info[key] = value
+            elif isinstance(value, np.bool_ | bool):
+                info[key] = bool(value)
+            elif isinstance(value, np.integer):
+                info[key] = int(value)
+            else:
+                info[key] = float(value)
+        return self.e[0], self.y[0], info["cost"], float(self.reward[0]), info
 
 
 @dataclass
@@ -68,24 +113,133 @@ class TrialRunner:
         cost = weighted_cost(Sr, self.weight)
         if np.any(~(cost > 0)):
             raise ValueError("the reference gives zero feedback-only error (does it move?)")
+        rows = r.reshape(-1, r.shape[-1])
+        window = np.array([motion_window(x) for x in rows], dtype=np.int64).reshape(r.shape[:-1] + (2,))
         if isinstance(self.basis, FreeSignal):
-            return Task(r, Sr, cost)
+            return Task(r, Sr, cost, window=window)
         if self.basis.is_rational:  # A(theta) r = (Psi_A r) theta_A, then B^-1 and the loop per trial
-            return Task(r, Sr, cost, self.basis.numerator_regressors(r))
+            return Task(r, Sr, cost, self.basis.numerator_regressors(r), window=window)
         Psi_r = self.basis.regressors(r)
         SP_Psi_r = np.moveaxis(self.loop.SP.apply(np.moveaxis(Psi_r, -1, -2)), -2, -1)
-        return Task(r, Sr, cost, Psi_r, SP_Psi_r)
+        return Task(r, Sr, cost, Psi_r, SP_Psi_r, window)
+
+    # ------------------------------------------------------------------ the compiled path
+    def run(self, theta: np.ndarray, task: Task, rng: np.random.Generator
+            ) -> tuple[np.ndarray, np.ndarray, float, float, dict]:
+        """One trial: returns (e, y, cost, reward, info)."""
+        if not kernels.enabled():
+            return self.run_reference(theta, task, rng)
+        theta = np.asarray(theta, dtype=float)
+        return self.run_batch(theta[None, :], task, [rng]).single()
+
+    def _loop_sections(self) -> tuple[kernels.LoopSections, kernels.LoopSections]:
+        cached = self.__dict__.get("_sections")
+        if cached is None:
+            cached = (kernels.LoopSections.of(self.loop.S), kernels.LoopSections.of(self.loop.SP))
+            self.__dict__["_sections"] = cached
+        return cached
+
+    def run_batch(self, thetas: np.ndarray, task: Task, rngs) -> BatchResult:
+        """Trials of every row of ``thetas`` (rows, n_params) on ``task`` (one task shared by all rows, or
+        one per row), row i with noise and disturbance drawn from ``rngs[i]`` in the order of the single
+        env (disturbance, then noise). Rows are filtered in the compiled kernel in blocks."""
+        thetas = np.asarray(thetas, dtype=float)
+        rows = thetas.shape[0]
+        rngs = list(rngs)
+        if len(rngs) != rows:
+            raise ValueError(f"need one generator per row: {rows} rows, {len(rngs)} generators")
+        N = task.r.shape[-1]
+        if not kernels.enabled():
+            return self._reference_batch(thetas, task, rngs)
+        E, Y, F = np.empty((rows, N)), np.empty((rows, N)), np.empty((rows, N))
+        binv = None
+        if isinstance(self.basis, FreeSignal):
+            mode, psi, sp_psi = kernels.MODE_FREE, None, None
+        elif self.basis.is_rational:
+            mode, psi, sp_psi = kernels.MODE_RATIONAL, task.Psi_r, None
+            binv = kernels.inverse_denominators(self.basis, thetas, self.stable_inversion, N)
+            kernel_thetas = thetas[:, : self.basis.n_a]
+        else:
+            mode, psi, sp_psi = kernels.MODE_LINEAR, task.Psi_r, task.SP_Psi_r
+        if mode != kernels.MODE_RATIONAL:
+            kernel_thetas = thetas
+        S, SP = self._loop_sections()
+        per_row_task = task.r.ndim > 1 and task.r.shape[0] == rows and rows > 1
+        R = task.r.reshape(-1, N)
+
+        def draw(start, stop):
+            count = stop - start
+            noise = np.empty((count, N)) if self.noise_std > 0 else np.empty((count, 0))
+            dist = np.empty((count, N)) if self.disturbance is not None else np.empty((count, 0))
+            for j in range(count):
+                g = rngs[start + j]
+                if self.disturbance is not None:
+                    dist[j] = self.disturbance.sample(g, R[start + j] if per_row_task else R[0], self.loop.Ts)
+                if self.noise_std > 0:
+                    g.standard_normal(N, out=noise[j])
+            return noise, dist
+
+        cost, peak, f_finite = kernels.run_trials(mode, kernel_thetas, task.r, task.Sr, psi, sp_psi, binv, S, SP,
+                                               self.weight, draw, self.noise_std, E, Y, F)
+        return self._finish_batch(E, Y, F, thetas, cost, peak, f_finite, task, binv, rows)
+
+    def _finish_batch(self, E, Y, F, thetas, cost, peak, f_finite, task, binv, rows) -> BatchResult:
+        """Divergence (non-finite cost or f, or max|e| > DIVERGED_VALUE: clipped rows), rewards and info."""
+        feedback_cost = np.broadcast_to(np.asarray(task.feedback_cost, dtype=float).reshape(-1), (rows,)).copy()
+        diverged = ~(np.isfinite(cost) & f_finite & (peak <= DIVERGED_VALUE))
+        R = task.r.reshape(-1, task.r.shape[-1])
+        for i in np.flatnonzero(diverged):
+            E[i] = np.clip(np.nan_to_num(E[i], nan=DIVERGED_VALUE), -DIVERGED_VALUE, DIVERGED_VALUE)
+            F[i] = np.clip(np.nan_to_num(F[i], nan=DIVERGED_VALUE), -DIVERGED_VALUE, DIVERGED_VALUE)
+            np.subtract(R[i if R.shape[0] > 1 else 0], E[i], out=Y[i])
+        cost = np.where(diverged, np.inf, cost)
+        with np.errstate(over="ignore", invalid="ignore"):
+            normalized = cost / feedback_cost
+            reward = np.where(diverged, -DIVERGED_VALUE, np.maximum(-normalized, -DIVERGED_VALUE))
+        window = np.broadcast_to(np.asarray(task.window).reshape(-1, 2), (rows, 2))
+        start, end = window[:, 0], window[:, 1]
+        N = E.shape[1]
+        zeros_i, false = np.zeros(rows, dtype=np.int64), np.zeros(rows, dtype=bool)
+        if binv is None:
+            needs, n_pre, n_post, tail = false, zeros_i, zeros_i.copy(), np.zeros(rows)
+        else:
+            needs, n_post = binv.needs_stable_inversion, binv.n_post
+            n_pre = binv.n_pre if self.stable_inversion else zeros_i
+            tail = binv.tail if self.stable_inversion else np.zeros(rows)
+        used = needs & bool(self.stable_inversion)
+        info = {
+            "needs_stable_inversion": needs, "stable_inversion_used": used, "n_pre_needed": n_pre,
+            "n_post_needed": n_post, "n_pre_available": start.copy(), "n_post_available": N - 1 - end,
+            "preactuation_truncated": n_pre > start, "inversion_tail": tail, "cost": cost,
+            "normalized_cost": normalized, "feedback_cost": feedback_cost, "f": F, "theta": thetas.copy(),
+            "diverged": diverged,
+        }
+        return BatchResult(E, Y, reward, info)
+
+    # ------------------------------------------------------------------ the scipy reference path
+    def _reference_batch(self, thetas, task, rngs) -> BatchResult:
+        rows = thetas.shape[0]
+        single = task.r.ndim == 1 or task.r.shape[0] != rows or rows == 1 and task.r.ndim == 1
+        out = [self.run_reference(th, task if single else task.row(i), g)
+               for i, (th, g) in enumerate(zip(thetas, rngs, strict=True))]
+        info = {key: np.array([o[4][key] for o in out]) for key in INFO_KEYS}
+        return BatchResult(np.stack([o[0] for o in out]), np.stack([o[1] for o in out]),
+                           np.array([o[3] for o in out]), info)
 
     def feedforward(self, theta: np.ndarray, task: Task) -> tuple[np.ndarray, dict]:
-        """f = C_ff(theta) r (N) for a single task and what it took (pre-/post-actuation)."""
+        """f = C_ff(theta) r (N) for a single task and what it took (pre-/post-actuation), on the scipy
+        reference path."""
         r = task.r
         roots = self.basis.denominator_info(theta)
+        tail = 0.0
         with np.errstate(over="ignore", invalid="ignore"):
             if task.Psi_r is None:
                 f = self.basis.apply(theta, r, stable_inversion=self.stable_inversion)
             elif self.basis.is_rational:
                 f = self.basis.inverse_denominator_apply(theta, task.Psi_r @ self.basis.split(theta)[0],
                                                          self.stable_inversion)
+                if self.stable_inversion:
+                    tail = self.basis.inverse_denominator(theta).extension(r.size)[1]
             else:
                 f = task.Psi_r @ theta
         start, end = motion_window(r)
@@ -98,8 +252,8 @@ class TrialRunner:
             "n_post_available": r.size - 1 - end,
         }
         info["preactuation_truncated"] = info["n_pre_needed"] > start
+        info["inversion_tail"] = tail
         return f, info
-
     def loop_response(self, theta: np.ndarray, f: np.ndarray, task: Task) -> np.ndarray:
         """SP f: from the cached SP Psi r for a linear basis, else by filtering f."""
         if task.SP_Psi_r is not None:
@@ -123,10 +277,12 @@ class TrialRunner:
             total -= self.loop.S.apply(np.stack(v))
         return total.reshape(r.shape)
 
-    def run(self, theta: np.ndarray, task: Task, rng: np.random.Generator
-            ) -> tuple[np.ndarray, np.ndarray, float, float, dict]:
-        """One trial: returns (e, y, cost, reward, info)."""
-        f, info = self.feedforward(theta, task)
+    def run_reference(self, theta: np.ndarray, task: Task, rng: np.random.Generator
+                      ) -> tuple[np.ndarray, np.ndarray, float, float, dict]:
+        """One trial on the scipy reference path: returns (e, y, cost, reward, info). Its regressor
+        product is a BLAS call, limited to one thread here."""
+        with kernels.single_threaded_blas():
+            f, info = self.feedforward(theta, task)
         with np.errstate(over="ignore", invalid="ignore"):
             e = task.Sr - self.loop_response(theta, f, task)
             extra = self.disturbance_error(task.r, rng)

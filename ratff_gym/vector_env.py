@@ -1,12 +1,26 @@
-"""A batched vector env: many trials of the same stage in one numpy call per filter.
+"""A batched vector env: many trials of the same stage per step, filtered together in compiled code.
 
 Sub-env i behaves like ``FlexibleStageEnv`` reset with seed ``seed + i``: with the same seeds and
-actions the batch reproduces the single env trial for trial. Each step is a complete episode (one
-trial); the vector env does not autoreset (``AutoresetMode.DISABLED``): ``step`` may be called again
-on the same tasks, and ``reset`` draws new ones (for ``reference="random"``) and reseeds.
+actions the batch reproduces the single env trial for trial (both run ``TrialRunner.run_batch``), and
+equals ``gymnasium.vector.SyncVectorEnv`` over the single env, also with noise, disturbances and
+``reference="random"``. Each step is a complete episode (one trial); the vector env does not autoreset
+(``AutoresetMode.DISABLED``): ``step`` may be called again on the same tasks, ``reset`` draws new ones
+(for ``reference="random"``), and ``reset(options={"reset_mask": mask})`` resets only the rows in mask.
+
+Gymnasium 1.x conventions: ``reset(seed=None)`` keeps each row's generator (rows are seeded once, by
+an int seed ``s`` as ``s + i`` or by a list of one seed per row); ``np_random_seed`` is the int seed of
+the last seeded reset; info dicts carry every key of the single env's info with its ``_key`` mask;
+unknown reset options raise ``ValueError`` as in the single env. Rendering is not supported: a
+``render_mode`` is refused at construction (render single envs, e.g. through ``SyncVectorEnv``).
+
+Observations: ``e`` and ``y`` are new arrays of every step; ``r`` is a read-only array of the tasks'
+references (a broadcast view when all rows share one reference), so that a step at batch 256 and
+N = 1e5 allocates only e, y and f (three (256, N) float64 arrays) plus cache-sized buffers.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 from gymnasium.utils import seeding
@@ -14,23 +28,33 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .env import FlexibleStageEnv
-from .trial import DIVERGED_VALUE, Task, weighted_cost
+from .references import validate_reference
+from .trial import Task
+
+#: Reset options the vector env understands.
+RESET_OPTIONS = ("reference", "reset_mask")
 
 
 class FlexibleStageVectorEnv(VectorEnv):
-    """``num_envs`` independent trials per step. Arguments are those of :class:`FlexibleStageEnv`.
+    """``num_envs`` independent trials per step. Arguments are those of :class:`FlexibleStageEnv`
+    (``render_mode`` must be None).
 
-    Polynomial bases are fully batched (f = Psi(r) theta for all rows at once); for rational bases
-    B(theta)^-1 is applied row by row (each row has its own poles), then the loop filter runs once on
-    the whole batch.
+    Every row has its own theta (its own B(theta)^-1 poles, built for all rows at once) and its own
+    generator; the loop filters and the task's regressors are shared, and rows are filtered in
+    cache-sized blocks by the compiled kernel of :mod:`ratff_gym.kernels`.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.DISABLED, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, **kwargs):
-        if int(num_envs) != num_envs or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
-        kwargs.pop("render_mode", None)
+        if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        render_mode = kwargs.pop("render_mode", None)
+        if render_mode is not None:
+            raise ValueError(f"FlexibleStageVectorEnv does not render (render_mode={render_mode!r}); pass "
+                             "render_mode=None, or render single envs: gym.make_vec(..., "
+                             "vectorization_mode='sync', render_mode=...)")
+        self.render_mode = None
         self.env = FlexibleStageEnv(**kwargs)
         self.num_envs = int(num_envs)
         self.single_action_space = self.env.action_space
@@ -39,72 +63,142 @@ class FlexibleStageVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.Ts, self.basis, self.N = self.env.Ts, self.env.basis, self.env.N
         self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
-        self._set_tasks(np.repeat(self.env.reference[None, :], self.num_envs, axis=0))
+        self._references: np.ndarray | None = None  # (num_envs, N) when rows have their own tasks
+        self._task: Task = self.env._task
+        self._last_e = np.zeros((self.num_envs, self.N))
+        self._last_y = np.zeros((self.num_envs, self.N))
 
     @property
     def controller(self):
         """The feedback controller C_fb (python-control, discrete at Ts)."""
         return self.env.controller
 
-    def _set_tasks(self, R: np.ndarray) -> None:
-        self._task = self.env._runner.prepare(R)
+    @property
+    def weight(self) -> float | np.ndarray:
+        """W of the cost ||e||_W^2 (a scalar or a per-sample vector)."""
+        return self.env.weight
 
-    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+    @property
+    def np_random(self) -> tuple[np.random.Generator, ...]:
+        """The rows' generators (row i draws its task, disturbance and noise from ``np_random[i]``)."""
+        return tuple(self._rngs)
+
+    @np_random.setter
+    def np_random(self, value) -> None:
+        raise AttributeError("set the rows' generators by reset(seed=...)")
+
+    # ------------------------------------------------------------------ tasks
+    def _observed_r(self) -> np.ndarray:
+        if self._references is None:
+            return np.broadcast_to(self._task.r, (self.num_envs, self.N))
+        return self._references
+
+    def _set_references(self, R: np.ndarray | None) -> None:
+        """All rows share the env's task (R None) or each row has its own reference (R (num_envs, N))."""
+        if R is None:
+            self._references, self._task = None, self.env._task
+            return
+        R = np.array(R, dtype=float)
+        self._task = self.env._runner.prepare(R)
+        R.flags.writeable = False
+        self._references = R
+
+    def _row_seeds(self, seed) -> list:
         if seed is None:
-            seeds = [None] * self.num_envs
-        elif isinstance(seed, int):
-            seeds = [seed + i for i in range(self.num_envs)]
-        else:
-            if len(seed) != self.num_envs:
-                raise ValueError(f"need {self.num_envs} seeds, got {len(seed)}")
-            seeds = list(seed)
-        self._rngs = [seeding.np_random(s)[0] for s in seeds]
-        options = options or {}
-        if "reference" in options:
-            R = np.asarray(options["reference"], dtype=float)
-            if R.ndim == 1:
-                R = np.repeat(R[None, :], self.num_envs, axis=0)
-            if R.shape != (self.num_envs, self.N) or not np.all(np.isfinite(R)):
-                raise ValueError(f"reference must be finite with shape ({self.N},) or ({self.num_envs}, {self.N}), "
+            return [None] * self.num_envs
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            return [int(seed) + i for i in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed must be None, an int or a list of {self.num_envs} seeds (one per row), "
+                             f"got {len(seeds)} seeds")
+        return seeds
+
+    def _reset_mask(self, options: dict) -> np.ndarray:
+        if "reset_mask" not in options:
+            return np.ones(self.num_envs, dtype=bool)
+        mask = options["reset_mask"]
+        if not isinstance(mask, np.ndarray):
+            raise TypeError(f"options['reset_mask'] must be a numpy array, got {type(mask).__name__}")
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {mask.shape}")
+        if mask.dtype != np.bool_:
+            raise TypeError(f"options['reset_mask'] must have dtype bool, got {mask.dtype}")
+        if not np.any(mask):
+            raise ValueError("options['reset_mask'] must contain at least one True value (the rows to reset)")
+        return mask
+
+    def _reference_option(self, value) -> np.ndarray:
+        R = np.asarray(value)
+        if R.ndim == 2:
+            if R.shape != (self.num_envs, self.N):
+                raise ValueError(f"reference must have shape ({self.N},) or ({self.num_envs}, {self.N}), "
                                  f"got {R.shape}")
-            self._set_tasks(R.copy())
-        elif self.env._random_tasks:
-            self._set_tasks(np.stack([self.env._tasks.random(g, self.Ts) for g in self._rngs]))
-        zeros = np.zeros((self.num_envs, self.N))
-        obs = {"r": self._task.r.copy(), "e": zeros, "y": zeros.copy()}
-        return obs, {"feedback_cost": self._task.feedback_cost.copy()}
+            return np.stack([validate_reference(row) for row in R])
+        r = validate_reference(R)
+        if r.size != self.N:
+            raise ValueError(f"reference has {r.size} samples but this env's trials have N = {self.N}; "
+                             "make a new env for another trial length")
+        return np.broadcast_to(r, (self.num_envs, self.N))
+
+    # ------------------------------------------------------------------ Gymnasium API
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        """Reset the rows (all, or those of ``options["reset_mask"]``): seed them (see the module doc) and,
+        for ``reference="random"`` or the ``reference`` option, give them new tasks."""
+        options = dict(options or {})
+        unknown = set(options) - set(RESET_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; supported: {list(RESET_OPTIONS)}")
+        mask = self._reset_mask(options)
+        seeds = self._row_seeds(seed)
+        R_new = self._reference_option(options["reference"]) if "reference" in options else None
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            super().reset(seed=int(seed))
+        for i in np.flatnonzero(mask):
+            if seeds[i] is not None:
+                self._rngs[i] = seeding.np_random(seeds[i])[0]
+        if R_new is not None or self.env._random_tasks:
+            R = np.array(self._observed_r())
+            for i in np.flatnonzero(mask):
+                R[i] = R_new[i] if R_new is not None else self.env._tasks.random(self._rngs[i], self.Ts)
+            self._set_references(R)
+        elif self._references is not None and np.all(mask):
+            self._set_references(None)
+        self._last_e = self._last_e.copy()
+        self._last_y = self._last_y.copy()
+        self._last_e[mask] = 0.0
+        self._last_y[mask] = 0.0
+        obs = {"r": self._observed_r(), "e": self._last_e.copy(), "y": self._last_y.copy()}
+        feedback = np.zeros(self.num_envs)
+        feedback[mask] = np.broadcast_to(np.asarray(self._task.feedback_cost, dtype=float), (self.num_envs,))[mask]
+        return obs, {"feedback_cost": feedback, "_feedback_cost": mask.copy()}
 
     def step(self, actions):
-        runner = self.env._runner
-        thetas = np.asarray(actions, dtype=float)
+        """One trial per row; returns batched (obs, reward, terminated, truncated, info)."""
+        thetas = np.asarray(actions)
+        if np.iscomplexobj(thetas):
+            raise ValueError("actions must be real, got a complex array")
+        thetas = thetas.astype(float)
         if thetas.shape != (self.num_envs, self.basis.n_params):
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.basis.n_params}), got {thetas.shape}")
-        for row in thetas:
-            self.basis.check_theta(row)
-        task = self._task
-        with np.errstate(over="ignore", invalid="ignore"):
-            if task.SP_Psi_r is not None:
-                E = task.Sr - np.einsum("bnk,bk->bn", task.SP_Psi_r, thetas)
-            else:
-                F = np.stack([runner.feedforward(th, _row(task, i))[0] for i, th in enumerate(thetas)])
-                E = task.Sr - runner.loop.SP.apply(F)
-            extra = runner.disturbance_error(task.r, self._rngs)
-            if extra is not None:
-                E = E + extra
-            cost = weighted_cost(E, runner.weight)
-        finite = np.isfinite(cost) & np.all(np.abs(np.nan_to_num(E, nan=np.inf)) <= DIVERGED_VALUE, axis=-1)
-        reward = np.where(finite, np.maximum(-cost / task.feedback_cost, -DIVERGED_VALUE), -DIVERGED_VALUE)
-        E = np.clip(np.nan_to_num(E, nan=DIVERGED_VALUE), -DIVERGED_VALUE, DIVERGED_VALUE)
-        obs = {"r": task.r.copy(), "e": E, "y": task.r - E}
-        info = {"cost": np.where(finite, cost, np.inf), "feedback_cost": task.feedback_cost.copy(),
-                "diverged": ~finite}
+        if not np.all(np.isfinite(thetas)):
+            row = int(np.flatnonzero(~np.all(np.isfinite(thetas), axis=1))[0])
+            try:
+                self.basis.check_theta(thetas[row])
+            except ValueError as err:
+                raise ValueError(f"actions row {row}: {err}") from None
+        result = self.env._runner.run_batch(thetas, self._task, self._rngs)
+        self._last_e, self._last_y = result.e, result.y
+        obs = {"r": self._observed_r(), "e": result.e, "y": result.y}
+        info = {}
         ones = np.ones(self.num_envs, dtype=bool)
-        return obs, reward, ones, ~ones, info
+        for key, value in result.info.items():
+            info[key], info[f"_{key}"] = value, ones.copy()
+        return obs, result.reward, ones, ~ones, info
+
+    def render(self):
+        """Not supported (see the class doc): returns None."""
+        return None
 
 
 __all__ = ["FlexibleStageVectorEnv"]
-
-
-def _row(task: Task, i: int) -> Task:
-    """Row i of a batched task as a single task."""
-    return Task(task.r[i], task.Sr[i], task.feedback_cost[i], None if task.Psi_r is None else task.Psi_r[i])
