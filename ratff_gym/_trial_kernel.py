@@ -77,6 +77,7 @@ def run_block(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, del
     has_noise = noise.shape[1] > 0
     has_dist = dist.shape[1] > 0
     per_sample_w = weight.shape[0] > 1
+    n_cols = psi.shape[2]
     zS = np.zeros((S.shape[0], 2))
     zSP = np.zeros((SP.shape[0], 2))
     zc = np.zeros((causal.shape[1], 2))
@@ -87,37 +88,52 @@ def run_block(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, del
         ti = i if r.shape[0] > 1 else 0
         th = theta[i]
         f = F[i]
+        e_row = E[i]
+        y_row = Y[i]
+        r_row = r[ti]
+        sr_row = Sr[ti]
+        psi_row = psi[ri]
+        sp_row = sp_psi[ri if sp_psi.shape[0] > 1 else 0]
+        sec_c = causal[i]
+        g = gain[i]
         if mode == MODE_RATIONAL:
             # backward: u = anticausal part of B^-1 applied to x = (Psi_A r) theta_A, the input held at its
             # last value beyond the window (a settled move), then continued with zero input before it
             sec_a = anti[i]
-            _steady_state(sec_a, za, _dot(psi[ri, N - 1], th))
+            x_end = 0.0
+            for j in range(n_cols):
+                x_end += psi_row[N - 1, j] * th[j]
+            _steady_state(sec_a, za, x_end)
+            countdown = FLUSH_EVERY
             for k in range(N - 1, -1, -1):
-                f[k] = _section_chain(sec_a, za, _dot(psi[ri, k], th))
-                if k % FLUSH_EVERY == 0:
+                x = 0.0
+                for j in range(n_cols):
+                    x += psi_row[k, j] * th[j]
+                f[k] = _section_chain(sec_a, za, x)
+                countdown -= 1
+                if countdown == 0:
                     _flush(za)
+                    countdown = FLUSH_EVERY
             m = n_ext[i]
             for j in range(m):  # ext[j] is u at time -1 - j (pre-actuation before the window)
                 ext[j] = _section_chain(sec_a, za, 0.0)
-                if j % FLUSH_EVERY == 0:
-                    _flush(za)
-            sec_c = causal[i]
             zc[:, :] = 0.0
-            g = gain[i]
             for j in range(m - 1, -1, -1):  # the causal part from rest, long before the window
                 _section_chain(sec_c, zc, g * ext[j])
-                if j % FLUSH_EVERY == 0:
-                    _flush(zc)
+            _flush(zc)
         zS[:, :] = 0.0
         zSP[:, :] = 0.0
         acc = 0.0
         peak = 0.0
         finite = True
+        countdown = FLUSH_EVERY
         for k in range(N):
             if mode == MODE_RATIONAL:
-                fk = _section_chain(causal[i], zc, gain[i] * f[k])
+                fk = _section_chain(sec_c, zc, g * f[k])
             elif mode == MODE_LINEAR:
-                fk = _dot(psi[ri, k], th)
+                fk = 0.0
+                for j in range(n_cols):
+                    fk += psi_row[k, j] * th[j]
             else:
                 fk = th[k]
             f[k] = fk
@@ -132,18 +148,21 @@ def run_block(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, del
                     force += dist[i, k - delay_SP]
                 loop = _section_chain(SP, zSP, force)
             if mode == MODE_LINEAR:
-                loop += _dot(sp_psi[ri, k], th)
+                for j in range(n_cols):
+                    loop += sp_row[k, j] * th[j]
             if has_noise and k >= delay_S:
                 loop += _section_chain(S, zS, noise_std * noise[i, k - delay_S])
-            ek = Sr[ti, k] - loop
-            E[i, k] = ek
-            Y[i, k] = r[ti, k] - ek
+            ek = sr_row[k] - loop
+            e_row[k] = ek
+            y_row[k] = r_row[k] - ek
             wk = weight[k] if per_sample_w else weight[0]
             acc += wk * ek * ek
             a = abs(ek)
             if a > peak:
                 peak = a
-            if k % FLUSH_EVERY == 0:
+            countdown -= 1
+            if countdown == 0:
+                countdown = FLUSH_EVERY
                 _flush(zS)
                 _flush(zSP)
                 if mode == MODE_RATIONAL:
@@ -151,3 +170,424 @@ def run_block(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, del
         cost[i] = acc
         max_abs[i] = peak
         f_finite[i] = finite
+
+
+@njit(cache=True)
+def binv_sections(re, im, count, stable_inversion, real_tol, info_eps, ext_eps, ext_cap):
+    """Sections of B(theta)^-1 for each row from its poles (``re + 1j im`` of ``[i, :count[i]]``, closed
+    under conjugation; a root counts as real when |imag| <= real_tol max(1, |p|)), built straight from
+    the paired roots.
+
+    Returns (causal, anti, anti_gain, rho_anti, n_pre, n_post, n_ext): causal sections (rows, m, 5) of
+    the stable poles (all poles when ``stable_inversion`` is False), each [1, 0, 0, a1, a2];
+    anticausal sections (rows, m, 5) of the anti-stable poles in reversed time, a = 1/p, each a strictly
+    causal rho/(1 - a rho) or rho^2/((1 - a rho)(1 - conj(a) rho)), with gain prod(-a) in
+    ``anti_gain``; ``rho_anti`` the largest |a| (0 without anti-stable poles); the samples the
+    anti-stable and stable tails need to fall below ``info_eps`` (n_pre, n_post: always of the stable
+    inversion split) and the backward continuation to ``ext_eps`` (n_ext, at most ``ext_cap``).
+    Unused sections are identities [1, 0, 0, 0, 0].
+    """
+    rows, m = re.shape
+    m = max(m, 1)
+    causal = np.zeros((rows, m, 5))
+    anti = np.zeros((rows, m, 5))
+    anti_gain = np.ones(rows)
+    rho_anti = np.zeros(rows)
+    n_pre = np.zeros(rows, dtype=np.int64)
+    n_post = np.zeros(rows, dtype=np.int64)
+    n_ext = np.zeros(rows, dtype=np.int64)
+    re_c = np.empty(m)
+    re_a = np.empty(m)
+    for i in range(rows):
+        for s in range(m):
+            causal[i, s, 0] = 1.0
+            anti[i, s, 0] = 1.0
+        nc = 0
+        na = 0
+        n_re_c = 0
+        n_re_a = 0
+        rho_out = 0.0  # largest 1/|p| of the anti-stable poles (info)
+        rho_in = 0.0  # largest |p| of the stable poles (info)
+        for j in range(count[i]):
+            pr = re[i, j]
+            pi = im[i, j]
+            mag2 = pr * pr + pi * pi
+            mag = np.sqrt(mag2)
+            is_real = abs(pi) <= real_tol * max(1.0, mag)
+            if mag > 1.0:
+                rho_out = max(rho_out, 1.0 / mag)
+            elif mag > rho_in:
+                rho_in = mag
+            if stable_inversion and mag > 1.0:
+                ar = pr / mag2  # a = 1/p = conj(p)/|p|^2
+                ai = -pi / mag2
+                rho_anti[i] = max(rho_anti[i], 1.0 / mag)
+                if is_real:
+                    re_a[n_re_a] = ar
+                    n_re_a += 1
+                    anti_gain[i] *= -ar
+                elif ai < 0:  # p in the upper half plane
+                    anti[i, na, 0] = 0.0
+                    anti[i, na, 2] = 1.0
+                    anti[i, na, 3] = -2.0 * ar
+                    anti[i, na, 4] = ar * ar + ai * ai
+                    anti_gain[i] *= ar * ar + ai * ai  # (-a)(-conj a) = |a|^2
+                    na += 1
+            else:
+                if is_real:
+                    re_c[n_re_c] = pr
+                    n_re_c += 1
+                elif pi > 0:
+                    causal[i, nc, 3] = -2.0 * pr
+                    causal[i, nc, 4] = mag2
+                    nc += 1
+        _insertion_sort(re_c, n_re_c)
+        for j in range(0, n_re_c - 1, 2):
+            causal[i, nc, 3] = -(re_c[j] + re_c[j + 1])
+            causal[i, nc, 4] = re_c[j] * re_c[j + 1]
+            nc += 1
+        if n_re_c % 2 == 1:
+            causal[i, nc, 3] = -re_c[n_re_c - 1]
+            nc += 1
+        _insertion_sort(re_a, n_re_a)
+        for j in range(0, n_re_a - 1, 2):
+            anti[i, na, 0] = 0.0
+            anti[i, na, 2] = 1.0
+            anti[i, na, 3] = -(re_a[j] + re_a[j + 1])
+            anti[i, na, 4] = re_a[j] * re_a[j + 1]
+            na += 1
+        if n_re_a % 2 == 1:
+            anti[i, na, 0] = 0.0
+            anti[i, na, 1] = 1.0
+            anti[i, na, 3] = -re_a[n_re_a - 1]
+            na += 1
+        n_pre[i] = _decay(rho_out, info_eps)
+        n_post[i] = _decay(rho_in, info_eps)
+        n_ext[i] = min(_decay(rho_anti[i], ext_eps), ext_cap)
+    return causal, anti, anti_gain, rho_anti, n_pre, n_post, n_ext
+
+
+@njit(cache=True)
+def _insertion_sort(a, n):
+    for j in range(1, n):
+        v = a[j]
+        k = j - 1
+        while k >= 0 and a[k] > v:
+            a[k + 1] = a[k]
+            k -= 1
+        a[k + 1] = v
+
+
+@njit(cache=True)
+def _decay(rho, eps):
+    """Samples for a geometric tail with ratio rho (< 1) to fall below eps (0 when rho is 0), as
+    ``ratff_gym.inversion.decay_samples``."""
+    if rho <= 0.0:
+        return 0
+    return int(np.ceil(np.log(eps) / np.log(rho)))
+
+
+# --- GENERATED (tools/gen_trial_kernel.py) ---
+@njit(cache=True)
+def run_block_fast(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
+                   weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
+    """``run_block`` with the filter states in local variables: for at most 6 sections of S and of SP
+    and 2 of each part of B^-1 (``fits_fast``). Generated by tools/gen_trial_kernel.py."""
+    rows, N = E.shape
+    has_noise = noise.shape[1] > 0
+    has_dist = dist.shape[1] > 0
+    per_sample_w = weight.shape[0] > 1
+    n_cols = psi.shape[2]
+    filter_sp = mode != MODE_LINEAR or has_dist
+    nS = S.shape[0]
+    nP = SP.shape[0]
+    nC = causal.shape[1]
+    nA = anti.shape[1]
+    s0b0, s0b1, s0b2, s0a1, s0a2 = S[0, 0], S[0, 1], S[0, 2], S[0, 3], S[0, 4]
+    s1b0, s1b1, s1b2, s1a1, s1a2 = S[1, 0], S[1, 1], S[1, 2], S[1, 3], S[1, 4]
+    s2b0, s2b1, s2b2, s2a1, s2a2 = S[2, 0], S[2, 1], S[2, 2], S[2, 3], S[2, 4]
+    s3b0, s3b1, s3b2, s3a1, s3a2 = S[3, 0], S[3, 1], S[3, 2], S[3, 3], S[3, 4]
+    s4b0, s4b1, s4b2, s4a1, s4a2 = S[4, 0], S[4, 1], S[4, 2], S[4, 3], S[4, 4]
+    s5b0, s5b1, s5b2, s5a1, s5a2 = S[5, 0], S[5, 1], S[5, 2], S[5, 3], S[5, 4]
+    p0b0, p0b1, p0b2, p0a1, p0a2 = SP[0, 0], SP[0, 1], SP[0, 2], SP[0, 3], SP[0, 4]
+    p1b0, p1b1, p1b2, p1a1, p1a2 = SP[1, 0], SP[1, 1], SP[1, 2], SP[1, 3], SP[1, 4]
+    p2b0, p2b1, p2b2, p2a1, p2a2 = SP[2, 0], SP[2, 1], SP[2, 2], SP[2, 3], SP[2, 4]
+    p3b0, p3b1, p3b2, p3a1, p3a2 = SP[3, 0], SP[3, 1], SP[3, 2], SP[3, 3], SP[3, 4]
+    p4b0, p4b1, p4b2, p4a1, p4a2 = SP[4, 0], SP[4, 1], SP[4, 2], SP[4, 3], SP[4, 4]
+    p5b0, p5b1, p5b2, p5a1, p5a2 = SP[5, 0], SP[5, 1], SP[5, 2], SP[5, 3], SP[5, 4]
+    for i in range(rows):
+        ri = i if psi.shape[0] > 1 else 0
+        ti = i if r.shape[0] > 1 else 0
+        th = theta[i]
+        f = F[i]
+        e_row = E[i]
+        y_row = Y[i]
+        r_row = r[ti]
+        sr_row = Sr[ti]
+        psi_row = psi[ri]
+        sp_row = sp_psi[ri if sp_psi.shape[0] > 1 else 0]
+        g = gain[i]
+        sec_c = causal[i]
+        sec_a = anti[i]
+        c0b0, c0b1, c0b2, c0a1, c0a2 = sec_c[0, 0], sec_c[0, 1], sec_c[0, 2], sec_c[0, 3], sec_c[0, 4]
+        c1b0, c1b1, c1b2, c1a1, c1a2 = sec_c[1, 0], sec_c[1, 1], sec_c[1, 2], sec_c[1, 3], sec_c[1, 4]
+        a0b0, a0b1, a0b2, a0a1, a0a2 = sec_a[0, 0], sec_a[0, 1], sec_a[0, 2], sec_a[0, 3], sec_a[0, 4]
+        a1b0, a1b1, a1b2, a1a1, a1a2 = sec_a[1, 0], sec_a[1, 1], sec_a[1, 2], sec_a[1, 3], sec_a[1, 4]
+        c0z0 = c0z1 = c1z0 = c1z1 = 0.0
+        a0z0 = a0z1 = a1z0 = a1z1 = 0.0
+        s0z0 = s0z1 = s1z0 = s1z1 = s2z0 = s2z1 = s3z0 = s3z1 = s4z0 = s4z1 = s5z0 = s5z1 = 0.0
+        p0z0 = p0z1 = p1z0 = p1z1 = p2z0 = p2z1 = p3z0 = p3z1 = p4z0 = p4z1 = p5z0 = p5z1 = 0.0
+        if mode == MODE_RATIONAL:
+            x_end = 0.0
+            for j in range(n_cols):
+                x_end += psi_row[N - 1, j] * th[j]
+            c = x_end
+            y = c * (a0b0 + a0b1 + a0b2) / (1.0 + a0a1 + a0a2)
+            a0z0 = y - a0b0 * c
+            a0z1 = a0b2 * c - a0a2 * y
+            c = y
+            if nA > 1:
+                y = c * (a1b0 + a1b1 + a1b2) / (1.0 + a1a1 + a1a2)
+                a1z0 = y - a1b0 * c
+                a1z1 = a1b2 * c - a1a2 * y
+                c = y
+            countdown = FLUSH_EVERY
+            for k in range(N - 1, -1, -1):
+                x = 0.0
+                for j in range(n_cols):
+                    x += psi_row[k, j] * th[j]
+                v = x
+                y = a0b0 * v + a0z0
+                a0z0 = a0b1 * v - a0a1 * y + a0z1
+                a0z1 = a0b2 * v - a0a2 * y
+                v = y
+                if nA > 1:
+                    y = a1b0 * v + a1z0
+                    a1z0 = a1b1 * v - a1a1 * y + a1z1
+                    a1z1 = a1b2 * v - a1a2 * y
+                    v = y
+                f[k] = v
+                countdown -= 1
+                if countdown == 0:
+                    countdown = FLUSH_EVERY
+                    if abs(a0z0) < FLUSH_THRESHOLD:
+                        a0z0 = 0.0
+                    if abs(a0z1) < FLUSH_THRESHOLD:
+                        a0z1 = 0.0
+                    if abs(a1z0) < FLUSH_THRESHOLD:
+                        a1z0 = 0.0
+                    if abs(a1z1) < FLUSH_THRESHOLD:
+                        a1z1 = 0.0
+            m = n_ext[i]
+            for j in range(m):
+                v = 0.0
+                y = a0b0 * v + a0z0
+                a0z0 = a0b1 * v - a0a1 * y + a0z1
+                a0z1 = a0b2 * v - a0a2 * y
+                v = y
+                if nA > 1:
+                    y = a1b0 * v + a1z0
+                    a1z0 = a1b1 * v - a1a1 * y + a1z1
+                    a1z1 = a1b2 * v - a1a2 * y
+                    v = y
+                ext[j] = v
+            for j in range(m - 1, -1, -1):
+                v = g * ext[j]
+                y = c0b0 * v + c0z0
+                c0z0 = c0b1 * v - c0a1 * y + c0z1
+                c0z1 = c0b2 * v - c0a2 * y
+                v = y
+                if nC > 1:
+                    y = c1b0 * v + c1z0
+                    c1z0 = c1b1 * v - c1a1 * y + c1z1
+                    c1z1 = c1b2 * v - c1a2 * y
+                    v = y
+                ext[j] = v
+            if abs(c0z0) < FLUSH_THRESHOLD:
+                c0z0 = 0.0
+            if abs(c0z1) < FLUSH_THRESHOLD:
+                c0z1 = 0.0
+            if abs(c1z0) < FLUSH_THRESHOLD:
+                c1z0 = 0.0
+            if abs(c1z1) < FLUSH_THRESHOLD:
+                c1z1 = 0.0
+        acc = 0.0
+        peak = 0.0
+        finite = True
+        countdown = FLUSH_EVERY
+        for k in range(N):
+            if mode == MODE_RATIONAL:
+                v = g * f[k]
+                y = c0b0 * v + c0z0
+                c0z0 = c0b1 * v - c0a1 * y + c0z1
+                c0z1 = c0b2 * v - c0a2 * y
+                v = y
+                if nC > 1:
+                    y = c1b0 * v + c1z0
+                    c1z0 = c1b1 * v - c1a1 * y + c1z1
+                    c1z1 = c1b2 * v - c1a2 * y
+                    v = y
+                fk = v
+            elif mode == MODE_LINEAR:
+                fk = 0.0
+                for j in range(n_cols):
+                    fk += psi_row[k, j] * th[j]
+            else:
+                fk = th[k]
+            f[k] = fk
+            if fk - fk != 0.0:
+                finite = False
+            loop = 0.0
+            if filter_sp and k >= delay_SP:
+                force = 0.0
+                if mode != MODE_LINEAR:
+                    force = f[k - delay_SP]
+                if has_dist:
+                    force += dist[i, k - delay_SP]
+                v = force
+                y = p0b0 * v + p0z0
+                p0z0 = p0b1 * v - p0a1 * y + p0z1
+                p0z1 = p0b2 * v - p0a2 * y
+                v = y
+                if nP > 1:
+                    y = p1b0 * v + p1z0
+                    p1z0 = p1b1 * v - p1a1 * y + p1z1
+                    p1z1 = p1b2 * v - p1a2 * y
+                    v = y
+                if nP > 2:
+                    y = p2b0 * v + p2z0
+                    p2z0 = p2b1 * v - p2a1 * y + p2z1
+                    p2z1 = p2b2 * v - p2a2 * y
+                    v = y
+                if nP > 3:
+                    y = p3b0 * v + p3z0
+                    p3z0 = p3b1 * v - p3a1 * y + p3z1
+                    p3z1 = p3b2 * v - p3a2 * y
+                    v = y
+                if nP > 4:
+                    y = p4b0 * v + p4z0
+                    p4z0 = p4b1 * v - p4a1 * y + p4z1
+                    p4z1 = p4b2 * v - p4a2 * y
+                    v = y
+                if nP > 5:
+                    y = p5b0 * v + p5z0
+                    p5z0 = p5b1 * v - p5a1 * y + p5z1
+                    p5z1 = p5b2 * v - p5a2 * y
+                    v = y
+                loop = v
+            if mode == MODE_LINEAR:
+                for j in range(n_cols):
+                    loop += sp_row[k, j] * th[j]
+            if has_noise and k >= delay_S:
+                v = noise_std * noise[i, k - delay_S]
+                y = s0b0 * v + s0z0
+                s0z0 = s0b1 * v - s0a1 * y + s0z1
+                s0z1 = s0b2 * v - s0a2 * y
+                v = y
+                if nS > 1:
+                    y = s1b0 * v + s1z0
+                    s1z0 = s1b1 * v - s1a1 * y + s1z1
+                    s1z1 = s1b2 * v - s1a2 * y
+                    v = y
+                if nS > 2:
+                    y = s2b0 * v + s2z0
+                    s2z0 = s2b1 * v - s2a1 * y + s2z1
+                    s2z1 = s2b2 * v - s2a2 * y
+                    v = y
+                if nS > 3:
+                    y = s3b0 * v + s3z0
+                    s3z0 = s3b1 * v - s3a1 * y + s3z1
+                    s3z1 = s3b2 * v - s3a2 * y
+                    v = y
+                if nS > 4:
+                    y = s4b0 * v + s4z0
+                    s4z0 = s4b1 * v - s4a1 * y + s4z1
+                    s4z1 = s4b2 * v - s4a2 * y
+                    v = y
+                if nS > 5:
+                    y = s5b0 * v + s5z0
+                    s5z0 = s5b1 * v - s5a1 * y + s5z1
+                    s5z1 = s5b2 * v - s5a2 * y
+                    v = y
+                sv = v
+                loop += sv
+            ek = sr_row[k] - loop
+            e_row[k] = ek
+            y_row[k] = r_row[k] - ek
+            wk = weight[k] if per_sample_w else weight[0]
+            acc += wk * ek * ek
+            a = abs(ek)
+            if a > peak:
+                peak = a
+            countdown -= 1
+            if countdown == 0:
+                countdown = FLUSH_EVERY
+                if abs(s0z0) < FLUSH_THRESHOLD:
+                    s0z0 = 0.0
+                if abs(s0z1) < FLUSH_THRESHOLD:
+                    s0z1 = 0.0
+                if abs(s1z0) < FLUSH_THRESHOLD:
+                    s1z0 = 0.0
+                if abs(s1z1) < FLUSH_THRESHOLD:
+                    s1z1 = 0.0
+                if abs(s2z0) < FLUSH_THRESHOLD:
+                    s2z0 = 0.0
+                if abs(s2z1) < FLUSH_THRESHOLD:
+                    s2z1 = 0.0
+                if abs(s3z0) < FLUSH_THRESHOLD:
+                    s3z0 = 0.0
+                if abs(s3z1) < FLUSH_THRESHOLD:
+                    s3z1 = 0.0
+                if abs(s4z0) < FLUSH_THRESHOLD:
+                    s4z0 = 0.0
+                if abs(s4z1) < FLUSH_THRESHOLD:
+                    s4z1 = 0.0
+                if abs(s5z0) < FLUSH_THRESHOLD:
+                    s5z0 = 0.0
+                if abs(s5z1) < FLUSH_THRESHOLD:
+                    s5z1 = 0.0
+                if abs(p0z0) < FLUSH_THRESHOLD:
+                    p0z0 = 0.0
+                if abs(p0z1) < FLUSH_THRESHOLD:
+                    p0z1 = 0.0
+                if abs(p1z0) < FLUSH_THRESHOLD:
+                    p1z0 = 0.0
+                if abs(p1z1) < FLUSH_THRESHOLD:
+                    p1z1 = 0.0
+                if abs(p2z0) < FLUSH_THRESHOLD:
+                    p2z0 = 0.0
+                if abs(p2z1) < FLUSH_THRESHOLD:
+                    p2z1 = 0.0
+                if abs(p3z0) < FLUSH_THRESHOLD:
+                    p3z0 = 0.0
+                if abs(p3z1) < FLUSH_THRESHOLD:
+                    p3z1 = 0.0
+                if abs(p4z0) < FLUSH_THRESHOLD:
+                    p4z0 = 0.0
+                if abs(p4z1) < FLUSH_THRESHOLD:
+                    p4z1 = 0.0
+                if abs(p5z0) < FLUSH_THRESHOLD:
+                    p5z0 = 0.0
+                if abs(p5z1) < FLUSH_THRESHOLD:
+                    p5z1 = 0.0
+                if abs(c0z0) < FLUSH_THRESHOLD:
+                    c0z0 = 0.0
+                if abs(c0z1) < FLUSH_THRESHOLD:
+                    c0z1 = 0.0
+                if abs(c1z0) < FLUSH_THRESHOLD:
+                    c1z0 = 0.0
+                if abs(c1z1) < FLUSH_THRESHOLD:
+                    c1z1 = 0.0
+        cost[i] = acc
+        max_abs[i] = peak
+        f_finite[i] = finite
+
+
+def fits_fast(S, SP, causal, anti):
+    """True when ``run_block_fast`` can run these filters (at most 6 loop and 2 B^-1 sections)."""
+    return S.shape[0] <= 6 and SP.shape[0] <= 6 and causal.shape[1] <= 2 and anti.shape[1] <= 2
+
+
+FAST_LOOP_SECTIONS = 6
+FAST_BINV_SECTIONS = 2
+# --- END GENERATED ---

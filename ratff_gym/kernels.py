@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .inversion import UNIT_CIRCLE_TOL, UnitCircleRootError, decay_samples, extension_samples
+from .inversion import EXTENSION_EPS, UNIT_CIRCLE_TOL, UnitCircleRootError, max_extension
 
 #: Samples of the noise and disturbance buffers filled per block of rows (about 1 MB each).
 BLOCK_SAMPLES = 1 << 17
@@ -141,87 +141,24 @@ def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: i
             f"pole at z = {bad:.12g} (|z| = {abs(bad):.12g}) lies on the unit circle; such a filter "
             f"has no bounded inverse (stable inversion needs | |z| - 1 | > {UNIT_CIRCLE_TOL:g}); "
             "regularise or change the parameters")
-    causal, anti, anti_gain, rho_anti = binv_sections(poles, valid, bool(stable_inversion))
-    unstable = valid & (mag > 1.0)
-    stable = valid & (mag < 1.0)
-    needs = np.any(unstable, axis=1)
-    rho_pre = np.max(np.where(unstable, 1.0 / np.where(unstable, mag, 1.0), 0.0), axis=1)
-    rho_post = np.max(np.where(stable, mag, 0.0), axis=1)
-    n_pre = np.array([decay_samples(float(x), INFO_EPS) for x in rho_pre], dtype=np.int64)
-    n_post = np.array([decay_samples(float(x), INFO_EPS) for x in rho_post], dtype=np.int64)
-    ext = [extension_samples(float(x), N) for x in rho_anti]
-    return InverseDenominators(causal, anti, anti_gain / gain_b, np.array([e[0] for e in ext], dtype=np.int64),
-                               np.array([e[1] for e in ext]), needs, n_pre, n_post)
+    causal, anti, anti_gain, rho_anti, n_pre, n_post, n_ext = kernel_module().binv_sections(
+        np.ascontiguousarray(poles.real), np.ascontiguousarray(poles.imag), count.astype(np.int64),
+        bool(stable_inversion), REAL_TOL, INFO_EPS, EXTENSION_EPS, max_extension(N))
+    causal, anti = _drop_identities(causal), _drop_identities(anti)
+    needs = np.any(valid & (mag > 1.0), axis=1)
+    with np.errstate(under="ignore"):
+        tail = np.where(rho_anti > 0, rho_anti ** n_ext, 0.0)
+    return InverseDenominators(causal, anti, anti_gain / gain_b, n_ext, tail, needs, n_pre, n_post)
 
 
-def _sort_rows(values: np.ndarray, member: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each row's members in ascending order first (non-members after them), and the member count."""
-    keyed = np.where(member, values, np.inf)
-    return np.sort(keyed, axis=1), member.sum(axis=1)
+_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
 
 
-def _group_sections(poles: np.ndarray, member: np.ndarray, backward: bool) -> np.ndarray:
-    """Sections (rows, slots, 5) of the poles in ``member`` (closed under conjugation): one per complex
-    pair, one per two real poles (sorted), one for an odd real pole; identities [1, 0, 0, 0, 0] fill
-    unused slots. Causal: 1/((1 - p z^-1)(1 - q z^-1)). Backward (a = the reversed-time pole): the
-    strictly causal rho^2/((1 - a rho)(1 - b rho)) or rho/(1 - a rho)."""
-    rows, m = poles.shape
-    mag = np.abs(poles)
-    real = member & (np.abs(poles.imag) <= REAL_TOL * np.maximum(1.0, mag))
-    upper = member & ~real & (poles.imag > 0)
-    n_pair_slots = m // 2
-    sec = np.zeros((rows, 2 * n_pair_slots + 1, 5))
-    sec[:, :, 0] = 1.0
-    # complex pairs: the upper member of each
-    n_u = upper.sum(axis=1)
-    order = np.argsort(np.where(upper, poles.real, np.inf), axis=1, kind="stable")
-    up_sorted = np.take_along_axis(poles, order, axis=1)[:, :n_pair_slots]
-    used = np.arange(n_pair_slots)[None, :] < n_u[:, None]
-    block = sec[:, :n_pair_slots]
-    block[:, :, 3] = np.where(used, -2.0 * up_sorted.real, 0.0)
-    block[:, :, 4] = np.where(used, up_sorted.real**2 + up_sorted.imag**2, 0.0)
-    # real poles, sorted and paired
-    re_r, n_r = _sort_rows(poles.real, real)
-    a, b = re_r[:, 0 : 2 * n_pair_slots : 2], re_r[:, 1 : 2 * n_pair_slots + 1 : 2]
-    pair_used = 2 * np.arange(n_pair_slots)[None, :] + 1 < n_r[:, None]
-    block = sec[:, n_pair_slots : 2 * n_pair_slots]
-    with np.errstate(invalid="ignore"):
-        block[:, :, 3] = np.where(pair_used, -(a + b), 0.0)
-        block[:, :, 4] = np.where(pair_used, a * b, 0.0)
-    odd = n_r % 2 == 1
-    last = np.take_along_axis(re_r, np.maximum(n_r - 1, 0)[:, None], axis=1)[:, 0]
-    sec[:, -1, 3] = np.where(odd, -last, 0.0)
-    if backward:
-        both = np.concatenate([used, pair_used], axis=1)
-        sec[:, : 2 * n_pair_slots, 0] = np.where(both, 0.0, 1.0)
-        sec[:, : 2 * n_pair_slots, 2] = np.where(both, 1.0, 0.0)
-        sec[:, -1, 0] = np.where(odd, 0.0, 1.0)
-        sec[:, -1, 1] = np.where(odd, 1.0, 0.0)
-    # drop slots that are identities in every row
-    identity = np.all(sec == np.array([1.0, 0.0, 0.0, 0.0, 0.0]), axis=2)
-    keep = ~np.all(identity, axis=0)
-    if not np.any(keep):
-        keep[0] = True
-    return np.ascontiguousarray(sec[:, keep])
-
-
-def binv_sections(poles: np.ndarray, valid: np.ndarray, stable_inversion: bool):
-    """Sections of B(theta)^-1 for each row from its poles (``poles[i][valid[i]]``, closed under
-    conjugation), built straight from the paired roots.
-
-    Returns (causal, anti, anti_gain, rho_anti): sections (rows, slots, 5) of the causal part (the stable
-    poles; all poles when ``stable_inversion`` is False) and of the anti-stable part in reversed time
-    (a = 1/p), the anticausal gain prod(-a) per row, and the largest |a| (0 without anti-stable poles).
-    """
-    backward = valid & (np.abs(poles) > 1.0) if stable_inversion else np.zeros_like(valid)
-    forward = valid & ~backward
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where(backward, 1.0 / np.where(backward, poles, 1.0), 0.0)
-    causal = _group_sections(poles, forward, backward=False)
-    anti = _group_sections(inv, backward, backward=True)
-    anti_gain = np.prod(np.where(backward, -inv, 1.0), axis=1).real
-    rho_anti = np.max(np.where(backward, np.abs(inv), 0.0), axis=1)
-    return causal, anti, anti_gain, rho_anti
+def _drop_identities(sec: np.ndarray) -> np.ndarray:
+    """Sections (rows, slots, 5) without the slots that are identities in every row (at least one kept)."""
+    keep = ~np.all(sec == _IDENTITY, axis=(0, 2))
+    keep[0] = True
+    return sec if np.all(keep) else np.ascontiguousarray(sec[:, keep])
 
 
 def _as_rows(a: np.ndarray, N: int, tail: tuple[int, ...] = ()) -> np.ndarray:
@@ -253,13 +190,14 @@ def run_trials(mode: int, thetas: np.ndarray, r: np.ndarray, Sr: np.ndarray, psi
     finite = np.empty(rows, dtype=np.bool_)
     thetas = np.ascontiguousarray(thetas, dtype=float)
     block = max(1, min(rows, BLOCK_SAMPLES // max(N, 1)))
+    run_block = k.run_block_fast if k.fits_fast(S.sections, SP.sections, causal, anti) else k.run_block
     per_row_task = r.shape[0] > 1
     for start in range(0, rows, block):
         stop = min(start + block, rows)
         noise, dist = draw_rows(start, stop)
         sl = slice(start, stop)
         task_sl = sl if per_row_task else slice(0, 1)
-        k.run_block(mode, psi[task_sl] if psi.shape[0] > 1 else psi,
+        run_block(mode, psi[task_sl] if psi.shape[0] > 1 else psi,
                     sp_psi[task_sl] if sp_psi.shape[0] > 1 else sp_psi, r[task_sl], Sr[task_sl], thetas[sl],
                     causal[sl], anti[sl], gain[sl], n_ext[sl], S.sections, S.delay, SP.sections, SP.delay, weight,
                     noise, float(noise_std), dist, E[sl], Y[sl], F[sl], cost[sl], peak[sl], finite[sl], ext)
