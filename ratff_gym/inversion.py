@@ -138,17 +138,18 @@ class NoncausalFilter:
         this sets the time advance (delay < 0) and the backward pass's initial state. The backward pass
         runs first, on the raw input, so that this assumption is exact for a settled signal."""
         x = np.asarray(x, dtype=float)
+        # an advance moves the first samples before the window, where the causal part still sees them
+        ahead = min(-self.delay, x.shape[-1]) if self.delay < 0 else 0
+        before = x[..., :ahead]
         if self.delay < 0:
             x = shift(x, self.delay, hold_end=hold_end)
-        if self.anticausal is None:
-            return np.ascontiguousarray(self.causal.apply(x))
-        n = x.shape[-1]
-        ext, _ = self.extension(n)
-        reversed_x = x[..., ::-1]
-        if ext:
-            reversed_x = np.concatenate([reversed_x, np.zeros(x.shape[:-1] + (ext,))], axis=-1)
-        u = self.anticausal.apply(reversed_x, at_rest=hold_end)[..., ::-1]
-        return np.ascontiguousarray(self.causal.apply(u)[..., ext:])
+        ext, _ = self.extension(x.shape[-1])
+        timeline = x
+        if ext or ahead:
+            timeline = np.concatenate([np.zeros(x.shape[:-1] + (ext,)), before, x], axis=-1)
+        if self.anticausal is not None:
+            timeline = self.anticausal.apply(timeline[..., ::-1], at_rest=hold_end)[..., ::-1]
+        return np.ascontiguousarray(self.causal.apply(timeline)[..., ext + ahead :])
 
     def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
         """The transfer function H(z) at complex points (the same for the two-sided realisation)."""

@@ -210,3 +210,58 @@ def test_backward_pass_starts_at_rest_for_a_settled_input():
     f_zero = filt.apply(x, hold_end=False)
     assert abs(f_zero[-1] - dc) > 0.1 * abs(dc)
     np.testing.assert_allclose(f_zero[:600], f[:600], rtol=1e-8, atol=1e-12)
+
+
+def _lifted_two_sided(zeros, poles, gain, delay, n) -> np.ndarray:
+    """The N x N matrix of the two-sided filter on a window, input zero outside it, from partial fractions
+    (``scipy.signal.residuez``): h[k] = sum r_i p_i^k for k >= 0 over stable poles, -sum r_i p_i^k for
+    k < 0 over anti-stable ones, plus the direct terms; shifted by the delay."""
+    b = gain * np.real(np.poly(zeros)) if len(zeros) else np.array([gain])
+    a = np.real(np.poly(poles))
+    res, pol, direct = signal.residuez(b, a)
+    lags = np.arange(-n + 1, n)
+    h = np.zeros(lags.size)
+    for ri, pi in zip(res, pol, strict=True):
+        if abs(pi) < 1:
+            h += np.where(lags >= 0, np.real(ri * pi ** np.maximum(lags, 0).astype(float)), 0.0)
+        else:
+            h -= np.where(lags < 0, np.real(ri * pi ** np.minimum(lags, -1).astype(float)), 0.0)
+    for j, kj in enumerate(np.atleast_1d(direct)):
+        h[lags == j] += np.real(kj)
+    h_delayed = np.zeros_like(h)
+    src = lags - delay
+    inside = (src >= lags[0]) & (src <= lags[-1])
+    h_delayed[inside] = h[src[inside] - lags[0]]
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    return h_delayed[i - j + n - 1]
+
+
+@pytest.mark.parametrize("delay", [0, 2, -1])
+def test_stable_inversion_is_exact_on_the_window_against_a_lifted_reference(delay):
+    """The input moves from the first sample, so much of the pre-actuation lies before the window; the
+    result must still be the two-sided filter restricted to the window (the modal split is exact), which a
+    cascade that starts the causal part from rest at the window is not."""
+    n = 300
+    x = np.random.default_rng(7).standard_normal(n) * np.hanning(n + 2)[1:-1] ** 0.2
+    zeros, poles, gain = [0.3, -0.6], [0.8, *_pair(0.6, 1.0), 1.25, *_pair(1.4, 0.7)], 1.7
+    filt = NoncausalFilter(zeros, poles, gain, delay)
+    T = _lifted_two_sided(zeros, poles, gain, delay, n)
+    f = filt.apply(x, hold_end=False)
+    exact = T @ x
+    assert rel_err(f, exact) < 1e-11
+    # the cascade from rest at the window start (the former implementation) is measurably off
+    xs = shift(x, delay) if delay < 0 else x
+    cascade = filt.causal.apply(filt.anticausal.apply(xs[::-1])[::-1])
+    assert rel_err(cascade, exact) > 1e-6
+
+
+def test_extension_covers_the_tail_or_reports_it():
+    from ratff_gym.inversion import EXTENSION_EPS, extension_samples, max_extension
+
+    n, tail = extension_samples(0.5, 1000)
+    assert tail <= EXTENSION_EPS and 0.5 ** (n - 1) > EXTENSION_EPS
+    assert extension_samples(0.0, 1000) == (0, 0.0)
+    n, tail = extension_samples(1.0 - 1e-7, 1000)  # a pole extremely close to the circle: capped
+    assert n == max_extension(1000) and tail > 0.9
+    assert NoncausalFilter([], [0.5], 1.0).extension(100) == (0, 0.0)
+    assert NoncausalFilter([], [2.0], 1.0).extension(100)[1] <= EXTENSION_EPS

@@ -161,3 +161,141 @@ def test_explicit_seed_list():
     venv.reset(seed=5)
     b = venv.step(thetas("rational"))[0]["e"]
     np.testing.assert_array_equal(a, b)
+
+
+# ---------------------------------------------------------------- Gymnasium 1.x conventions
+
+
+def _sync(num_envs=NUM_ENVS, **kwargs):
+    return gym.make_vec(WAFER_ID, num_envs=num_envs, vectorization_mode="sync", **kwargs)
+
+
+def _assert_same_step(a, b):
+    """Two batched step results agree to float rounding, with the same info keys, masks and dtypes."""
+    obs_a, reward_a, term_a, trunc_a, info_a = a
+    obs_b, reward_b, term_b, trunc_b, info_b = b
+    for key in ("r", "e", "y"):
+        np.testing.assert_allclose(obs_a[key], obs_b[key], rtol=1e-12, atol=1e-300)
+    np.testing.assert_allclose(reward_a, reward_b, rtol=1e-12)
+    np.testing.assert_array_equal(term_a, term_b)
+    np.testing.assert_array_equal(trunc_a, trunc_b)
+    assert set(info_a) == set(info_b)
+    for key, value in info_b.items():
+        assert np.asarray(info_a[key]).dtype == np.asarray(value).dtype, key
+        if key.startswith("_") or np.asarray(value).dtype == bool or np.asarray(value).dtype.kind == "i":
+            np.testing.assert_array_equal(info_a[key], value, err_msg=key)
+        else:
+            np.testing.assert_allclose(info_a[key], value, rtol=1e-12, atol=1e-300, err_msg=key)
+
+
+@pytest.mark.parametrize("options", ["noise", "noise_disturbance", "random_reference_noise"])
+def test_equals_sync_vector_env_over_the_single_env(options):
+    """Seeded once, then reset(seed=None) between trials: the batched env and SyncVectorEnv over the single
+    env give the same references, errors, rewards and info (keys, masks, dtypes)."""
+    kwargs = dict(OPTIONS[options])
+    batched, sync = make_vec(**kwargs), _sync(**kwargs)
+    actions = thetas("rational")
+    obs_b, info_b = batched.reset(seed=11)
+    obs_s, info_s = sync.reset(seed=11)
+    np.testing.assert_array_equal(obs_b["r"], obs_s["r"])
+    assert set(info_b) == set(info_s) == {"feedback_cost", "_feedback_cost"}
+    np.testing.assert_allclose(info_b["feedback_cost"], info_s["feedback_cost"], rtol=1e-12)
+    first = None
+    for _ in range(3):
+        step_b, step_s = batched.step(actions), sync.step(actions)
+        _assert_same_step(step_b, step_s)
+        first = step_b[0]["e"].copy() if first is None else first
+        obs_b, _ = batched.reset()  # seed=None: the rows keep their generators
+        obs_s, _ = sync.reset()
+        np.testing.assert_array_equal(obs_b["r"], obs_s["r"])
+    assert not np.allclose(batched.step(actions)[0]["e"], first)  # new noise after reset(seed=None)
+
+
+def test_reset_without_seed_keeps_each_rows_generator():
+    venv = make_vec(noise_std=1e-8)
+    venv.reset(seed=5)
+    a = venv.step(thetas("rational"))[0]["e"].copy()
+    venv.reset()
+    b = venv.step(thetas("rational"))[0]["e"].copy()
+    venv.reset(seed=5)
+    np.testing.assert_array_equal(venv.step(thetas("rational"))[0]["e"], a)
+    venv.reset()
+    np.testing.assert_array_equal(venv.step(thetas("rational"))[0]["e"], b)
+    assert not np.allclose(a, b)
+
+
+def test_np_random_seed_reflects_the_seed():
+    venv = make_vec()
+    venv.reset(seed=42)
+    assert venv.unwrapped.np_random_seed == 42
+    venv.reset()
+    assert venv.unwrapped.np_random_seed == 42
+    assert len(venv.unwrapped.np_random) == NUM_ENVS
+
+
+def test_reset_mask_resets_only_the_masked_rows():
+    venv = make_vec(reference="random", noise_std=1e-8)
+    single = gym.make(WAFER_ID, reference="random", noise_std=1e-8).unwrapped
+    obs0, _ = venv.reset(seed=[20, 21, 22, 23])
+    step_obs = venv.step(thetas("rational"))[0]
+    mask = np.array([True, False, True, False])
+    obs, info = venv.reset(seed=[30, 31, 32, 33], options={"reset_mask": mask})
+    np.testing.assert_array_equal(info["_feedback_cost"], mask)
+    for i in range(NUM_ENVS):
+        if mask[i]:  # a new task, drawn from the row's new seed, and a fresh observation
+            r_single = single.reset(seed=30 + i)[0]["r"]
+            np.testing.assert_array_equal(obs["r"][i], r_single)
+            np.testing.assert_array_equal(obs["e"][i], 0.0)
+            assert info["feedback_cost"][i] == pytest.approx(single.feedback_cost, rel=1e-14)
+        else:  # untouched: same task, last step's observation, generator continues
+            np.testing.assert_array_equal(obs["r"][i], obs0["r"][i])
+            np.testing.assert_array_equal(obs["e"][i], step_obs["e"][i])
+            assert info["feedback_cost"][i] == 0.0
+    # the unmasked rows continue their generators: their next trial equals the single env's second trial
+    e_next = venv.step(thetas("rational"))[0]["e"]
+    single.reset(seed=21)
+    single.step(thetas("rational")[1])
+    np.testing.assert_allclose(e_next[1], single.step(thetas("rational")[1])[0]["e"], rtol=1e-12, atol=1e-300)
+
+
+@pytest.mark.parametrize("mask", [
+    [True, False, True, False],  # a list, not an array
+    np.array([True, False]),  # wrong length
+    np.array([[True, False, True, False]]),  # wrong shape
+    np.array([1, 0, 1, 0]),  # wrong dtype
+    np.zeros(NUM_ENVS, dtype=bool),  # nothing to reset
+], ids=["list", "short", "2d", "int", "all_false"])
+def test_malformed_reset_masks_are_refused(mask):
+    venv = make_vec()
+    venv.reset(seed=0)
+    with pytest.raises((TypeError, ValueError), match="reset_mask"):
+        venv.reset(options={"reset_mask": mask})
+    assert venv.step(thetas("rational"))[1].shape == (NUM_ENVS,)  # still usable
+
+
+def test_unknown_reset_options_raise_like_the_single_env():
+    venv = make_vec()
+    with pytest.raises(ValueError, match="unknown reset options"):
+        venv.reset(options={"refrence": None})
+    with pytest.raises(ValueError, match="unknown reset options"):
+        gym.make(WAFER_ID).reset(options={"refrence": None})
+
+
+def test_render_mode_is_refused_with_a_clear_error():
+    with pytest.raises(ValueError, match="does not render"):
+        make_vec(render_mode="rgb_array")
+
+
+def test_step_info_has_every_single_env_key_with_masks():
+    venv = make_vec(noise_std=1e-8)
+    venv.reset(seed=0)
+    info = venv.step(thetas("rational"))[4]
+    env = gym.make(WAFER_ID, noise_std=1e-8)
+    env.reset(seed=0)
+    single_info = env.step(thetas("rational")[0])[4]
+    for key in single_info:
+        assert key in info and f"_{key}" in info, key
+        assert np.all(info[f"_{key}"]) and info[f"_{key}"].shape == (NUM_ENVS,)
+        assert np.asarray(info[key]).shape[0] == NUM_ENVS
+    assert info["f"].shape == (NUM_ENVS, venv.unwrapped.N)
+    assert info["needs_stable_inversion"].tolist() == [False, True, False, False]

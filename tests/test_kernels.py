@@ -1,0 +1,201 @@
+"""The compiled trial kernel (ratff_gym.kernels) against the scipy reference path of TrialRunner.
+
+Every built-in stage and a few random stable two-mass loops; rational (stable, anti-stable real and
+complex B^-1 poles), polynomial and free-signal bases; noise, disturbance and per-sample weights. The
+kernel's e must equal the reference's to 1e-10 relative, with the same info.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import b_coefficients, rel_err
+
+from ratff_gym import FlexibleStageEnv, FreeSignal, Polynomial, Rational, UnitCircleRootError, kernels, plants
+from ratff_gym.loop import UnstableLoopError
+from ratff_gym.trial import DIVERGED_VALUE, INFO_KEYS
+
+TOL = 1e-10
+
+
+def _pair(r, angle):
+    return [r * np.exp(1j * angle), r * np.exp(-1j * angle)]
+
+
+#: B^-1 poles of the rational test thetas: stable, an anti-stable real pole, an anti-stable complex pair,
+#: two anti-stable real poles (a pair of real sections backward), and a slow anti-stable pole.
+POLE_SETS = {
+    "stable": [0.9, *_pair(0.6, 0.5)],
+    "antistable_real": [1.5, *_pair(0.7, 0.4)],
+    "antistable_pair": [0.5, *_pair(1.2, 0.3)],
+    "two_antistable_real": [1.3, -2.0, 0.4],
+    "slow_antistable": [1.002, 0.3, -0.1],
+}
+
+
+def _rational_theta(mass: float, Ts: float, poles) -> np.ndarray:
+    return np.array([0.0, mass, 0.0, 0.0, *b_coefficients(poles, Ts)])
+
+
+def _compare(env: FlexibleStageEnv, theta: np.ndarray, seed: int = 3) -> dict:
+    """Kernel trial against the reference trial with the same generator state; returns the kernel info."""
+    runner = env._runner
+    env.reset(seed=seed)
+    e, y, cost, reward, info = runner.run(theta, env._task, env.np_random)
+    env.reset(seed=seed)
+    e_ref, y_ref, cost_ref, reward_ref, info_ref = runner.run_reference(theta, env._task, env.np_random)
+    assert rel_err(e, e_ref) <= TOL
+    assert rel_err(y, y_ref) <= TOL
+    assert rel_err(info["f"], info_ref["f"]) <= TOL
+    assert cost == pytest.approx(cost_ref, rel=1e-9)
+    assert reward == pytest.approx(reward_ref, rel=1e-9)
+    assert set(info) == set(info_ref) == set(INFO_KEYS)
+    for key in ("needs_stable_inversion", "stable_inversion_used", "n_pre_needed", "n_post_needed",
+                "n_pre_available", "n_post_available", "preactuation_truncated", "diverged"):
+        assert info[key] == info_ref[key], key
+        assert type(info[key]) is type(info_ref[key]), key
+    assert info["inversion_tail"] == pytest.approx(info_ref["inversion_tail"], rel=1e-6, abs=1e-300)
+    return info
+
+
+@pytest.mark.parametrize("poles", POLE_SETS)
+@pytest.mark.parametrize("stage", sorted(plants.STAGES))
+def test_rational_kernel_equals_reference_on_every_stage(stage, poles):
+    env = FlexibleStageEnv(stage=stage, noise_std=1e-8)
+    mass = plants.WAFER.mass if stage != "bolder" else plants.BOLDER.mass
+    info = _compare(env, _rational_theta(mass, env.Ts, POLE_SETS[poles]))
+    assert info["needs_stable_inversion"] == (poles != "stable")
+
+
+@pytest.mark.parametrize("stage", sorted(plants.STAGES))
+@pytest.mark.parametrize("options", [{}, {"disturbance": True, "noise_std": 1e-7},
+                                     {"weight": "ramp", "noise_std": 1e-8}], ids=["plain", "disturbance", "weight"])
+def test_polynomial_and_free_signal_kernels_equal_reference(stage, options):
+    options = dict(options)
+    probe = FlexibleStageEnv(stage=stage)
+    if options.get("weight") == "ramp":
+        options["weight"] = np.linspace(0.0, 2.0, probe.N)
+    mass = plants.WAFER.mass if stage != "bolder" else plants.BOLDER.mass
+    env = FlexibleStageEnv(stage=stage, basis=Polynomial(), **options)
+    _compare(env, np.array([0.0, mass, 0.0, 1e-9, 0.0]))
+    env = FlexibleStageEnv(stage=stage, basis=FreeSignal(), **options)
+    _compare(env, 3.0 * np.sin(np.linspace(0.0, 20.0, env.N)))
+    env = FlexibleStageEnv(stage=stage, **options)
+    _compare(env, _rational_theta(mass, env.Ts, POLE_SETS["antistable_pair"]))
+
+
+def _random_stable_loops(count: int, seed: int = 11):
+    """Two-mass plants (random masses, resonance, damping, sensor position) with a PID + lead + low-pass
+    controller at a random crossover; only the loops that are stable are kept."""
+    rng = np.random.default_rng(seed)
+    loops = []
+    while len(loops) < count:
+        m1 = float(rng.uniform(1.0, 20.0))
+        f_anti = float(rng.uniform(60.0, 250.0))
+        system = plants.TwoMass.from_frequencies(m1, f_anti, f_anti * float(rng.uniform(1.1, 1.6)),
+                                                 float(rng.uniform(0.005, 0.05)), float(rng.uniform(0.0, 0.8)))
+        Ts = plants.WAFER_TS
+        controller = plants.pid_lead_lowpass(float(rng.uniform(8.0, 30.0)), system.mass, Ts)
+        try:
+            env = FlexibleStageEnv(plant=system.plant(), controller=controller, Ts=Ts, noise_std=1e-8)
+        except (UnstableLoopError, ValueError):
+            continue
+        loops.append((env, system.mass))
+    return loops
+
+
+@pytest.mark.parametrize("index", range(4))
+def test_kernel_equals_reference_on_random_stable_loops(index):
+    env, mass = _random_stable_loops(4)[index]
+    for poles in ("stable", "antistable_real", "antistable_pair"):
+        _compare(env, _rational_theta(mass, env.Ts, POLE_SETS[poles]), seed=index)
+    polynomial = FlexibleStageEnv(plant=env._runner.loop.plant, controller=env.controller, Ts=env.Ts,
+                                  basis=Polynomial(), noise_std=1e-8)
+    _compare(polynomial, np.array([0.0, mass, 0.0, 1e-9, 0.0]), seed=index)
+
+
+def test_generic_kernel_equals_the_register_kernel():
+    """The generic kernel (any number of sections) and the generated one compute the same trial."""
+    env = FlexibleStageEnv(noise_std=1e-8, disturbance=True)
+    env.reset(seed=1)
+    task, runner = env._task, env._runner
+    thetas = np.stack([_rational_theta(plants.WAFER.mass, env.Ts, p) for p in POLE_SETS.values()])
+    binv = kernels.inverse_denominators(env.basis, thetas, True, env.N)
+    S, SP = runner._loop_sections()
+    k = kernels.kernel_module()
+    assert k.fits_fast(S.sections, SP.sections, binv.causal, binv.anti)
+    rng = np.random.default_rng(0)
+    noise = rng.standard_normal((thetas.shape[0], env.N))
+    dist = rng.standard_normal((thetas.shape[0], env.N))
+    out = []
+    for fn in (k.run_block, k.run_block_fast):
+        E, Y, F = (np.empty((thetas.shape[0], env.N)) for _ in range(3))
+        cost, peak, finite = np.empty(len(thetas)), np.empty(len(thetas)), np.empty(len(thetas), dtype=bool)
+        fn(kernels.MODE_RATIONAL, task.Psi_r[None], np.zeros((1, 1, 1)), task.r[None], task.Sr[None],
+           np.ascontiguousarray(thetas[:, :4]), binv.causal, binv.anti, binv.gain, binv.n_ext, S.sections, S.delay,
+           SP.sections, SP.delay, np.ones(1), noise, 1e-8, dist, E, Y, F, cost, peak, finite,
+           np.empty(int(binv.n_ext.max()) + 1))
+        out.append((E, F, cost))
+    for a, b in zip(*out, strict=True):
+        assert rel_err(a, b) < 1e-13
+
+
+def test_divergence_without_stable_inversion_matches_reference():
+    env = FlexibleStageEnv(stable_inversion=False)
+    theta = _rational_theta(plants.WAFER.mass, env.Ts, POLE_SETS["antistable_real"])
+    env.reset(seed=0)
+    obs, reward, *_, info = env.step(theta)
+    env.reset(seed=0)
+    e_ref, _, cost_ref, reward_ref, info_ref = env._runner.run_reference(theta, env._task, env.np_random)
+    assert info["diverged"] and info_ref["diverged"]
+    assert reward == reward_ref == -DIVERGED_VALUE
+    assert info["cost"] == cost_ref == np.inf
+    assert np.all(np.isfinite(obs["e"])) and np.all(np.abs(obs["e"]) <= DIVERGED_VALUE)
+    assert not info["stable_inversion_used"] and info["n_pre_needed"] == 0
+
+
+def test_pole_on_the_unit_circle_is_refused_and_the_env_stays_usable():
+    env = FlexibleStageEnv()
+    env.reset(seed=0)
+    theta = _rational_theta(plants.WAFER.mass, env.Ts, [1.0 + 1e-12, 0.5, 0.2])
+    with pytest.raises(UnitCircleRootError, match="unit circle"):
+        env.step(theta)
+    assert env.step(np.zeros(7))[1] == pytest.approx(-1.0)
+
+
+def test_states_never_go_subnormal():
+    """A long trial whose feedforward decays after the move (fast stable B^-1 poles): every value of f is
+    zero or a normal float, because the kernel flushes tiny states."""
+    r = FlexibleStageEnv().reference
+    long_r = np.concatenate([r, np.full(60_000, r[-1])])
+    env = FlexibleStageEnv(reference=long_r, basis=Rational())
+    env.reset(seed=0)
+    f = env.step(_rational_theta(plants.WAFER.mass, env.Ts, [0.3, -0.2, 0.1]))[4]["f"]
+    tiny = np.finfo(float).tiny
+    assert not np.any((f != 0.0) & (np.abs(f) < tiny))
+    assert np.all(f[-1000:] == 0.0)  # decayed and flushed, not creeping through the subnormal range
+
+
+def test_disabling_the_kernel_runs_the_reference_path(monkeypatch):
+    env = FlexibleStageEnv(noise_std=1e-8)
+    theta = _rational_theta(plants.WAFER.mass, env.Ts, POLE_SETS["antistable_pair"])
+    env.reset(seed=2)
+    e_ref = env._runner.run_reference(theta, env._task, env.np_random)[0]
+    monkeypatch.setenv("RATFF_GYM_KERNEL", "0")
+    assert not kernels.enabled()
+    env.reset(seed=2)
+    np.testing.assert_array_equal(env.step(theta)[0]["e"], e_ref)
+
+
+def test_batch_rows_equal_single_trials():
+    """run_batch over rows with different B^-1 (different numbers of anti-stable poles) equals one trial
+    per row, exactly."""
+    env = FlexibleStageEnv(noise_std=1e-8)
+    thetas = np.stack([_rational_theta(plants.WAFER.mass, env.Ts, p) for p in POLE_SETS.values()])
+    rngs = [np.random.default_rng(i) for i in range(len(thetas))]
+    batch = env._runner.run_batch(thetas, env._task, rngs)
+    for i, theta in enumerate(thetas):
+        e, _, cost, _, info = env._runner.run(theta, env._task, np.random.default_rng(i))
+        np.testing.assert_array_equal(batch.e[i], e)
+        assert batch.info["cost"][i] == cost
+        assert batch.info["n_pre_needed"][i] == info["n_pre_needed"]
