@@ -6,7 +6,9 @@ import argparse
 import dataclasses
 import shlex
 import sys
+from pathlib import Path
 
+from .limits import FULL_LIMITS, QUICK_LIMITS, Limits
 from .machine import machine_info
 from .report import report_markdown, write_results
 from .suite import CASES, FULL, QUICK, run
@@ -25,7 +27,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--cases", nargs="+", choices=CASES, help="run only these cases (default: all)")
     parser.add_argument("--repeats", type=int, help="timed calls per measurement; the best counts")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    return parser.parse_args(argv)
+    parser.add_argument("--reference", type=Path,
+                        help="a tree of another version of the project (e.g. made by "
+                             "`git worktree add /tmp/ratff-ref e69e9ad`) to measure the issue-12 ratios against "
+                             "in the same run; without it the issue's figures are quoted")
+    parser.add_argument("--limits", choices=("yes", "no", "only"), default="yes",
+                        help="run the issue-12 targets (trial kernel, vector env, BLAS load, import, JIT): "
+                             "yes (default), no, or only them")
+    args = parser.parse_args(argv)
+    if args.reference is not None and not (args.reference / "ratff_gym" / "__init__.py").is_file():
+        parser.error(f"--reference {args.reference}: no ratff_gym package there")
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,10 +57,15 @@ def main(argv: list[str] | None = None) -> int:
     def save(rows):  # partial results after every case, so an interrupted run keeps what it measured
         write_results(args.out, rows, info, command)
 
-    rows = run(config, progress=not args.no_progress, on_row=save)
+    rows = [] if args.limits == "only" else run(config, progress=not args.no_progress, on_row=save)
+    limit_rows = []
+    if args.limits != "no":
+        limits_config = dataclasses.replace(QUICK_LIMITS if args.quick else FULL_LIMITS,
+                                            reference=args.reference.resolve() if args.reference else None)
+        limit_rows = Limits(limits_config, log=(lambda *_: None) if args.no_progress else print).run()
     info["load_average_at_end"] = machine_info()["load_average_at_start"]
-    paths = write_results(args.out, rows, info, command)
-    print(report_markdown(rows, info, command))
+    paths = write_results(args.out, rows, info, command, limit_rows)
+    print(report_markdown(rows, info, command, limit_rows))
     print(f"written: {', '.join(str(p) for p in paths.values())}")
     return 0
 

@@ -133,31 +133,40 @@ def machine_lines(info: dict) -> str:
     return "\n".join(f"- {k}: {v}" for k, v in info.items())
 
 
-def report_markdown(rows: list[dict], info: dict, command: str) -> str:
-    return "\n\n".join([
-        "# ratff_gym benchmarks",
-        f"Command: `{command}`",
-        "## Machine\n\n" + machine_lines(info),
-        "## Against the references\n\n" + speed_table(rows),
-        "## Vector env throughput\n\n" + vector_table(rows),
-        "## Targets\n\n" + targets_table(targets(rows)),
-    ]) + "\n"
+def report_markdown(rows: list[dict], info: dict, command: str, limit_rows: list[dict] | None = None) -> str:
+    parts = ["# ratff_gym benchmarks", f"Command: `{command}`", "## Machine\n\n" + machine_lines(info)]
+    if rows:
+        parts += ["## Against the references\n\n" + speed_table(rows),
+                  "## Vector env throughput\n\n" + vector_table(rows),
+                  "## Targets\n\n" + targets_table(targets(rows))]
+    if limit_rows:
+        from .limits import limits_table
+
+        parts.append("## Near the machine's limit (issue 12)\n\n" + limits_table(limit_rows))
+    return "\n\n".join(parts) + "\n"
 
 
-def csv_text(rows: list[dict]) -> str:
+def csv_text(rows: list[dict], columns: list[str] = COLUMNS) -> str:
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
     for r in rows:
-        writer.writerow({k: ("" if r.get(k) is None else r[k]) for k in COLUMNS})
+        writer.writerow({k: ("" if r.get(k) is None else r[k]) for k in columns})
     return buf.getvalue()
 
 
-def write_results(out: str | Path, rows: list[dict], info: dict, command: str) -> dict[str, Path]:
-    """results.csv, machine.json and results.md in ``out`` (each written atomically)."""
+def write_results(out: str | Path, rows: list[dict], info: dict, command: str,
+                  limit_rows: list[dict] | None = None) -> dict[str, Path]:
+    """results.csv, machine.json and results.md in ``out`` (each written atomically), and limits.csv
+    when the issue-12 targets ran."""
     out = Path(out)
     paths = {"csv": out / "results.csv", "machine": out / "machine.json", "markdown": out / "results.md"}
     write_atomic(paths["csv"], csv_text(rows))
     write_atomic(paths["machine"], json.dumps(info, indent=2) + "\n")
-    write_atomic(paths["markdown"], report_markdown(rows, info, command))
+    write_atomic(paths["markdown"], report_markdown(rows, info, command, limit_rows))
+    if limit_rows:
+        from .limits import COLUMNS as LIMIT_COLUMNS
+
+        paths["limits"] = out / "limits.csv"
+        write_atomic(paths["limits"], csv_text(limit_rows, LIMIT_COLUMNS))
     return paths

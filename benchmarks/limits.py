@@ -1,0 +1,358 @@
+"""The targets of issue 12 (trials, batches and updates near the machine's limit), measured in one run.
+
+Ratios against "today's code" compare this tree with another version of the project (``--reference
+PATH``: a worktree of an older commit, e.g. ``git worktree add /tmp/ratff-ref e69e9ad``). Both are timed
+in fresh processes by ``benchmarks/limits_worker.py``, alternately, ``rounds`` times; medians are
+taken per side. Without a reference tree the issue's own figures (measured on e69e9ad) are quoted
+beside the new ones and the ratio is against them.
+
+Cases: one rational trial (fresh theta, noise on) at N = 1e4 and 1e5; a noise-free trial against
+``control.forced_response`` like for like (same theta, same samples); the vector env at batch 256 against
+sequential steps (N = 2433 and 1e5) and its peak memory (tracemalloc) in (batch, N) float64 arrays; a
+trial at N = 1e5 beside two busy BLAS processes against the same trial without them; ``import
+ratff_gym`` beyond its dependencies; the first trial of a process with a cold and a warm JIT cache.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from .problems import NOISE_STD, Problem, basis_of, closed_loop_system, forced_response_error, make_env
+
+WORKER = Path(__file__).with_name("limits_worker.py")
+HERE = Path(__file__).resolve().parents[1]
+ENV_ID = "ratff_gym/FlexibleStage-v0"
+#: A busy background process: numpy products in a loop (what parallel sweep workers do).
+BUSY = "import numpy as np\na = np.random.rand(400, 400)\nwhile True:\n    a @ a\n"
+
+#: Figures of issue 12, measured on e69e9ad (quoted when no reference tree is given).
+ISSUE = {
+    ("trial", 10_000): 1.1e-3, ("trial", 100_000): 6.3e-3,
+    ("sequential", 2433): 177e-3, ("vector", 2433): 155e-3,
+    ("loaded", "polynomial"): 20e-3 / 1.2e-3,
+}
+
+COLUMNS = ["target", "case", "N", "batch", "ours", "reference", "ratio", "goal", "holds", "note"]
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """What to run (``reference``: path of the tree to compare with, or None)."""
+
+    trial_sizes: tuple[int, ...] = (10_000, 100_000)
+    vector_n: int = 2433
+    big_n: int | None = 100_000
+    batch: int = 256
+    rounds: int = 3
+    repeats: int = 9
+    forced_sizes: tuple[int, ...] = (10_000, 100_000)
+    load_test: bool = True
+    cold_jit: bool = True
+    reference: Path | None = None
+    seed: int = 0
+
+
+FULL_LIMITS = LimitsConfig()
+QUICK_LIMITS = LimitsConfig(trial_sizes=(2433,), big_n=None, batch=8, rounds=1, repeats=2, forced_sizes=(2433,),
+                            load_test=False, cold_jit=False)
+
+
+def _median(values) -> float:
+    return float(np.median(np.asarray(values, dtype=float)))
+
+
+def run_worker(tree: Path, tasks: list[dict], extra_env: dict | None = None) -> list[dict]:
+    """Run the tasks in a fresh process with ``PYTHONPATH=tree``."""
+    env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", ""))
+    if not env["OMP_NUM_THREADS"]:
+        del env["OMP_NUM_THREADS"]
+    env.update(extra_env or {})
+    out = subprocess.run([sys.executable, str(WORKER)], input=json.dumps(tasks), capture_output=True, text=True,
+                         env=env, cwd=tempfile.gettempdir(), check=False)
+    if out.returncode != 0:
+        raise RuntimeError(f"benchmark worker failed for {tree}:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+class BusyProcesses:
+    """``count`` background processes doing BLAS products while the block runs (stopped by their pid)."""
+
+    def __init__(self, count: int = 2):
+        self.count = count
+        self.procs: list[subprocess.Popen] = []
+
+    def __enter__(self):
+        self.procs = [subprocess.Popen([sys.executable, "-c", BUSY], stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.DEVNULL) for _ in range(self.count)]
+        time.sleep(1.0)
+        return self
+
+    def __exit__(self, *exc):
+        for p in self.procs:
+            p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self.procs = []
+
+
+def _row(**values) -> dict:
+    row = dict.fromkeys(COLUMNS)
+    row.update(values)
+    return row
+
+
+class Limits:
+    """Runs the cases; ``rows`` collects one row per target."""
+
+    def __init__(self, config: LimitsConfig, log=print):
+        self.config = config
+        self.rows: list[dict] = []
+        self.log = log
+        self.rng = np.random.default_rng(config.seed)
+        self._problems: dict[int, Problem] = {}
+
+    def problem(self, N: int) -> Problem:
+        if N not in self._problems:
+            self._problems[N] = Problem(N, self.config.seed)
+        return self._problems[N]
+
+    def thetas(self, N: int, count: int, kind: str = "rational") -> list[list[float]]:
+        return self.problem(N).thetas(kind, count, self.rng).tolist()
+
+    def compare(self, tasks: list[dict], extra_env: dict | None = None, busy: bool = False) -> tuple[list, list]:
+        """Per task: (our times, reference times), alternating the two trees ``rounds`` times."""
+        ours = [[] for _ in tasks]
+        ref = [[] for _ in tasks]
+        trees = [(HERE, ours)] + ([(self.config.reference, ref)] if self.config.reference else [])
+        for _ in range(self.config.rounds):
+            for tree, sink in trees:
+                if busy:
+                    with BusyProcesses(2):
+                        results = run_worker(tree, tasks, extra_env)
+                else:
+                    results = run_worker(tree, tasks, extra_env)
+                for i, res in enumerate(results):
+                    sink[i].extend(res.get("times", [res.get("seconds")]))
+        return ours, ref
+
+    # ------------------------------------------------------------------ cases
+    def run(self) -> list[dict]:
+        cfg = self.config
+        self.trials_and_vector()
+        self.forced_response()
+        if cfg.big_n:
+            self.big_vector(cfg.big_n)
+        self.peak_memory(cfg.big_n or cfg.vector_n)
+        if cfg.load_test:
+            self.under_load()
+        self.import_and_first_trial()
+        return self.rows
+
+    def _vs(self, target, case, N, ours, ref_times, issue_key, goal, batch=None, note=""):
+        ours_s = _median(ours)
+        if ref_times:
+            ref_s, source = _median(ref_times), "reference tree"
+        elif issue_key in ISSUE:
+            ref_s, source = ISSUE[issue_key], "issue 12's figure"
+        else:
+            ref_s, source = None, ""
+        ratio = None if ref_s is None else ref_s / ours_s
+        holds = None if ratio is None or goal is None else ratio >= goal
+        self.rows.append(_row(target=target, case=case, N=N, batch=batch, ours=ours_s, reference=ref_s, ratio=ratio,
+                              goal=goal, holds=holds, note=(f"reference: {source}; " if source else "") + note))
+
+    def trials_and_vector(self) -> None:
+        cfg = self.config
+        goals = {10_000: 4.0, 100_000: 2.5}
+        tasks = [{"kind": "trial", "N": N, "basis": "rational", "noise": NOISE_STD, "repeats": cfg.repeats,
+                  "thetas": self.thetas(N, cfg.repeats)} for N in cfg.trial_sizes]
+        batch = self.thetas(cfg.vector_n, cfg.batch)
+        tasks.append({"kind": "sequential", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
+        tasks.append({"kind": "vector", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
+        self.log(f"limits: trials and vector env ({cfg.rounds} rounds per tree)")
+        ours, ref = self.compare(tasks)
+        for i, N in enumerate(cfg.trial_sizes):
+            self._vs("one rational trial, fresh theta, noise on: faster than today's code", "trial", N, ours[i],
+                     ref[i], ("trial", N), goals.get(N), note="median env.step")
+        n = len(cfg.trial_sizes)
+        seq_ours, vec_ours = _median(ours[n]), _median(ours[n + 1])
+        seq_ref = _median(ref[n]) if ref[n] else (ISSUE.get(("sequential", cfg.vector_n)) if cfg.batch == 256
+                                                  else None)
+        source = "reference tree" if ref[n] else "issue 12's figure"
+        if seq_ref is not None:
+            self.rows.append(_row(
+                target="vector env: batched step vs today's sequential steps", case="vector env", N=cfg.vector_n,
+                batch=cfg.batch, ours=vec_ours, reference=seq_ref, ratio=seq_ref / vec_ours, goal=10.0,
+                holds=seq_ref / vec_ours >= 10.0,
+                note=f"reference: {source} ({cfg.batch} sequential env.step); aim 30x"))
+        self.rows.append(_row(
+            target="vector env: batched step vs this code's sequential steps", case="vector env", N=cfg.vector_n,
+            batch=cfg.batch, ours=vec_ours, reference=seq_ours, ratio=seq_ours / vec_ours, goal=None, holds=None,
+            note=f"{cfg.batch} sequential env.step of this code"))
+        if ref[n + 1]:
+            self.rows.append(_row(
+                target="vector env: batched step vs today's batched step", case="vector env", N=cfg.vector_n,
+                batch=cfg.batch, ours=vec_ours, reference=_median(ref[n + 1]),
+                ratio=_median(ref[n + 1]) / vec_ours, goal=None, holds=None, note="reference tree"))
+
+    def forced_response(self) -> None:
+        """Like for like: a noise-free env.step at a fixed theta against forced_response of the same loop."""
+        for N in self.config.forced_sizes:
+            self.log(f"limits: forced_response at N = {N}")
+            p = self.problem(N)
+            env = make_env(p.r, "rational", noise_std=0.0)
+            env.reset(seed=0)
+            theta = p.theta("rational")
+            f = env.step(theta)[4]["f"]
+            sys_ = closed_loop_system(env)
+            for _ in range(3):  # warm up (first calls of the process)
+                env.step(theta)
+            ours = []
+            for _ in range(3 * self.config.repeats):  # cheap: many calls, so that a preempted one does not count
+                gc.disable()
+                t = time.perf_counter()
+                env.step(theta)
+                ours.append(time.perf_counter() - t)
+                gc.enable()
+            ref = []
+            for _ in range(3):
+                t = time.perf_counter()
+                forced_response_error(sys_, p.r, f, p.Ts)
+                ref.append(time.perf_counter() - t)
+            self._vs("trial like for like vs control.forced_response", "forced_response", N, ours, ref, None, 150.0,
+                     note="noise off, same theta, same samples; both in this process")
+            self.rows[-1]["note"] = "reference: control.forced_response; noise off, same theta, same samples"
+
+    def big_vector(self, N: int) -> None:
+        """Batched vs sequential at a long trial (never slower), in this process."""
+        cfg = self.config
+        self.log(f"limits: vector env vs sequential at N = {N}")
+        thetas = np.asarray(self.thetas(N, cfg.batch))
+        p = self.problem(N)
+        env = make_env(p.r, "rational")
+        env.reset(seed=0)
+        venv = gym.make_vec(ENV_ID, num_envs=cfg.batch, vectorization_mode="vector_entry_point", reference=p.r,
+                            basis=basis_of("rational"), noise_std=NOISE_STD)
+        venv.reset(seed=0)
+        seq, vec = [], []
+        for _ in range(2):
+            t = time.perf_counter()
+            for th in thetas:
+                env.step(th)
+            seq.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            venv.step(thetas)
+            vec.append(time.perf_counter() - t)
+        venv.close()
+        self.rows.append(_row(
+            target="vector env at a long trial: never slower than sequential", case="vector env", N=N, batch=cfg.batch,
+            ours=_median(vec), reference=_median(seq), ratio=_median(seq) / _median(vec), goal=1.0,
+            holds=_median(seq) / _median(vec) >= 1.0, note="reference: this code's sequential env.step"))
+
+    def peak_memory(self, N: int) -> None:
+        cfg = self.config
+        self.log(f"limits: peak memory of a vector step at batch {cfg.batch}, N = {N}")
+        p = self.problem(N)
+        thetas = np.asarray(self.thetas(N, cfg.batch))
+        venv = gym.make_vec(ENV_ID, num_envs=cfg.batch, vectorization_mode="vector_entry_point", reference=p.r,
+                            basis=basis_of("rational"), noise_std=NOISE_STD)
+        venv.reset(seed=0)
+        venv.step(thetas)
+        gc.collect()
+        tracemalloc.start()
+        tracemalloc.reset_peak()
+        out = venv.step(thetas)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        del out
+        venv.close()
+        array_bytes = cfg.batch * N * 8
+        units = peak / array_bytes
+        self.rows.append(_row(
+            target=f"peak memory of a vector step (in ({cfg.batch}, N) float64 arrays)", case="memory", N=N,
+            batch=cfg.batch, ours=peak / 1e6, reference=None, ratio=units, goal=3.0, holds=units <= 3.0,
+            note=f"tracemalloc peak {peak / 1e6:.0f} MB; one ({cfg.batch}, N) array is {array_bytes / 1e6:.0f} MB; "
+                 "ratio column: peak in arrays (goal: at most 3)"))
+
+    def under_load(self) -> None:
+        N = self.config.big_n or max(self.config.trial_sizes)
+        self.log(f"limits: trials at N = {N} beside two busy BLAS processes")
+        tasks = [{"kind": "trial", "N": N, "basis": kind, "noise": NOISE_STD, "repeats": self.config.repeats,
+                  "thetas": self.thetas(N, self.config.repeats, kind)} for kind in ("polynomial", "rational")]
+        idle_ours, idle_ref = self.compare(tasks)
+        busy_ours, busy_ref = self.compare(tasks, busy=True)
+        for i, kind in enumerate(("polynomial", "rational")):
+            slow = _median(busy_ours[i]) / _median(idle_ours[i])
+            note = f"ours {_median(idle_ours[i]) * 1e3:.2f} ms without, {_median(busy_ours[i]) * 1e3:.2f} ms with"
+            ref_note = ""
+            if idle_ref[i]:
+                ref_slow = _median(busy_ref[i]) / _median(idle_ref[i])
+                ref_note = f"; reference tree {ref_slow:.2f}x ({_median(idle_ref[i]) * 1e3:.2f} -> " \
+                           f"{_median(busy_ref[i]) * 1e3:.2f} ms)"
+            elif ("loaded", kind) in ISSUE:
+                ref_note = f"; issue 12 measured {ISSUE[('loaded', kind)]:.0f}x on e69e9ad"
+            self.rows.append(_row(
+                target=f"{kind} trial beside two busy BLAS processes: slow-down (at most 1.5x)", case="under load",
+                N=N, ours=_median(busy_ours[i]), reference=_median(idle_ours[i]), ratio=slow, goal=1.5,
+                holds=slow <= 1.5, note=note + ref_note))
+
+    def import_and_first_trial(self) -> None:
+        self.log("limits: import time and first trial")
+        ours, ref = self.compare([{"kind": "import"}])
+        self.rows.append(_row(
+            target="import ratff_gym beyond its dependencies (at most 0.3 s)", case="import", ours=_median(ours[0]),
+            reference=_median(ref[0]) if ref[0] else None, goal=0.3, holds=_median(ours[0]) <= 0.3,
+            note="reference column: the reference tree's import time" if ref[0] else ""))
+        if not self.config.cold_jit:
+            return
+        with tempfile.TemporaryDirectory() as cache:
+            cold = run_worker(HERE, [{"kind": "first_trial"}], {"NUMBA_CACHE_DIR": cache})[0]["seconds"]
+            warm = _median([run_worker(HERE, [{"kind": "first_trial"}], {"NUMBA_CACHE_DIR": cache})[0]["seconds"]
+                            for _ in range(2)])
+        self.rows.append(_row(
+            target="first trial of a process, cold JIT cache (under 5 s)", case="first trial", ours=cold,
+            reference=warm, goal=5.0, holds=cold < 5.0,
+            note="from an empty process: imports, env construction, compile; reference column: the same with "
+                 "the JIT cache warm"))
+
+
+def limits_table(rows: list[dict]) -> str:
+    from .report import fmt_num, fmt_time, markdown_table
+
+    def value(r, key):
+        v = r[key]
+        if v is None:
+            return "-"
+        if r["case"] == "memory" and key == "ours":
+            return f"{v:.0f} MB"
+        return fmt_time(v)
+
+    body = []
+    for r in rows:
+        holds = {True: "yes", False: "no", None: "-"}[r["holds"]]
+        ratio = "-" if r["ratio"] is None else fmt_num(r["ratio"], 3, "x")
+        goal = "-" if r["goal"] is None else (f"<= {r['goal']:g}" if r["case"] in ("memory", "under load", "import",
+                                                                                     "first trial")
+                                              else f">= {r['goal']:g}x")
+        n = "" if r["N"] is None else f"{r['N']:,}"
+        batch = "" if r["batch"] is None else str(r["batch"])
+        body.append([r["target"], n, batch, value(r, "ours"), value(r, "reference"), ratio, goal, holds,
+                     r["note"] or ""])
+    return markdown_table(["target", "N", "batch", "ours", "reference", "ratio", "goal", "holds", "note"], body,
+                          "lrrrrrrrl")

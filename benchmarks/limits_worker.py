@@ -1,0 +1,116 @@
+"""Measurements of ``benchmarks.limits`` in a fresh process, for any version of the code.
+
+Run as a script (``python benchmarks/limits_worker.py TASKS_JSON``) with ``PYTHONPATH`` pointing at the
+tree to measure (this project, or a worktree of an older commit: the script imports only ``ratff_gym``
+and ``gymnasium`` from it, no benchmark helpers). Prints one JSON object: a list of results, one per task.
+
+Tasks (dicts): ``{"kind": "trial", "N", "basis", "noise", "thetas"}`` times one ``env.step`` per theta
+(fresh theta each call); ``{"kind": "sequential", "N", "thetas"}`` one loop of ``env.step`` over all
+thetas; ``{"kind": "vector", "N", "thetas"}`` one batched step of the vector entry point (the thetas are
+the batch), three times; ``{"kind": "import"}`` the time of ``import ratff_gym`` after its
+dependencies; ``{"kind": "first_trial"}`` the time from nothing imported to the end of the first
+``env.step``. ``repeats`` sets how many calls are timed (medians are taken by the caller).
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import sys
+import time
+
+
+def _reference(N: int):
+    import numpy as np
+
+    from ratff_gym.references import default_move, fourth_order_reference
+
+    x = fourth_order_reference(default_move(), 1.0 / 2500.0, pre=500)
+    return np.concatenate([x, np.full(N - x.size, x[-1])])
+
+
+def _basis(kind: str):
+    from ratff_gym import Polynomial, Rational
+
+    return Rational() if kind == "rational" else Polynomial()
+
+
+def _timed(fn, args_list):
+    times = []
+    for args in args_list:
+        gc.disable()
+        start = time.perf_counter()
+        fn(*args)
+        times.append(time.perf_counter() - start)
+        gc.enable()
+    return times
+
+
+def run_task(task: dict) -> dict:
+    kind = task["kind"]
+    if kind == "first_trial":  # must come first in its process
+        start = time.perf_counter()
+        import numpy as np
+
+        from ratff_gym import FlexibleStageEnv
+
+        env = FlexibleStageEnv(noise_std=1e-8)
+        env.reset(seed=0)
+        env.step(np.zeros(env.basis.n_params))
+        return {"seconds": time.perf_counter() - start}
+    if kind == "import":
+        start = time.perf_counter()
+        import control  # noqa: F401
+        import gymnasium  # noqa: F401
+        import matplotlib  # noqa: F401
+        import numpy  # noqa: F401
+        import scipy.linalg  # noqa: F401
+        import scipy.signal  # noqa: F401
+        deps = time.perf_counter() - start
+        start = time.perf_counter()
+        import ratff_gym  # noqa: F401
+        return {"deps_s": deps, "seconds": time.perf_counter() - start}
+    import gymnasium as gym
+    import numpy as np
+
+    from ratff_gym import FlexibleStageEnv
+
+    N = int(task["N"])
+    thetas = np.asarray(task["thetas"], dtype=float)
+    noise = float(task.get("noise", 1e-8))
+    r = _reference(N)
+    repeats = int(task.get("repeats", 5))
+    if kind == "trial":
+        env = FlexibleStageEnv(reference=r, basis=_basis(task.get("basis", "rational")), noise_std=noise)
+        env.reset(seed=0)
+        env.step(thetas[0])
+        idx = np.arange(repeats) % len(thetas)
+        return {"times": _timed(env.step, [(thetas[i],) for i in idx])}
+    if kind == "sequential":
+        env = FlexibleStageEnv(reference=r, basis=_basis(task.get("basis", "rational")), noise_std=noise)
+        env.reset(seed=0)
+        env.step(thetas[0])
+
+        def loop():
+            for th in thetas:
+                env.step(th)
+        return {"times": _timed(loop, [()] * repeats)}
+    if kind == "vector":
+        import ratff_gym  # noqa: F401  (registers the ids)
+
+        venv = gym.make_vec("ratff_gym/FlexibleStage-v0", num_envs=len(thetas), vectorization_mode="vector_entry_point",
+                            reference=r, basis=_basis(task.get("basis", "rational")), noise_std=noise)
+        venv.reset(seed=0)
+        venv.step(thetas)
+        return {"times": _timed(venv.step, [(thetas,)] * repeats)}
+    raise ValueError(f"unknown task kind {kind!r}")
+
+
+def main(argv: list[str]) -> int:
+    tasks = json.loads(argv[0]) if argv else json.load(sys.stdin)
+    print(json.dumps([run_task(t) for t in tasks]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
