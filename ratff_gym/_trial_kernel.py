@@ -173,72 +173,135 @@ def run_block(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, del
 
 
 @njit(cache=True)
-def binv_sections(re, im, count, stable_inversion, real_tol, info_eps, ext_eps, ext_cap):
-    """Sections of B(theta)^-1 for each row from its poles (``re + 1j im`` of ``[i, :count[i]]``, closed
-    under conjugation; a root counts as real when |imag| <= real_tol max(1, |p|)), built straight from
-    the paired roots.
+def binv_sections(xi_re, xi_im, count, lead, tau, stable_inversion, real_tol, unit_tol, info_eps, ext_eps,
+                  ext_cap):
+    """Sections of B(theta)^-1 for each row from the roots of B in xi (``xi_re + 1j xi_im`` of
+    ``[i, :count[i]]``, closed under conjugation; ``lead`` the leading coefficient of B), built straight
+    from the paired roots: poles p = 1/(1 - tau xi) (a root counts as real when |imag| <= real_tol
+    max(1, |p|)), gain of B^-1 = 1/(lead prod((1 - tau xi)/tau)).
 
-    Returns (causal, anti, anti_gain, rho_anti, n_pre, n_post, n_ext): causal sections (rows, m, 5) of
-    the stable poles (all poles when ``stable_inversion`` is False), each [1, 0, 0, a1, a2];
-    anticausal sections (rows, m, 5) of the anti-stable poles in reversed time, a = 1/p, each a strictly
-    causal rho/(1 - a rho) or rho^2/((1 - a rho)(1 - conj(a) rho)), with gain prod(-a) in
-    ``anti_gain``; ``rho_anti`` the largest |a| (0 without anti-stable poles); the samples the
-    anti-stable and stable tails need to fall below ``info_eps`` (n_pre, n_post: always of the stable
-    inversion split) and the backward continuation to ``ext_eps`` (n_ext, at most ``ext_cap``).
-    Unused sections are identities [1, 0, 0, 0, 0].
+    Returns (causal, anti, gain, n_pre, n_post, n_ext, tail, needs, status, bad): causal sections
+    (rows, mc, 5) of the stable poles (all poles when ``stable_inversion`` is False), each
+    [1, 0, 0, a1, a2]; anticausal sections (rows, ma, 5) of the anti-stable poles in reversed time,
+    a = 1/p, each a strictly causal rho/(1 - a rho) or rho^2/((1 - a rho)(1 - conj(a) rho)); ``gain`` the
+    gain of B^-1 times the anticausal gain prod(-a); the samples the anti-stable and stable tails need to
+    fall below ``info_eps`` (n_pre, n_post: of the stable inversion split) and the backward continuation to
+    ``ext_eps`` (n_ext, at most ``ext_cap``) with the relative size ``tail`` of what it leaves out;
+    ``needs`` (an anti-stable pole); ``status`` 0 (fine), 1 (a pole at z = infinity), 2 (a pole on the unit
+    circle, within unit_tol) or 3 (a non-finite pole), with the offending pole in ``bad`` (re, im). Unused
+    sections are identities [1, 0, 0, 0, 0]; mc and ma are the most sections any row needs (at least 1).
     """
-    rows, m = re.shape
-    m = max(m, 1)
-    causal = np.zeros((rows, m, 5))
-    anti = np.zeros((rows, m, 5))
-    anti_gain = np.ones(rows)
-    rho_anti = np.zeros(rows)
+    rows, m = xi_re.shape
+    pr = np.zeros((rows, max(m, 1)))
+    pi = np.zeros((rows, max(m, 1)))
+    gain = np.ones(rows)
     n_pre = np.zeros(rows, dtype=np.int64)
     n_post = np.zeros(rows, dtype=np.int64)
     n_ext = np.zeros(rows, dtype=np.int64)
-    re_c = np.empty(m)
-    re_a = np.empty(m)
+    tail = np.zeros(rows)
+    needs = np.zeros(rows, dtype=np.bool_)
+    status = np.zeros(rows, dtype=np.int64)
+    bad = np.zeros((rows, 2))
+    n_c = np.zeros(rows, dtype=np.int64)
+    n_a = np.zeros(rows, dtype=np.int64)
     for i in range(rows):
-        for s in range(m):
+        g_re = lead[i]
+        g_im = 0.0
+        n_real_c = 0
+        n_real_a = 0
+        n_cplx_c = 0
+        n_cplx_a = 0
+        for j in range(count[i]):
+            w_re = 1.0 - tau * xi_re[i, j]
+            w_im = -tau * xi_im[i, j]
+            w2 = w_re * w_re + w_im * w_im
+            if np.sqrt(w2) < 1e-12:
+                status[i] = 1
+                continue
+            # gain product: g *= w / tau
+            t_re = (g_re * w_re - g_im * w_im) / tau
+            g_im = (g_re * w_im + g_im * w_re) / tau
+            g_re = t_re
+            p_re = w_re / w2
+            p_im = -w_im / w2
+            pr[i, j] = p_re
+            pi[i, j] = p_im
+            mag = np.sqrt(p_re * p_re + p_im * p_im)
+            if not (np.isfinite(p_re) and np.isfinite(p_im)):
+                status[i] = 3
+                bad[i, 0], bad[i, 1] = p_re, p_im
+                continue
+            if abs(mag - 1.0) < unit_tol and status[i] == 0:
+                status[i] = 2
+                bad[i, 0], bad[i, 1] = p_re, p_im
+            is_real = abs(p_im) <= real_tol * max(1.0, mag)
+            backward = stable_inversion and mag > 1.0
+            if mag > 1.0:
+                needs[i] = True
+            if backward:
+                if is_real:
+                    n_real_a += 1
+                elif p_im > 0:
+                    n_cplx_a += 1
+            else:
+                if is_real:
+                    n_real_c += 1
+                elif p_im > 0:
+                    n_cplx_c += 1
+        gain[i] = 1.0 / g_re if count[i] > 0 else 1.0
+        n_c[i] = n_cplx_c + (n_real_c + 1) // 2
+        n_a[i] = n_cplx_a + (n_real_a + 1) // 2
+    mc = max(1, int(n_c.max())) if rows > 0 else 1
+    ma = max(1, int(n_a.max())) if rows > 0 else 1
+    causal = np.zeros((rows, mc, 5))
+    anti = np.zeros((rows, ma, 5))
+    re_c = np.empty(max(m, 1))
+    re_a = np.empty(max(m, 1))
+    for i in range(rows):
+        for s in range(mc):
             causal[i, s, 0] = 1.0
+        for s in range(ma):
             anti[i, s, 0] = 1.0
+        if status[i] != 0:
+            continue
         nc = 0
         na = 0
         n_re_c = 0
         n_re_a = 0
         rho_out = 0.0  # largest 1/|p| of the anti-stable poles (info)
         rho_in = 0.0  # largest |p| of the stable poles (info)
+        rho_anti = 0.0
         for j in range(count[i]):
-            pr = re[i, j]
-            pi = im[i, j]
-            mag2 = pr * pr + pi * pi
+            p_re = pr[i, j]
+            p_im = pi[i, j]
+            mag2 = p_re * p_re + p_im * p_im
             mag = np.sqrt(mag2)
-            is_real = abs(pi) <= real_tol * max(1.0, mag)
+            is_real = abs(p_im) <= real_tol * max(1.0, mag)
             if mag > 1.0:
                 rho_out = max(rho_out, 1.0 / mag)
             elif mag > rho_in:
                 rho_in = mag
             if stable_inversion and mag > 1.0:
-                ar = pr / mag2  # a = 1/p = conj(p)/|p|^2
-                ai = -pi / mag2
-                rho_anti[i] = max(rho_anti[i], 1.0 / mag)
+                ar = p_re / mag2  # a = 1/p = conj(p)/|p|^2
+                ai = -p_im / mag2
+                rho_anti = max(rho_anti, 1.0 / mag)
                 if is_real:
                     re_a[n_re_a] = ar
                     n_re_a += 1
-                    anti_gain[i] *= -ar
+                    gain[i] *= -ar
                 elif ai < 0:  # p in the upper half plane
                     anti[i, na, 0] = 0.0
                     anti[i, na, 2] = 1.0
                     anti[i, na, 3] = -2.0 * ar
                     anti[i, na, 4] = ar * ar + ai * ai
-                    anti_gain[i] *= ar * ar + ai * ai  # (-a)(-conj a) = |a|^2
+                    gain[i] *= ar * ar + ai * ai  # (-a)(-conj a) = |a|^2
                     na += 1
             else:
                 if is_real:
-                    re_c[n_re_c] = pr
+                    re_c[n_re_c] = p_re
                     n_re_c += 1
-                elif pi > 0:
-                    causal[i, nc, 3] = -2.0 * pr
+                elif p_im > 0:
+                    causal[i, nc, 3] = -2.0 * p_re
                     causal[i, nc, 4] = mag2
                     nc += 1
         _insertion_sort(re_c, n_re_c)
@@ -263,8 +326,9 @@ def binv_sections(re, im, count, stable_inversion, real_tol, info_eps, ext_eps, 
             na += 1
         n_pre[i] = _decay(rho_out, info_eps)
         n_post[i] = _decay(rho_in, info_eps)
-        n_ext[i] = min(_decay(rho_anti[i], ext_eps), ext_cap)
-    return causal, anti, anti_gain, rho_anti, n_pre, n_post, n_ext
+        n_ext[i] = min(_decay(rho_anti, ext_eps), ext_cap)
+        tail[i] = rho_anti ** n_ext[i] if rho_anti > 0 else 0.0
+    return causal, anti, gain, n_pre, n_post, n_ext, tail, needs, status, bad
 
 
 @njit(cache=True)

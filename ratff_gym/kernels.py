@@ -99,16 +99,17 @@ def _roots_xi(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Roots in xi of each row's B (padded with zeros), their count per row and the leading coefficients.
     Rows of the same degree share one stacked eigenvalue call on numpy.roots' companion matrices."""
     rows, width = coeffs.shape
-    nonzero = coeffs != 0.0
-    degree = width - 1 - np.argmax(nonzero[:, ::-1], axis=1)
     roots = np.zeros((rows, max(width - 1, 1)), dtype=complex)
+    if np.all(coeffs[:, -1] != 0.0):  # the common case: every row has the full degree
+        degree = np.full(rows, width - 1)
+        groups = [(width - 1, slice(None))]
+    else:
+        degree = width - 1 - np.argmax(coeffs[:, ::-1] != 0.0, axis=1)
+        groups = [(int(d), np.flatnonzero(degree == d)) for d in np.unique(degree) if d > 0]
     lead = coeffs[np.arange(rows), degree]
-    for d in np.unique(degree):
-        if d == 0:
-            continue
-        idx = np.flatnonzero(degree == d)
+    for d, idx in groups:
         desc = coeffs[idx, d::-1]  # descending powers, leading coefficient first
-        comp = np.zeros((idx.size, d, d))
+        comp = np.zeros((desc.shape[0], d, d))
         comp[:, 0, :] = -desc[:, 1:] / desc[:, :1]
         if d > 1:
             comp[:, np.arange(1, d), np.arange(d - 1)] = 1.0
@@ -120,45 +121,26 @@ def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: i
     """B(theta)^-1 for each row of ``thetas`` (rows, n_params) of a rational basis. Raises
     :class:`UnitCircleRootError` for a pole on the unit circle and ValueError for a pole at infinity, as
     the reference path does."""
-    tau = basis.time_scale
     coeffs = _denominator_coefficients(basis, thetas[:, basis.n_a:])
     xi, count, lead = _roots_xi(coeffs)
-    valid = np.arange(xi.shape[1])[None, :] < count[:, None]
-    w = np.where(valid, 1.0 - tau * xi, 1.0)
-    if np.any(np.abs(w) < 1e-12):
-        raise ValueError("B(theta) has a root at xi = 1/tau (a pole at z = infinity): C_ff would be "
-                         "improper; change theta_B")
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        poles = np.where(valid, 1.0 / w, 0.0)
-        gain_b = np.where(count > 0, (lead * np.prod(w / tau, axis=1)).real, 1.0)
-    if not np.all(np.isfinite(poles)):
-        raise ValueError(f"poles must be finite, got {poles[~np.all(np.isfinite(poles), axis=1)][0]}")
-    mag = np.abs(poles)
-    on_circle = valid & (np.abs(mag - 1.0) < UNIT_CIRCLE_TOL)
-    if np.any(on_circle):
-        bad = poles[on_circle][0]
+    causal, anti, gain, n_pre, n_post, n_ext, tail, needs, status, bad = kernel_module().binv_sections(
+        np.ascontiguousarray(xi.real), np.ascontiguousarray(xi.imag), count.astype(np.int64), lead,
+        float(basis.time_scale), bool(stable_inversion), REAL_TOL, UNIT_CIRCLE_TOL, INFO_EPS, EXTENSION_EPS,
+        max_extension(N))
+    if np.any(status):
+        code = int(status[status != 0][0])
+        row = int(np.flatnonzero(status)[0])
+        p = complex(bad[row, 0], bad[row, 1])
+        if code == 1:
+            raise ValueError("B(theta) has a root at xi = 1/tau (a pole at z = infinity): C_ff would be "
+                             "improper; change theta_B")
+        if code == 3:
+            raise ValueError(f"poles must be finite, got {p}")
         raise UnitCircleRootError(
-            f"pole at z = {bad:.12g} (|z| = {abs(bad):.12g}) lies on the unit circle; such a filter "
+            f"pole at z = {p:.12g} (|z| = {abs(p):.12g}) lies on the unit circle; such a filter "
             f"has no bounded inverse (stable inversion needs | |z| - 1 | > {UNIT_CIRCLE_TOL:g}); "
             "regularise or change the parameters")
-    causal, anti, anti_gain, rho_anti, n_pre, n_post, n_ext = kernel_module().binv_sections(
-        np.ascontiguousarray(poles.real), np.ascontiguousarray(poles.imag), count.astype(np.int64),
-        bool(stable_inversion), REAL_TOL, INFO_EPS, EXTENSION_EPS, max_extension(N))
-    causal, anti = _drop_identities(causal), _drop_identities(anti)
-    needs = np.any(valid & (mag > 1.0), axis=1)
-    with np.errstate(under="ignore"):
-        tail = np.where(rho_anti > 0, rho_anti ** n_ext, 0.0)
-    return InverseDenominators(causal, anti, anti_gain / gain_b, n_ext, tail, needs, n_pre, n_post)
-
-
-_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
-
-
-def _drop_identities(sec: np.ndarray) -> np.ndarray:
-    """Sections (rows, slots, 5) without the slots that are identities in every row (at least one kept)."""
-    keep = ~np.all(sec == _IDENTITY, axis=(0, 2))
-    keep[0] = True
-    return sec if np.all(keep) else np.ascontiguousarray(sec[:, keep])
+    return InverseDenominators(causal, anti, gain, n_ext, tail, needs, n_pre, n_post)
 
 
 def _as_rows(a: np.ndarray, N: int, tail: tuple[int, ...] = ()) -> np.ndarray:

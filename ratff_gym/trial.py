@@ -139,10 +139,11 @@ class TrialRunner:
             self.__dict__["_sections"] = cached
         return cached
 
-    def run_batch(self, thetas: np.ndarray, task: Task, rngs) -> BatchResult:
+    def run_batch(self, thetas: np.ndarray, task: Task, rngs, out: tuple | None = None) -> BatchResult:
         """Trials of every row of ``thetas`` (rows, n_params) on ``task`` (one task shared by all rows, or
         one per row), row i with noise and disturbance drawn from ``rngs[i]`` in the order of the single
-        env (disturbance, then noise). Rows are filtered in the compiled kernel in blocks."""
+        env (disturbance, then noise). Rows are filtered in the compiled kernel in blocks. ``out``: three
+        (rows, N) float64 arrays to write e, y and f into (else they are allocated)."""
         thetas = np.asarray(thetas, dtype=float)
         rows = thetas.shape[0]
         rngs = list(rngs)
@@ -151,7 +152,11 @@ class TrialRunner:
         N = task.r.shape[-1]
         if not kernels.enabled():
             return self._reference_batch(thetas, task, rngs)
-        E, Y, F = np.empty((rows, N)), np.empty((rows, N)), np.empty((rows, N))
+        if out is not None and all(a.shape == (rows, N) and a.dtype == np.float64 and a.flags.c_contiguous
+                                   for a in out):
+            E, Y, F = out
+        else:
+            E, Y, F = np.empty((rows, N)), np.empty((rows, N)), np.empty((rows, N))
         binv = None
         if isinstance(self.basis, FreeSignal):
             mode, psi, sp_psi = kernels.MODE_FREE, None, None

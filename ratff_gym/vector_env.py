@@ -13,13 +13,17 @@ the last seeded reset; info dicts carry every key of the single env's info with 
 unknown reset options raise ``ValueError`` as in the single env. Rendering is not supported: a
 ``render_mode`` is refused at construction (render single envs, e.g. through ``SyncVectorEnv``).
 
-Observations: ``e`` and ``y`` are new arrays of every step; ``r`` is a read-only array of the tasks'
-references (a broadcast view when all rows share one reference), so that a step at batch 256 and
-N = 1e5 allocates only e, y and f (three (256, N) float64 arrays) plus cache-sized buffers.
+Observations: ``e`` and ``y`` (and ``info["f"]``) are arrays of this step, never overwritten while
+anyone still holds them: a step writes into the previous step's arrays only when nothing but the env
+refers to them any more (CPython reference counts), which spares the page faults of fresh (batch, N)
+allocations (at batch 256 and N = 1e5 they cost more than the trials). ``r`` is a read-only array of
+the tasks' references (a broadcast view when all rows share one reference), so that a step allocates
+at most e, y and f (three (batch, N) float64 arrays) plus cache-sized buffers.
 """
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
@@ -65,8 +69,8 @@ class FlexibleStageVectorEnv(VectorEnv):
         self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         self._references: np.ndarray | None = None  # (num_envs, N) when rows have their own tasks
         self._task: Task = self.env._task
-        self._last_e = np.zeros((self.num_envs, self.N))
-        self._last_y = np.zeros((self.num_envs, self.N))
+        # e, y, f of the last step (or reset): the last observation, and buffers for the next step
+        self._buffers = [np.zeros((self.num_envs, self.N)), np.zeros((self.num_envs, self.N)), None]
 
     @property
     def controller(self):
@@ -164,11 +168,11 @@ class FlexibleStageVectorEnv(VectorEnv):
             self._set_references(R)
         elif self._references is not None and np.all(mask):
             self._set_references(None)
-        self._last_e = self._last_e.copy()
-        self._last_y = self._last_y.copy()
-        self._last_e[mask] = 0.0
-        self._last_y[mask] = 0.0
-        obs = {"r": self._observed_r(), "e": self._last_e.copy(), "y": self._last_y.copy()}
+        last_e, last_y = self._buffers[0].copy(), self._buffers[1].copy()
+        last_e[mask] = 0.0
+        last_y[mask] = 0.0
+        self._buffers = [last_e, last_y, None]
+        obs = {"r": self._observed_r(), "e": last_e.copy(), "y": last_y.copy()}
         feedback = np.zeros(self.num_envs)
         feedback[mask] = np.broadcast_to(np.asarray(self._task.feedback_cost, dtype=float), (self.num_envs,))[mask]
         return obs, {"feedback_cost": feedback, "_feedback_cost": mask.copy()}
@@ -187,14 +191,22 @@ class FlexibleStageVectorEnv(VectorEnv):
                 self.basis.check_theta(thetas[row])
             except ValueError as err:
                 raise ValueError(f"actions row {row}: {err}") from None
-        result = self.env._runner.run_batch(thetas, self._task, self._rngs)
-        self._last_e, self._last_y = result.e, result.y
+        result = self.env._runner.run_batch(thetas, self._task, self._rngs, self._free_buffers())
+        self._buffers = [result.e, result.y, result.info["f"]]
         obs = {"r": self._observed_r(), "e": result.e, "y": result.y}
         info = {}
         ones = np.ones(self.num_envs, dtype=bool)
         for key, value in result.info.items():
             info[key], info[f"_{key}"] = value, ones.copy()
         return obs, result.reward, ones, ~ones, info
+
+    def _free_buffers(self) -> tuple | None:
+        """The last step's e, y, f when only this env refers to them (2 = the list's reference and
+        getrefcount's argument), else None (new arrays are allocated)."""
+        bufs = self._buffers
+        if bufs[2] is None or any(sys.getrefcount(bufs[i]) != 2 for i in range(3)):
+            return None
+        return bufs[0], bufs[1], bufs[2]
 
     def render(self):
         """Not supported (see the class doc): returns None."""

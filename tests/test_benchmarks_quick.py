@@ -82,3 +82,20 @@ def test_files_and_report(quick_run):
     for heading in ("## Machine", "## Against the references", "## Vector env throughput", "## Targets"):
         assert heading in report
     assert not list(out.glob("*.tmp"))  # atomic writes leave no temporary files
+
+
+def test_issue_12_targets_are_measured(quick_run):
+    """The quick variant also runs the issue-12 cases (against the issue's figures, no reference tree):
+    every row has a finite measurement; ratios are positive where a reference exists."""
+    out, _ = quick_run
+    with open(out / "limits.csv", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    cases = {r["case"] for r in rows}
+    assert {"trial", "vector env", "forced_response", "memory", "import"} <= cases
+    for r in rows:
+        assert _float(r["ours"]) > 0, r
+        if r["reference"] != "":
+            assert _float(r["reference"]) > 0 and _float(r["ratio"]) > 0, r
+    memory = next(r for r in rows if r["case"] == "memory")
+    assert 0 < _float(memory["ratio"]) < 10  # the peak in (batch, N) arrays: e, y, f and a block buffer
+    assert "## Near the machine's limit (issue 12)" in (out / "results.md").read_text(encoding="utf-8")

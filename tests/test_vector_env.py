@@ -299,3 +299,29 @@ def test_step_info_has_every_single_env_key_with_masks():
         assert np.asarray(info[key]).shape[0] == NUM_ENVS
     assert info["f"].shape == (NUM_ENVS, venv.unwrapped.N)
     assert info["needs_stable_inversion"].tolist() == [False, True, False, False]
+
+
+def test_a_step_never_overwrites_arrays_the_caller_still_holds():
+    """Buffers are reused only once nobody else refers to them: held observations, views and info arrays
+    keep their values through later steps."""
+    venv = make_vec(noise_std=1e-8)
+    venv.reset(seed=0)
+    obs, _, _, _, info = venv.step(thetas("rational"))
+    e, y, f = obs["e"].copy(), obs["y"].copy(), info["f"].copy()
+    view = obs["e"][2]
+    view_copy = view.copy()
+    del obs["y"]  # partly released: still not reused while e and f are held
+    for _ in range(3):
+        venv.step(thetas("rational") * 1.01)
+    np.testing.assert_array_equal(obs["e"], e)
+    np.testing.assert_array_equal(info["f"], f)
+    np.testing.assert_array_equal(view, view_copy)
+    del obs, info, view
+    first = venv.step(thetas("rational"))[0]
+    address = first["e"].ctypes.data
+    del first
+    second = venv.step(thetas("rational") * 1.02)[0]  # released: written into the same memory, new values
+    assert second["e"].ctypes.data == address
+    assert not np.allclose(second["e"], e)
+    np.testing.assert_array_equal(second["y"], second["r"] - second["e"])
+    assert y.shape == second["y"].shape
