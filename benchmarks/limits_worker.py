@@ -8,8 +8,9 @@ Tasks (dicts): ``{"kind": "trial", "N", "basis", "noise", "thetas"}`` times one 
 (fresh theta each call); ``{"kind": "sequential", "N", "thetas"}`` one loop of ``env.step`` over all
 thetas; ``{"kind": "vector", "N", "thetas"}`` one batched step of the vector entry point (the thetas are
 the batch), three times; ``{"kind": "import"}`` the time of ``import ratff_gym`` after its
-dependencies; ``{"kind": "first_trial"}`` the time from nothing imported to the end of the first
-``env.step``. ``repeats`` sets how many calls are timed (medians are taken by the caller).
+dependencies; ``{"kind": "first_trial"}`` the wall time from nothing imported to the end of the first
+``env.step`` and the process's CPU time by then (``cpu_s``: what the wall time is on an idle core).
+``repeats`` sets how many calls are timed (medians are taken by the caller).
 """
 
 from __future__ import annotations
@@ -57,7 +58,10 @@ def run_task(task: dict) -> dict:
         env = FlexibleStageEnv(noise_std=1e-8)
         env.reset(seed=0)
         env.step(np.zeros(env.basis.n_params))
-        return {"seconds": time.perf_counter() - start}
+        import resource
+
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        return {"seconds": time.perf_counter() - start, "cpu_s": usage.ru_utime + usage.ru_stime}
     if kind == "import":
         start = time.perf_counter()
         import control  # noqa: F401

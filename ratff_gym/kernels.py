@@ -143,8 +143,13 @@ def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: i
     return InverseDenominators(causal, anti, gain, n_ext, tail, needs, n_pre, n_post)
 
 
+_NONE_3D = np.zeros((1, 1, 1))
+
+
 def _as_rows(a: np.ndarray, N: int, tail: tuple[int, ...] = ()) -> np.ndarray:
-    return np.ascontiguousarray(np.asarray(a, dtype=float).reshape((-1, N) + tail))
+    """``a`` with a leading row axis (a view when it is already contiguous float64)."""
+    a = a.reshape((-1, N) + tail) if a.dtype == np.float64 else np.asarray(a, dtype=float).reshape((-1, N) + tail)
+    return a if a.flags.c_contiguous else np.ascontiguousarray(a)
 
 
 def run_trials(mode: int, thetas: np.ndarray, r: np.ndarray, Sr: np.ndarray, psi: np.ndarray | None,
@@ -157,8 +162,8 @@ def run_trials(mode: int, thetas: np.ndarray, r: np.ndarray, Sr: np.ndarray, psi
     rows, N = E.shape
     r, Sr = _as_rows(r, N), _as_rows(Sr, N)
     n_cols = 1 if psi is None else psi.shape[-1]
-    psi = np.zeros((1, 1, 1)) if psi is None else _as_rows(psi, N, (n_cols,))
-    sp_psi = np.zeros((1, 1, 1)) if sp_psi is None else _as_rows(sp_psi, N, (n_cols,))
+    psi = _NONE_3D if psi is None else _as_rows(psi, N, (n_cols,))
+    sp_psi = _NONE_3D if sp_psi is None else _as_rows(sp_psi, N, (n_cols,))
     if binv is None:
         ident = np.zeros((rows, 1, 5))
         ident[:, :, 0] = 1.0
@@ -166,7 +171,8 @@ def run_trials(mode: int, thetas: np.ndarray, r: np.ndarray, Sr: np.ndarray, psi
         gain, n_ext = np.ones(rows), np.zeros(rows, dtype=np.int64)
     else:
         causal, anti, gain, n_ext = binv.causal, binv.anti, binv.gain, binv.n_ext
-    weight = np.ascontiguousarray(np.atleast_1d(np.asarray(weight, dtype=float)))
+    if not (isinstance(weight, np.ndarray) and weight.ndim == 1 and weight.dtype == np.float64):
+        weight = np.ascontiguousarray(np.atleast_1d(np.asarray(weight, dtype=float)))
     ext = np.empty(max(int(n_ext.max(initial=0)), 1))
     cost, peak = np.empty(rows), np.empty(rows)
     finite = np.empty(rows, dtype=np.bool_)

@@ -184,8 +184,11 @@ class TrialRunner:
                     g.standard_normal(N, out=noise[j])
             return noise, dist
 
+        weight = self.__dict__.get("_weight_row")
+        if weight is None:
+            weight = self.__dict__["_weight_row"] = np.ascontiguousarray(np.atleast_1d(np.asarray(self.weight, float)))
         cost, peak, f_finite = kernels.run_trials(mode, kernel_thetas, task.r, task.Sr, psi, sp_psi, binv, S, SP,
-                                               self.weight, draw, self.noise_std, E, Y, F)
+                                                  weight, draw, self.noise_std, E, Y, F)
         return self._finish_batch(E, Y, F, thetas, cost, peak, f_finite, task, binv, rows)
 
     def _finish_batch(self, E, Y, F, thetas, cost, peak, f_finite, task, binv, rows) -> BatchResult:
