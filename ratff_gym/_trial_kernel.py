@@ -14,6 +14,8 @@ after the move has ended never enters the subnormal range, where arithmetic is 2
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -28,7 +30,7 @@ MODE_LINEAR = 1  # f = (Psi r) theta and SP f = (SP Psi r) theta from the task's
 MODE_FREE = 2  # f = theta (a signal of N samples)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _section_chain(sec, z, x):
     """Push one sample x through the cascade ``sec`` with states ``z`` (updated); return the output."""
     for s in range(sec.shape[0]):
@@ -39,7 +41,7 @@ def _section_chain(sec, z, x):
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _flush(z):
     for s in range(z.shape[0]):
         for j in range(2):
@@ -47,7 +49,7 @@ def _flush(z):
                 z[s, j] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _steady_state(sec, z, c):
     """Set the states of the cascade to the steady state of a constant input c (no pole at z = 1)."""
     for s in range(sec.shape[0]):
@@ -57,7 +59,7 @@ def _steady_state(sec, z, c):
         c = y
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _dot(a, b):
     acc = 0.0
     for j in range(a.shape[0]):
@@ -65,7 +67,7 @@ def _dot(a, b):
     return acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_block(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
               weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
     """Trials of a block of rows (row i of theta, E, Y, F, ...). Shared task arrays have one leading row
@@ -172,7 +174,7 @@ def run_block(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, del
         f_finite[i] = finite
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def binv_sections(xi_re, xi_im, count, lead, tau, stable_inversion, real_tol, unit_tol, info_eps, ext_eps,
                   ext_cap):
     """Sections of B(theta)^-1 for each row from the roots of B in xi (``xi_re + 1j xi_im`` of
@@ -215,7 +217,7 @@ def binv_sections(xi_re, xi_im, count, lead, tau, stable_inversion, real_tol, un
             w_re = 1.0 - tau * xi_re[i, j]
             w_im = -tau * xi_im[i, j]
             w2 = w_re * w_re + w_im * w_im
-            if np.sqrt(w2) < 1e-12:
+            if math.sqrt(w2) < 1e-12:
                 status[i] = 1
                 continue
             # gain product: g *= w / tau
@@ -226,8 +228,8 @@ def binv_sections(xi_re, xi_im, count, lead, tau, stable_inversion, real_tol, un
             p_im = -w_im / w2
             pr[i, j] = p_re
             pi[i, j] = p_im
-            mag = np.sqrt(p_re * p_re + p_im * p_im)
-            if not (np.isfinite(p_re) and np.isfinite(p_im)):
+            mag = math.sqrt(p_re * p_re + p_im * p_im)
+            if not (math.isfinite(p_re) and math.isfinite(p_im)):
                 status[i] = 3
                 bad[i, 0], bad[i, 1] = p_re, p_im
                 continue
@@ -251,8 +253,11 @@ def binv_sections(xi_re, xi_im, count, lead, tau, stable_inversion, real_tol, un
         gain[i] = 1.0 / g_re if count[i] > 0 else 1.0
         n_c[i] = n_cplx_c + (n_real_c + 1) // 2
         n_a[i] = n_cplx_a + (n_real_a + 1) // 2
-    mc = max(1, int(n_c.max())) if rows > 0 else 1
-    ma = max(1, int(n_a.max())) if rows > 0 else 1
+    mc = 1
+    ma = 1
+    for i in range(rows):
+        mc = max(mc, n_c[i])
+        ma = max(ma, n_a[i])
     causal = np.zeros((rows, mc, 5))
     anti = np.zeros((rows, ma, 5))
     re_c = np.empty(max(m, 1))
@@ -275,7 +280,7 @@ def binv_sections(xi_re, xi_im, count, lead, tau, stable_inversion, real_tol, un
             p_re = pr[i, j]
             p_im = pi[i, j]
             mag2 = p_re * p_re + p_im * p_im
-            mag = np.sqrt(mag2)
+            mag = math.sqrt(mag2)
             is_real = abs(p_im) <= real_tol * max(1.0, mag)
             if mag > 1.0:
                 rho_out = max(rho_out, 1.0 / mag)
@@ -304,7 +309,13 @@ def binv_sections(xi_re, xi_im, count, lead, tau, stable_inversion, real_tol, un
                     causal[i, nc, 3] = -2.0 * p_re
                     causal[i, nc, 4] = mag2
                     nc += 1
-        _insertion_sort(re_c, n_re_c)
+        for j in range(1, n_re_c):  # insertion sort of the real poles
+            v = re_c[j]
+            q = j - 1
+            while q >= 0 and re_c[q] > v:
+                re_c[q + 1] = re_c[q]
+                q -= 1
+            re_c[q + 1] = v
         for j in range(0, n_re_c - 1, 2):
             causal[i, nc, 3] = -(re_c[j] + re_c[j + 1])
             causal[i, nc, 4] = re_c[j] * re_c[j + 1]
@@ -312,7 +323,13 @@ def binv_sections(xi_re, xi_im, count, lead, tau, stable_inversion, real_tol, un
         if n_re_c % 2 == 1:
             causal[i, nc, 3] = -re_c[n_re_c - 1]
             nc += 1
-        _insertion_sort(re_a, n_re_a)
+        for j in range(1, n_re_a):  # insertion sort of the real poles
+            v = re_a[j]
+            q = j - 1
+            while q >= 0 and re_a[q] > v:
+                re_a[q + 1] = re_a[q]
+                q -= 1
+            re_a[q + 1] = v
         for j in range(0, n_re_a - 1, 2):
             anti[i, na, 0] = 0.0
             anti[i, na, 2] = 1.0
@@ -324,35 +341,16 @@ def binv_sections(xi_re, xi_im, count, lead, tau, stable_inversion, real_tol, un
             anti[i, na, 1] = 1.0
             anti[i, na, 3] = -re_a[n_re_a - 1]
             na += 1
-        n_pre[i] = _decay(rho_out, info_eps)
-        n_post[i] = _decay(rho_in, info_eps)
-        n_ext[i] = min(_decay(rho_anti, ext_eps), ext_cap)
-        tail[i] = rho_anti ** n_ext[i] if rho_anti > 0 else 0.0
+        # samples for a geometric tail with ratio rho to fall below eps (as inversion.decay_samples)
+        n_pre[i] = int(math.ceil(math.log(info_eps) / math.log(rho_out))) if rho_out > 0 else 0
+        n_post[i] = int(math.ceil(math.log(info_eps) / math.log(rho_in))) if rho_in > 0 else 0
+        n_ext[i] = min(int(math.ceil(math.log(ext_eps) / math.log(rho_anti))), ext_cap) if rho_anti > 0 else 0
+        tail[i] = math.exp(n_ext[i] * math.log(rho_anti)) if rho_anti > 0 else 0.0
     return causal, anti, gain, n_pre, n_post, n_ext, tail, needs, status, bad
 
 
-@njit(cache=True)
-def _insertion_sort(a, n):
-    for j in range(1, n):
-        v = a[j]
-        k = j - 1
-        while k >= 0 and a[k] > v:
-            a[k + 1] = a[k]
-            k -= 1
-        a[k + 1] = v
-
-
-@njit(cache=True)
-def _decay(rho, eps):
-    """Samples for a geometric tail with ratio rho (< 1) to fall below eps (0 when rho is 0), as
-    ``ratff_gym.inversion.decay_samples``."""
-    if rho <= 0.0:
-        return 0
-    return int(np.ceil(np.log(eps) / np.log(rho)))
-
-
 # --- GENERATED (tools/gen_trial_kernel.py) ---
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_block_fast(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
                    weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
     """``run_block`` with the filter states in local variables: for at most 6 sections of S and of SP

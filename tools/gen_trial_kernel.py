@@ -71,7 +71,7 @@ def generate() -> str:
     L, B = MAX_LOOP, MAX_BINV
     i1, i2, i3, i4 = " " * 4, " " * 8, " " * 12, " " * 16
     src = [
-        "@njit(cache=True)",
+        "@njit(cache=True, error_model=\"numpy\")",
         "def run_block_fast(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,",
         "                   weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):",
         f'    """``run_block`` with the filter states in local variables: for at most {L} sections of S and of SP',
