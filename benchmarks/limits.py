@@ -253,6 +253,8 @@ class Limits:
         venv = gym.make_vec(ENV_ID, num_envs=cfg.batch, vectorization_mode="vector_entry_point", reference=p.r,
                             basis=basis_of("rational"), noise_std=NOISE_STD)
         venv.reset(seed=0)
+        venv.step(thetas)  # warm-up (the first step allocates the arrays the next ones reuse)
+        env.step(thetas[0])
         seq, vec = [], []
         for _ in range(2):
             t = time.perf_counter()
@@ -278,15 +280,16 @@ class Limits:
         venv.reset(seed=0)
         held = venv.step(thetas)  # the caller still holds these: the next step allocates new e, y, f
         peaks = []
-        for _ in range(2):
+        for release in (False, True):
+            if release:  # the caller has dropped every earlier step: the env writes into the last arrays
+                del held
+                held = None
             gc.collect()
             tracemalloc.start()
             tracemalloc.reset_peak()
             out = venv.step(thetas)
             peaks.append(tracemalloc.get_traced_memory()[1])
             tracemalloc.stop()
-            del held
-            held = out  # second round: the first round's arrays were released, so they are reused
             del out
         del held
         venv.close()
@@ -307,6 +310,18 @@ class Limits:
                   "thetas": self.thetas(N, self.config.repeats, kind)} for kind in ("polynomial", "rational")]
         idle_ours, idle_ref = self.compare(tasks)
         busy_ours, busy_ref = self.compare(tasks, busy=True)
+        one_ours, one_ref = self.compare(tasks, extra_env=BUSY_ENV, busy=True)
+        for i, kind in enumerate(("polynomial", "rational")):
+            threads = _median(busy_ours[i]) / _median(one_ours[i])
+            note = f"ours {_median(one_ours[i]) * 1e3:.2f} ms with BLAS on one thread, " \
+                   f"{_median(busy_ours[i]) * 1e3:.2f} ms with the default BLAS threads"
+            if one_ref[i]:
+                note += f"; reference tree {_median(busy_ref[i]) / _median(one_ref[i]):.2f}x " \
+                        f"({_median(one_ref[i]) * 1e3:.2f} -> {_median(busy_ref[i]) * 1e3:.2f} ms)"
+            self.rows.append(_row(
+                target=f"{kind} trial beside two busy processes: default BLAS threads vs one thread (at most 1.5x)",
+                case="BLAS threads", N=N, ours=_median(busy_ours[i]), reference=_median(one_ours[i]), ratio=threads,
+                goal=1.5, holds=threads <= 1.5, note=note))
         for i, kind in enumerate(("polynomial", "rational")):
             slow = _median(busy_ours[i]) / _median(idle_ours[i])
             note = f"ours {_median(idle_ours[i]) * 1e3:.2f} ms without, {_median(busy_ours[i]) * 1e3:.2f} ms with"
@@ -358,9 +373,8 @@ def limits_table(rows: list[dict]) -> str:
     for r in rows:
         holds = {True: "yes", False: "no", None: "-"}[r["holds"]]
         ratio = "-" if r["ratio"] is None else fmt_num(r["ratio"], 3, "x")
-        goal = "-" if r["goal"] is None else (f"<= {r['goal']:g}" if r["case"] in ("memory", "under load", "import",
-                                                                                     "first trial")
-                                              else f">= {r['goal']:g}x")
+        at_most = r["case"] in ("memory", "under load", "BLAS threads", "import", "first trial")
+        goal = "-" if r["goal"] is None else (f"<= {r['goal']:g}" if at_most else f">= {r['goal']:g}x")
         n = "" if r["N"] is None else f"{r['N']:,}"
         batch = "" if r["batch"] is None else str(r["batch"])
         body.append([r["target"], n, batch, value(r, "ours"), value(r, "reference"), ratio, goal, holds,
