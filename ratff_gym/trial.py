@@ -9,6 +9,7 @@ against.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -129,8 +130,8 @@ class TrialRunner:
         """One trial: returns (e, y, cost, reward, info)."""
         if not kernels.enabled():
             return self.run_reference(theta, task, rng)
-        theta = np.asarray(theta, dtype=float)
-        return self.run_batch(theta[None, :], task, [rng]).single()
+        thetas = np.asarray(theta, dtype=float)[None, :]
+        return self._finish_single(*self._kernel_trials(thetas, task, [rng], None), thetas, task)
 
     def _loop_sections(self) -> tuple[kernels.LoopSections, kernels.LoopSections]:
         cached = self.__dict__.get("_sections")
@@ -149,9 +150,14 @@ class TrialRunner:
         rngs = list(rngs)
         if len(rngs) != rows:
             raise ValueError(f"need one generator per row: {rows} rows, {len(rngs)} generators")
-        N = task.r.shape[-1]
         if not kernels.enabled():
             return self._reference_batch(thetas, task, rngs)
+        E, Y, F, cost, peak, f_finite, binv = self._kernel_trials(thetas, task, rngs, out)
+        return self._finish_batch(E, Y, F, thetas, cost, peak, f_finite, task, binv, rows)
+
+    def _kernel_trials(self, thetas: np.ndarray, task: Task, rngs: list, out: tuple | None):
+        """The compiled trials of every row: (E, Y, F, cost, max|e|, all(isfinite(f)), B^-1 set-up)."""
+        rows, N = thetas.shape[0], task.r.shape[-1]
         if out is not None and all(a.shape == (rows, N) and a.dtype == np.float64 and a.flags.c_contiguous
                                    for a in out):
             E, Y, F = out
@@ -189,7 +195,36 @@ class TrialRunner:
             weight = self.__dict__["_weight_row"] = np.ascontiguousarray(np.atleast_1d(np.asarray(self.weight, float)))
         cost, peak, f_finite = kernels.run_trials(mode, kernel_thetas, task.r, task.Sr, psi, sp_psi, binv, S, SP,
                                                   weight, draw, self.noise_std, E, Y, F)
-        return self._finish_batch(E, Y, F, thetas, cost, peak, f_finite, task, binv, rows)
+        return E, Y, F, cost, peak, f_finite, binv
+
+    def _finish_single(self, E, Y, F, cost, peak, f_finite, binv, thetas, task):
+        """Row 0 as the single env's (e, y, cost, reward, info), with Python scalars (the same values as
+        ``run_batch(...).single()``, without the batch's array bookkeeping)."""
+        c, feedback_cost = float(cost[0]), float(task.feedback_cost)
+        diverged = not (math.isfinite(c) and bool(f_finite[0]) and float(peak[0]) <= DIVERGED_VALUE)
+        e, y, f = E[0], Y[0], F[0]
+        if diverged:
+            e[:] = np.clip(np.nan_to_num(e, nan=DIVERGED_VALUE), -DIVERGED_VALUE, DIVERGED_VALUE)
+            f[:] = np.clip(np.nan_to_num(f, nan=DIVERGED_VALUE), -DIVERGED_VALUE, DIVERGED_VALUE)
+            np.subtract(task.r, e, out=y)
+            c, reward = math.inf, -DIVERGED_VALUE
+        else:
+            reward = max(-c / feedback_cost, -DIVERGED_VALUE)
+        start, end = (int(x) for x in task.window)
+        si = bool(self.stable_inversion)
+        if binv is None:
+            needs, n_pre, n_post, tail = False, 0, 0, 0.0
+        else:
+            needs, n_post = bool(binv.needs_stable_inversion[0]), int(binv.n_post[0])
+            n_pre, tail = (int(binv.n_pre[0]), float(binv.tail[0])) if si else (0, 0.0)
+        info = {
+            "needs_stable_inversion": needs, "stable_inversion_used": needs and si, "n_pre_needed": n_pre,
+            "n_post_needed": n_post, "n_pre_available": start, "n_post_available": e.size - 1 - end,
+            "preactuation_truncated": n_pre > start, "inversion_tail": tail, "cost": c,
+            "normalized_cost": c / feedback_cost, "feedback_cost": feedback_cost, "f": f, "theta": thetas[0].copy(),
+            "diverged": diverged,
+        }
+        return e, y, c, float(reward), info
 
     def _finish_batch(self, E, Y, F, thetas, cost, peak, f_finite, task, binv, rows) -> BatchResult:
         """Divergence (non-finite cost or f, or max|e| > DIVERGED_VALUE: clipped rows), rewards and info."""
