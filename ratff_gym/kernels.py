@@ -83,16 +83,32 @@ class InverseDenominators:
     n_post: np.ndarray  # (rows,) int
 
 
+_POWERS: dict = {}
+
+
 def _denominator_coefficients(basis, theta_b: np.ndarray) -> np.ndarray:
     """Coefficients of B in ascending powers of xi for each row (the rule of ``Rational``: a term whose
     largest gain |theta_q| (2/tau)^q is below 1e-9 is dropped)."""
-    rows = theta_b.shape[0]
-    q = np.array(basis.denominator, dtype=int)
-    coeffs = np.zeros((rows, int(q.max()) + 1))
+    key = (basis.denominator, basis.time_scale)
+    if key not in _POWERS:
+        q = np.array(basis.denominator, dtype=int)
+        _POWERS[key] = (q, (2.0 / basis.time_scale) ** q.astype(float), int(q.max()) + 1)
+    q, nyquist_gain, width = _POWERS[key]
+    coeffs = np.zeros((theta_b.shape[0], width))
     coeffs[:, 0] = 1.0
-    small = np.abs(theta_b) * (2.0 / basis.time_scale) ** q.astype(float) < 1e-9
-    coeffs[:, q] = np.where(small, 0.0, theta_b)
+    coeffs[:, q] = np.where(np.abs(theta_b) * nyquist_gain < 1e-9, 0.0, theta_b)
     return coeffs
+
+
+def _eigvals(a: np.ndarray) -> np.ndarray:
+    """Eigenvalues (complex) of a stack of real square matrices: numpy's LAPACK gufunc directly (the
+    public ``numpy.linalg.eigvals`` costs more in checks than the 3 x 3 problems here); a matrix on which
+    LAPACK does not converge gives NaNs, which the caller refuses as non-finite poles."""
+    gufunc = getattr(getattr(np.linalg, "_umath_linalg", None), "eigvals", None)
+    if gufunc is None:
+        return np.linalg.eigvals(a).astype(complex)
+    with np.errstate(all="ignore"):
+        return gufunc(a, signature="d->D")
 
 
 def _roots_xi(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -113,7 +129,7 @@ def _roots_xi(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         comp[:, 0, :] = -desc[:, 1:] / desc[:, :1]
         if d > 1:
             comp[:, np.arange(1, d), np.arange(d - 1)] = 1.0
-        roots[idx, :d] = np.linalg.eigvals(comp)
+        roots[idx, :d] = _eigvals(comp)
     return roots, degree, lead
 
 
