@@ -49,38 +49,17 @@ def causal_matrix(filt: ZpkFilter, N: int) -> np.ndarray:
     return toeplitz(h, np.zeros(N))
 
 
-def _lower_times_upper(hc: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """L U for the lower-triangular Toeplitz L of hc and the upper-triangular Toeplitz U of g (both on
-    the window), in O(N^2): (L U)[n, j] = hc[n] g[j] + (L U)[n-1, j-1]."""
-    N = hc.size
-    P = np.empty((N, N))
-    P[0] = hc[0] * g
-    for n in range(1, N):
-        row, prev = P[n], P[n - 1]
-        np.multiply(g, hc[n], out=row)
-        row[1:] += prev[:-1]
-    return P
-
-
 def two_sided_matrix(filt: NoncausalFilter, N: int) -> np.ndarray:
     """The N x N matrix of a two-sided (stably inverted) filter on the window: M x = filt.apply(x).
 
-    ``NoncausalFilter.apply`` advances the input (delay < 0), runs the anticausal part backward from
-    rest at the end of the window and the causal part forward from rest at its start, so M = L U S:
-    S the advance (a column shift), U the upper-triangular Toeplitz matrix of the anticausal part's
-    impulse response, L the lower-triangular one of the causal part; L U is formed directly in O(N^2).
-    The last column is the response to a unit input held beyond the window (the signal at rest after
-    the trial), one filter pass."""
-    unit = np.eye(1, N).ravel()
-    hc = filt.causal.apply(unit)
-    if filt.anticausal is None:
-        M = toeplitz(hc, np.zeros(N))
-    else:
-        M = _lower_times_upper(hc, filt.anticausal.apply(unit))
-    advance = max(0, -filt.delay)
-    if advance:
-        M[:, advance:] = M[:, : N - advance].copy()
-        M[:, :advance] = 0.0
+    ``NoncausalFilter.apply`` is the two-sided filter restricted to the window, the input zero before it
+    (its stable inversion is exact there), so M is the Toeplitz matrix of the two-sided impulse response
+    h[k], k = -(N-1)..N-1 (one filter pass over a unit impulse in the middle of 2N - 1 samples). The last
+    column is the response to a unit input held beyond the window (the signal at rest after the trial),
+    one more filter pass."""
+    impulse = np.eye(1, 2 * N - 1, N - 1).ravel()
+    h = filt.apply(impulse, hold_end=False)
+    M = toeplitz(h[N - 1 :], h[N - 1 :: -1])
     M[:, -1] = filt.apply(np.eye(1, N, N - 1).ravel(), hold_end=True)
     return M
 
