@@ -62,7 +62,8 @@ class FlexibleStageEnv(gym.Env):
     ``feedback_cost``, ``f`` (N), ``theta``, ``needs_stable_inversion``, ``stable_inversion_used``,
     ``n_pre_needed``/``n_pre_available`` and ``n_post_needed``/``n_post_available`` (samples of pre- and
     post-actuation the feedforward needs and the reference's padding gives), ``preactuation_truncated``,
-    ``diverged``.
+    ``inversion_tail`` (relative size of the stable inversion's pre-window tail left out: at most 1e-18
+    unless a pole is extremely close to the unit circle), ``diverged``.
 
     ## Arguments
     ``stage``: a built-in stage ("wafer", "bolder", "noncollocated") used when plant and controller are
