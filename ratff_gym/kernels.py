@@ -1,0 +1,226 @@
+"""Compiled trials for a batch of parameter vectors: the fast path of :class:`ratff_gym.trial.TrialRunner`.
+
+For each row (its own theta) one backward and one forward pass over the trial:
+
+- backward (rational bases): x = (Psi_A r) theta_A formed on the fly, the anti-stable part of
+  B(theta)^-1 from the end of the window (the input held at rest beyond it) and on before the window
+  until its tail is below ``EXTENSION_EPS`` (the pre-actuation the window cannot hold still sets the
+  state of the causal part: the result is the exact two-sided filter on the window, not a truncation);
+- forward: the causal part of B^-1 gives f, then SP (f + d), S v, e = S r - SP (f + d) - S v, y = r - e,
+  the cost sum_t w_t e_t^2 and max|e| in the same loop.
+
+B(theta)^-1 is built for all rows at once: roots of B in xi by one stacked eigenvalue call on the
+companion matrices (the same matrices ``numpy.roots`` forms, so the same roots as the reference path),
+mapped to z and turned into second-order sections straight from the paired roots. No BLAS call is made
+per trial (the regressor products are loops in the kernel), so trials never start BLAS threads.
+
+numba and the compiled kernel load on the first trial, not on ``import ratff_gym``; the compiled code is
+cached on disk (numba ``cache=True``), so only the first process after an install compiles it.
+Set ``RATFF_GYM_KERNEL=0`` to run every trial on the scipy reference path instead.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .inversion import EXTENSION_EPS, UNIT_CIRCLE_TOL, UnitCircleRootError, max_extension
+
+#: Samples of the noise and disturbance buffers filled per block of rows (about 1 MB each).
+BLOCK_SAMPLES = 1 << 17
+#: Roots with |imag| <= this times max(1, |p|) count as real (as in ``ratff_gym.filters``).
+REAL_TOL = 1e-12
+#: Relative size at which the pre- and post-actuation of info's n_pre/n_post count as decayed.
+INFO_EPS = 1e-10
+
+#: Kernel modes (the values of ``ratff_gym._trial_kernel``).
+MODE_RATIONAL, MODE_LINEAR, MODE_FREE = 0, 1, 2
+
+_kernel = None
+_blas_controller = None
+
+
+def single_threaded_blas():
+    """A context in which BLAS runs on one thread (``threadpoolctl``): for code that still makes small
+    BLAS products per trial (the scipy reference path), so that parallel workers do not oversubscribe
+    the cores. Entering it costs ~0.1 ms, so the compiled path makes no BLAS call instead."""
+    global _blas_controller
+    if _blas_controller is None:
+        from threadpoolctl import ThreadpoolController
+
+        _blas_controller = ThreadpoolController()
+    return _blas_controller.limit(limits=1, user_api="blas")
+
+
+def enabled() -> bool:
+    """False when ``RATFF_GYM_KERNEL=0`` asks for the scipy reference path."""
+    return os.environ.get("RATFF_GYM_KERNEL", "1") != "0"
+
+
+def kernel_module():
+    """The compiled kernel module (imports numba and compiles or loads the cache on first use)."""
+    global _kernel
+    if _kernel is None:
+        from . import _trial_kernel
+
+        _kernel = _trial_kernel
+    return _kernel
+
+
+@dataclass(frozen=True)
+class InverseDenominators:
+    """B(theta)^-1 of a batch of rows as kernel input, with what the info dict reports per row."""
+
+    causal: np.ndarray  # (rows, m, 5) sections of the causal part
+    anti: np.ndarray  # (rows, m, 5) sections of the anti-stable part in reversed time
+    gain: np.ndarray  # (rows,) 1/gain of B times the anticausal gain
+    n_ext: np.ndarray  # (rows,) samples the anticausal tail is continued before the window
+    tail: np.ndarray  # (rows,) relative size of the anticausal tail left out before the window
+    needs_stable_inversion: np.ndarray  # (rows,) bool
+    n_pre: np.ndarray  # (rows,) int
+    n_post: np.ndarray  # (rows,) int
+
+
+_POWERS: dict = {}
+
+
+def _denominator_coefficients(basis, theta_b: np.ndarray) -> np.ndarray:
+    """Coefficients of B in ascending powers of xi for each row (the rule of ``Rational``: a term whose
+    largest gain |theta_q| (2/tau)^q is below 1e-9 is dropped)."""
+    key = (basis.denominator, basis.time_scale)
+    if key not in _POWERS:
+        q = np.array(basis.denominator, dtype=int)
+        _POWERS[key] = (q, (2.0 / basis.time_scale) ** q.astype(float), int(q.max()) + 1)
+    q, nyquist_gain, width = _POWERS[key]
+    coeffs = np.zeros((theta_b.shape[0], width))
+    coeffs[:, 0] = 1.0
+    coeffs[:, q] = np.where(np.abs(theta_b) * nyquist_gain < 1e-9, 0.0, theta_b)
+    return coeffs
+
+
+def _eigvals(a: np.ndarray) -> np.ndarray:
+    """Eigenvalues (complex) of a stack of real square matrices: numpy's LAPACK gufunc directly (the
+    public ``numpy.linalg.eigvals`` costs more in checks than the 3 x 3 problems here); a matrix on which
+    LAPACK does not converge gives NaNs, which the caller refuses as non-finite poles."""
+    gufunc = getattr(getattr(np.linalg, "_umath_linalg", None), "eigvals", None)
+    if gufunc is None:
+        return np.linalg.eigvals(a).astype(complex)
+    with np.errstate(all="ignore"):
+        return gufunc(a, signature="d->D")
+
+
+def _roots_xi(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Roots in xi of each row's B (padded with zeros), their count per row and the leading coefficients.
+    Rows of the same degree share one stacked eigenvalue call on numpy.roots' companion matrices."""
+    rows, width = coeffs.shape
+    roots = np.zeros((rows, max(width - 1, 1)), dtype=complex)
+    if np.all(coeffs[:, -1] != 0.0):  # the common case: every row has the full degree
+        degree = np.full(rows, width - 1)
+        groups = [(width - 1, slice(None))]
+    else:
+        degree = width - 1 - np.argmax(coeffs[:, ::-1] != 0.0, axis=1)
+        groups = [(int(d), np.flatnonzero(degree == d)) for d in np.unique(degree) if d > 0]
+    lead = coeffs[np.arange(rows), degree]
+    for d, idx in groups:
+        desc = coeffs[idx, d::-1]  # descending powers, leading coefficient first
+        comp = np.zeros((desc.shape[0], d, d))
+        comp[:, 0, :] = -desc[:, 1:] / desc[:, :1]
+        if d > 1:
+            comp[:, np.arange(1, d), np.arange(d - 1)] = 1.0
+        roots[idx, :d] = _eigvals(comp)
+    return roots, degree, lead
+
+
+def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: int) -> InverseDenominators:
+    """B(theta)^-1 for each row of ``thetas`` (rows, n_params) of a rational basis. Raises
+    :class:`UnitCircleRootError` for a pole on the unit circle and ValueError for a pole at infinity, as
+    the reference path does."""
+    coeffs = _denominator_coefficients(basis, thetas[:, basis.n_a:])
+    xi, count, lead = _roots_xi(coeffs)
+    causal, anti, gain, n_pre, n_post, n_ext, tail, needs, status, bad = kernel_module().binv_sections(
+        np.ascontiguousarray(xi.real), np.ascontiguousarray(xi.imag), count.astype(np.int64), lead,
+        float(basis.time_scale), bool(stable_inversion), REAL_TOL, UNIT_CIRCLE_TOL, INFO_EPS, EXTENSION_EPS,
+        max_extension(N))
+    if np.any(status):
+        code = int(status[status != 0][0])
+        row = int(np.flatnonzero(status)[0])
+        p = complex(bad[row, 0], bad[row, 1])
+        if code == 1:
+            raise ValueError("B(theta) has a root at xi = 1/tau (a pole at z = infinity): C_ff would be "
+                             "improper; change theta_B")
+        if code == 3:
+            raise ValueError(f"poles must be finite, got {p}")
+        raise UnitCircleRootError(
+            f"pole at z = {p:.12g} (|z| = {abs(p):.12g}) lies on the unit circle; such a filter "
+            f"has no bounded inverse (stable inversion needs | |z| - 1 | > {UNIT_CIRCLE_TOL:g}); "
+            "regularise or change the parameters")
+    return InverseDenominators(causal, anti, gain, n_ext, tail, needs, n_pre, n_post)
+
+
+_NONE_3D = np.zeros((1, 1, 1))
+
+
+def _as_rows(a: np.ndarray, N: int, tail: tuple[int, ...] = ()) -> np.ndarray:
+    """``a`` with a leading row axis (a view when it is already contiguous float64)."""
+    a = a.reshape((-1, N) + tail) if a.dtype == np.float64 else np.asarray(a, dtype=float).reshape((-1, N) + tail)
+    return a if a.flags.c_contiguous else np.ascontiguousarray(a)
+
+
+def run_trials(mode: int, thetas: np.ndarray, r: np.ndarray, Sr: np.ndarray, psi: np.ndarray | None,
+               sp_psi: np.ndarray | None, binv: InverseDenominators | None, S, SP, weight,
+               draw_rows, noise_std: float, E: np.ndarray, Y: np.ndarray, F: np.ndarray):
+    """Run the trials of every row in blocks; fills E, Y, F (rows, N) and returns (cost, max|e|,
+    all(isfinite(f))) per row. ``draw_rows(start, stop, noise, dist)`` fills the block's standard normals
+    and disturbance forces (arrays with zero columns when absent), row by row from each row's generator."""
+    k = kernel_module()
+    rows, N = E.shape
+    r, Sr = _as_rows(r, N), _as_rows(Sr, N)
+    n_cols = 1 if psi is None else psi.shape[-1]
+    psi = _NONE_3D if psi is None else _as_rows(psi, N, (n_cols,))
+    sp_psi = _NONE_3D if sp_psi is None else _as_rows(sp_psi, N, (n_cols,))
+    if binv is None:
+        ident = np.zeros((rows, 1, 5))
+        ident[:, :, 0] = 1.0
+        causal = anti = ident
+        gain, n_ext = np.ones(rows), np.zeros(rows, dtype=np.int64)
+    else:
+        causal, anti, gain, n_ext = binv.causal, binv.anti, binv.gain, binv.n_ext
+    if not (isinstance(weight, np.ndarray) and weight.ndim == 1 and weight.dtype == np.float64):
+        weight = np.ascontiguousarray(np.atleast_1d(np.asarray(weight, dtype=float)))
+    ext = np.empty(max(int(n_ext.max(initial=0)), 1))
+    cost, peak = np.empty(rows), np.empty(rows)
+    finite = np.empty(rows, dtype=np.bool_)
+    thetas = np.ascontiguousarray(thetas, dtype=float)
+    block = max(1, min(rows, BLOCK_SAMPLES // max(N, 1)))
+    run_block = k.run_block_fast if k.fits_fast(S.sections, SP.sections, causal, anti) else k.run_block
+    per_row_task = r.shape[0] > 1
+    for start in range(0, rows, block):
+        stop = min(start + block, rows)
+        noise, dist = draw_rows(start, stop)
+        sl = slice(start, stop)
+        task_sl = sl if per_row_task else slice(0, 1)
+        run_block(mode, psi[task_sl] if psi.shape[0] > 1 else psi,
+                    sp_psi[task_sl] if sp_psi.shape[0] > 1 else sp_psi, r[task_sl], Sr[task_sl], thetas[sl],
+                    causal[sl], anti[sl], gain[sl], n_ext[sl], S.sections, S.delay, SP.sections, SP.delay, weight,
+                    noise, float(noise_std), dist, E[sl], Y[sl], F[sl], cost[sl], peak[sl], finite[sl], ext)
+    return cost, peak, finite
+
+
+@dataclass(frozen=True)
+class LoopSections:
+    """A causal filter as kernel input: sections [b0, b1, b2, a1, a2] and a delay (samples >= 0)."""
+
+    sections: np.ndarray
+    delay: int
+
+    @classmethod
+    def of(cls, filt) -> LoopSections:
+        """From a :class:`ratff_gym.filters.ZpkFilter` (gain in its first section)."""
+        if filt.delay < 0:
+            raise ValueError(f"the loop filters must be causal (delay >= 0), got delay {filt.delay}")
+        sos = np.asarray(filt.sos, dtype=float)
+        if not np.allclose(sos[:, 3], 1.0):
+            sos = sos / sos[:, 3:4]
+        return cls(np.ascontiguousarray(sos[:, [0, 1, 2, 4, 5]]), int(filt.delay))
