@@ -44,7 +44,9 @@ def _compare(env: FlexibleStageEnv, theta: np.ndarray, seed: int = 3) -> dict:
     e, y, cost, reward, info = runner.run(theta, env._task, env.np_random)
     env.reset(seed=seed)
     e_ref, y_ref, cost_ref, reward_ref, info_ref = runner.run_reference(theta, env._task, env.np_random)
-    assert rel_err(e, e_ref) <= TOL
+    # rtol on e plus an atol of 1e-12 of the feedback-only error: e is the difference S r - SP f, and a
+    # feedforward that cancels most of S r (|S r| / |e| ~ 1e3) amplifies rounding in either term
+    assert np.max(np.abs(e - e_ref)) <= TOL * np.max(np.abs(e_ref)) + 1e-12 * np.max(np.abs(env._task.Sr))
     assert rel_err(y, y_ref) <= TOL
     assert rel_err(info["f"], info_ref["f"]) <= TOL
     assert cost == pytest.approx(cost_ref, rel=1e-9)
