@@ -16,10 +16,12 @@ import numpy as np
 from scipy.sparse.linalg import LinearOperator, lsqr
 
 from ratff_gym.basis import FreeSignal, Rational
+from ratff_gym.inversion import UnitCircleRootError
 from ratff_gym.loop import close_loop
+from ratff_gym.trial import motion_window
 
 from .agent import Agent
-from .nls import Prediction, levenberg_marquardt, sm_iterations
+from .nls import Prediction, TrialTrustRegion, levenberg_marquardt, noise_tolerance, sm_iterations
 
 
 def _model_loop(model, controller, Ts):
@@ -29,17 +31,202 @@ def _model_loop(model, controller, Ts):
         raise ValueError(f"model: {exc}") from exc
 
 
-class BasisILC(Agent):
-    """Norm-optimal ILC with basis functions and a model (Bolder Thm 2 for B = 1, Thm 4 / Procedure 5
-    = Blanken Procedure 1 for a rational basis).
+def _max_gain(filt) -> float:
+    """max |filt(e^{j w})| over 0 < w <= pi."""
+    w = np.exp(1j * np.linspace(1e-4, np.pi, 2048))
+    return float(np.max(np.abs(filt.freqresp(w))))
 
-    we, wf, wdf: weights of error (per sample, scalar or vector), feedforward and its change (N^-2
-    m^2 units: J is in m^2). wdf=None (default) is 0 for a polynomial basis and, for a rational one,
-    1e-3 we max|SP_hat|^2: a trust region on the change of f, whose predicted effect is exactly where
-    the model is wrong (with 10 % model errors an undamped rational update can blow up a trial).
-    gain: learning gain in (0, 1]; optimal: polish every update with
-    Levenberg-Marquardt on J itself (the SM fixed point is not a minimiser); prefilter: keep the
-    frozen B^-1 weight (False gives the extended FIR of Bolder IV-B); max_iter, tol: inner iterations.
+
+def _check_weights(we, wf, wdf) -> tuple[float | np.ndarray, float, float | None]:
+    """we (scalar or per-sample vector, >= 0, not all zero), wf >= 0, wdf >= 0 or None; ValueError otherwise."""
+    we_arr = np.asarray(we, dtype=float)
+    if we_arr.ndim > 1 or not np.all(np.isfinite(we_arr)) or np.any(we_arr < 0) or not np.any(we_arr > 0):
+        raise ValueError(f"we must be a finite non-negative weight (scalar or per-sample vector) that is not "
+                         f"all zero, got {we!r}: use e.g. we=1.0")
+    for name, value in (("wf", wf), ("wdf", wdf)):
+        if value is None and name == "wdf":
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+                or not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a finite non-negative number, got {value!r}: use {name}=0.0 for none")
+    return (float(we_arr) if we_arr.ndim == 0 else we_arr), float(wf), (None if wdf is None else float(wdf))
+
+
+TRUST_REGIONS = ("adaptive", "fixed")
+
+
+def _check_trust_region(trust_region: str) -> str:
+    if trust_region not in TRUST_REGIONS:
+        raise ValueError(f"trust_region must be one of {TRUST_REGIONS}, got {trust_region!r}")
+    return trust_region
+
+
+class _TrialTrustRegionMixin:
+    """The adaptive trust region shared by BasisILC and LiftedILC (see ``nls.TrialTrustRegion``).
+
+    Keeps the base trial (theta, e, measured cost), the proposal made from it (theta, predicted cost),
+    and an estimate of the measurement noise; subclasses provide ``_propose(r, e_base, theta_base, wdf)
+    -> (theta, predicted error cost, record)`` and ``_feedforward(theta, r)``."""
+
+    trust: TrialTrustRegion
+
+    def _tr_reset(self) -> None:
+        self.trust.reset()
+        self._base: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._proposal: tuple[np.ndarray, float] | None = None
+        self._noise_var: float | None = None
+
+    def _measured_cost(self, e: np.ndarray) -> float:
+        return float(np.sum(self.we * e * e))
+
+    def _estimate_noise(self, r: np.ndarray, e: np.ndarray, theta: np.ndarray) -> float:
+        """Weighted noise variance per sample (m^2), from the samples before the motion starts, where the
+        model's prediction of e (S_hat r - SP_hat f) is subtracted; 0 if fewer than 50 such samples."""
+        start, _ = motion_window(r)
+        if start < 50:
+            return 0.0
+        f = self._feedforward(theta, r)
+        e_model = self.model_loop.S.apply(r) - self.model_loop.SP.apply(f)
+        w = self.we if np.ndim(self.we) == 0 else self.we[:start]
+        return float(np.mean(w * (e - e_model)[:start] ** 2))
+
+    def _tolerance(self, J: float, n: int) -> float:
+        return noise_tolerance(J, self._noise_var or 0.0, n)
+
+    def _predicted_error_cost(self, r, e_base, theta_base, theta) -> float:
+        e_hat = self._predicted_error(r, e_base, theta_base, theta)
+        return np.inf if e_hat is None else self._measured_cost(e_hat)
+
+    def _tr_update(self, r, e, theta_j) -> tuple[np.ndarray, dict]:
+        J = self._measured_cost(e)
+        if self._noise_var is None:
+            self._noise_var = self._estimate_noise(r, e, theta_j)
+        verdict, extra = "start", {}
+        if self._base is not None and self._proposal is not None:
+            expected = self._proposal[0]
+            if np.allclose(theta_j, expected, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(expected), initial=0.0))):
+                extra = self._discrepancy(r, e, theta_j)
+                verdict = self.trust.judge(self._base[2], self._proposal[1], J, self._tolerance(self._base[2], e.size),
+                                           extra.get("eps2", 0.0))
+            else:
+                verdict = "restart: the applied theta is not the one proposed"
+        if verdict != "step back":
+            self._base = (np.array(theta_j, dtype=float), e.copy(), J)
+        theta_b, e_b, J_b = self._base
+        f_b = self._feedforward(theta_b, r)
+        previous = None
+        for _ in range(8):
+            wdf = self.trust.wdf
+            desired, record = self._propose(r, e_b, theta_b, wdf)
+            if self.gain != 1.0:  # the agent moves gain x (target - applied): aim at theta_b + gain (desired - theta_b)
+                desired = theta_b + self.gain * (desired - theta_b)
+            J_pred = self._predicted_error_cost(r, e_b, theta_b, desired)
+            if previous is not None and not J_pred < J_b:  # narrowed until nothing is predicted: one back
+                desired, record, J_pred, robust, wdf, self.trust.mu = previous
+                break
+            try:
+                step = float(np.sum((self._feedforward(desired, r) - f_b) ** 2))
+            except UnitCircleRootError:
+                step = np.inf
+            robust = self.trust.robust_cost(J_pred, step / float(np.max(self.we)))
+            # a step whose worst case (with the largest model error seen) could raise the cost is shortened
+            if robust <= J_b or not self.trust.can_narrow():
+                break
+            previous = (desired, record, J_pred, robust, wdf, self.trust.mu)
+            self.trust.narrow()
+            self.trust.mu = min(self.trust.mu, self.trust.model_floor * self.trust.eps2)
+        self._proposal = (desired.copy(), J_pred)
+        target = theta_j + (desired - theta_j) / self.gain
+        record.update(trust_region=verdict, wdf=wdf, robust_cost=robust, mu=self.trust.mu, predicted_error_cost=J_pred,
+                      noise_tolerance=self._tolerance(J, e.size), **extra)
+        return target, record
+
+    def _discrepancy(self, r, e, theta_j) -> dict:
+        """How far the trial was from its prediction, relative to the step: eps2 = ||e - e_hat||^2 /
+        (max|SP_hat|^2 ||f_j - f_base||^2), a lower bound on the squared relative model error."""
+        theta_b, e_b, _ = self._base
+        e_hat = self._predicted_error(r, e_b, theta_b, theta_j)
+        if e_hat is None:
+            return {}
+        df = self._feedforward(theta_j, r) - self._feedforward(theta_b, r)
+        d2 = float(np.sum((e - e_hat) ** 2)) - 2 * e.size * (self._noise_var or 0.0)
+        den = self.trust.scale / float(np.max(self.we)) * float(np.sum(df * df))
+        return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan}
+
+    def observe(self, obs, reward, terminated, truncated, info) -> None:
+        super().observe(obs, reward, terminated, truncated, info)
+        if self.last_update.get("rejected") and self.trust.adaptive:
+            # the agent's safeguard went back to the best theta: that trial becomes the base, tighter
+            self.trust.narrow()
+            self._proposal = None
+            self.last_update.update(trust_region="rejected: tighten", mu=self.trust.mu)
+
+
+class BasisILC(_TrialTrustRegionMixin, Agent):
+    """Norm-optimal ILC with basis functions and a model (Bolder Thm 2 for B = 1, Thm 4 / Procedure 5
+    = Blanken Procedure 1 for a rational basis), with a trust region that adapts to the trials.
+
+    Each update minimises J(theta) = we ||e_hat||^2 + wf ||f||^2 + W_df ||f - f_j||^2 (Bolder (3);
+    Thm 2 solves it in closed form for a polynomial basis, Thm 4 / Procedure 5 iterate it with the frozen
+    B^-1 weight, polished by Levenberg-Marquardt on J where Steiglitz-McBride cannot lower J).
+
+    **Why adapt W_df.** W_df is a trust region: it limits the step to where the model is believed. A fixed
+    W_df has no right value: the paper's W_df = 0 with an exact model gives the optimum in one trial, and
+    with a 10 %-wrong model makes the iteration oscillate (23 <-> 580 x the oracle on the default stage);
+    a fixed W_df = 1e-3 we max|SP_hat|^2 keeps it stable but stalls at 21 x the oracle whatever the model,
+    even an exact one (the damped update stops in a local minimum of J that the plain update jumps over).
+    The trials themselves say how far the model can be trusted.
+
+    **The rule** (``trust_region="adaptive"``, ``nls.TrialTrustRegion``): a trial-level
+    Levenberg-Marquardt on W_df = mu we max|SP_hat|^2. Every update is computed from the data of a *base*
+    trial and predicts its own error cost J_pred = we ||e_hat(theta_next)||^2. The next trial measures
+    J_meas. Both contain one noise floor of the same expected size, so they are compared directly, with a
+    tolerance of five standard deviations of the difference of two trials' noise terms (the noise
+    variance is estimated from the samples before the motion starts in the first trial, where the model
+    predicts e exactly; ``nls.noise_tolerance``):
+
+    - a trial worse than its base (J_meas > J_base + tol) is a failed step: *step back*, i.e. compute
+      the next theta again from the base trial's data with mu x 10 (from 0: 1e-4);
+    - otherwise the trial is the new base, and alpha = log(J_base/J_meas) / log(J_base/J_pred), the
+      share of the predicted decades the trial achieved, decides: alpha >= 0.8 (the model predicted
+      well) loosens, mu / 100, and below 1e-6 mu is 0 (Bolder's plain update, W_df = 0); alpha < 0.25
+      tightens, mu x 10; in between mu is kept; when the predicted improvement is within the noise
+      tolerance nothing is learnt and mu is kept.
+
+    Comparing decades rather than the LM gain ratio (J_base - J_meas)/(J_base - J_pred) matters at the
+    trial level: from feedback only a 10 %-wrong model still achieves 99.6 % of the predicted reduction
+    while its trial costs 1600 x the prediction, and the gain ratio would loosen straight into the
+    oscillation. The agent's ``reject_factor`` safeguard stays as the outer net; when it fires the trust
+    region tightens too. ``trust_region="fixed"`` is the papers' update with W_df as given (Bolder Thm 2,
+    Thm 4 / Procedure 5, Blanken Procedure 1).
+
+    Parameters
+    ----------
+    basis : Rational
+        A polynomial or rational basis (``ratff_gym.Polynomial`` / ``Rational``).
+    controller, Ts : the feedback controller and the sample time (s) of the env.
+    model : python-control system
+        The plant model (never the env's own plant); SP_hat is formed with ``controller``.
+    we : float or ndarray
+        Weight of the error (per sample, scalar or vector; >= 0, not all zero).
+    wf : float
+        Weight of ||f||^2 (N^-2 m^2: J is in m^2), >= 0.
+    wdf : float or None
+        Weight of ||f - f_j||^2 (N^-2 m^2), >= 0: the start of the adaptive trust region, or the fixed
+        value. None: 1e-3 we max|SP_hat|^2 for a rational basis, 0 for a polynomial one (``default_wdf``).
+    trust_region : {"adaptive", "fixed"}
+        Adapt W_df to the trials (default) or keep it (the papers' update).
+    gain : float
+        Learning gain in (0, 1].
+    optimal : bool
+        Polish every update with Levenberg-Marquardt on J itself (the SM fixed point is not a minimiser).
+    prefilter : bool
+        Keep the frozen B^-1 weight (False gives the extended FIR of Bolder IV-B).
+    max_iter, tol : inner Steiglitz-McBride iterations (>= 1) and their relative tolerance (> 0).
+    theta0 : ndarray or None
+        Start (zeros: feedback only).
+    reject_factor : float
+        The agent's safeguard (``learners.agent.Agent``).
     """
 
     name = "ILC"
@@ -47,25 +234,39 @@ class BasisILC(Agent):
     def __init__(self, basis: Rational, controller, Ts: float, model, we: float | np.ndarray = 1.0,
                  wf: float = 0.0, wdf: float | None = None, gain: float = 1.0, optimal: bool = False,
                  prefilter: bool = True, max_iter: int = 30, tol: float = 1e-10,
-                 theta0: np.ndarray | None = None, reject_factor: float = 2.0):
+                 theta0: np.ndarray | None = None, reject_factor: float = 2.0, trust_region: str = "adaptive",
+                 robust: bool | None = None):
         if not isinstance(basis, Rational):
             raise ValueError("BasisILC needs a Polynomial or Rational basis (use LiftedILC for Psi = I)")
+        self.we, self.wf, wdf = _check_weights(we, wf, wdf)
+        if isinstance(max_iter, bool) or not float(max_iter).is_integer() or max_iter < 1:
+            raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+        if not (np.isfinite(tol) and tol > 0):
+            raise ValueError(f"tol must be a positive number, got {tol!r}")
+        self.trust_region = _check_trust_region(trust_region)
         self.basis = basis.bind(Ts)
         self.model_loop = _model_loop(model, controller, Ts)
-        self.we, self.wf = we, float(wf)
-        self.wdf = float(self.default_wdf() if wdf is None else wdf)
         self.optimal, self.prefilter = bool(optimal), bool(prefilter)
         self.max_iter, self.tol = int(max_iter), float(tol)
+        scale = float(np.max(self.we)) * _max_gain(self.model_loop.SP) ** 2
+        start = self.default_wdf() if wdf is None else wdf
+        robust = self.basis.is_rational if robust is None else bool(robust)
+        self.trust = TrialTrustRegion(scale, start / scale, adaptive=trust_region == "adaptive",
+                                      model_floor=1.0 if robust else 0.0)
         kind = "rational" if self.basis.is_rational else "polynomial"
         self.name = ("ILC-optimal " if optimal else "ILC ") + kind if prefilter else "extended FIR"
         super().__init__(self.basis.n_params, theta0, gain, reject_factor)
 
+    @property
+    def wdf(self) -> float:
+        """The current weight on the change of f (N^-2 m^2)."""
+        return self.trust.wdf
+
     def default_wdf(self) -> float:
-        """The default weight on the change of f (see the class doc)."""
+        """The default start of the weight on the change of f (see the class doc)."""
         if not self.basis.is_rational:
             return 0.0
-        w = np.exp(1j * np.linspace(1e-4, np.pi, 2048))
-        return 1e-3 * float(np.max(self.we)) * float(np.max(np.abs(self.model_loop.SP.freqresp(w)))) ** 2
+        return 1e-3 * float(np.max(self.we)) * _max_gain(self.model_loop.SP) ** 2
 
     @classmethod
     def for_env(cls, env, model, **options) -> BasisILC:
@@ -76,18 +277,37 @@ class BasisILC(Agent):
 
     def _on_reset(self) -> None:
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._tr_reset()
 
     def _on_new_task(self, r: np.ndarray) -> None:
         psi = self.basis.numerator_regressors(r)
         self._cache = (r, psi, self.model_loop.SP.apply(psi.T).T)
+        self._base, self._proposal, self._noise_var = None, None, None
 
-    def _update(self, r, e, y, theta_j, info):
+    def _feedforward(self, theta: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return self.basis.apply(theta, r)
+
+    def _prediction(self, r, e_base, theta_base, wdf) -> Prediction:
         _, psi, g_psi = self._cache
-        f_j = self.basis.apply(theta_j, r)
-        e_tilde = e + self.model_loop.SP.apply(f_j)
-        pred = Prediction(self.basis, self.model_loop.SP, r, e_tilde, f_j, self.we, self.wf, self.wdf, psi, g_psi)
-        theta, record = sm_iterations(pred, theta_j, self.max_iter, self.tol, self.prefilter)
-        stalled = record["predicted_cost"] >= (1 - 1e-9) * pred.cost(theta_j)
+        f_b = self.basis.apply(theta_base, r)
+        e_tilde = e_base + self.model_loop.SP.apply(f_b)
+        return Prediction(self.basis, self.model_loop.SP, r, e_tilde, f_b, self.we, self.wf, wdf, psi, g_psi)
+
+    def _predicted_error(self, r, e_base, theta_base, theta) -> np.ndarray | None:
+        pred = self._prediction(r, e_base, theta_base, 0.0)
+        try:
+            e_hat = pred.residuals(theta)[0]
+        except UnitCircleRootError:
+            return None
+        return e_hat if np.all(np.isfinite(e_hat)) else None
+
+    def _propose(self, r, e_base, theta_base, wdf):
+        pred = self._prediction(r, e_base, theta_base, wdf)
+        # the best iterate is kept, so a Steiglitz-McBride step that first raises J may go on (it often
+        # crosses from a local minimum of J into a better basin)
+        rise = 1e3 if self.trust.adaptive else 1.1
+        theta, record = sm_iterations(pred, theta_base, self.max_iter, self.tol, self.prefilter, rise_factor=rise)
+        stalled = record["predicted_cost"] >= (1 - 1e-9) * pred.cost(theta_base)
         if self.basis.is_rational and self.prefilter and (self.optimal or stalled):
             # Steiglitz-McBride is no descent method: polish (optimal) or, when it could not lower the
             # predicted cost at all, take a Levenberg-Marquardt step on J instead
@@ -95,10 +315,14 @@ class BasisILC(Agent):
             record.update(lm, fallback="levenberg-marquardt" if stalled else "")
         return theta, record
 
+    def _update(self, r, e, y, theta_j, info):
+        return self._tr_update(r, e, theta_j)
+
 
 class ExtendedFIR(BasisILC):
     """Extended FIR (Bolder et al. IV-B): a rational basis learned with the B^-1 weight ignored, i.e.
-    one linear least-squares problem in B(theta) e_hat per trial."""
+    one linear least-squares problem in B(theta) e_hat per trial; the same adaptive trust region and
+    options as ``BasisILC``."""
 
     name = "extended FIR"
 
@@ -107,31 +331,58 @@ class ExtendedFIR(BasisILC):
             raise ValueError("ExtendedFIR needs a rational basis (numerator and denominator powers)")
         options["prefilter"] = False
         options.pop("optimal", None)
+        options.setdefault("robust", False)
         super().__init__(basis, controller, Ts, model, **options)
 
 
-class LiftedILC(Agent):
+class LiftedILC(_TrialTrustRegionMixin, Agent):
     """Classical norm-optimal ILC without basis functions (Psi = I): theta is f itself.
 
-    Each update solves min we ||e_tilde - SP_hat f||^2 + wf ||f||^2 + wdf ||f - f_j||^2 over the whole
+    Each update solves min we ||e_tilde - SP_hat f||^2 + wf ||f||^2 + W_df ||f - f_j||^2 over the whole
     signal with LSQR, where SP_hat and its adjoint are applied by filtering (forward and time-reversed),
-    so no N x N matrix is formed. ``iter_lim`` caps LSQR. wdf=None (default) is 0.01 we max|SP_hat|^2,
-    the same trust region as ``BasisILC`` uses for rational bases: without it the inverse update is
-    ill-conditioned and, with a 10 % wrong model, alternates between good and bad trials. Needs an env
-    with ``basis=FreeSignal()``; learns one reference only.
+    so no N x N matrix is formed; LSQR runs to its tolerance (``atol``, ``btol``; ``iter_lim`` is only
+    a cap against a stall, default 20 N). W_df adapts to the trials with the rule of ``BasisILC``
+    (``trust_region="adaptive"``), starting from ``wdf`` (None: 0.01 we max|SP_hat|^2); without any
+    trust region a 10 %-wrong model makes lifted ILC alternate between good and bad trials, with a
+    fixed one (``trust_region="fixed"``) it converges slowly (665 x the rational oracle after 10 trials
+    with an exact model). Needs an env with ``basis=FreeSignal()``; learns one reference only.
+
+    Parameters
+    ----------
+    N : int
+        Trial length (samples).
+    controller, Ts, model, we, wf, wdf, gain, reject_factor, trust_region : as in ``BasisILC``.
+    iter_lim : int or None
+        Cap on LSQR iterations (None: 20 N).
+    atol, btol : float
+        LSQR's stopping tolerances (relative residual of the normal equations and of the data).
     """
 
     name = "lifted ILC"
 
     def __init__(self, N: int, controller, Ts: float, model, we: float | np.ndarray = 1.0, wf: float = 0.0,
-                 wdf: float | None = None, gain: float = 1.0, iter_lim: int = 300, reject_factor: float = 2.0):
+                 wdf: float | None = None, gain: float = 1.0, iter_lim: int | None = None, reject_factor: float = 2.0,
+                 trust_region: str = "adaptive", atol: float = 1e-12, btol: float = 1e-12):
+        self.we, self.wf, wdf = _check_weights(we, wf, wdf)
+        if iter_lim is not None and (isinstance(iter_lim, bool) or not float(iter_lim).is_integer() or iter_lim < 1):
+            raise ValueError(f"iter_lim must be a positive integer or None, got {iter_lim!r}")
+        for name, value in (("atol", atol), ("btol", btol)):
+            if not (np.isfinite(value) and 0 < value < 1):
+                raise ValueError(f"{name} must be in (0, 1), got {value!r}")
+        self.trust_region = _check_trust_region(trust_region)
         self.model_loop = _model_loop(model, controller, Ts)
-        w = np.exp(1j * np.linspace(1e-4, np.pi, 2048))
-        self._scale = float(np.max(np.abs(self.model_loop.SP.freqresp(w))))
-        self.we, self.wf = np.asarray(we, dtype=float), float(wf)
-        self.wdf = 0.01 * float(np.max(self.we)) * self._scale**2 if wdf is None else float(wdf)
-        self.iter_lim = int(iter_lim)
+        self._scale = _max_gain(self.model_loop.SP)
+        scale = float(np.max(self.we)) * self._scale**2
+        start = 0.01 * scale if wdf is None else wdf
+        self.trust = TrialTrustRegion(scale, start / scale, adaptive=trust_region == "adaptive")
+        self.iter_lim = None if iter_lim is None else int(iter_lim)
+        self.atol, self.btol = float(atol), float(btol)
         super().__init__(N, None, gain, reject_factor)
+
+    @property
+    def wdf(self) -> float:
+        """The current weight on the change of f (N^-2 m^2)."""
+        return self.trust.wdf
 
     @classmethod
     def for_env(cls, env, model, **options) -> LiftedILC:
@@ -142,11 +393,24 @@ class LiftedILC(Agent):
         options.setdefault("we", u.weight)
         return cls(u.N, u.controller, u.Ts, model, **options)
 
-    def _update(self, r, e, y, f_j, info):
+    def _on_reset(self) -> None:
+        self._tr_reset()
+
+    def _on_new_task(self, r: np.ndarray) -> None:
+        self._base, self._proposal, self._noise_var = None, None, None
+
+    def _feedforward(self, theta: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return theta
+
+    def _predicted_error(self, r, e_base, f_base, f) -> np.ndarray:
+        return e_base - self.model_loop.SP.apply(f - f_base)
+
+    def solve(self, e_tilde: np.ndarray, f_prev: np.ndarray, wdf: float) -> tuple[np.ndarray, dict]:
+        """argmin_f we ||e_tilde - SP_hat f||^2 + wf ||f||^2 + wdf ||f - f_prev||^2 by LSQR (filtering only)."""
         SP = self.model_loop.SP
-        n = f_j.size
+        n = f_prev.size
         g = self._scale
-        reg = self.wf + self.wdf
+        reg = self.wf + wdf
         sw = np.sqrt(self.we)
 
         def matvec(x):  # x = g f: the operator has unit gain in its first block
@@ -154,14 +418,22 @@ class LiftedILC(Agent):
             return np.concatenate([out, np.sqrt(reg) * x / g]) if reg > 0 else out
 
         def rmatvec(v):
-            out = sw * SP.apply(v[:n][::-1])[::-1] / g
+            out = SP.apply((sw * v[:n])[::-1])[::-1] / g
             return out + np.sqrt(reg) * v[n:] / g if reg > 0 else out
 
         m = 2 * n if reg > 0 else n
         op = LinearOperator((m, n), matvec=matvec, rmatvec=rmatvec, dtype=float)
-        e_tilde = e + SP.apply(f_j)
         rhs = sw * e_tilde
         if reg > 0:
-            rhs = np.concatenate([rhs, np.sqrt(reg) * (self.wdf / reg) * f_j])
-        sol = lsqr(op, rhs, iter_lim=self.iter_lim, atol=1e-14, btol=1e-14)
-        return sol[0] / g, {"iterations": int(sol[2]), "status": f"lsqr stop {sol[1]}"}
+            rhs = np.concatenate([rhs, np.sqrt(reg) * (wdf / reg) * f_prev])
+        limit = 20 * n if self.iter_lim is None else self.iter_lim
+        sol = lsqr(op, rhs, iter_lim=limit, atol=self.atol, btol=self.btol)
+        status = {1: "converged (residual)", 2: "converged (least squares)", 7: "stopped: iter_lim"}
+        return sol[0] / g, {"iterations": int(sol[2]), "status": status.get(int(sol[1]), f"lsqr stop {sol[1]}")}
+
+    def _propose(self, r, e_base, f_base, wdf):
+        e_tilde = e_base + self.model_loop.SP.apply(f_base)
+        return self.solve(e_tilde, f_base, wdf)
+
+    def _update(self, r, e, y, f_j, info):
+        return self._tr_update(r, e, f_j)

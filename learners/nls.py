@@ -265,3 +265,96 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
     theta = np.array(theta_start, dtype=float)
     J, state = evaluate(theta)
     return _damped_descent(theta, J, state, linearise, evaluate, max_iter, tol)
+
+
+class TrialTrustRegion:
+    """A trial-level Levenberg-Marquardt rule for the weight W_df = mu * scale on the change of f.
+
+    After each trial it compares the cost the model predicted for the theta just applied (J_pred,
+    computed from the data of the base trial, cost J_base) with the cost the trial measured (J_meas),
+    allowing ``tol`` (m^2) for the measurement noise of two trials:
+
+    - ``J_meas > J_base + tol`` (the trial is worse than the one it started from): *step back* -- the
+      next update starts again from the base trial's data, with mu x ``tighten`` (at least ``restart``);
+    - otherwise the trial becomes the new base and the agreement is the share of the predicted decades
+      achieved, ``alpha = log(J_base / J_meas) / log(J_base / J_pred)``: ``alpha >= agree`` loosens
+      (mu / ``loosen``; below ``floor`` mu becomes 0, Bolder's plain update), ``alpha < poor`` tightens,
+      anything in between keeps mu. A prediction whose improvement is within ``tol`` says nothing: mu
+      is kept.
+
+    ``adaptive=False`` keeps mu = ``start`` for ever (the papers' fixed W_df). mu and every factor are
+    relative to ``scale`` (m^2 / N^2 units of W_df per unit mu)."""
+
+    def __init__(self, scale: float, start: float, adaptive: bool = True, loosen: float = 100.0,
+                 tighten: float = 10.0, agree: float = 0.8, poor: float = 0.25, floor: float = 1e-6,
+                 restart: float = 1e-4, model_floor: float = 1.0, memory: float = 1.0):
+        self.scale, self.start, self.adaptive = float(scale), float(start), bool(adaptive)
+        self.loosen, self.tighten, self.agree, self.poor = float(loosen), float(tighten), float(agree), float(poor)
+        self.floor, self.restart = float(floor), float(restart)
+        self.model_floor, self.memory = float(model_floor), float(memory)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to mu = start (a new task)."""
+        self.mu = self.start
+        self.eps2 = 0.0
+
+    @property
+    def wdf(self) -> float:
+        """The current W_df."""
+        return self.mu * self.scale
+
+    def narrow(self) -> None:
+        """mu x tighten (from 0: ``restart``)."""
+        self.mu = max(self.mu * self.tighten, self.restart)
+
+    def widen(self) -> None:
+        """mu / loosen; below ``floor`` mu becomes 0."""
+        self.mu = self.mu / self.loosen
+        if self.mu < self.floor:
+            self.mu = 0.0
+
+    def judge(self, J_base: float, J_pred: float, J_meas: float, tol: float, eps2: float = 0.0) -> str:
+        verdict = self._judge(J_base, J_pred, J_meas, tol)
+        if self.adaptive and np.isfinite(eps2):
+            self.eps2 = max(eps2, self.memory * self.eps2)
+        return verdict
+
+    def robust_cost(self, J_pred: float, step_energy: float) -> float:
+        """(sqrt(J_pred) + eps sqrt(scale ||f - f_base||^2))^2: the predicted cost plus the largest effect a
+        relative model error eps (``eps2``, the largest seen) can have on the step (triangle inequality);
+        ``step_energy`` is ||f - f_base||^2 (N^2)."""
+        return float((np.sqrt(J_pred) + np.sqrt(self.eps2 * self.scale * step_energy)) ** 2)
+
+    def can_narrow(self) -> bool:
+        """Whether mu is still below the model-error floor ``model_floor * eps2``."""
+        return self.adaptive and self.mu < self.model_floor * self.eps2
+
+    def _judge(self, J_base: float, J_pred: float, J_meas: float, tol: float) -> str:
+        """Update mu from one trial; returns the verdict: 'fixed', 'step back', 'loosen', 'tighten',
+        'keep' or 'keep (within noise)'."""
+        if not self.adaptive:
+            return "fixed"
+        if not np.isfinite(J_meas) or J_meas > J_base + tol:
+            self.narrow()
+            return "step back"
+        if not J_base - J_pred > tol:
+            return "keep (within noise)"
+        tiny = max(tol, 1e-300)
+        alpha = np.log(J_base / max(J_meas, tiny)) / np.log(J_base / max(J_pred, tiny))
+        if alpha >= self.agree:
+            self.widen()
+            return "loosen"
+        if alpha < self.poor:
+            self.narrow()
+            return "tighten"
+        return "keep"
+
+
+def noise_tolerance(J: float, per_sample: float, n: int, sigmas: float = 5.0) -> float:
+    """Tolerance (m^2) for comparing the costs of two trials with independent measurement noise:
+    ``sigmas`` standard deviations of the difference of their noise terms, for a noise-free cost J and
+    a weighted noise variance per sample ``per_sample`` (m^2) over n samples (white-noise estimate:
+    var ||n_1||^2 - ||n_2||^2 = 4 n q^2, the cross terms 2 <e, n_1 - n_2> add 8 q J)."""
+    q = max(float(per_sample), 0.0)
+    return sigmas * float(np.sqrt(4 * n * q * q + 8 * q * max(J, 0.0)))

@@ -1,0 +1,112 @@
+"""`ratff experiment model-error`: where model-based ILC and data-based IV cross as the model error grows.
+
+Blanken et al. (2016) report that ILC (with a model) and IV (data only) reach "similar final performance".
+This experiment says at which model accuracy that holds: it sweeps the model error e (mass x (1 + e),
+stiffness x (1 - e), damping x (1 + e), as Bolder et al. section V do with e = 10 %) and plots the final
+noise-free cost over the oracle of the learner's basis for rational, polynomial and lifted ILC, with IV
+(which needs no model) as a horizontal line, and reports the smallest error at which IV is better.
+
+Every cost here is the cost of the theta a learner APPLIED, evaluated on a noise-free twin of the env
+(the same stage and task, ``noise_std = 0``): the measured trial cost contains the noise floor, which
+would hide how close to the oracle a learner really is. The helpers take any env factory, so the same
+checks run on the built-in stages and on any plant a user builds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+import learners
+import ratff_gym  # noqa: F401  (registers the envs)
+from ratff_gym import FreeSignal, Polynomial, Rational, plants
+
+#: Model errors of the sweep (relative: 0.1 is 10 %).
+ERRORS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2)
+NOISE = 1e-8
+TRIALS = 11  # trial 0 (feedback only) ... trial 10
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A built-in env id and the physical two-mass stage behind it (for building wrong models)."""
+
+    env_id: str
+    truth: plants.TwoMass
+
+    def make_env(self, basis, noise_std: float) -> gym.Env:
+        return gym.make(self.env_id, basis=basis, noise_std=noise_std)
+
+    def model(self, error: float):
+        """The stage with mass x (1 + error), stiffness x (1 - error), damping x (1 + error)."""
+        return self.truth.perturbed(mass=1 + error, stiffness=1 - error, damping=1 + error).plant()
+
+
+W = plants.WAFER
+STAGES = {
+    "wafer": Stage("ratff_gym/FlexibleStage-v0", W),
+    "bolder": Stage("ratff_gym/BolderMotion-v0", plants.BOLDER),
+    "noncollocated": Stage("ratff_gym/NoncollocatedStage-v0", plants.TwoMass(W.m1, W.m2, W.k, W.c, sensor=1.3)),
+}
+
+#: learner -> (basis factory, agent factory given env and model, oracle kind)
+LEARNERS: dict[str, tuple[Callable, Callable, str]] = {
+    "ILC rational": (Rational, lambda env, model, **kw: learners.BasisILC.for_env(env, model=model, **kw), "rational"),
+    "ILC polynomial": (Polynomial, lambda env, model, **kw: learners.BasisILC.for_env(env, model=model, **kw),
+                       "polynomial"),
+    "extended FIR": (Rational, lambda env, model, **kw: learners.ExtendedFIR.for_env(env, model=model, **kw),
+                     "rational"),
+    "lifted ILC": (FreeSignal, lambda env, model, **kw: learners.LiftedILC.for_env(env, model=model, **kw),
+                   "rational"),
+    "IV rational": (Rational, lambda env, model, **kw: learners.IVFeedforward.for_env(env, **kw), "rational"),
+}
+
+
+def clean_costs(make_env: Callable[[float], gym.Env], make_agent: Callable[[gym.Env], learners.Agent],
+                trials: int = TRIALS, seed: int = 0, noise_std: float = NOISE) -> np.ndarray:
+    """Noise-free cost (m^2) of the theta applied in each trial of a run with measurement noise.
+
+    ``make_env(noise_std)`` builds the env (any stage, any task); the run uses ``make_env(noise_std)``
+    and each applied theta is evaluated once more on ``make_env(0.0)``."""
+    env, clean = make_env(noise_std), make_env(0.0)
+    records = learners.run(env, make_agent(env), trials, seed=seed)
+    clean.reset(seed=seed)
+    out = []
+    for rec in records:
+        clean.reset()
+        out.append(float(clean.step(rec["theta"])[4]["cost"]))
+    return np.array(out)
+
+
+def oracle_cost(make_env: Callable[[float], gym.Env]) -> float:
+    """The best noise-free cost of the env's basis (``learners.oracle``)."""
+    env = make_env(0.0)
+    env.reset(seed=0)
+    return float(learners.oracle(env)[1])
+
+
+def max_rise(c: np.ndarray, start: int = 1) -> float:
+    """Largest trial-to-trial cost ratio c[k+1] / c[k] for k >= start."""
+    return float(np.max(c[start + 1 :] / c[start:-1]))
+
+
+def sweep(stage: Stage, errors: Sequence[float] = ERRORS, names: Sequence[str] = tuple(LEARNERS),
+          trials: int = TRIALS, seed: int = 0, noise_std: float = NOISE, **agent_options) -> list[dict]:
+    """One row per (learner, model error): the noise-free cost curve over the oracle of its basis."""
+    oracles = {kind: oracle_cost(lambda s, b=basis: stage.make_env(b(), s))
+               for kind, basis in (("rational", Rational), ("polynomial", Polynomial))}
+    rows = []
+    for name in names:
+        basis, factory, kind = LEARNERS[name]
+        for err in (errors if name != "IV rational" else errors[:1]):
+            model = stage.model(err)
+            c = clean_costs(lambda s, b=basis: stage.make_env(b(), s),
+                            lambda env, m=model, f=factory: f(env, m, **agent_options), trials, seed, noise_std)
+            ratio = c / oracles[kind]
+            rows.append({"learner": name, "model_error": err, "oracle": kind, "trial1": ratio[1],
+                         "trial3": ratio[min(3, trials - 1)], "final": ratio[-1], "max_rise": max_rise(ratio),
+                         "curve": ratio})
+    return rows
