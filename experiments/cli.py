@@ -6,7 +6,7 @@ import argparse
 import sys
 import time
 
-EXPERIMENTS = ("bolder", "blanken", "head-to-head", "noise")
+EXPERIMENTS = ("bolder", "blanken", "head-to-head", "noise", "model-error")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -27,7 +27,8 @@ def _parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("experiment", help="reproduce a paper's figures or run a study",
                        description="Experiments: bolder (Bolder et al. V), blanken (Blanken et al. VII), "
-                                   "head-to-head (all learners incl. black-box/RL), noise (Monte Carlo).")
+                                   "head-to-head (all learners incl. black-box/RL), noise (Monte Carlo), "
+                                   "model-error (ILC against IV as the model error grows).")
     e.add_argument("name", choices=EXPERIMENTS, help="which experiment")
     e.add_argument("--out", default=None, help="output folder (default: results/NAME)")
     e.add_argument("--quick", action="store_true", help="a smaller, faster version")

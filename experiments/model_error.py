@@ -24,6 +24,8 @@ import learners
 import ratff_gym  # noqa: F401  (registers the envs)
 from ratff_gym import FreeSignal, Polynomial, Rational, plants
 
+from .output import format_table, out_dir, save_figure, write_csv
+
 #: Model errors of the sweep (relative: 0.1 is 10 %).
 ERRORS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2)
 NOISE = 1e-8
@@ -61,8 +63,11 @@ LEARNERS: dict[str, tuple[Callable, Callable, str]] = {
                      "rational"),
     "lifted ILC": (FreeSignal, lambda env, model, **kw: learners.LiftedILC.for_env(env, model=model, **kw),
                    "rational"),
-    "IV rational": (Rational, lambda env, model, **kw: learners.IVFeedforward.for_env(env, **kw), "rational"),
+    "IV rational": (Rational, lambda env, model, **kw: learners.IVFeedforward.for_env(env), "rational"),
+    "IV polynomial": (Polynomial, lambda env, model, **kw: learners.IVFeedforward.for_env(env), "polynomial"),
 }
+#: learners that need no model: run once, drawn as horizontal lines
+DATA_ONLY = ("IV rational", "IV polynomial")
 
 
 def clean_costs(make_env: Callable[[float], gym.Env], make_agent: Callable[[gym.Env], learners.Agent],
@@ -101,12 +106,77 @@ def sweep(stage: Stage, errors: Sequence[float] = ERRORS, names: Sequence[str] =
     rows = []
     for name in names:
         basis, factory, kind = LEARNERS[name]
-        for err in (errors if name != "IV rational" else errors[:1]):
+        for err in (errors if name not in DATA_ONLY else errors[:1]):
             model = stage.model(err)
             c = clean_costs(lambda s, b=basis: stage.make_env(b(), s),
                             lambda env, m=model, f=factory: f(env, m, **agent_options), trials, seed, noise_std)
             ratio = c / oracles[kind]
-            rows.append({"learner": name, "model_error": err, "oracle": kind, "trial1": ratio[1],
+            rows.append({"learner": name, "model_error": err, "oracle": kind,
+                         "final_over_rational_oracle": c[-1] / oracles["rational"], "trial1": ratio[1],
                          "trial3": ratio[min(3, trials - 1)], "final": ratio[-1], "max_rise": max_rise(ratio),
                          "curve": ratio})
     return rows
+
+
+def crossover(rows: list[dict], learner: str, iv: str = "IV rational") -> float | None:
+    """The smallest model error at which ``iv`` ends below ``learner`` (final cost over the rational
+    oracle, one yardstick for all); None when the learner is better at every error of the sweep."""
+    line = next(r["final_over_rational_oracle"] for r in rows if r["learner"] == iv)
+    worse = sorted(r["model_error"] for r in rows if r["learner"] == learner and r["final_over_rational_oracle"] > line)
+    return worse[0] if worse else None
+
+
+def main(out: str = "results/model-error", quick: bool = False, progress: bool = True, stage: str = "wafer",
+         **_) -> str:
+    """The sweep on ``stage``; writes model_error.csv and model_error.png and returns the printed table."""
+    folder = out_dir(out)
+    errors = (0.0, 0.02, 0.1) if quick else ERRORS
+    trials = 6 if quick else TRIALS
+    names = ["ILC rational", "ILC polynomial", "lifted ILC", "IV rational", "IV polynomial"]
+    iterator = names
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(names, desc="learners")
+    rows = []
+    for name in iterator:
+        rows.extend(sweep(STAGES[stage], errors, [name], trials))
+    write_csv(folder / "model_error.csv", rows)
+    cross = {name: crossover(rows, name) for name in names if name not in DATA_ONLY}
+    _plot(rows, cross, trials - 1, folder / "model_error.png", stage)
+    table = format_table([r for r in rows], ["learner", "model_error", "oracle", "trial3", "final",
+                                             "final_over_rational_oracle", "max_rise"],
+                         {"model_error": ".2f", "trial3": ".3g", "final": ".3g", "final_over_rational_oracle": ".3g",
+                          "max_rise": ".3g"})
+    lines = [f"IV rational ends below {n} from a model error of {c:.0%}" if c is not None else
+             f"{n} ends below IV rational at every model error of the sweep" for n, c in cross.items()]
+    return table + f"\n\ncosts after trial {trials - 1}, noise-free, of the applied theta; final: over the oracle " \
+                   "of the learner's basis; final_over_rational_oracle: one yardstick for all\n" + "\n".join(lines)
+
+
+def _plot(rows: list[dict], cross: dict, last: int, path, stage: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name in ("ILC rational", "ILC polynomial", "lifted ILC"):
+        pts = sorted((r["model_error"], r["final_over_rational_oracle"]) for r in rows if r["learner"] == name)
+        if not pts:
+            continue
+        x, y = zip(*pts, strict=True)
+        label = name + (f" (IV better from {cross[name]:.0%})" if cross.get(name) is not None else "")
+        ax.semilogy(100 * np.array(x), y, marker="o", label=label)
+    for name, style in (("IV rational", "-"), ("IV polynomial", ":")):
+        for r in rows:
+            if r["learner"] == name:
+                ax.axhline(r["final_over_rational_oracle"], color="k", ls=style, lw=1, label=f"{name} (no model)")
+    ax.axhline(1.0, color="grey", ls="--", lw=1, label="rational oracle")
+    ax.set_xlabel("model error e [%] (mass x (1+e), stiffness x (1-e), damping x (1+e))")
+    ax.set_ylabel(f"cost after trial {last} / rational oracle")
+    ax.set_title(f"Model-based ILC against IV as the model error grows ({stage} stage, noise {NOISE:g} m)")
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
+    save_figure(fig, path)
+    plt.close(fig)
