@@ -321,8 +321,13 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
 
 class ExtendedFIR(BasisILC):
     """Extended FIR (Bolder et al. IV-B): a rational basis learned with the B^-1 weight ignored, i.e.
-    one linear least-squares problem in B(theta) e_hat per trial; the same adaptive trust region and
-    options as ``BasisILC``."""
+    one linear least-squares problem in B(theta) e_hat per trial; options as ``BasisILC``.
+
+    The default is the paper's fixed W_df (``trust_region="fixed"``): its equation-error step is no
+    descent step for J, so the adaptive rule misjudges it. Measured with ``trust_region="adaptive"``:
+    without the model-error floor (``robust=False``) it rises 3x (default stage, 10 % model error) and
+    12.5x (non-collocated stage); with it the step is refused and the iteration stalls (1.6e3 x the
+    oracle at 10 %)."""
 
     name = "extended FIR"
 
@@ -331,6 +336,7 @@ class ExtendedFIR(BasisILC):
             raise ValueError("ExtendedFIR needs a rational basis (numerator and denominator powers)")
         options["prefilter"] = False
         options.pop("optimal", None)
+        options.setdefault("trust_region", "fixed")
         options.setdefault("robust", False)
         super().__init__(basis, controller, Ts, model, **options)
 
