@@ -115,7 +115,7 @@ class _TrialTrustRegionMixin:
         theta_b, e_b, J_b = self._base
         f_b = self._feedforward(theta_b, r)
         previous = None
-        for _ in range(8):
+        for _ in range(2):
             wdf = self.trust.wdf
             desired, record = self._propose(r, e_b, theta_b, wdf)
             if self.gain != 1.0:  # the agent moves gain x (target - applied): aim at theta_b + gain (desired - theta_b)
@@ -133,8 +133,7 @@ class _TrialTrustRegionMixin:
             if robust <= J_b or not self.trust.can_narrow():
                 break
             previous = (desired, record, J_pred, robust, wdf, self.trust.mu)
-            self.trust.narrow()
-            self.trust.mu = min(self.trust.mu, self.trust.model_floor * self.trust.eps2)
+            self.trust.mu = self.trust.model_floor * self.trust.eps2  # straight to the model-error floor
         self._proposal = (desired.copy(), J_pred)
         target = theta_j + (desired - theta_j) / self.gain
         record.update(trust_region=verdict, wdf=wdf, robust_cost=robust, mu=self.trust.mu, predicted_error_cost=J_pred,

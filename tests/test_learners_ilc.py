@@ -114,7 +114,8 @@ def test_polynomial_ilc_with_the_true_model_is_the_oracle_in_one_trial():
 
 def test_rational_ilc_with_the_true_model_and_no_trust_region_reaches_the_oracle():
     """Rational, exact model, wdf = 0: measured 1.017, 1.010, 1.005 x oracle for trials 1-3. (With the
-    default trust region the same run is slow: 540, 25, 21 x oracle.)"""
+    paper's fixed default trust region, ``trust_region="fixed"``, the same run is slow: 540, 25, 21 x
+    oracle; the adaptive one loosens it: 533, 1.04, 1.01, see ``test_ilc_trust_region``.)"""
     env = wafer_env("rational")
     agent = learners.BasisILC.for_env(env, model=plants.WAFER.plant(), wdf=0.0)
     r = costs(learners.run(env, agent, 3, seed=SEED))[1:] / oracle_result("rational")[1]
