@@ -98,6 +98,18 @@ def max_rise(c: np.ndarray, start: int = 1) -> float:
     return float(np.max(c[start + 1 :] / c[start:-1]))
 
 
+def targets_met(ratio: np.ndarray, error: float) -> dict[str, bool]:
+    """The model-based ILC targets of a noise-free cost curve over the oracle (trials 0, 1, ...):
+    exact model (error 0): within 1.05 x by trial 3; 2 % model error: within 2 x by trial 10; any
+    error: after trial 1 no trial costs more than 1.2 x the trial before."""
+    out = {"no rise > 1.2x after trial 1": max_rise(ratio) <= 1.2}
+    if error == 0 and ratio.size > 3:
+        out["within 1.05x by trial 3"] = bool(ratio[3] <= 1.05)
+    if 0 < error <= 0.02 and ratio.size > 10:
+        out["within 2x by trial 10"] = bool(ratio[10] <= 2.0)
+    return out
+
+
 def sweep(stage: Stage, errors: Sequence[float] = ERRORS, names: Sequence[str] = tuple(LEARNERS),
           trials: int = TRIALS, seed: int = 0, noise_std: float = NOISE, **agent_options) -> list[dict]:
     """One row per (learner, model error): the noise-free cost curve over the oracle of its basis."""
@@ -128,10 +140,11 @@ def crossover(rows: list[dict], learner: str, iv: str = "IV rational") -> float 
 
 def main(out: str = "results/model-error", quick: bool = False, progress: bool = True, stage: str = "wafer",
          **_) -> str:
-    """The sweep on ``stage``; writes model_error.csv and model_error.png and returns the printed table."""
+    """The sweep on ``stage`` (``quick``: model errors 0, 2 and 10 % only); writes model_error.csv and
+    model_error.png and returns the printed table."""
     folder = out_dir(out)
     errors = (0.0, 0.02, 0.1) if quick else ERRORS
-    trials = 6 if quick else TRIALS
+    trials = TRIALS
     names = ["ILC rational", "ILC polynomial", "lifted ILC", "IV rational", "IV polynomial"]
     iterator = names
     if progress:
