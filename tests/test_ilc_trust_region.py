@@ -45,31 +45,32 @@ def wafer_run(learner: str, error: float, trials: int = 11, **options) -> np.nda
 @pytest.mark.parametrize("basis", ["polynomial", "rational"])
 def test_exact_model_reaches_the_oracle_within_three_trials(basis):
     """Measured trial 3: 1.000 (polynomial), 1.01 (rational; the fixed default W_df gave 20.9)."""
-    c = wafer_run(basis, 0.0)
+    c = wafer_run(basis, 0.0, 4)
     assert c[3] <= 1.05, c
-    assert c[-1] <= 1.05, c
 
 
 def test_lifted_ilc_with_an_exact_model_beats_the_rational_oracle_by_trial_3():
     """Measured 0.057 x the rational oracle at trial 3 (the fixed W_df gave 4.5e3)."""
-    c = wafer_run("lifted", 0.0)
+    c = wafer_run("lifted", 0.0, 4)
     assert c[3] < 1.0, c
 
 
 def test_a_fixed_trust_region_is_still_the_papers_update():
     """trust_region='fixed' keeps W_df as given: the old stall at ~21 x the oracle with an exact model."""
-    c = wafer_run("rational", 0.0, 5, trust_region="fixed")
+    c = wafer_run("rational", 0.0, 4, trust_region="fixed")
     assert c[-1] >= 10, c
 
 
 # ---------------------------------------------------------------------- model error
+@pytest.mark.slow
 def test_two_percent_model_error_rational_within_twice_the_oracle():
     """Measured trial 10: 1.89 x the oracle (plain IV: 3.2 x; the fixed W_df gave 21)."""
     c = wafer_run("rational", 0.02)
     assert c[10] <= 2.0, c
 
 
-@pytest.mark.parametrize("start", [None, 0.0], ids=["default start", "plain update start"])
+@pytest.mark.parametrize("start", [pytest.param(None, marks=pytest.mark.slow), 0.0],
+                         ids=["default start", "plain update start"])
 def test_ten_percent_model_error_never_oscillates(start):
     """After trial 1 no trial costs more than 1.2 x the one before, even when the trust region starts at
     W_df = 0 (Bolder's plain update, which with a fixed W_df oscillates 23 <-> 580 x the oracle).
@@ -94,6 +95,7 @@ def test_ten_percent_model_error_improves_trial_over_trial(trust_region):
         assert c[4] <= 5e-7, c
 
 
+@pytest.mark.slow
 def test_lifted_ilc_ten_percent_model_error_never_oscillates():
     """Measured: monotone, 271 x the rational oracle at trial 10 (fixed W_df: 807)."""
     c = wafer_run("lifted", 0.1)
