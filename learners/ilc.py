@@ -105,7 +105,9 @@ class _TrialTrustRegionMixin:
         if self._base is not None and self._proposal is not None:
             expected = self._proposal[0]
             if np.allclose(theta_j, expected, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(expected), initial=0.0))):
-                extra = self._discrepancy(r, e, theta_j)
+                # a step too small to be resolved above the noise says nothing about the model error
+                resolvable = self._base[2] - self._proposal[1] > 10 * self._tolerance(self._base[2], e.size)
+                extra = self._discrepancy(r, e, theta_j) if resolvable else {}
                 verdict = self.trust.judge(self._base[2], self._proposal[1], J, self._tolerance(self._base[2], e.size),
                                            extra.get("eps2", 0.0))
             else:

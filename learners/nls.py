@@ -318,6 +318,8 @@ class TrialTrustRegion:
         verdict = self._judge(J_base, J_pred, J_meas, tol)
         if self.adaptive and np.isfinite(eps2):
             self.eps2 = max(eps2, self.memory * self.eps2)
+        if self.adaptive:
+            self.mu = max(self.mu, self.model_floor * self.eps2)
         return verdict
 
     def robust_cost(self, J_pred: float, step_energy: float) -> float:
@@ -339,7 +341,10 @@ class TrialTrustRegion:
             self.narrow()
             return "step back"
         if not J_base - J_pred > tol:
-            return "keep (within noise)"
+            # the model predicts no gain beyond the noise: widen by one decade, so that a tight W_df
+            # cannot freeze the iteration (the model-error floor still bounds it)
+            self.mu = self.mu / 10 if self.mu / 10 >= self.floor else 0.0
+            return "widen (stalled)"
         tiny = max(tol, 1e-300)
         alpha = np.log(J_base / max(J_meas, tiny)) / np.log(J_base / max(J_pred, tiny))
         if alpha >= self.agree:

@@ -49,6 +49,7 @@ def test_exact_model_reaches_the_oracle_within_three_trials(basis):
     assert c[3] <= 1.05, c
 
 
+@pytest.mark.slow
 def test_lifted_ilc_with_an_exact_model_beats_the_rational_oracle_by_trial_3():
     """Measured 0.057 x the rational oracle at trial 3 (the fixed W_df gave 4.5e3)."""
     c = wafer_run("lifted", 0.0, 4)
@@ -64,7 +65,7 @@ def test_a_fixed_trust_region_is_still_the_papers_update():
 # ---------------------------------------------------------------------- model error
 @pytest.mark.slow
 def test_two_percent_model_error_rational_within_twice_the_oracle():
-    """Measured trial 10: 1.89 x the oracle (plain IV: 3.2 x; the fixed W_df gave 21)."""
+    """Measured trial 10: 1.42 x the oracle (plain IV: 3.2 x; the fixed W_df gave 21)."""
     c = wafer_run("rational", 0.02)
     assert c[10] <= 2.0, c
 
@@ -74,7 +75,7 @@ def test_two_percent_model_error_rational_within_twice_the_oracle():
 def test_ten_percent_model_error_never_oscillates(start):
     """After trial 1 no trial costs more than 1.2 x the one before, even when the trust region starts at
     W_df = 0 (Bolder's plain update, which with a fixed W_df oscillates 23 <-> 580 x the oracle).
-    Measured trial 10: 20.1 (default start), 13.1 (start at 0); max rise 1.00."""
+    Measured trial 10 (seed 1): 20.7 (default start); max rise 1.00."""
     c = wafer_run("rational", 0.1, wdf=start)
     assert max_rise(c) <= 1.2, c
     assert c[10] <= 21.0, c
