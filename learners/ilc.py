@@ -192,7 +192,17 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
       share of the predicted decades the trial achieved, decides: alpha >= 0.8 (the model predicted
       well) loosens, mu / 100, and below 1e-6 mu is 0 (Bolder's plain update, W_df = 0); alpha < 0.25
       tightens, mu x 10; in between mu is kept; when the predicted improvement is within the noise
-      tolerance nothing is learnt and mu is kept.
+      tolerance mu / 10 (a stalled prediction must not freeze the iteration);
+    - *model-error floor* (``robust``, default for rational bases and LiftedILC): every step resolvable
+      above the noise measures eps2 = ||e_meas - e_hat||^2 / (max|SP_hat|^2 ||f - f_base||^2), a lower
+      bound on the squared relative model error along that step; mu never goes below the largest eps2
+      seen on the task. Reason: ||(SP - SP_hat) df||^2 <= eps^2 max|SP_hat|^2 ||df||^2, so with
+      W_df >= eps^2 we max|SP_hat|^2 the trust-region penalty covers the worst effect of the model error
+      on the step. A proposal whose worst case (sqrt(J_pred) + eps ||SP_hat|| ||df||)^2 exceeds J_base is
+      re-solved at the floor. Without the floor a 10 %-wrong model loosened into a trial 5x worse (and
+      into a worse basin, 430 x the oracle, on another noise seed). For a polynomial basis the floor is
+      off: the Thm 2 update is one linear least squares that converged monotonically with 10 % model
+      errors on every built-in stage, and the floor slowed it 20x.
 
     Comparing decades rather than the LM gain ratio (J_base - J_meas)/(J_base - J_pred) matters at the
     trial level: from feedback only a 10 %-wrong model still achieves 99.6 % of the predicted reduction
