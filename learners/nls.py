@@ -279,8 +279,10 @@ class TrialTrustRegion:
     - otherwise the trial becomes the new base and the agreement is the share of the predicted decades
       achieved, ``alpha = log(J_base / J_meas) / log(J_base / J_pred)``: ``alpha >= agree`` loosens
       (mu / ``loosen``; below ``floor`` mu becomes 0, Bolder's plain update), ``alpha < poor`` tightens,
-      anything in between keeps mu. A prediction whose improvement is within ``tol`` says nothing: mu
-      is kept.
+      anything in between keeps mu. A prediction whose improvement is within ``tol`` (a stall)
+      divides mu by 10.
+    - mu never goes below ``model_floor`` x the largest ``eps2`` passed in on the task (a measured
+      lower bound on the squared relative model error; ``robust_cost`` uses it to bound a proposal).
 
     ``adaptive=False`` keeps mu = ``start`` for ever (the papers' fixed W_df). mu and every factor are
     relative to ``scale`` (m^2 / N^2 units of W_df per unit mu)."""
