@@ -130,7 +130,7 @@ def test_trust_region_verdicts():
     assert tr.judge(1.0, 0.01, 1.5, tol=1e-6) == "step back" and tr.mu == pytest.approx(1e-4)
     assert tr.judge(1.0, 0.01, 0.9, tol=1e-6) == "tighten" and tr.mu == pytest.approx(1e-3)
     assert tr.judge(1.0, 0.01, 0.1, tol=1e-6) == "keep" and tr.mu == pytest.approx(1e-3)
-    assert tr.judge(1.0, 1.0 - 1e-9, 1.0, tol=1e-6) == "keep (within noise)"
+    assert tr.judge(1.0, 1.0 - 1e-9, 1.0, tol=1e-6) == "widen (stalled)" and tr.mu == pytest.approx(1e-4)
     assert tr.judge(1.0, 0.01, 1.0 + 1e-7, tol=1e-6) != "step back"  # a rise within the noise is no failure
     fixed = TrialTrustRegion(scale=2.0, start=1e-3, adaptive=False)
     for J in (0.01, 5.0):
@@ -139,11 +139,11 @@ def test_trust_region_verdicts():
 
 def test_trust_region_model_error_floor_and_robust_cost():
     tr = TrialTrustRegion(scale=1.0, start=0.0)
-    tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.04)
-    assert tr.eps2 == 0.04 and tr.can_narrow()
+    assert tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.04) == "loosen"
+    assert tr.eps2 == 0.04 and tr.mu == 0.04 and not tr.can_narrow()  # loosened, but not below the floor
     assert tr.robust_cost(0.01, 1.0) == pytest.approx((0.1 + 0.2) ** 2)
     tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.01)
-    assert tr.eps2 == 0.04  # the largest model error seen on the task is remembered
+    assert tr.eps2 == 0.04 and tr.mu == 0.04  # the largest model error seen on the task is remembered
 
 
 def test_noise_tolerance_grows_with_noise_and_cost():
