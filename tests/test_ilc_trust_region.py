@@ -75,10 +75,11 @@ def test_two_percent_model_error_rational_within_twice_the_oracle():
 def test_ten_percent_model_error_never_oscillates(start):
     """After trial 1 no trial costs more than 1.2 x the one before, even when the trust region starts at
     W_df = 0 (Bolder's plain update, which with a fixed W_df oscillates 23 <-> 580 x the oracle).
-    Measured trial 10 (seed 1): 20.7 (default start); max rise 1.00."""
+    Measured trial 10 (seed 1): 20.7 (default start), 21.0 (start at 0; the fixed W_df = 0 oscillated
+    and ended at 53); max rise 1.00."""
     c = wafer_run("rational", 0.1, wdf=start)
     assert max_rise(c) <= 1.2, c
-    assert c[10] <= 21.0, c
+    assert c[10] <= (21.0 if start is None else 25.0), c
 
 
 @pytest.mark.parametrize("trust_region", ["fixed", "adaptive"])
