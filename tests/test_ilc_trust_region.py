@@ -210,9 +210,9 @@ def test_the_env_stays_usable_after_a_refused_option():
 @pytest.mark.parametrize("stage", ["bolder", "noncollocated"])
 @pytest.mark.parametrize("error", [0.0, 0.02, 0.1])
 def test_rational_ilc_targets_on_the_other_stages(stage, error):
-    """Measured (seed 0): Bolder exact 1.00 by trial 3, 2 %: 1.01 at trial 10, 10 %: monotone (1.7e4 x the
+    """Measured (seed 0): Bolder exact 1.00 by trial 3, 2 %: 1.01 at trial 10, 10 %: monotone (2.8e4 x the
     oracle at trial 10, slower than the fixed W_df's 5.4e3); non-collocated exact 1.01 by trial 3, 2 %:
-    70 x at trial 10 (fixed W_df: 1.5e4; the 2x target is missed there), 10 %: monotone."""
+    6.6e3 x at trial 10 (fixed W_df: 1.5e4; the 2x target is missed there), 10 %: monotone (9.6e5 x)."""
     from experiments.model_error import sweep, targets_met
 
     row = sweep(STAGES[stage], [error], ["ILC rational"])[0]
