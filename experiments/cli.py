@@ -40,20 +40,12 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     e = sub.add_parser("experiment", help="reproduce a paper's figures or run a study",
-<<<<<<< HEAD
                        description="Experiments: " + ", ".join(f"{k} ({v})" for k, v in EXPERIMENTS.items())
                                    + ". Sweeps stream each finished cell to OUT/cells/results.jsonl; they refuse "
                                    "a folder that already holds results unless --resume or --overwrite is given, "
                                    "and a second sweep into the same folder while one runs.")
     e.add_argument("name", choices=sorted(EXPERIMENTS), help="which experiment")
     e.add_argument("--out", type=folder, default=None, help="output folder (default: results/NAME)")
-=======
-                       description="Experiments: bolder (Bolder et al. V), blanken (Blanken et al. VII), "
-                                   "head-to-head (all learners incl. black-box/RL), noise (Monte Carlo), "
-                                   "model-error (ILC against IV as the model error grows).")
-    e.add_argument("name", choices=EXPERIMENTS, help="which experiment")
-    e.add_argument("--out", default=None, help="output folder (default: results/NAME)")
->>>>>>> h15
     e.add_argument("--quick", action="store_true", help="a smaller, faster version")
     e.add_argument("--resume", action="store_true", help="(sweeps) continue an interrupted run in --out")
     e.add_argument("--overwrite", action="store_true",
