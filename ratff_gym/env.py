@@ -66,7 +66,13 @@ class FlexibleStageEnv(gym.Env):
 
     ## Arguments
     ``stage``: a built-in stage ("wafer", "bolder", "noncollocated") used when plant and controller are
-    not given. ``plant``, ``controller``: SISO python-control systems (a continuous plant is ZOH-sampled
+    not given, or "random": a stage of the random family (``ratff_gym.plants.random_stage``: rigid body
+    plus 1-3 modes, collocated or not, its own Ts, controller and task), drawn from ``plant_seed`` (a
+    non-negative integer, default 0). ``env.stage_info`` then describes the drawn stage, and
+    ``reset(options={"plant_seed": k})`` switches to stage k in the same process: the env is rebuilt
+    with the same arguments (N, Ts, the bound basis and the action and observation spaces become those
+    of stage k; the np_random stream continues), so learners must be rebuilt for the new env too.
+    ``plant``, ``controller``: SISO python-control systems (a continuous plant is ZOH-sampled
     at Ts; a discrete one must have the same Ts). ``Ts`` (s): taken from a discrete controller when not
     given. ``reference``: None (the stage's default task), "random" (a new random move each reset), or
     a 1-D array used as is. ``basis``: a ``Rational`` or ``Polynomial`` (default: rational, numerator
@@ -86,15 +92,28 @@ class FlexibleStageEnv(gym.Env):
                  Ts: float | None = None, reference: np.ndarray | str | None = None,
                  basis: Rational | FreeSignal | None = None, noise_std: float = 0.0, disturbance=None,
                  stable_inversion: bool = True, weight: float | np.ndarray | None = None,
-                 action_bounds: np.ndarray | None = None, render_mode: str | None = None):
+                 action_bounds: np.ndarray | None = None, render_mode: str | None = None,
+                 plant_seed: int | None = None):
+        self._init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
                              f"got {render_mode!r}")
         self.render_mode = render_mode
-        plant, controller, Ts, self.stage = _resolve_system(stage, plant, controller, Ts)
+        self.stage_info: dict | None = None
+        if plant_seed is not None and (stage != "random" or plant is not None):
+            raise ValueError(f"plant_seed is only used with stage='random' (got stage={stage!r}"
+                             f"{' and a plant' if plant is not None else ''}); drop plant_seed or use stage='random'")
+        if stage == "random" and plant is None and controller is None:
+            drawn = plants.random_stage(0 if plant_seed is None else plant_seed)
+            plant, controller, Ts = _random_system(drawn, Ts)
+            self.stage_info = drawn.describe()
+            self._tasks: TaskSet = drawn.tasks
+            self.stage = "random"
+        else:
+            plant, controller, Ts, self.stage = _resolve_system(stage, plant, controller, Ts)
+            self._tasks = TASKS.get(self.stage, TASKS["wafer"])
         loop = close_loop(plant, controller, Ts)
         self.Ts = float(Ts)
-        self._tasks: TaskSet = TASKS.get(self.stage, TASKS["wafer"])
         self._random_tasks = isinstance(reference, str) and reference == "random"
         self._reference = self._initial_reference(reference)
         self.N = int(self._reference.size)
@@ -161,9 +180,11 @@ class FlexibleStageEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         options = options or {}
-        unknown = set(options) - {"reference"}
+        unknown = set(options) - {"reference", "plant_seed"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; supported: 'reference'")
+            raise ValueError(f"unknown reset options {sorted(unknown)}; supported: 'reference', 'plant_seed'")
+        if "plant_seed" in options:
+            self._switch_plant(options["plant_seed"])
         if "reference" in options:
             r = validate_reference(options["reference"])
             if r.size != self.N:
@@ -175,6 +196,16 @@ class FlexibleStageEnv(gym.Env):
         self._last = None
         zeros = np.zeros(self.N)
         return {"r": self.reference.copy(), "e": zeros, "y": zeros.copy()}, {"feedback_cost": self.feedback_cost}
+
+    def _switch_plant(self, plant_seed) -> None:
+        """Rebuild this env on stage ``plant_seed`` of the random family (same arguments otherwise)."""
+        if self.stage != "random":
+            raise ValueError(f"reset option 'plant_seed' needs stage='random', this env has stage {self.stage!r}")
+        kwargs = {**self._init_kwargs, "plant_seed": plant_seed}
+        rng = self._np_random
+        self.close()
+        self.__init__(**kwargs)
+        self._np_random = rng
 
     def step(self, action):
         theta = self.basis.check_theta(action)
@@ -232,6 +263,13 @@ def _resolve_system(stage, plant, controller, Ts):
         if Ts is None:
             raise ValueError("Ts is needed: pass Ts=... or a discrete controller with a numeric sample time")
     return plant, controller, float(Ts), "custom"
+
+
+def _random_system(drawn, Ts):
+    """(plant, controller, Ts) of a drawn random stage; a Ts given by the user must be its own."""
+    if Ts is not None and abs(Ts - drawn.Ts) > 1e-9 * drawn.Ts:
+        raise ValueError(f"random stage {drawn.seed} has Ts = {drawn.Ts} s; got Ts = {Ts} s. Leave Ts out")
+    return drawn.plant(), drawn.controller(), drawn.Ts
 
 
 def _check_weight(weight, N: int) -> float | np.ndarray:

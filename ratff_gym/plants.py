@@ -163,3 +163,211 @@ def noncollocated_stage(sensor: float = 1.3) -> tuple[ct.StateSpace, ct.StateSpa
 
 #: Built-in stages by name, for ``gym.make(..., stage=NAME)`` and the command line.
 STAGES = {"wafer": wafer_stage, "bolder": bolder_motion, "noncollocated": noncollocated_stage}
+
+
+# --------------------------------------------------------------------------------------------------------
+# A family of random stages (for robustness studies: learners must hold on any plant, not on three)
+# --------------------------------------------------------------------------------------------------------
+
+#: Sample times the random family draws from (s): 1/1000 to 1/10000 s.
+RANDOM_SAMPLE_TIMES = (1e-3, 1 / 2000, 1 / 2500, 1 / 4000, 1 / 5000, 1 / 8000, 1e-4)
+#: Every drawn loop has max|S| at most this (6 dB): a designed controller that exceeds it is redrawn.
+MAX_SENSITIVITY = 2.0
+#: Crossover / first-mode frequency ratios tried, in order, before the plant itself is redrawn.
+CROSSOVER_FRACTIONS = (1 / 5, 1 / 8, 1 / 12, 1 / 18)
+#: Bounds of a drawn task (samples): the move is shortened to fit a slow loop into a trial of this size.
+MAX_MOVE_SAMPLES, MAX_POST_SAMPLES = 1500, 1000
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One flexible mode of a modal plant: frequency (Hz), damping ratio, and modal gain relative to the
+    rigid body (residue gamma / mass: gamma > 0 in phase with the rigid body, as every mode of a
+    collocated plant is; gamma < 0 in anti-phase, which a non-collocated sensor gives)."""
+
+    hz: float
+    zeta: float
+    gamma: float
+
+
+@dataclass(frozen=True)
+class ModalPlant:
+    """P(s) = (1 / mass) [1 / s^2 + sum_i gamma_i / (s^2 + 2 zeta_i w_i s + w_i^2)], force (N) to
+    position (m); built as a scaled modal (block-diagonal) state space, which is close to balanced."""
+
+    mass: float
+    modes: tuple[Mode, ...]
+
+    @property
+    def collocated(self) -> bool:
+        """True when every mode is in phase with the rigid body (alternating anti-resonances and
+        resonances, minimum phase)."""
+        return all(m.gamma > 0 for m in self.modes)
+
+    def perturbed(self, mass: float = 1.0, stiffness: float = 1.0, damping: float = 1.0) -> ModalPlant:
+        """The plant with masses scaled by ``mass``, stiffnesses by ``stiffness`` (mode frequencies by
+        sqrt(stiffness / mass)) and damping coefficients by ``damping`` (zeta by damping /
+        sqrt(stiffness mass))."""
+        scale_w = np.sqrt(stiffness / mass)
+        scale_z = damping / np.sqrt(stiffness * mass)
+        return ModalPlant(self.mass * mass, tuple(Mode(m.hz * scale_w, m.zeta * scale_z, m.gamma)
+                                                  for m in self.modes))
+
+    def plant(self) -> ct.StateSpace:
+        """Continuous state space, states [x0, v0, then (x_i w_i, v_i) per mode], input F, output y."""
+        n = 2 + 2 * len(self.modes)
+        A = np.zeros((n, n))
+        B = np.zeros((n, 1))
+        C = np.zeros((1, n))
+        A[0, 1] = 1.0
+        B[1, 0] = 1.0 / self.mass
+        C[0, 0] = 1.0
+        for i, m in enumerate(self.modes):
+            w = 2 * np.pi * m.hz
+            k = 2 + 2 * i  # states q_i * w and dq_i/dt: both of the size of a velocity
+            A[k, k + 1] = w
+            A[k + 1, k] = -w
+            A[k + 1, k + 1] = -2 * m.zeta * w
+            B[k + 1, 0] = 1.0 / self.mass
+            C[0, k] = m.gamma / w
+        return ct.ss(A, B, C, 0.0, inputs="F", outputs="y", name="modal")
+
+
+@dataclass(frozen=True)
+class RandomStage:
+    """A drawn stage: plant, controller design, sample time, tasks, and the checks it passed.
+
+    ``describe()`` says what it is. ``tasks`` is a ``TaskSet`` scaled to the loop's bandwidth and the
+    drawn stroke. ``max_sensitivity`` is max|S(e^{jwTs})| on a dense grid (<= ``MAX_SENSITIVITY``),
+    ``closed_loop_radius`` the largest closed-loop pole magnitude (< 1), ``redraws`` how many designs
+    were refused before this one (controller retuned or plant redrawn)."""
+
+    seed: int
+    modal: ModalPlant
+    Ts: float
+    crossover_hz: float
+    max_sensitivity: float
+    closed_loop_radius: float
+    tasks: object
+    redraws: int
+
+    def plant(self) -> ct.StateSpace:
+        """The continuous plant."""
+        return self.modal.plant()
+
+    def controller(self) -> ct.StateSpace:
+        """PID + lead + low-pass designed for the crossover on the rigid-body mass, discrete at Ts."""
+        return pid_lead_lowpass(self.crossover_hz, self.modal.mass, self.Ts)
+
+    def system(self) -> tuple[ct.StateSpace, ct.StateSpace, float]:
+        """(plant, controller, Ts) as the built-in stage functions give them."""
+        return self.plant(), self.controller(), self.Ts
+
+    def describe(self) -> dict:
+        """Masses, modes, crossover, max|S| and the task of this stage, as plain numbers."""
+        move = self.tasks.first
+        return {
+            "seed": self.seed, "mass_kg": self.modal.mass, "collocated": self.modal.collocated,
+            "modes_hz": [m.hz for m in self.modal.modes], "zeta": [m.zeta for m in self.modal.modes],
+            "gamma": [m.gamma for m in self.modal.modes], "Ts": self.Ts, "crossover_hz": self.crossover_hz,
+            "max_sensitivity": self.max_sensitivity,
+            "max_sensitivity_db": 20 * np.log10(self.max_sensitivity),
+            "closed_loop_radius": self.closed_loop_radius, "stroke_m": move.p,
+            "N": self.tasks.length(self.Ts), "redraws": self.redraws,
+        }
+
+
+def _draw_modal(rng: np.random.Generator, Ts: float) -> ModalPlant:
+    mass = float(np.exp(rng.uniform(np.log(0.5), np.log(200.0))))
+    n_modes = int(rng.integers(1, 4))
+    collocated = bool(rng.random() < 0.5)
+    f_high = 0.25 * 0.5 / Ts
+    f = float(np.exp(rng.uniform(np.log(20.0), np.log(f_high))))
+    modes = []
+    for i in range(n_modes):
+        if i:
+            f *= float(np.exp(rng.uniform(np.log(1.3), np.log(3.0))))
+            if f > 0.45 / Ts:  # higher modes stay below Nyquist
+                break
+        zeta = float(np.exp(rng.uniform(np.log(0.002), np.log(0.05))))
+        gamma = float(np.exp(rng.uniform(np.log(0.1), np.log(2.0)))) / (i + 1)
+        if not collocated and (i == 0 or rng.random() < 0.5):
+            gamma = -min(gamma, 0.8)  # anti-phase mode; |gamma| < 1 keeps the high-frequency sign
+        modes.append(Mode(f, zeta, gamma))
+    return ModalPlant(mass, tuple(modes))
+
+
+def _loop_checks(plant: ct.StateSpace, controller: ct.StateSpace, Ts: float,
+                 modes_hz: tuple[float, ...] = ()) -> tuple[float, float]:
+    """(largest closed-loop pole magnitude, max|S| on a grid) of the discrete loop, from state space
+    alone (independent of the accuracy checks of ``loop.close_loop``). The grid is log-spaced and
+    dense (0.05 % steps) within 10 % of each mode frequency, where lightly damped peaks lie."""
+    from .loop import closed_loop_matrix
+
+    Pd = ct.sample_system(plant, Ts, method="zoh")
+    radius = float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(Pd, controller)))))
+    if not radius < 1.0 - 1e-9:
+        return radius, np.inf
+    grid = [np.logspace(-5, 0, 4000)]
+    grid += [np.linspace(0.9, 1.1, 400) * 2 * hz * Ts for hz in modes_hz]
+    w = np.exp(1j * np.pi * np.clip(np.concatenate(grid), 1e-6, 1.0))
+
+    def response(sys):
+        A, B, Cm, D = (np.asarray(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
+        eye = np.eye(A.shape[0])
+        x = np.linalg.solve(w[:, None, None] * eye - A, np.broadcast_to(B, (w.size, *B.shape)))
+        return (Cm @ x)[:, 0, 0] + D.item()
+
+    S = 1.0 / (1.0 + response(Pd) * response(controller))
+    return radius, float(np.max(np.abs(S)))
+
+
+def _random_tasks(rng: np.random.Generator, Ts: float, crossover_hz: float):
+    """A snap-limited move whose duration is a few crossover periods (shortened to at most
+    ``MAX_MOVE_SAMPLES``), a stroke of 1 mm to 0.3 m, and a second move for extrapolation."""
+    from .references import Move
+    from .tasks import TaskSet
+
+    stroke = float(np.exp(rng.uniform(np.log(1e-3), np.log(0.3))))
+    T = min(float(rng.uniform(2.0, 5.0)) / crossover_hz, MAX_MOVE_SAMPLES * Ts / 1.25)
+    # durations of constant snap, jerk, acceleration, velocity as fractions of the move time
+    t = T * np.array([0.03, 0.03, 0.12, 0.28]) * rng.uniform(0.8, 1.25, 4)
+    t1, t2, t3, t4 = t
+    d = stroke / (t1 * (t1 + t2) * (2 * t1 + t2 + t3) * (4 * t1 + 2 * t2 + t3 + t4))
+    j, a, v = d * t1, d * t1 * (t1 + t2), d * t1 * (t1 + t2) * (2 * t1 + t2 + t3)
+    margin = 1.0 + 1e-9
+    first = Move(stroke, v * margin, a * margin, j * margin, d * margin)
+    second = Move(0.6 * stroke, 0.8 * v, 0.7 * a, 0.8 * j, 0.8 * d)
+    post = min(3.0 / crossover_hz, MAX_POST_SAMPLES * Ts)
+    return TaskSet(first, second, pre_s=max(0.15 * T, 100 * Ts), post_s=post, spread=0.2)
+
+
+def random_stage(seed: int, max_sensitivity: float = MAX_SENSITIVITY, max_draws: int = 50) -> RandomStage:
+    """Draw a stage of the random family, deterministically from ``seed`` (a non-negative integer).
+
+    Plant: rigid body (0.5-200 kg) plus 1-3 flexible modes, the first at 20 Hz to Nyquist/4 (log-uniform),
+    damping 0.002-0.05, collocated (every mode in phase) or not (at least the first mode in anti-phase,
+    which gives non-minimum-phase zeros), Ts from ``RANDOM_SAMPLE_TIMES``. Controller:
+    ``pid_lead_lowpass`` with its crossover at a fraction of the first mode (``CROSSOVER_FRACTIONS``,
+    tried in order); a design is kept when the discrete closed loop is stable and max|S| <=
+    ``max_sensitivity``, otherwise the next fraction is tried and, after the last, the plant is redrawn.
+    Task: ``_random_tasks``. Raises ValueError if ``max_draws`` plants all fail (not seen with the
+    defaults).
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"plant_seed must be a non-negative integer, got {seed!r}")
+    rng = np.random.default_rng([int(seed), 0x5EED])
+    redraws = 0
+    for _ in range(max_draws):
+        Ts = float(RANDOM_SAMPLE_TIMES[int(rng.integers(len(RANDOM_SAMPLE_TIMES)))])
+        modal = _draw_modal(rng, Ts)
+        plant = modal.plant()
+        for fraction in CROSSOVER_FRACTIONS:
+            fc = fraction * modal.modes[0].hz
+            radius, max_s = _loop_checks(plant, pid_lead_lowpass(fc, modal.mass, Ts), Ts,
+                                         tuple(m.hz for m in modal.modes))
+            if max_s <= max_sensitivity:
+                tasks = _random_tasks(rng, Ts, fc)
+                return RandomStage(int(seed), modal, Ts, fc, max_s, radius, tasks, redraws)
+            redraws += 1
+    raise ValueError(f"no stage of the random family passed the checks in {max_draws} draws (seed {seed})")
