@@ -1,0 +1,214 @@
+"""`ratff experiment robustness`: every deterministic learner on stages of the random family.
+
+For M random stages (``ratff_gym.plants.random_stage``) x seeds x relative noise levels, every
+deterministic learner runs ``TRIALS`` trials on the stage's default task: IV and IV-optimal (polynomial
+and rational, data only), BasisILC polynomial and rational and ExtendedFIR (given a model of the stage
+whose mass, stiffness and damping are each off by 10 %, with a sign drawn per cell), and LiftedILC
+(same model). Noise levels are relative, so they mean the same on every plant: the noise floor
+N sigma^2 is the given fraction (0, 1e-12, 1e-10, 1e-8) of the stage's feedback-only cost.
+
+Every cost is that of the applied theta evaluated without noise on the same stage (the measured cost
+carries the noise floor), divided by the oracle of the learner's basis (``learners.oracle``; lifted
+ILC is reported against feedback-only). One sweep cell is one (stage, noise, seed): all learners share
+its oracles. Per learner the summary gives the share of runs within 1.1x and 2x of the oracle by trial
+5 (10 for the model-based learners), median and worst final/oracle, trials to 2x, the share whose cost
+rises more than 1.2x between consecutive trials after trial 1, the share ever worse than feedback-only
+after trial 1, and exceptions. ``docs/robustness.md`` holds the table of the last full run.
+"""
+
+from __future__ import annotations
+
+import traceback
+
+import gymnasium as gym
+import numpy as np
+
+import learners
+import ratff_gym
+from ratff_gym import plants
+
+from .output import format_table, out_dir, save_figure, write_csv
+from .sweep import run_sweep
+
+ENV_ID = "ratff_gym/FlexibleStage-v0"
+#: Relative noise floors N sigma^2 / feedback-only cost.
+NOISE_LEVELS = (0.0, 1e-12, 1e-10, 1e-8)
+TRIALS = 10
+#: Trial by which the data-driven learners are judged (the model-based ones at the last trial).
+JUDGE_TRIAL = 5
+MODEL_ERROR = 0.1
+BASES = {"polynomial": ratff_gym.Polynomial, "rational": ratff_gym.Rational, "lifted": ratff_gym.FreeSignal}
+LEARNERS = {  # name: (basis kind, model-based, factory(env, model))
+    "IV polynomial": ("polynomial", False, lambda env, m: learners.IVFeedforward.for_env(env)),
+    "IV rational": ("rational", False, lambda env, m: learners.IVFeedforward.for_env(env)),
+    "IV-optimal polynomial": ("polynomial", False, lambda env, m: learners.IVFeedforward.for_env(env, optimal=True)),
+    "IV-optimal rational": ("rational", False, lambda env, m: learners.IVFeedforward.for_env(env, optimal=True)),
+    "ILC polynomial": ("polynomial", True, lambda env, m: learners.BasisILC.for_env(env, model=m)),
+    "ILC rational": ("rational", True, lambda env, m: learners.BasisILC.for_env(env, model=m)),
+    "extended FIR": ("rational", True, lambda env, m: learners.ExtendedFIR.for_env(env, model=m)),
+    "lifted ILC": ("lifted", True, lambda env, m: learners.LiftedILC.for_env(env, model=m)),
+}
+
+
+def model_error(stage_seed: int, seed: int) -> dict[str, float]:
+    """Mass, stiffness and damping factors of the model (each 1 +- MODEL_ERROR, signs drawn)."""
+    rng = np.random.default_rng([stage_seed, seed, 0x30DE1])
+    signs = rng.choice([-1.0, 1.0], size=3)
+    return dict(zip(("mass", "stiffness", "damping"), 1.0 + MODEL_ERROR * signs, strict=True))
+
+
+def noise_std(env, relative: float) -> float:
+    """sigma (m) with N sigma^2 = relative * feedback-only cost of the env's default task."""
+    u = env.unwrapped
+    return float(np.sqrt(relative * u.feedback_cost / u.N))
+
+
+def run_learner(name: str, stage_seed: int, relative: float, seed: int, trials: int = TRIALS) -> dict:
+    """One learner on one stage: noise-free costs of its applied thetas, and its oracle."""
+    kind, _, factory = LEARNERS[name]
+    clean = gym.make(ENV_ID, stage="random", plant_seed=stage_seed, basis=BASES[kind]()).unwrapped
+    clean.reset(seed=0)
+    env = gym.make(ENV_ID, stage="random", plant_seed=stage_seed, basis=BASES[kind](),
+                   noise_std=noise_std(clean, relative))
+    errors = model_error(stage_seed, seed)
+    model = plants.random_stage(stage_seed).modal.perturbed(**errors).plant()
+    agent = factory(env, model)
+    records = learners.run(env, agent, trials, seed=seed)
+    costs = []
+    for rec in records:  # the noise-free cost of each applied theta
+        costs.append(float(clean.step(rec["theta"])[4]["cost"]))
+    oracle = learners.oracle(clean)[1] if kind != "lifted" else np.nan
+    return {"costs": costs, "oracle": oracle, "feedback_cost": clean.feedback_cost,
+            "steps": [rec.get("step", np.nan) for rec in records]}
+
+
+def cell(c: dict) -> dict:
+    """Every learner on one (stage, noise, seed); an exception is recorded, never raised."""
+    out = {"stage": c["stage"], "noise": c["noise"], "seed": c["seed"], "learners": {}}
+    try:
+        out["info"] = {k: v for k, v in plants.random_stage(c["stage"]).describe().items()}
+    except ValueError as exc:  # pragma: no cover - the family's tests say this does not happen
+        out["error"] = str(exc)
+        return out
+    for name in c["learners"]:
+        try:
+            out["learners"][name] = run_learner(name, c["stage"], c["noise"], c["seed"], c["trials"])
+        except Exception as exc:  # noqa: BLE001 (the sweep counts every exception)
+            out["learners"][name] = {"exception": f"{type(exc).__name__}: {exc}",
+                                     "where": traceback.format_exc(limit=3)[-600:]}
+    return out
+
+
+def learner_metrics(run: dict, model_based: bool, judge: int = JUDGE_TRIAL) -> dict:
+    """Ratios of one learner run (see the module doc)."""
+    costs = np.asarray(run["costs"])
+    ref = run["oracle"] if np.isfinite(run["oracle"]) else run["feedback_cost"]
+    ratio = costs / ref
+    at = min(len(costs) - 1, (len(costs) - 1) if model_based else judge)
+    later = ratio[1:]
+    rises = ratio[2:] / np.maximum(ratio[1:-1], 1e-300)
+    within2 = np.flatnonzero(ratio <= 2.0)
+    return {"ratio_judged": float(ratio[at]), "ratio_final": float(ratio[-1]),
+            "trials_to_2x": int(within2[0]) if within2.size else -1,
+            "max_rise": float(np.max(rises)) if rises.size else 1.0,
+            "worse_than_feedback": bool(np.any(costs[1:] > run["feedback_cost"] * (1 + 1e-9))),
+            "beats_oracle_by": float(np.min(later)) if later.size else 1.0}
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """One row per learner over every run of the sweep."""
+    summary = []
+    for name, (kind, model_based, _) in LEARNERS.items():
+        runs = [r["learners"][name] for r in rows if name in r.get("learners", {})]
+        ok = [x for x in runs if "exception" not in x]
+        m = [learner_metrics(x, model_based) for x in ok]
+        if not runs:
+            continue
+        judged = np.array([x["ratio_judged"] for x in m]) if m else np.array([np.nan])
+        reach = [x["trials_to_2x"] for x in m if x["trials_to_2x"] >= 0]
+        summary.append({
+            "learner": name, "runs": len(runs), "vs": "feedback" if kind == "lifted" else "oracle",
+            "judged_at": TRIALS - 1 if model_based else JUDGE_TRIAL,
+            "within_1.1x": float(np.mean(judged <= 1.1)), "within_2x": float(np.mean(judged <= 2.0)),
+            "median": float(np.median(judged)), "worst": float(np.max(judged)),
+            "median_trials_to_2x": float(np.median(reach)) if reach else np.nan,
+            "never_2x": sum(x["trials_to_2x"] < 0 for x in m),
+            "rise_gt_1.2": float(np.mean([x["max_rise"] > 1.2 for x in m])) if m else np.nan,
+            "worse_than_fb": float(np.mean([x["worse_than_feedback"] for x in m])) if m else np.nan,
+            "min_vs_oracle": float(np.min([x["beats_oracle_by"] for x in m])) if m and kind != "lifted" else np.nan,
+            "exceptions": len(runs) - len(ok),
+        })
+    return summary
+
+
+COLUMNS = ["learner", "runs", "vs", "judged_at", "within_1.1x", "within_2x", "median", "worst",
+           "median_trials_to_2x", "never_2x", "rise_gt_1.2", "worse_than_fb", "min_vs_oracle", "exceptions"]
+FORMATS = {"within_1.1x": ".3f", "within_2x": ".3f", "median": ".3g", "worst": ".3g", "rise_gt_1.2": ".3f",
+           "worse_than_fb": ".3f", "min_vs_oracle": ".4f"}
+
+
+def cells_for(stages, noise_levels=NOISE_LEVELS, seeds=(0,), names=tuple(LEARNERS), trials=TRIALS) -> list[dict]:
+    """Sweep cells: one per (stage, noise, seed), each running ``names``."""
+    return [{"key": f"s{s}-n{n:g}-r{k}", "stage": int(s), "noise": float(n), "seed": int(k),
+             "learners": list(names), "trials": int(trials)}
+            for s in stages for n in noise_levels for k in seeds]
+
+
+def main(out: str = "results/robustness", quick: bool = False, resume: bool = False, backend: str = "loky",
+         jobs: int = 2, progress: bool = True, stages: int | None = None) -> str:
+    """Run the sweep (quick: 6 stages, full: 200) and write summary.csv and robustness.png."""
+    folder = out_dir(out)
+    n_stages = stages if stages is not None else (6 if quick else 200)
+    cells = cells_for(range(n_stages))
+    rows = run_sweep(cells, cell, folder / "cells", resume, backend, jobs, progress)
+    summary = summarise(rows)
+    write_csv(folder / "summary.csv", summary)
+    _plot(rows, folder / "robustness.png")
+    failures = worst_runs(rows)
+    write_csv(folder / "worst.csv", failures)
+    return format_table(summary, COLUMNS, FORMATS)
+
+
+def worst_runs(rows: list[dict], limit: int = 40) -> list[dict]:
+    """The runs furthest from their targets (for the closing note): stage, noise, learner, ratios."""
+    out = []
+    for r in rows:
+        for name, run in r.get("learners", {}).items():
+            model_based = LEARNERS[name][1]
+            if "exception" in run:
+                out.append({"learner": name, "stage": r["stage"], "noise": r["noise"], "seed": r["seed"],
+                            "ratio_judged": np.inf, "exception": run["exception"][:200]})
+                continue
+            m = learner_metrics(run, model_based)
+            out.append({"learner": name, "stage": r["stage"], "noise": r["noise"], "seed": r["seed"], **m,
+                        "collocated": r["info"]["collocated"], "modes_hz": r["info"]["modes_hz"],
+                        "crossover_hz": r["info"]["crossover_hz"]})
+    out.sort(key=lambda x: -x["ratio_judged"] * (1 + x.get("max_rise", 1) > 1.2))
+    return out[:limit]
+
+
+def _plot(rows: list[dict], path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in LEARNERS if any(n in r.get("learners", {}) for r in rows)]
+    data = []
+    for n in names:
+        runs = [r["learners"][n] for r in rows if n in r.get("learners", {}) and "exception" not in r["learners"][n]]
+        data.append([max(learner_metrics(x, LEARNERS[n][1])["ratio_judged"], 1e-3) for x in runs] or [np.nan])
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    ax.boxplot(data, whis=(0, 100))
+    for i, d in enumerate(data, start=1):
+        ax.scatter(np.full(len(d), i) + np.random.default_rng(i).uniform(-0.2, 0.2, len(d)), d, s=4, alpha=0.4)
+    ax.set_yscale("log")
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=30, ha="right", fontsize=8)
+    ax.axhline(1.1, color="k", lw=0.8, ls=":")
+    ax.axhline(2.0, color="k", lw=0.8, ls="--")
+    ax.set_ylabel("cost / oracle of the basis (lifted: / feedback)\nby trial 5 (data) or 10 (model)")
+    ax.set_title(f"Learners on random stages ({len({r['stage'] for r in rows})} stages, noise floors 0..1e-8)")
+    ax.grid(True, which="both", axis="y", alpha=0.3)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
