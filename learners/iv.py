@@ -41,6 +41,8 @@ is independent: an unbiased estimate of the noise-free cost (``_polish``).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ratff_gym.basis import Rational
@@ -55,6 +57,10 @@ from .nls import Prediction, cross_cost, cross_levenberg_marquardt, levenberg_ma
 #: Anderson acceleration starts once the plain IV iteration changes theta by less than this
 #: (relative): early acceleration can jump to another fixed point.
 ACCELERATE_BELOW = 1e-2
+
+#: A trial costing more than this many times the feedback-only cost is treated as diverged (not learned
+#: from): e.g. an unstable B^-1 applied forward by an env without stable inversion.
+DIVERGED_RATIO = 1e6
 
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
@@ -89,6 +95,13 @@ class IVFeedforward(Agent):
         self.Ts = float(Ts)
         self.controller_filter = zpk_of(controller, name="controller")
         self.optimal, self.method = bool(optimal), method
+        if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
+            raise ValueError(f"max_iter must be a positive integer number of inner iterations, got {max_iter!r}")
+        if not (isinstance(tol, int | float | np.floating) and np.isfinite(tol) and tol > 0):
+            raise ValueError(f"tol must be a positive finite relative tolerance, got {tol!r}")
+        if not (isinstance(reject_factor, int | float | np.floating) and reject_factor >= 1):
+            raise ValueError(f"reject_factor must be a number >= 1 (a trial may cost that many times the best "
+                             f"before it is rejected), got {reject_factor!r}")
         self.max_iter, self.tol = int(max_iter), float(tol)
         self.weight = weight
         self.name = ("IV-optimal" if optimal else ("LS" if method == "ls" else "IV")) + \
@@ -106,6 +119,31 @@ class IVFeedforward(Agent):
 
     def _on_reset(self) -> None:
         self._data: list[tuple[np.ndarray, np.ndarray, bool]] = []
+        self._good: tuple[float, np.ndarray] | None = None  # best trial that did not diverge
+        self._causal_only = False  # an env without stable inversion: B(theta)^-1 must be stable
+
+    def observe(self, obs: dict, reward: float, terminated: bool, truncated: bool, info: dict) -> None:
+        """As ``Agent.observe``, except that a diverged trial is not learned from.
+
+        A trial is diverged when ``info["diverged"]`` or its normalised cost exceeds ``DIVERGED_RATIO``:
+        its e is the blow-up of the feedforward, not data. Its data are dropped, and the next theta is
+        the best theta of a trial that did not diverge (feedback only if there is none). When the env
+        applies B^-1 forward (``stable_inversion_used`` False while ``needs_stable_inversion``), later
+        steps are shortened until B(theta)^-1 is stable (``_causal_step``)."""
+        if info.get("needs_stable_inversion") and not info.get("stable_inversion_used", True):
+            self._causal_only = True
+        if not _diverged(info):
+            cost = float(info["cost"]) if "cost" in info else float(np.sum(np.asarray(obs["e"]) ** 2))
+            applied = np.asarray(info.get("theta", self.theta), dtype=float)
+            if self._good is None or cost < self._good[0]:
+                self._good = (cost, applied.copy())
+            super().observe(obs, reward, terminated, truncated, info)
+            return
+        start = time.perf_counter()
+        self.theta = self._good[1].copy() if self._good is not None else np.zeros(self.n_params)
+        self.last_update = {"rejected": True, "status": "diverged trial: data ignored, back to the best "
+                            "trial that did not diverge", "gain": self.gain,
+                            "update_s": time.perf_counter() - start}
 
     def _on_new_task(self, r: np.ndarray) -> None:
         self._data = []
@@ -194,6 +232,7 @@ class IVFeedforward(Agent):
                   "instruments": "regressors (ls)" if self.method == "ls" else "eq. 14"}
         with_feedforward = [d for d in self._data if not d[2]]
         record["averaged_trials"] = len(with_feedforward) or 1
+        record["estimate"] = best_theta.copy()  # Procedure 2's theta, before the polish or step check
         if self.optimal and w_prev is not None:  # LM from the IV solution and from theta_j: never worse
             polished, lm = self._polish(best_theta, theta_j, w_j, e_tilde_j)
             if self._formable(polished):
@@ -203,7 +242,23 @@ class IVFeedforward(Agent):
                 record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
         elif with_feedforward and self._data[-1][2] is False:  # this trial had feedforward
             best_theta, record["step"] = self._checked_step(theta_j, best_theta, with_feedforward)
+        if self._causal_only:
+            best_theta, record["causal_step"] = self._causal_step(theta_j, best_theta)
         return best_theta, record
+
+    def _causal_step(self, theta_j, theta_new, halvings: int = 8) -> tuple[np.ndarray, float]:
+        """Safeguard for an env that applies B^-1 forward: the step theta_j -> theta_new, halved until
+        B(theta)^-1 is stable (no root outside the unit circle), or no step."""
+        alpha = 1.0
+        for _ in range(halvings + 1):
+            candidate = theta_j + alpha * (theta_new - theta_j)
+            try:
+                if not self.basis.denominator_info(candidate).needs_stable_inversion:
+                    return candidate, alpha
+            except (UnitCircleRootError, ValueError):
+                pass
+            alpha *= 0.5
+        return theta_j.copy(), 0.0
 
     def _checked_step(self, theta_j, theta_new, data, halvings: int = 4) -> tuple[np.ndarray, float]:
         """Safeguard: the step theta_j -> theta_new, halved up to ``halvings`` times until the estimated
@@ -338,6 +393,12 @@ class IVFeedforward(Agent):
         except UnitCircleRootError:
             return np.inf
         return J if np.isfinite(J) else np.inf
+
+
+def _diverged(info: dict) -> bool:
+    """True when the env reports the trial diverged or it cost over DIVERGED_RATIO x feedback-only."""
+    ratio = info.get("normalized_cost", 0.0)
+    return bool(info.get("diverged", False)) or not (np.isfinite(ratio) and ratio <= DIVERGED_RATIO)
 
 
 def _invertible(basis: Rational, theta: np.ndarray) -> bool:

@@ -1,0 +1,107 @@
+"""IV learner: constructor validation, diverged trials, and what data averaging does (issues 13, 16)."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from learners_common import WAFER_ID, oracle_result, wafer_env
+
+import learners
+from ratff_gym import Polynomial, Rational
+
+
+@pytest.mark.parametrize("kwargs, word", [
+    ({"max_iter": 0}, "max_iter"), ({"max_iter": -3}, "max_iter"), ({"max_iter": 2.5}, "max_iter"),
+    ({"tol": float("nan")}, "tol"), ({"tol": 0.0}, "tol"), ({"tol": float("inf")}, "tol"),
+    ({"reject_factor": 0.5}, "reject_factor"), ({"reject_factor": float("nan")}, "reject_factor"),
+])
+def test_bad_options_are_refused_with_their_name(kwargs, word):
+    env = wafer_env("polynomial", 0.0)
+    with pytest.raises(ValueError, match=word):
+        learners.IVFeedforward.for_env(env, **kwargs)
+
+
+def _replay(agent, trials):
+    agent.reset()
+    for obs, info in trials:
+        agent.observe(obs, 0.0, True, False, info)
+    return agent.theta.copy(), agent.last_update
+
+
+def _trials(env, thetas, seed=3):
+    out = []
+    env.reset(seed=seed)
+    for theta in thetas:
+        obs, _, _, _, info = env.step(theta)
+        out.append((obs, info))
+    return out
+
+
+def test_averaging_window_has_the_length_average_says():
+    """With average=2 the update after four trials depends on the last two trials only: a learner that
+    saw only those two gives the same theta, and one that saw other earlier trials gives the same too."""
+    env = wafer_env("polynomial", 1e-7)
+    theta_opt = oracle_result("polynomial")[0]
+    thetas = [theta_opt * (1 + 0.02 * k) for k in (3, -2, 1, -1)]
+    trials = _trials(env, thetas)
+    make = lambda: learners.IVFeedforward.for_env(env, average=2)  # noqa: E731
+    full, rec = _replay(make(), trials)
+    last_two, _ = _replay(make(), trials[2:])
+    other_first, _ = _replay(make(), _trials(env, thetas[:2], seed=11) + trials[2:])
+    assert rec["averaged_trials"] == 2
+    np.testing.assert_allclose(full, last_two, rtol=1e-12)
+    np.testing.assert_allclose(full, other_first, rtol=1e-12)
+    three, rec3 = _replay(learners.IVFeedforward.for_env(env, average=3), trials)
+    assert rec3["averaged_trials"] == 3 and not np.allclose(three, full, rtol=1e-9)
+
+
+def _estimates(average: int, seeds=range(6), trials: int = 6, noise: float = 1e-7) -> np.ndarray:
+    """Procedure 2's estimate (``record["estimate"]``, before any safeguard) after ``trials`` trials
+    all run at the same theta (the noise-free IV fixed point), one row per noise seed."""
+    env = wafer_env("polynomial", 0.0)
+    fixed = learners.run(env, learners.IVFeedforward.for_env(env), 3, seed=0)[-1]["theta"]
+    noisy = wafer_env("polynomial", noise)
+    rows = []
+    for s in seeds:
+        agent = learners.IVFeedforward.for_env(noisy, average=average)
+        _replay(agent, _trials(noisy, [fixed] * trials, seed=100 + s))
+        rows.append(agent.last_update["estimate"] / fixed)
+    return np.array(rows)
+
+
+def test_averaging_lowers_the_variance_of_the_estimate():
+    """IV is unbiased, so what averaging can lower is the estimate's variance: averaging the data of
+    six trials must give a clearly smaller spread over noise seeds than using each trial's data alone
+    (about 1/6 of the variance in theory; at least a factor 2 asked)."""
+    averaged, single = _estimates(10), _estimates(1)
+    var_avg, var_single = averaged.var(axis=0, ddof=1), single.var(axis=0, ddof=1)
+    assert np.sum(var_avg) < 0.5 * np.sum(var_single), (var_avg, var_single)
+
+
+def test_a_diverged_trial_neither_poisons_nor_slows_the_next_update():
+    """An env without stable inversion, started at the rational optimum (whose B^-1 is unstable):
+    every such trial blows up. The learner ignores that trial, falls back to feedback only, and then
+    learns in small causal steps: never another blow-up, each update fast."""
+    theta_opt = oracle_result("rational")[0]
+    for optimal in (False, True):
+        env = gym.make(WAFER_ID, basis=Rational(), noise_std=1e-8, stable_inversion=False)
+        agent = learners.IVFeedforward.for_env(env, optimal=optimal, theta0=theta_opt)
+        start = time.perf_counter()
+        records = learners.run(env, agent, 4, seed=0)
+        wall = time.perf_counter() - start
+        cost = [r["normalized_cost"] for r in records]
+        assert cost[0] > 1e6  # the start diverged
+        assert "diverged" in records[0]["status"]
+        assert all(c <= 1.001 for c in cost[1:]), cost  # never (noticeably) worse than feedback-only again
+        assert cost[-1] < cost[1]  # and it learns
+        assert wall < 60, wall
+
+
+def test_polynomial_env_with_diverged_start_recovers():
+    env = gym.make(WAFER_ID, basis=Polynomial(), noise_std=0.0)
+    agent = learners.IVFeedforward.for_env(env, theta0=np.full(5, 1e12))
+    records = learners.run(env, agent, 3, seed=0)
+    assert records[0]["normalized_cost"] > 1e6 and records[2]["normalized_cost"] < 1e-3
