@@ -1,17 +1,34 @@
 """The best theta the env's basis allows, found with the true plant: for evaluation only, never a
 learner. Polynomial basis: exact linear least squares. Rational basis: Levenberg-Marquardt with an
-analytic Jacobian from several starts (Steiglitz-McBride, extended FIR and the polynomial solution
-mapped into the rational basis, plus perturbations of the best), so that each learner's cost can be
-reported as a ratio to the best its basis allows."""
+analytic Jacobian from many starts, so that each learner's cost can be reported as a ratio to the best
+its basis allows:
+
+1. fixed starts: Steiglitz-McBride, extended FIR, and the polynomial (B = 1) solution;
+2. a grid over the denominator (variable projection): B(theta_B) from products of first- and
+   second-order factors whose frequencies span the band (0.5 Hz to Nyquist), each with its exactly
+   optimal numerator (the cost is linear in theta_A for fixed theta_B); the ``grid_starts`` best of
+   them are started from;
+3. ``starts`` random perturbations of the best result so far.
+
+A local minimum that the fixed starts fall into is thereby left if another basin is better
+(``tests/test_learners_oracle.py`` has a task built so)."""
 
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 
 from ratff_gym.basis import Rational
+from ratff_gym.inversion import UnitCircleRootError
 
 from .linalg import scaled_lstsq
 from .nls import Prediction, levenberg_marquardt, sm_iterations
+
+#: Frequencies (Hz) of the lowest and highest denominator factors on the start grid (upper: Nyquist).
+GRID_LOW_HZ = 0.5
+GRID_POINTS = 9
+GRID_DAMPING = (0.1, 0.7)
 
 
 def _true_prediction(env) -> Prediction:
@@ -21,25 +38,24 @@ def _true_prediction(env) -> Prediction:
     return Prediction(u.basis, loop.SP, r, u._task.Sr, np.zeros_like(r), u.weight)
 
 
-def oracle(env, starts: int = 6, seed: int = 0) -> tuple[np.ndarray, float]:
+def oracle(env, starts: int = 6, seed: int = 0, grid_starts: int = 4) -> tuple[np.ndarray, float]:
     """(theta, cost): the minimiser of the noise-free ||e||_W^2 on the env's current task and its cost."""
     u = env.unwrapped
     if not isinstance(u.basis, Rational):
         raise ValueError("oracle needs a Polynomial or Rational basis")
-    pred = _true_prediction(env)
-    b = u.basis
+    return best_theta(_true_prediction(env), starts, seed, grid_starts)
+
+
+def best_theta(pred: Prediction, starts: int = 6, seed: int = 0, grid_starts: int = 4) -> tuple[np.ndarray, float]:
+    """(theta, J): the minimiser of ``pred.cost`` (exact for a polynomial basis, multi-start otherwise)."""
+    b = pred.basis
     if not b.is_rational:
-        sw = np.sqrt(np.asarray(u.weight, dtype=float))
-        X = pred.g_psi_a_r * (sw[:, None] if sw.ndim else sw)
-        theta = scaled_lstsq(X, pred.e_tilde * sw)
+        theta = _numerator_fit(pred, None)
         return theta, pred.cost(theta)
-    candidates = []
     zero = np.zeros(b.n_params)
-    sm, _ = sm_iterations(pred, zero, max_iter=50, tol=1e-13)
-    candidates.append(sm)
-    efir, _ = sm_iterations(pred, zero, prefilter=False)
-    candidates.append(efir)
-    candidates.append(_polynomial_start(pred))
+    candidates = [sm_iterations(pred, zero, max_iter=50, tol=1e-13)[0],
+                  sm_iterations(pred, zero, prefilter=False)[0], _polynomial_start(pred)]
+    candidates += [theta for _, theta in _grid(pred)[:grid_starts]]
     results = []
     for c in candidates:
         theta, _ = levenberg_marquardt(pred, c, max_iter=100, tol=1e-14)
@@ -55,8 +71,58 @@ def oracle(env, starts: int = 6, seed: int = 0) -> tuple[np.ndarray, float]:
     return best, best_J
 
 
+def _numerator_fit(pred: Prediction, theta_b: np.ndarray | None) -> np.ndarray:
+    """The exactly optimal theta_A for a fixed theta_B (None: B = 1), as a full theta."""
+    b = pred.basis
+    cols = pred.g_psi_a_r
+    tb = np.zeros(b.n_b) if theta_b is None else theta_b
+    if theta_b is not None and b.n_b:
+        inv = b.inverse_denominator(np.concatenate([np.zeros(b.n_a), tb]))
+        cols = inv.apply(cols.T).T
+    sw = np.sqrt(np.asarray(pred.we, dtype=float))
+    ta = scaled_lstsq(cols * (sw[:, None] if sw.ndim else sw), pred.e_tilde * sw)
+    return np.concatenate([ta, tb])
+
+
 def _polynomial_start(pred: Prediction) -> np.ndarray:
     """The least-squares fit of the numerator alone (B = 1) as a start."""
-    b = pred.basis
-    ta = scaled_lstsq(pred.g_psi_a_r, pred.e_tilde)
-    return np.concatenate([ta, np.zeros(b.n_b)])
+    return _numerator_fit(pred, None)
+
+
+def denominator_grid(basis: Rational, points: int = GRID_POINTS) -> list[np.ndarray]:
+    """theta_B of denominators B(xi) = prod of factors (1 + xi/w) and (1 + 2 zeta xi/w + xi^2/w^2), with
+    w on a log grid from GRID_LOW_HZ to Nyquist, of the degree of the basis' denominator; coefficients
+    of powers the basis lacks are dropped."""
+    if not basis.n_b:
+        return []
+    tau = basis.time_scale
+    degree = max(basis.denominator)
+    nyquist = np.pi / (basis.Ts or tau)
+    w = np.geomspace(2 * np.pi * GRID_LOW_HZ, nyquist, points)
+    factors = [np.array([1.0, sign / x]) for x in w for sign in (1.0, -1.0)]  # stable and unstable B^-1
+    factors += [np.array([1.0, 2 * z / x, 1.0 / x**2]) for x in w for z in GRID_DAMPING]
+    out = []
+    for k in range(1, degree + 1):
+        for combo in itertools.combinations_with_replacement(range(len(factors)), k):
+            poly = np.array([1.0])
+            for i in combo:
+                poly = np.convolve(poly, factors[i])
+            if poly.size - 1 != degree:
+                continue
+            out.append(poly[list(basis.denominator)])
+    return out
+
+
+def _grid(pred: Prediction) -> list[tuple[float, np.ndarray]]:
+    """(cost, theta) of every denominator on the grid with its optimal numerator, best first."""
+    scored = []
+    for tb in denominator_grid(pred.basis):
+        try:
+            theta = _numerator_fit(pred, tb)
+        except (UnitCircleRootError, ValueError, np.linalg.LinAlgError):
+            continue
+        J = pred.cost(theta)
+        if np.isfinite(J):
+            scored.append((J, theta))
+    scored.sort(key=lambda t: t[0])
+    return scored

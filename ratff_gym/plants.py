@@ -176,7 +176,7 @@ MAX_SENSITIVITY = 2.0
 #: Crossover / first-mode frequency ratios tried, in order, before the plant itself is redrawn.
 CROSSOVER_FRACTIONS = (1 / 5, 1 / 8, 1 / 12, 1 / 18)
 #: Bounds of a drawn task (samples): the move is shortened to fit a slow loop into a trial of this size.
-MAX_MOVE_SAMPLES, MAX_POST_SAMPLES = 1500, 1000
+MAX_MOVE_SAMPLES, MAX_POST_SAMPLES = 1000, 600
 
 
 @dataclass(frozen=True)
