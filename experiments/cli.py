@@ -6,7 +6,7 @@ import argparse
 import sys
 import time
 
-EXPERIMENTS = ("bolder", "blanken", "head-to-head", "noise")
+EXPERIMENTS = ("bolder", "blanken", "head-to-head", "noise", "robustness")
 
 
 def _parser() -> argparse.ArgumentParser:

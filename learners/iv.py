@@ -42,6 +42,7 @@ is independent: an unbiased estimate of the noise-free cost (``_polish``).
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -62,8 +63,29 @@ ACCELERATE_BELOW = 1e-2
 #: from): e.g. an unstable B^-1 applied forward by an env without stable inversion.
 DIVERGED_RATIO = 1e6
 
+#: A trial's w is unreliable when continuing y beyond the window along its final slope instead of at rest
+#: changes w by more than this (relative).
+RELIABLE_TOL = 1e-7
+
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
+
+
+class TrialData(NamedTuple):
+    """What one trial of a task gives the update."""
+
+    w: np.ndarray  #: C_j^-1 y_j, the data-based estimate of S P r (eq. 12), m
+    e_tilde: np.ndarray  #: e_j + C_ff(theta_j) w, the error without feedforward (eq. 10), m
+    feedback_only: bool  #: theta_A was zero (no feedforward): its w carries C_fb^-1-amplified noise
+    e: np.ndarray  #: the measured error e_j, m
+    theta: np.ndarray  #: theta_j, the parameters applied
+    reliable: bool  #: C_j^-1 y_j could be formed within the window (``IVFeedforward._reliable``)
+
+
+def _averaging_set(data: list[TrialData]) -> list[TrialData]:
+    """The trials whose data are averaged: those with feedforward (a feedback-only trial's C_fb^-1 y is
+    far noisier) once there are any, else the latest trial."""
+    return [d for d in data if not d.feedback_only] or data[-1:]
 
 
 class IVFeedforward(Agent):
@@ -118,7 +140,7 @@ class IVFeedforward(Agent):
         return cls(u.basis, u.controller, u.Ts, weight=u.weight, **options)
 
     def _on_reset(self) -> None:
-        self._data: list[tuple[np.ndarray, np.ndarray, bool]] = []
+        self._data: list[TrialData] = []
         self._good: tuple[float, np.ndarray] | None = None  # best trial that did not diverge
         self._causal_only = False  # an env without stable inversion: B(theta)^-1 must be stable
 
@@ -148,16 +170,6 @@ class IVFeedforward(Agent):
     def _on_new_task(self, r: np.ndarray) -> None:
         self._data = []
 
-    def _averaged(self, w: np.ndarray, e_tilde: np.ndarray, feedback_only: bool):
-        """Store this trial's (w, e_tilde) and return the averages used by the update, and the mean w
-        of the earlier trials (None if there are none): the noise-independent estimate of S P r."""
-        earlier = [d for d in self._data if not d[2]]
-        w_prev = np.mean([d[0] for d in earlier], axis=0) if earlier else None
-        self._data.append((w, e_tilde, feedback_only))
-        self._data = self._data[-self.average :]
-        use = [d for d in self._data if not d[2]] or self._data[-1:]
-        return np.mean([d[0] for d in use], axis=0), np.mean([d[1] for d in use], axis=0), w_prev
-
     # ------------------------------------------------------------------ filters from what is known
     def controller_sum(self, theta: np.ndarray) -> ZpkFilter:
         """C = C_fb + C_ff(theta) as an accurate zpk filter."""
@@ -166,6 +178,22 @@ class IVFeedforward(Agent):
     def controller_inverse(self, theta: np.ndarray) -> NoncausalFilter:
         """(C_fb + C_ff(theta))^-1 as a two-sided filter."""
         return inverse(self.controller_sum(theta))
+
+    def measured_sp_r(self, theta_j: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """w = (C_fb + C_ff(theta_j))^-1 y_j, the data-based estimate of S P r (eq. 12).
+
+        The inverse of a strictly proper C (C_fb alone, in the feedback-only trial) needs y one or more
+        samples beyond the window: they are extrapolated by a quadratic through the last three samples
+        instead of held (held, the error of the last sample, amplified by xi^5, dominated the first
+        update's prediction on a slow loop whose y has not settled at the end of the window)."""
+        C_inv = self.controller_inverse(theta_j)
+        pad = max(-C_inv.delay, 0)
+        if pad == 0 or y.size < 3:
+            return C_inv.apply(y)
+        k = np.arange(1, pad + 1)
+        y2, y1, y0 = y[-3], y[-2], y[-1]
+        tail = y0 + k * (y0 - y1) + 0.5 * k * (k + 1) * (y0 - 2 * y1 + y2)
+        return C_inv.apply(np.concatenate([y, tail]))[: y.size]
 
     def _prefilter(self, C: ZpkFilter, theta: np.ndarray) -> NoncausalFilter:
         """B(theta)^-1 C_fb C^-1 with C = C_fb + C_ff(theta), roots shared by the factors cancelled.
@@ -190,61 +218,127 @@ class IVFeedforward(Agent):
 
     # ------------------------------------------------------------------ the update
     def _update(self, r, e, y, theta_j, info):
+        """theta^{j+1} from the trial at theta^j: the data of the trial (eq. 10, 12), Procedure 2 on the
+        averaged data, then the safeguards (each its own method)."""
+        trial = self._trial_data(e, y, theta_j)
+        data = self._remember(trial)
+        used = _averaging_set(data)
+        w, e_tilde = self._mean_data(used)
+        theta, record = self.procedure_2(r, theta_j, w, e_tilde)
+        with_feedforward = [d for d in data if not d.feedback_only]
+        record.update(averaged_trials=len(used), estimate=theta.copy(),  # Procedure 2's theta
+                      unreliable_w=sum(not d.reliable for d in data))
+        if self.optimal and len(with_feedforward) >= 2 and not trial.feedback_only:
+            theta = self._polished_step(theta, theta_j, data, record)
+        elif with_feedforward and not trial.feedback_only:
+            theta, record["step"] = self._checked_step(theta_j, theta, with_feedforward)
+        if self._causal_only:
+            theta, record["causal_step"] = self._causal_step(theta_j, theta)
+        return theta, record
+
+    def procedure_2(self, r, theta_j, w, e_tilde) -> tuple[np.ndarray, dict]:
+        """Blanken et al. Procedure 2: the IV iteration theta_<k> -> theta_<k+1> for task j + 1.
+
+        Initialise theta_<0> = theta^j; then repeat
+          1) / 3) construct the instruments Z(theta_<k>) (eq. 14) and the regressors Phi_IV(theta_<k>)
+             (eq. 11, prefiltered by B(theta_<k>)^-1 and, beyond the paper, by C_fb C^-1);
+          2) theta_<k+1> solves Z^T W (B^-1 e_tilde - Phi_IV theta) = 0 (update law 9);
+        until the relative change of theta is below ``tol`` (or ``max_iter``). At theta = 0 the
+        denominator instruments vanish: that iteration is a least-squares step (``ls_start``).
+        Safeguards: Anderson acceleration once the plain iteration has slowed down (reset if it leaves
+        the invertible set), a stop when an iterate cannot be formed, and a fall back to the last
+        iterate at which C_fb + C_ff could be formed."""
         b = self.basis
-        w_j = self.controller_inverse(theta_j).apply(y)
-        e_tilde_j = e + b.apply(theta_j, w_j)
-        w, e_tilde, w_prev = self._averaged(w_j, e_tilde_j, not np.any(b.split(theta_j)[0]))
         X = np.hstack([b.numerator_regressors(w), -b.denominator_regressors(e_tilde), e_tilde[:, None]])
-        theta = theta_j.copy()
-        best_theta, best_J = theta.copy(), self.predicted_cost(theta, w, e_tilde)
-        status, ls_start, k, accel, valid_theta = "max_iter", False, 0, None, theta_j.copy()
+        theta_k = theta_j.copy()  # theta_<0>^{j+1} = theta^j
+        result, result_J = theta_k.copy(), self.predicted_cost(theta_k, w, e_tilde)
+        status, ls_start, k, accel, formable = "max_iter", False, 0, None, theta_j.copy()
         for k in range(1, self.max_iter + 1):  # noqa: B007 (k is reported after the loop)
-            try:
-                new, used_iv = self._iteration(theta, r, X)
+            try:  # steps 1) - 2)
+                theta_next, used_iv = self._iteration(theta_k, r, X)
             except UnitCircleRootError:
                 status = "stopped: B(theta) has a root on the unit circle"
                 break
             except (ValueError, np.linalg.LinAlgError) as exc:
                 status = f"stopped: {exc}"
                 break
-            valid_theta = theta.copy()  # C_fb + C_ff(theta) could be formed and inverted
+            formable = theta_k.copy()  # C_fb + C_ff(theta_<k>) could be formed and inverted
             ls_start = ls_start or (self.method == "iv" and not used_iv)
-            J = self.predicted_cost(new, w, e_tilde)
-            if not np.all(np.isfinite(new)) or not np.isfinite(J):
+            J = self.predicted_cost(theta_next, w, e_tilde)
+            if not np.all(np.isfinite(theta_next)) or not np.isfinite(J):
                 status = "stopped: the step gave a non-finite prediction"
                 break
-            change = float(np.max(np.abs(new - theta) / (np.abs(new) + 1e-300)))
-            best_theta, best_J = new.copy(), J
-            if change < self.tol and (used_iv or self.method == "ls"):
+            change = float(np.max(np.abs(theta_next - theta_k) / (np.abs(theta_next) + 1e-300)))
+            result, result_J = theta_next.copy(), J
+            if change < self.tol and (used_iv or self.method == "ls"):  # the convergence condition
                 status = "converged"
                 break
-            if not used_iv or (accel is None and change > ACCELERATE_BELOW):
-                theta = new
-            else:
-                accel = accel or Anderson(np.abs(new))
-                theta = accel.step(theta, new)
-                if b.is_rational and not _invertible(b, theta):
-                    accel.reset()
-                    theta = new
-        if not self._formable(best_theta):  # the last step left the set where C_fb + C_ff can be formed
-            best_theta, best_J = valid_theta, self.predicted_cost(valid_theta, w, e_tilde)
-        record = {"iterations": k, "status": status, "predicted_cost": best_J, "ls_start": ls_start,
-                  "instruments": "regressors (ls)" if self.method == "ls" else "eq. 14"}
-        with_feedforward = [d for d in self._data if not d[2]]
-        record["averaged_trials"] = len(with_feedforward) or 1
-        record["estimate"] = best_theta.copy()  # Procedure 2's theta, before the polish or step check
-        if self.optimal and w_prev is not None:  # LM from the IV solution and from theta_j: never worse
-            polished, lm = self._polish(best_theta, theta_j, w_j, e_tilde_j)
-            if self._formable(polished):
-                best_theta = polished
-                record.update(lm)
-            else:
-                record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
-        elif with_feedforward and self._data[-1][2] is False:  # this trial had feedforward
-            best_theta, record["step"] = self._checked_step(theta_j, best_theta, with_feedforward)
-        if self._causal_only:
-            best_theta, record["causal_step"] = self._causal_step(theta_j, best_theta)
-        return best_theta, record
+            theta_k, accel = self._accelerated(theta_k, theta_next, used_iv, change, accel)  # step 3)
+        if not self._formable(result):  # the last step left the set where C_fb + C_ff can be formed
+            result, result_J = formable, self.predicted_cost(formable, w, e_tilde)
+        return result, {"iterations": k, "status": status, "predicted_cost": result_J, "ls_start": ls_start,
+                        "instruments": "regressors (ls)" if self.method == "ls" else "eq. 14"}
+
+    def _accelerated(self, theta_k, theta_next, used_iv: bool, change: float, accel: Anderson | None):
+        """Safeguard/speed-up: the next iterate, Anderson-accelerated once the plain IV iteration changes
+        theta by less than ACCELERATE_BELOW (earlier, acceleration can jump to another fixed point)."""
+        if not used_iv or (accel is None and change > ACCELERATE_BELOW):
+            return theta_next, accel
+        accel = accel or Anderson(np.abs(theta_next))
+        theta = accel.step(theta_k, theta_next)
+        if self.basis.is_rational and not _invertible(self.basis, theta):
+            accel.reset()
+            theta = theta_next
+        return theta, accel
+
+    # ------------------------------------------------------------------ the data of the trials
+    def _trial_data(self, e, y, theta_j) -> TrialData:
+        """This trial's w = C_j^-1 y (eq. 12) and e_tilde = e + C_ff(theta_j) w (eq. 10)."""
+        w = self.measured_sp_r(theta_j, y)
+        return TrialData(w, e + self.basis.apply(theta_j, w), not np.any(self.basis.split(theta_j)[0]),
+                         e, theta_j.copy(), self._reliable(theta_j, y, w))
+
+    def _reliable(self, theta_j, y: np.ndarray, w: np.ndarray) -> bool:
+        """Whether w = C_j^-1 y_j does not depend on the unknown future of y beyond the window.
+
+        C_j = C_fb + C_ff(theta_j) may have zeros outside the unit circle; their inverse runs backward
+        from the end of the window, where y is taken at rest. On a slow loop y has not settled there
+        (measured on the Bolder stage: a zero at |z| = 1.02, 1e-4 relative error in w, a 26x worse next
+        trial). The check recomputes w with y continued along its final slope instead of held: if the
+        two differ by more than ``RELIABLE_TOL`` (relative), w is unreliable."""
+        C_inv = self.controller_inverse(theta_j)
+        if not C_inv.needs_stable_inversion:
+            return True
+        n_tail = min(C_inv.n_pre, 4 * y.size)
+        slope = y[-1] - y[-2] if y.size > 1 else 0.0
+        pad = max(-C_inv.delay, 0)
+        sloped = C_inv.apply(np.concatenate([y, y[-1] + slope * np.arange(1, n_tail + pad + 1)]))[: y.size]
+        scale = float(np.linalg.norm(w)) or 1.0
+        return float(np.linalg.norm(sloped - w)) <= RELIABLE_TOL * scale
+
+    def _remember(self, trial: TrialData) -> list[TrialData]:
+        """Store the trial in the averaging window (the last ``average`` trials of the task) and return
+        the window's data, with the w of unreliable trials replaced by the mean w of the reliable ones
+        (without noise w = S P r for every theta, so any accurate w serves; e_tilde is re-formed with
+        it so that it still carries the trial's own measured e)."""
+        self._data.append(trial)
+        self._data = self._data[-self.average :]
+        good = [d for d in self._data if d.reliable]
+        good = [d for d in good if not d.feedback_only] or good
+        if not good or all(d.reliable for d in self._data):
+            return list(self._data)
+        w_good = np.mean([d.w for d in good], axis=0)
+        return [d if d.reliable else d._replace(w=w_good, e_tilde=d.e + self.basis.apply(d.theta, w_good))
+                for d in self._data]
+
+    def _polished_step(self, theta_iv, theta_j, data: list[TrialData], record: dict) -> np.ndarray:
+        """``optimal``: the IV solution polished by ``_polish`` (kept only if C_fb + C_ff can be formed)."""
+        polished, lm = self._polish(theta_iv, theta_j, data)
+        if self._formable(polished):
+            record.update(lm)
+            return polished
+        record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
+        return theta_iv
 
     def _causal_step(self, theta_j, theta_new, halvings: int = 8) -> tuple[np.ndarray, float]:
         """Safeguard for an env that applies B^-1 forward: the step theta_j -> theta_new, halved until
@@ -280,7 +374,7 @@ class IVFeedforward(Agent):
             half_a, half_b = (self._prediction(*self._mean_data(half)) for half in (data[0::2], data[1::2]))
             cost = lambda theta: cross_cost(half_a, half_b, theta)  # noqa: E731
         else:
-            w_j, e_tilde_j, _ = data[0]
+            w_j, e_tilde_j = data[0].w, data[0].e_tilde
             C_j = self.controller_sum(theta_j)
             cost = lambda theta: self.whitened_cost(theta, C_j, w_j, e_tilde_j)  # noqa: E731
         J_j = cost(theta_j)
@@ -317,8 +411,9 @@ class IVFeedforward(Agent):
         return True
 
     @staticmethod
-    def _mean_data(data) -> tuple[np.ndarray, np.ndarray]:
-        return np.mean([d[0] for d in data], axis=0), np.mean([d[1] for d in data], axis=0)
+    def _mean_data(data: list[TrialData]) -> tuple[np.ndarray, np.ndarray]:
+        """(mean w, mean e_tilde) of the given trials."""
+        return np.mean([d.w for d in data], axis=0), np.mean([d.e_tilde for d in data], axis=0)
 
     def _prediction(self, w: np.ndarray, e_tilde: np.ndarray) -> Prediction:
         """The data-based prediction e_hat(theta) = e_tilde - C_ff(theta) w as an ``nls.Prediction``."""
@@ -342,7 +437,7 @@ class IVFeedforward(Agent):
                 pass  # e.g. B = 1: the denominator instruments repeat numerator ones; take an LS step
         return scaled_lstsq(self._weighted(Xf), self._weighted(yf)), False
 
-    def _polish(self, theta_iv, theta_j, w_j, e_tilde_j):
+    def _polish(self, theta_iv, theta_j, data: list[TrialData]):
         """Minimise the cost of theta estimated from data, in two stages, and keep the better result.
 
         1. Levenberg-Marquardt on ||e_tilde_j - C_ff(theta) w_prev||_W^2 from the IV solution and from
@@ -355,7 +450,8 @@ class IVFeedforward(Agent):
            stage 1 (the cross cost is no sum of squares: far from the data's support the noise cross
            terms can make it look low).
         """
-        earlier = [d for d in self._data[:-1] if not d[2]]
+        w_j, e_tilde_j = data[-1].w, data[-1].e_tilde
+        earlier = [d for d in data[:-1] if not d.feedback_only]
         w_prev, e_prev = self._mean_data(earlier)
         squares = self._prediction(w_prev, e_tilde_j)
         best = None

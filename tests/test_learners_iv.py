@@ -338,7 +338,7 @@ def test_cross_cost_removes_the_noise_energy():
     theta_o, _ = oracle_result("rational")
     agent = learners.IVFeedforward.for_env(env)
     learners.run(env, agent, 3, seed=SEED)
-    (w1, e1, _), (w2, e2, _) = [d for d in agent._data if not d[2]][:2]
+    (w1, e1), (w2, e2) = [(d.w, d.e_tilde) for d in agent._data if not d.feedback_only][:2]
     p1, p2 = (nls.Prediction(agent.basis, IDENTITY, w, e, np.zeros_like(e)) for w, e in ((w1, e1), (w2, e2)))
     for theta in (theta_o, 1.01 * theta_o, agent.theta):
         clean.reset(seed=SEED)
@@ -355,7 +355,7 @@ def test_cross_levenberg_marquardt_on_one_data_set_is_levenberg_marquardt():
     env = wafer_env("rational", 0.0)
     agent = learners.IVFeedforward.for_env(env)
     learners.run(env, agent, 2, seed=SEED)
-    w, e, _ = agent._data[-1]
+    w, e = agent._data[-1].w, agent._data[-1].e_tilde
     pred = nls.Prediction(agent.basis, IDENTITY, w, e, np.zeros_like(e))
     _, rec_lm = nls.levenberg_marquardt(pred, agent.theta)
     _, rec_x = nls.cross_levenberg_marquardt(pred, pred, agent.theta)
