@@ -63,40 +63,62 @@ def noise_std(env, relative: float) -> float:
     return float(np.sqrt(relative * u.feedback_cost / u.N))
 
 
-def run_learner(name: str, stage_seed: int, relative: float, seed: int, trials: int = TRIALS) -> dict:
-    """One learner on one stage: noise-free costs of its applied thetas, and its oracle."""
-    kind, _, factory = LEARNERS[name]
+def _envs(stage_seed: int, kind: str, relative: float):
+    """(noise-free env, noisy env) of one stage with the basis of ``kind``."""
     clean = gym.make(ENV_ID, stage="random", plant_seed=stage_seed, basis=BASES[kind]()).unwrapped
     clean.reset(seed=0)
     env = gym.make(ENV_ID, stage="random", plant_seed=stage_seed, basis=BASES[kind](),
                    noise_std=noise_std(clean, relative))
-    errors = model_error(stage_seed, seed)
-    model = plants.random_stage(stage_seed).modal.perturbed(**errors).plant()
+    return clean, env
+
+
+def stage_oracle(stage_seed: int, kind: str) -> float:
+    """The oracle cost of the basis ``kind`` on the stage's default task (nan for lifted)."""
+    if kind == "lifted":
+        return np.nan
+    return float(learners.oracle(_envs(stage_seed, kind, 0.0)[0])[1])
+
+
+def run_learner(name: str, stage_seed: int, relative: float, seed: int, trials: int = TRIALS,
+                oracle: float | None = None) -> dict:
+    """One learner on one stage: noise-free costs of its applied thetas, and its oracle."""
+    kind, model_based, factory = LEARNERS[name]
+    clean, env = _envs(stage_seed, kind, relative)
+    model = plants.random_stage(stage_seed).modal.perturbed(**model_error(stage_seed, seed)).plant()
     agent = factory(env, model)
-    records = learners.run(env, agent, trials, seed=seed)
-    costs = []
-    for rec in records:  # the noise-free cost of each applied theta
-        costs.append(float(clean.step(rec["theta"])[4]["cost"]))
-    oracle = learners.oracle(clean)[1] if kind != "lifted" else np.nan
-    return {"costs": costs, "oracle": oracle, "feedback_cost": clean.feedback_cost,
-            "steps": [rec.get("step", np.nan) for rec in records]}
+    records = learners.run(env, agent, trials if model_based else min(trials, JUDGE_TRIAL + 1), seed=seed)
+    costs = [float(clean.step(rec["theta"])[4]["cost"]) for rec in records]  # noise-free, applied theta
+    return {"costs": costs, "oracle": stage_oracle(stage_seed, kind) if oracle is None else oracle,
+            "feedback_cost": clean.feedback_cost, "steps": [rec.get("step", np.nan) for rec in records]}
 
 
 def cell(c: dict) -> dict:
-    """Every learner on one (stage, noise, seed); an exception is recorded, never raised."""
-    out = {"stage": c["stage"], "noise": c["noise"], "seed": c["seed"], "learners": {}}
+    """Every learner on one stage at every noise level of the cell (the oracles are shared); an
+    exception is recorded, never raised."""
+    out = {"stage": c["stage"], "seed": c["seed"], "runs": []}
     try:
-        out["info"] = {k: v for k, v in plants.random_stage(c["stage"]).describe().items()}
-    except ValueError as exc:  # pragma: no cover - the family's tests say this does not happen
-        out["error"] = str(exc)
+        out["info"] = dict(plants.random_stage(c["stage"]).describe())
+        oracles = {kind: stage_oracle(c["stage"], kind) for kind in {LEARNERS[n][0] for n in c["learners"]}}
+    except Exception as exc:  # noqa: BLE001 (e.g. close_loop refusing the loop: counted, not hidden)
+        out["error"] = f"{type(exc).__name__}: {exc}"
         return out
-    for name in c["learners"]:
-        try:
-            out["learners"][name] = run_learner(name, c["stage"], c["noise"], c["seed"], c["trials"])
-        except Exception as exc:  # noqa: BLE001 (the sweep counts every exception)
-            out["learners"][name] = {"exception": f"{type(exc).__name__}: {exc}",
-                                     "where": traceback.format_exc(limit=3)[-600:]}
+    for noise in c["noise"]:
+        learners_out = {}
+        for name in c["learners"]:
+            try:
+                learners_out[name] = run_learner(name, c["stage"], noise, c["seed"], c["trials"],
+                                                 oracles[LEARNERS[name][0]])
+            except Exception as exc:  # noqa: BLE001 (the sweep counts every exception)
+                learners_out[name] = {"exception": f"{type(exc).__name__}: {exc}",
+                                      "where": traceback.format_exc(limit=3)[-600:]}
+        out["runs"].append({"noise": noise, "learners": learners_out})
     return out
+
+
+def flatten(rows: list[dict]) -> list[dict]:
+    """One entry per (stage, noise, seed) with its learners, from the sweep's rows."""
+    return [{"stage": r["stage"], "seed": r["seed"], "info": r.get("info"), **run}
+            for r in rows for run in r.get("runs", [])]
 
 
 def learner_metrics(run: dict, model_based: bool, judge: int = JUDGE_TRIAL) -> dict:
@@ -148,10 +170,10 @@ FORMATS = {"within_1.1x": ".3f", "within_2x": ".3f", "median": ".3g", "worst": "
 
 
 def cells_for(stages, noise_levels=NOISE_LEVELS, seeds=(0,), names=tuple(LEARNERS), trials=TRIALS) -> list[dict]:
-    """Sweep cells: one per (stage, noise, seed), each running ``names``."""
-    return [{"key": f"s{s}-n{n:g}-r{k}", "stage": int(s), "noise": float(n), "seed": int(k),
+    """Sweep cells: one per (stage, seed), each running ``names`` at every noise level."""
+    return [{"key": f"s{s}-r{k}", "stage": int(s), "noise": [float(n) for n in noise_levels], "seed": int(k),
              "learners": list(names), "trials": int(trials)}
-            for s in stages for n in noise_levels for k in seeds]
+            for s in stages for k in seeds]
 
 
 def main(out: str = "results/robustness", quick: bool = False, resume: bool = False, backend: str = "loky",
@@ -161,12 +183,15 @@ def main(out: str = "results/robustness", quick: bool = False, resume: bool = Fa
     n_stages = stages if stages is not None else (6 if quick else 200)
     cells = cells_for(range(n_stages))
     rows = run_sweep(cells, cell, folder / "cells", resume, backend, jobs, progress)
+    refused = [r for r in rows if "error" in r]
+    rows = flatten(rows)
     summary = summarise(rows)
     write_csv(folder / "summary.csv", summary)
     _plot(rows, folder / "robustness.png")
     failures = worst_runs(rows)
     write_csv(folder / "worst.csv", failures)
-    return format_table(summary, COLUMNS, FORMATS)
+    note = f"\n{len(refused)} of {len(cells)} stages refused by the env: {[r['error'][:80] for r in refused]}"
+    return format_table(summary, COLUMNS, FORMATS) + (note if refused else "")
 
 
 def worst_runs(rows: list[dict], limit: int = 40) -> list[dict]:
