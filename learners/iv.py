@@ -230,6 +230,7 @@ class IVFeedforward(Agent):
                       unreliable_w=sum(not d.reliable for d in data))
         if self.optimal and len(with_feedforward) >= 2 and not trial.feedback_only:
             theta = self._polished_step(theta, theta_j, data, record)
+            theta, record["step"] = self._checked_step(theta_j, theta, with_feedforward)
         elif with_feedforward and not trial.feedback_only:
             theta, record["step"] = self._checked_step(theta_j, theta, with_feedforward)
         if self._causal_only:
