@@ -1,0 +1,75 @@
+"""A small robustness sweep on fixed stages of the random family: each learner must keep what the full
+sweep (``ratff experiment robustness``, docs/robustness.md) shows for it, so a regression fails here."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from experiments import robustness as R
+
+#: Stages with short trials (N < 1000): 1 (non-collocated, one mode), 10 (collocated, three modes),
+#: 18 (non-collocated, one mode, Ts = 0.5 ms).
+STAGES = (1, 10, 18)
+
+
+def _check(name: str, stage: int, noise: float, within: float) -> dict:
+    run = R.run_learner(name, stage, noise, seed=0)
+    m = R.learner_metrics(run, R.LEARNERS[name][1])
+    assert m["ratio_judged"] <= within, (name, stage, noise, m)
+    assert m["max_rise"] <= 1.2, (name, stage, noise, m)
+    assert not m["worse_than_feedback"], (name, stage, noise, m)
+    assert m["beats_oracle_by"] >= 0.99, (name, stage, noise, m)  # nobody beats the oracle by > 1 %
+    return m
+
+
+@pytest.mark.parametrize("stage", STAGES)
+@pytest.mark.parametrize("noise", [0.0, 1e-10])
+def test_polynomial_iv_holds_on_random_stages(stage, noise):
+    _check("IV-optimal polynomial", stage, noise, 1.1)
+    _check("IV polynomial", stage, noise, 1.2)
+
+
+def test_rational_iv_holds_on_a_random_stage():
+    _check("IV-optimal rational", 10, 0.0, 1.1)
+    _check("IV rational", 10, 0.0, 20.0)
+
+
+def test_model_based_learners_never_get_worse_than_feedback():
+    for name in ("ILC polynomial", "lifted ILC"):
+        run = R.run_learner(name, 18, 1e-10, seed=0)
+        m = R.learner_metrics(run, True)
+        assert not m["worse_than_feedback"] and m["max_rise"] <= 1.2, (name, m)
+    assert R.learner_metrics(run, True)["ratio_judged"] < 1e-3  # lifted ILC: far below feedback-only
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stage", STAGES)
+@pytest.mark.parametrize("noise", [0.0, 1e-10, 1e-8])
+def test_rational_iv_holds_on_random_stages_slow(stage, noise):
+    _check("IV rational", stage, noise, 20.0)
+    _check("IV-optimal rational", stage, noise, 2.0)
+
+
+def test_metrics_see_rises_and_feedback_crossings():
+    run = {"costs": [10.0, 2.0, 1.5, 3.0, 1.2, 1.0, 1.0], "oracle": 1.0, "feedback_cost": 10.0}
+    m = R.learner_metrics(run, model_based=False, judge=5)
+    assert m["ratio_judged"] == 1.0 and m["trials_to_2x"] == 1 and m["max_rise"] == 2.0
+    assert not m["worse_than_feedback"]
+    run["costs"][3] = 11.0
+    assert R.learner_metrics(run, model_based=False)["worse_than_feedback"]
+
+
+def test_noise_level_is_relative_to_the_feedback_cost():
+    clean, _ = R._envs(18, "polynomial", 0.0)
+    sigma = R.noise_std(clean, 1e-10)
+    assert clean.N * sigma**2 == pytest.approx(1e-10 * clean.feedback_cost)
+
+
+def test_summary_counts_exceptions_and_runs():
+    rows = [{"stage": 0, "seed": 0, "info": {}, "noise": 0.0,
+             "learners": {"IV polynomial": {"exception": "ValueError: x"},
+                          "IV rational": {"costs": [1.0, 0.5], "oracle": 0.5, "feedback_cost": 1.0}}}]
+    summary = {s["learner"]: s for s in R.summarise(rows)}
+    assert summary["IV polynomial"]["exceptions"] == 1 and summary["IV rational"]["within_1.1x"] == 1.0
+    assert np.isfinite(summary["IV rational"]["median"])
