@@ -23,6 +23,18 @@ theta just applied is halved until it is not, or refused (``step`` in the record
 so without this a new estimate can be worse than the last. The cost estimate keeps the measurement
 noise from favouring one candidate over another (see ``_checked_step``).
 
+That the check refuses every step after the first update at noise 1e-8 m on the default stage is
+intended: the first estimate already sits at IV's fixed point (3.22x the oracle, as noise-free), later
+estimates only scatter around it, and the unbiased cost estimate finds none better. Averaging then
+cannot show in the applied theta; it shows where steps are accepted (e.g. 1e-7 m, see
+``tests/test_learners_iv_safeguards.py``) and in ``record["estimate"]``.
+
+Trial data (``TrialData``): w = C_j^-1 y_j needs y beyond the window where C_j has a time advance
+(extrapolated) or zeros outside the unit circle (y taken at rest after the window). A trial whose w
+changes by more than ``RELIABLE_TOL`` when y is continued along its final slope instead is unreliable
+(a slow loop that has not settled, e.g. the Bolder stage); its w is replaced by the mean w of the
+reliable trials of the window (noise-free, w = S P r whatever theta was applied).
+
 ``optimal=True`` (beyond the papers): the IV fixed point satisfies Z^T e_hat = 0, which is a stationary
 point of ||e||^2 only when Z is the gradient of e_hat, i.e. when w_k equals S P r: true only if the
 basis contains the plant inverse. From the second trial of a task on, the optimal variant therefore
