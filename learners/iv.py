@@ -198,7 +198,7 @@ class IVFeedforward(Agent):
         samples beyond the window: they are extrapolated by a quadratic through the last three samples
         instead of held (held, the error of the last sample, amplified by xi^5, dominated the first
         update's prediction on a slow loop whose y has not settled at the end of the window)."""
-        C_inv = self.controller_inverse(theta_j)
+        C_inv = inverse(self.controller_sum(theta_j))  # a filter on any length (the window plus pad)
         pad = max(-C_inv.delay, 0)
         if pad == 0 or y.size < 3:
             return C_inv.apply(y)
@@ -319,7 +319,7 @@ class IVFeedforward(Agent):
         (measured on the Bolder stage: a zero at |z| = 1.02, 1e-4 relative error in w, a 26x worse next
         trial). The check recomputes w with y continued along its final slope instead of held: if the
         two differ by more than ``RELIABLE_TOL`` (relative), w is unreliable."""
-        C_inv = self.controller_inverse(theta_j)
+        C_inv = inverse(self.controller_sum(theta_j))
         if not C_inv.needs_stable_inversion:
             return True
         n_tail = min(C_inv.n_pre, 4 * y.size)
