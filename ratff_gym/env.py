@@ -94,7 +94,9 @@ class FlexibleStageEnv(gym.Env):
                  stable_inversion: bool = True, weight: float | np.ndarray | None = None,
                  action_bounds: np.ndarray | None = None, render_mode: str | None = None,
                  plant_seed: int | None = None):
-        self._init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
+        # the arguments, to rebuild on another random stage (only then: python-control systems do not pickle)
+        self._init_kwargs = ({k: v for k, v in locals().items() if k not in ("self", "__class__")}
+                             if stage == "random" and plant is None else None)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
                              f"got {render_mode!r}")

@@ -104,3 +104,15 @@ def test_random_stage_with_perturbed_model():
     assert model.mass == pytest.approx(1.1 * st.modal.mass)
     assert model.modes[0].hz == pytest.approx(st.modal.modes[0].hz * np.sqrt(0.9 / 1.1))
     assert isinstance(ratff_gym.FlexibleStageEnv(stage="random", plant_seed=2).stage_info, dict)
+
+
+def test_random_and_custom_envs_pickle_and_switch_after_unpickling():
+    import pickle
+
+    plant, controller, _ = plants.wafer_stage()
+    custom = ratff_gym.FlexibleStageEnv(plant=plant, controller=controller)
+    assert pickle.loads(pickle.dumps(custom)).N == custom.N
+    env = ratff_gym.FlexibleStageEnv(stage="random", plant_seed=3)
+    copy = pickle.loads(pickle.dumps(env))
+    copy.reset(options={"plant_seed": 5})
+    assert copy.stage_info == plants.random_stage(5).describe()
