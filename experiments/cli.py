@@ -20,6 +20,7 @@ EXPERIMENTS = {
     "head-to-head": "all learners incl. black-box/RL",
     "model-error": "ILC vs IV as the model error grows",
     "noise": "Monte Carlo over noise levels",
+    "robustness": "every deterministic learner on random stages",
 }
 
 
