@@ -54,7 +54,7 @@ is independent: an unbiased estimate of the noise-free cost (``_polish``).
 from __future__ import annotations
 
 import time
-from typing import NamedTuple
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -83,7 +83,8 @@ RELIABLE_TOL = 1e-7
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
 
 
-class TrialData(NamedTuple):
+@dataclass(frozen=True)
+class TrialData:
     """What one trial of a task gives the update."""
 
     w: np.ndarray  #: C_j^-1 y_j, the data-based estimate of S P r (eq. 12), m
@@ -341,7 +342,7 @@ class IVFeedforward(Agent):
         if not good or all(d.reliable for d in self._data):
             return list(self._data)
         w_good = np.mean([d.w for d in good], axis=0)
-        return [d if d.reliable else d._replace(w=w_good, e_tilde=d.e + self.basis.apply(d.theta, w_good))
+        return [d if d.reliable else replace(d, w=w_good, e_tilde=d.e + self.basis.apply(d.theta, w_good))
                 for d in self._data]
 
     def _polished_step(self, theta_iv, theta_j, data: list[TrialData], record: dict) -> np.ndarray:
