@@ -7,7 +7,7 @@ import sys
 import time
 import warnings
 
-from learners.cli_types import folder, non_negative_float, positive_int, seed
+from learners.cli_types import folder, jobs, non_negative_float, positive_int, seed
 
 from .sweep import BACKENDS
 
@@ -57,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--address", default=None,
                    help="(sweeps, --backend ray) the Ray cluster to join: 'auto' or HOST:PORT of a head started "
                         "with `ray start --head` (default: start a local Ray for this sweep)")
-    e.add_argument("--jobs", type=_jobs, default=2,
+    e.add_argument("--jobs", type=jobs, default=2,
                    help="(sweeps) cells run at once: worker processes, or Ray tasks in flight; -1 = one per CPU "
                         "(default: %(default)s)")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -72,15 +72,6 @@ def _parser() -> argparse.ArgumentParser:
         rl_cli.add_arguments(t)
     return p
 
-
-def _jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer or -1, got {text!r}") from None
-    if value < 1 and value != -1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer or -1 (one per CPU), got {text}")
-    return value
 
 
 def main(argv: list[str] | None = None) -> int:

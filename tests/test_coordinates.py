@@ -11,6 +11,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from learners_common import WAFER_ID, oracle_result
 
+from experiments.blackbox_coordinates import gauss_newton_hessian
 from learners.coordinates import FORMS, PhysicalCoordinates, SearchCoordinates, _prior_box
 from learners.rl import theta_map_for
 from ratff_gym import FreeSignal, Polynomial, Rational, plants
@@ -147,29 +148,14 @@ def test_search_coordinates_come_from_priors_only():
     np.testing.assert_array_equal(default.lower, other.lower)
 
 
-def _gauss_newton_hessian(env, to_theta, x: np.ndarray) -> np.ndarray:
-    """(J^T J) / J_fb of the noise-free trial error at x, J by central differences through env.step."""
-    def error(v):
-        env.reset(seed=0)
-        return env.step(to_theta(v))[0]["e"]
-
-    cols = []
-    for i in range(x.size):
-        h = 1e-7 * max(1.0, abs(x[i]))
-        d = np.zeros(x.size)
-        d[i] = h
-        cols.append((error(x + d) - error(x - d)) / (2 * h))
-    J = np.array(cols).T
-    return J.T @ J / env.unwrapped.feedback_cost
-
 
 def test_every_search_coordinate_matters_about_equally_at_the_default_optimum():
     env = gym.make(WAFER_ID, noise_std=0.0)
     theta, _ = oracle_result("rational")
     sc = SearchCoordinates.for_env(env)
-    H = _gauss_newton_hessian(env, sc.to_theta, sc.to_coordinates(theta))
+    H = gauss_newton_hessian(env, sc.to_theta, sc.to_coordinates(theta))
     assert np.all(np.diag(H) > 0.2) and np.all(np.diag(H) < 5.0), np.diag(H)
     assert np.linalg.cond(H) < 1e3
     rl_map = theta_map_for(env)  # the RL action map of the same priors, for comparison
-    H_rl = _gauss_newton_hessian(env, rl_map.to_theta, rl_map.to_action(theta))
+    H_rl = gauss_newton_hessian(env, rl_map.to_theta, rl_map.to_action(theta))
     assert np.linalg.cond(H_rl) > 1e6
