@@ -8,37 +8,30 @@ import argparse
 __all__ = ["folder", "jobs", "non_negative_float", "positive_int", "seed"]
 
 
-def positive_int(text: str) -> int:
-    """An integer >= 1."""
+def _integer(text: str, allowed, what: str) -> int:
+    """``text`` as an int for which ``allowed(value)`` holds; ArgumentTypeError saying ``what`` is allowed."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+    if not allowed(value):
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text}")
     return value
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1."""
+    return _integer(text, lambda v: v >= 1, "a positive integer")
 
 
 def jobs(text: str) -> int:
     """A number of parallel workers: an integer >= 1, or -1 for one per CPU."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer or -1, got {text!r}") from None
-    if value < 1 and value != -1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer or -1 (one per CPU), got {text}")
-    return value
+    return _integer(text, lambda v: v >= 1 or v == -1, "a positive integer or -1 (one per CPU)")
 
 
 def seed(text: str) -> int:
     """A random seed: an integer >= 0 (numpy and Gymnasium refuse negative seeds)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0 (numpy seeds are non-negative), got {text}")
-    return value
+    return _integer(text, lambda v: v >= 0, "an integer >= 0 (numpy seeds are non-negative)")
 
 
 def folder(text: str) -> str:

@@ -67,6 +67,31 @@ def _polymul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.convolve(a, b)
 
 
+def prior_ranges(mass_range: Sequence[float], resonance_range_hz: Sequence[float]
+                 ) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The checked prior ranges ((m_lo, m_hi) in kg, (f_lo, f_hi) in Hz); ValueError naming a bad one.
+
+    Parameters
+    ----------
+    mass_range : sequence of two floats
+        Lowest and highest plausible moving mass, kg.
+    resonance_range_hz : sequence of two floats
+        Lowest and highest frequency of the dynamics feedforward should handle, Hz.
+
+    Returns
+    -------
+    tuple
+        ``((m_lo, m_hi), (f_lo, f_hi))`` as floats.
+    """
+    m_lo, m_hi = (float(v) for v in mass_range)
+    f_lo, f_hi = (float(v) for v in resonance_range_hz)
+    if not (0 < m_lo <= m_hi and np.isfinite(m_hi)):
+        raise ValueError(f"mass_range must be 0 < low <= high (kg), got {tuple(mass_range)}")
+    if not (0 < f_lo <= f_hi and np.isfinite(f_hi)):
+        raise ValueError(f"resonance_range_hz must be 0 < low <= high (Hz), got {tuple(resonance_range_hz)}")
+    return (m_lo, m_hi), (f_lo, f_hi)
+
+
 @dataclass(frozen=True)
 class PhysicalCoordinates:
     """theta <-> phi (physical quantities) for a bound ``Rational``/``Polynomial`` basis; see the module doc.
@@ -372,12 +397,7 @@ class SearchCoordinates:
         -------
         SearchCoordinates
         """
-        m_lo, m_hi = (float(v) for v in mass_range)
-        f_lo, f_hi = (float(v) for v in resonance_range_hz)
-        if not (0 < m_lo <= m_hi and np.isfinite(m_hi)):
-            raise ValueError(f"mass_range must be 0 < low <= high (kg), got {tuple(mass_range)}")
-        if not (0 < f_lo <= f_hi and np.isfinite(f_hi)):
-            raise ValueError(f"resonance_range_hz must be 0 < low <= high (Hz), got {tuple(resonance_range_hz)}")
+        (m_lo, m_hi), (f_lo, f_hi) = prior_ranges(mass_range, resonance_range_hz)
         m0 = float(np.sqrt(m_lo * m_hi))
         w0 = float(2 * np.pi * np.sqrt(f_lo * f_hi))
         phys = PhysicalCoordinates(basis, w0, m0, form)

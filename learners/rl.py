@@ -33,6 +33,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .agent import check_observation, predict_with
+from .coordinates import prior_ranges
 from .rl_algos import ALGORITHMS, algorithm_class
 
 #: Default physical priors of the action map: the total moving mass lies between 1 kg and 100 kg and the
@@ -92,12 +93,7 @@ class ThetaMap:
                   positive_mass: bool = True) -> ThetaMap:
         """The map for a bound ``Rational``/``Polynomial`` basis from a mass range (kg) and a frequency
         range (Hz) of the plant's dynamics."""
-        m_lo, m_hi = (float(v) for v in mass_range)
-        f_lo, f_hi = (float(v) for v in resonance_range_hz)
-        if not (0 < m_lo <= m_hi and np.isfinite(m_hi)):
-            raise ValueError(f"mass_range must be 0 < low <= high (kg), got {tuple(mass_range)}")
-        if not (0 < f_lo <= f_hi and np.isfinite(f_hi)):
-            raise ValueError(f"resonance_range_hz must be 0 < low <= high (Hz), got {tuple(resonance_range_hz)}")
+        (m_lo, m_hi), (f_lo, f_hi) = prior_ranges(mass_range, resonance_range_hz)
         if not hasattr(basis, "numerator"):
             raise ValueError(f"the RL/black-box action map needs a Rational or Polynomial basis, got "
                              f"{type(basis).__name__} (a FreeSignal theta has one entry per sample)")
