@@ -267,7 +267,7 @@ def _check_arguments(stage, noise_std, stable_inversion, Ts) -> None:
                            or not (np.isfinite(Ts) and Ts > 0)):
         raise ValueError(f"Ts must be None or a positive finite sample time in seconds, got {Ts!r}")
     if not isinstance(stage, str):
-        raise ValueError(f"stage must be a string naming a built-in stage ({sorted(plants.STAGES)}), "
+        raise ValueError(f"stage must be a string naming a built-in stage ({sorted(plants.STAGES)}) or 'random', "
                          f"got {stage!r}")
     if isinstance(noise_std, bool) or not isinstance(noise_std, int | float | np.integer | np.floating):
         raise ValueError(f"noise_std must be a non-negative number of metres (a scalar), got {noise_std!r}")
@@ -311,7 +311,8 @@ def _resolve_system(stage, plant, controller, Ts):
         raise ValueError("give both plant and controller, or neither (to use a built-in stage)")
     if plant is None:
         if stage not in plants.STAGES:
-            raise ValueError(f"unknown stage {stage!r}; built-in stages: {sorted(plants.STAGES)}")
+            raise ValueError(f"unknown stage {stage!r}; built-in stages: {sorted(plants.STAGES)}, "
+                             "or 'random' (with plant_seed=k)")
         plant, controller, stage_ts = plants.STAGES[stage]()
         if Ts is not None and abs(Ts - stage_ts) > 1e-9 * stage_ts:
             raise ValueError(f"stage {stage!r} has its controller designed at Ts = {stage_ts} s; got Ts = {Ts} s "
