@@ -26,20 +26,24 @@ def zero(prefix: str, n: int, ind: str) -> list[str]:
     return [f"{ind}{' = '.join(names)} = 0.0"]
 
 
-def chain(prefix: str, n: int, count: str, src: str, dst: str, ind: str) -> list[str]:
-    out = [f"{ind}v = {src}"]
-    for s in range(n):
-        body = [f"y = {prefix}{s}b0 * v + {prefix}{s}z0",
-                f"{prefix}{s}z0 = {prefix}{s}b1 * v - {prefix}{s}a1 * y + {prefix}{s}z1",
-                f"{prefix}{s}z1 = {prefix}{s}b2 * v - {prefix}{s}a2 * y",
-                "v = y"]
+def sections_in_use(bodies: list[list[str]], count: str, ind: str) -> list[str]:
+    """The statements of each section's body; section s > 0 only runs when ``count`` > s."""
+    out = []
+    for s, body in enumerate(bodies):
         if s == 0:
             out += [ind + b for b in body]
         else:
             out.append(f"{ind}if {count} > {s}:")
             out += [ind + "    " + b for b in body]
-    out.append(f"{ind}{dst} = v")
     return out
+
+
+def chain(prefix: str, n: int, count: str, src: str, dst: str, ind: str) -> list[str]:
+    bodies = [[f"y = {prefix}{s}b0 * v + {prefix}{s}z0",
+               f"{prefix}{s}z0 = {prefix}{s}b1 * v - {prefix}{s}a1 * y + {prefix}{s}z1",
+               f"{prefix}{s}z1 = {prefix}{s}b2 * v - {prefix}{s}a2 * y",
+               "v = y"] for s in range(n)]
+    return [f"{ind}v = {src}", *sections_in_use(bodies, count, ind), f"{ind}{dst} = v"]
 
 
 def flush(prefix: str, n: int, ind: str) -> list[str]:
@@ -53,18 +57,11 @@ def flush(prefix: str, n: int, ind: str) -> list[str]:
 
 
 def steady(prefix: str, n: int, count: str, c: str, ind: str) -> list[str]:
-    out = [f"{ind}c = {c}"]
-    for s in range(n):
-        body = [f"y = c * ({prefix}{s}b0 + {prefix}{s}b1 + {prefix}{s}b2) / (1.0 + {prefix}{s}a1 + {prefix}{s}a2)",
-                f"{prefix}{s}z0 = y - {prefix}{s}b0 * c",
-                f"{prefix}{s}z1 = {prefix}{s}b2 * c - {prefix}{s}a2 * y",
-                "c = y"]
-        if s == 0:
-            out += [ind + b for b in body]
-        else:
-            out.append(f"{ind}if {count} > {s}:")
-            out += [ind + "    " + b for b in body]
-    return out
+    bodies = [[f"y = c * ({prefix}{s}b0 + {prefix}{s}b1 + {prefix}{s}b2) / (1.0 + {prefix}{s}a1 + {prefix}{s}a2)",
+               f"{prefix}{s}z0 = y - {prefix}{s}b0 * c",
+               f"{prefix}{s}z1 = {prefix}{s}b2 * c - {prefix}{s}a2 * y",
+               "c = y"] for s in range(n)]
+    return [f"{ind}c = {c}", *sections_in_use(bodies, count, ind)]
 
 
 def generate() -> str:
