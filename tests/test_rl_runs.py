@@ -148,9 +148,12 @@ def test_kill_9_while_checkpointing_never_loses_the_run(tmp_path):
 
     out = tmp_path / "run"
     rng = random.Random(0)
-    cmd = [sys.executable, "-m", "experiments.cli", "train-rl", "--algo", "sac", "--trials", "400", "--out", str(out),
-           "-p", "learning_starts=100000", "-p", "buffer_size=100000", "--checkpoint-every", "5", "--eval-every",
-           "100000", "--no-progress", "--no-tensorboard"]
+    # far more trials than five attempts can reach (a fast machine runs ~100 trials/s between kills), so no
+    # attempt can finish the run before it is killed
+    total = 2000
+    cmd = [sys.executable, "-m", "experiments.cli", "train-rl", "--algo", "sac", "--trials", str(total),
+           "--out", str(out), "-p", "learning_starts=100000", "-p", "buffer_size=100000", "--checkpoint-every", "5",
+           "--eval-every", "100000", "--no-progress", "--no-tensorboard"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     kills_during_write = 0
     for attempt in range(5):
@@ -176,5 +179,5 @@ def test_kill_9_while_checkpointing_never_loses_the_run(tmp_path):
     done = subprocess.run(cmd + ["--resume"], env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     assert "Traceback" not in done.stderr
-    assert _trials(out) == list(range(400))
-    assert latest_checkpoint(out / "checkpoints")[0] == 400
+    assert _trials(out) == list(range(total))
+    assert latest_checkpoint(out / "checkpoints")[0] == total
