@@ -214,22 +214,42 @@ def modal_realization(zeros: np.ndarray, poles: np.ndarray, gain: float, relativ
 
 def balance_realization(A: np.ndarray, B: np.ndarray, C: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(T^-1 A T, T^-1 B, C T) with T the diagonal balancing of A (``scipy.linalg.matrix_balance``,
-    no permutation), then B and C scaled to equal norms by one more diagonal factor: the same system,
-    with rows and columns of comparable size (better eigenvalues, zeros and matrix exponentials)."""
+    """(T^-1 A T, T^-1 B, C T) with T diagonal: the same system, with rows and columns of comparable size
+    (better eigenvalues, zeros and matrix exponentials).
+
+    T balances the whole system matrix [[A, B], [C, 0]] (``scipy.linalg.matrix_balance``, no
+    permutation, powers of 2), not A alone: a block-triangular A (a rigid body in series with a mode)
+    gives A's balancing nothing to do while B and C span thirty decades, and then the pencil of
+    :func:`transmission_zeros` loses finite zeros. B and C enter it normalised, and are scaled to equal
+    norms by one more scalar factor afterwards.
+    """
     A = np.asarray(A, dtype=float)
     if A.size == 0:
         return A, np.asarray(B, dtype=float), np.asarray(C, dtype=float)
-    Ab, T = sla.matrix_balance(A, permute=False, separate=True)
-    scale = T[0]
-    Bb = np.asarray(B, dtype=float) / scale[:, None]
-    Cb = np.asarray(C, dtype=float) * scale[None, :]
+    n = A.shape[0]
+    B = np.asarray(B, dtype=float).reshape(n, -1)
+    C = np.asarray(C, dtype=float).reshape(-1, n)
+    system = np.zeros((n + B.shape[1], n + C.shape[0]))
+    system[:n, :n] = A
+    system[:n, n:] = B / _magnitude(B)  # the loop gain's size (1e300 P) is no state-scaling matter
+    system[n:, :n] = C / _magnitude(C)
+    _, (scale, _) = sla.matrix_balance(system, permute=False, separate=True)
+    scale = scale[:n] / scale[n]  # input and output keep their units: a pure state scaling
+    Ab = A / scale[:, None] * scale[None, :]
+    Bb = B / scale[:, None]
+    Cb = C * scale[None, :]
     nb, nc = np.max(np.abs(Bb)), np.max(np.abs(Cb))
     if nb > 0 and nc > 0 and np.isfinite(nb) and np.isfinite(nc):
         # one scalar factor: a plant scaled by 1e300 gets 1e150 in B and C, not 1e300 in C
         k = np.exp(0.5 * (np.log(nc) - np.log(nb)))
         Bb, Cb = Bb * k, Cb / k
     return Ab, Bb, Cb
+
+
+def _magnitude(M: np.ndarray) -> float:
+    """max |M|, or 1 where that is 0 or not finite."""
+    m = float(np.max(np.abs(M), initial=0.0))
+    return m if m > 0 and np.isfinite(m) else 1.0
 
 
 def _check_finite(sys: ct.StateSpace, name: str) -> None:

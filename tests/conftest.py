@@ -26,6 +26,8 @@ def pytest_configure(config):
         # Hypothesis keeps its example database (failing examples are replayed first) and a cache in the
         # working directory by default; pytest's cache directory is the place for state kept between runs.
         set_hypothesis_home_dir(config.cache.mkdir("hypothesis"))
+    else:  # -p no:cacheprovider: a scratch directory, never the working tree
+        set_hypothesis_home_dir(tempfile.mkdtemp(prefix="hypothesis-"))
 
 
 # ---------------------------------------------------------------------- tests write only under tmp dirs

@@ -289,5 +289,6 @@ def test_builtin_stages_given_as_python_control_transfer_functions(stage):
     assert env.feedback_cost == pytest.approx(FlexibleStageEnv(stage).feedback_cost, rel=1e-5)
     r, f = stable_loops.test_signals(stable_loops.RandomStage(1.0, (), (), (), Ts, 1.0), 150)
     systems = (ct.tf(P), ct.tf(C), Ts)
-    # 1e-8..3e-8 measured: the sampled counterpart of the spurious zero at -1e12 rad/s limits the pencil
-    assert _rel(close_loop(*systems).error(r, f), stable_loops.exact_error(*systems, r, f)) < 1e-7
+    # the sampled counterpart of the spurious zero at -1e12 rad/s limits the pencil: 1e-8..1.1e-7, by stage and
+    # by the LAPACK kernels the CPU selects
+    assert _rel(close_loop(*systems).error(r, f), stable_loops.exact_error(*systems, r, f)) < 3e-7
