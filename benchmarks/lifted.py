@@ -171,7 +171,7 @@ def lifted_ilc(learner: BasisILC, r: np.ndarray, iterations: int | None = None) 
     out = copy.deepcopy(learner)
     out.basis = LiftedRational.of(learner.basis, N)
     out.model_loop = dataclasses.replace(out.model_loop, SP=LiftedOperator(learner.model_loop.SP, N))
-    out._on_new_task(np.asarray(r, dtype=float))
+    out.prepare_task(np.asarray(r, dtype=float))
     if iterations is not None:
         out.max_iter, out.tol = int(iterations), -1.0
     return out

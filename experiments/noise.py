@@ -13,6 +13,7 @@ import numpy as np
 
 import learners
 import ratff_gym
+from ratff_gym import evaluation
 
 from .output import format_table, out_dir, save_figure, write_csv
 from .sweep import run_sweep
@@ -32,9 +33,7 @@ def cell(c: dict) -> dict:
 
 def noise_floor(noise: float, seeds: int = 20) -> float:
     """Mean ||S v||^2 (m^2) of white measurement noise of this std on the default task."""
-    env = gym.make(ENV_ID).unwrapped
-    v = noise * np.random.default_rng(0).standard_normal((seeds, env.N))
-    return float(np.mean(np.sum(env._runner.loop.S.apply(v) ** 2, axis=1)))
+    return evaluation.noise_floor(gym.make(ENV_ID), noise, draws=seeds)
 
 
 def main(out: str = "results/noise", quick: bool = False, resume: bool = False, backend: str = "loky",

@@ -141,6 +141,16 @@ class Agent:
         """stable-baselines3 policy interface: (action, state); see :func:`predict_with`."""
         return predict_with(self.act, observation, state)
 
+    def prepare_task(self, r: np.ndarray) -> None:
+        """Build the per-task cache for reference r (m), as ``observe`` does when the reference changes.
+
+        Parameters
+        ----------
+        r : numpy.ndarray
+            The task's reference, float64 of the trial length N.
+        """
+        self._on_new_task(r)
+
     #: Trial length N (samples) this learner learns from: fixed by its first observation (or set by the
     #: caller) and kept across ``reset``; an observation of another length is refused.
     n_samples: int | None = None

@@ -19,6 +19,7 @@ import itertools
 
 import numpy as np
 
+from ratff_gym import evaluation
 from ratff_gym.basis import Rational
 from ratff_gym.inversion import UnitCircleRootError
 
@@ -33,9 +34,9 @@ GRID_DAMPING = (0.1, 0.7)
 
 def _true_prediction(env) -> Prediction:
     u = env.unwrapped
-    loop = u._runner.loop  # the true plant: allowed here, and only here
     r = u.reference
-    return Prediction(u.basis, loop.SP, r, u._task.Sr, np.zeros_like(r), u.weight)
+    return Prediction(u.basis, evaluation.true_loop(env).SP, r, evaluation.feedback_error(env), np.zeros_like(r),
+                      u.weight)
 
 
 def oracle(env, starts: int = 6, seed: int = 0, grid_starts: int = 4) -> tuple[np.ndarray, float]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import control as ct
@@ -16,7 +17,7 @@ from .loop import close_loop
 from .lti import sample_time_of
 from .references import validate_reference
 from .tasks import TASKS, TaskSet
-from .trial import DIVERGED_VALUE, TrialRunner
+from .trial import DIVERGED_VALUE, Task, TrialRunner
 
 #: Physical priors behind the default action bounds: the largest plausible mass (kg) and the lowest
 #: frequency (Hz) at which plant dynamics may lie; the highest is the Nyquist frequency.
@@ -256,6 +257,51 @@ class FlexibleStageEnv(gym.Env):
         self._task.r.flags.writeable = False
 
 
+@dataclass(frozen=True)
+class Simulation:
+    """What a :class:`FlexibleStageEnv` simulates with, including the true plant.
+
+    For the package's own simulators (:mod:`ratff_gym.vector_env`) and for evaluation
+    (:mod:`ratff_gym.evaluation`, the documented door for oracles and experiments); never for a learner.
+    Get it with :func:`simulation_of`.
+
+    Attributes
+    ----------
+    runner : TrialRunner
+        The trial simulator: the true closed loop, the bound basis, the weight, noise and disturbance.
+    task : Task
+        The current task: r (m), the feedback-only error S r (m) and its cost (m^2).
+    tasks : TaskSet
+        The stage's family of tasks (``reference="random"`` draws from it).
+    random_tasks : bool
+        True when the env draws a new task at every reset (``reference="random"``).
+    """
+
+    runner: TrialRunner
+    task: Task
+    tasks: TaskSet
+    random_tasks: bool
+
+
+def simulation_of(env: gym.Env) -> Simulation:
+    """The simulator behind ``env`` (a ``FlexibleStageEnv`` or a wrapper of one), as it is now.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A ``FlexibleStageEnv`` or a wrapper of one.
+
+    Returns
+    -------
+    Simulation
+        Its trial runner, current task, task family and whether tasks are random.
+    """
+    u = env.unwrapped
+    if not isinstance(u, FlexibleStageEnv):
+        raise ValueError(f"env must be a FlexibleStageEnv (or wrap one), got {type(u).__name__}")
+    return Simulation(u._runner, u._task, u._tasks, u._random_tasks)
+
+
 #: Largest measurement-noise level (m): far above any sensor, far below where the noise alone would make
 #: every trial count as diverged (1e30 m) or its squared cost overflow.
 MAX_NOISE_STD = 1e9
@@ -358,4 +404,4 @@ def _check_weight(weight, N: int) -> float | np.ndarray:
     return w
 
 
-__all__ = ["FlexibleStageEnv", "FreeSignal", "Polynomial", "Rational"]
+__all__ = ["FlexibleStageEnv", "FreeSignal", "Polynomial", "Rational", "Simulation", "simulation_of"]

@@ -31,7 +31,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import FlexibleStageEnv
+from .env import FlexibleStageEnv, simulation_of
 from .references import validate_reference
 from .trial import Task
 
@@ -68,7 +68,7 @@ class FlexibleStageVectorEnv(VectorEnv):
         self.Ts, self.basis, self.N = self.env.Ts, self.env.basis, self.env.N
         self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         self._references: np.ndarray | None = None  # (num_envs, N) when rows have their own tasks
-        self._task: Task = self.env._task
+        self._task: Task = simulation_of(self.env).task
         # e, y, f of the last step (or reset): the last observation, and buffers for the next step
         self._buffers = [np.zeros((self.num_envs, self.N)), np.zeros((self.num_envs, self.N)), None]
 
@@ -100,10 +100,10 @@ class FlexibleStageVectorEnv(VectorEnv):
     def _set_references(self, R: np.ndarray | None) -> None:
         """All rows share the env's task (R None) or each row has its own reference (R (num_envs, N))."""
         if R is None:
-            self._references, self._task = None, self.env._task
+            self._references, self._task = None, simulation_of(self.env).task
             return
         R = np.array(R, dtype=float)
-        self._task = self.env._runner.prepare(R)
+        self._task = simulation_of(self.env).runner.prepare(R)
         R.flags.writeable = False
         self._references = R
 
@@ -161,10 +161,10 @@ class FlexibleStageVectorEnv(VectorEnv):
         for i in np.flatnonzero(mask):
             if seeds[i] is not None:
                 self._rngs[i] = seeding.np_random(seeds[i])[0]
-        if R_new is not None or self.env._random_tasks:
+        if R_new is not None or simulation_of(self.env).random_tasks:
             R = np.array(self._observed_r())
             for i in np.flatnonzero(mask):
-                R[i] = R_new[i] if R_new is not None else self.env._tasks.random(self._rngs[i], self.Ts)
+                R[i] = R_new[i] if R_new is not None else simulation_of(self.env).tasks.random(self._rngs[i], self.Ts)
             self._set_references(R)
         elif self._references is not None and np.all(mask):
             self._set_references(None)
@@ -191,7 +191,7 @@ class FlexibleStageVectorEnv(VectorEnv):
                 self.basis.check_theta(thetas[row])
             except ValueError as err:
                 raise ValueError(f"actions row {row}: {err}") from None
-        result = self.env._runner.run_batch(thetas, self._task, self._rngs, self._free_buffers())
+        result = simulation_of(self.env).runner.run_batch(thetas, self._task, self._rngs, self._free_buffers())
         self._buffers = [result.e, result.y, result.info["f"]]
         obs = {"r": self._observed_r(), "e": result.e, "y": result.y}
         info = {}
