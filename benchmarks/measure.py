@@ -1,15 +1,12 @@
-"""Timing, peak memory and atomic file writes."""
+"""Timing and peak memory of a call (files are written with :mod:`ratff_gym.files`)."""
 
 from __future__ import annotations
 
 import gc
-import os
-import tempfile
 import time
 import tracemalloc
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 
@@ -28,7 +25,7 @@ def time_call(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None
     """Time ``fn(*prepare())`` up to ``repeats`` times (at least once), stopping early once the calls
     have taken ``budget_s`` in total; ``prepare`` (untimed) builds fresh arguments for each call. The
     garbage collector is off during each call, as in ``timeit`` (a collection just before a short call
-    would also leave the caches cold: about 1 ms more per trial)."""
+    would also leave the caches cold)."""
     times, result = [], None
     spent = 0.0
     gc.collect()
@@ -47,39 +44,6 @@ def time_call(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None
             break
     ordered = sorted(times)
     return Timing(ordered[0], ordered[len(ordered) // 2], len(times), result)
-
-
-def peak_mb(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None) -> tuple[float, Any]:
-    """Peak traced memory (MB, 1e6 bytes) allocated while running ``fn(*prepare())`` once, and its result.
-
-    ``tracemalloc`` sees numpy's array buffers as well as Python objects; memory held before the call
-    (e.g. the prepared arguments) is not counted. Pass the set-up inside ``fn`` to include it."""
-    args = prepare() if prepare is not None else ()
-    gc.collect()
-    tracemalloc.start()
-    try:
-        tracemalloc.reset_peak()
-        result = fn(*args)
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
-    return peak / 1e6, result
-
-
-def write_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and os.replace."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are ordinary files
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def measure(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, repeats: int = 5,

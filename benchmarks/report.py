@@ -8,7 +8,8 @@ import json
 import math
 from pathlib import Path
 
-from .measure import write_atomic
+from ratff_gym.files import atomic_write_text
+
 from .suite import COLUMNS, select
 
 
@@ -157,16 +158,17 @@ def csv_text(rows: list[dict], columns: list[str] = COLUMNS) -> str:
 
 def write_results(out: str | Path, rows: list[dict], info: dict, command: str,
                   limit_rows: list[dict] | None = None) -> dict[str, Path]:
-    """results.csv, machine.json and results.md in ``out`` (each written atomically), and limits.csv
-    when the issue-12 targets ran."""
+    """results.csv, machine.json and results.md in ``out`` (created if needed; each written atomically),
+    and limits.csv when the scaling limits ran."""
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     paths = {"csv": out / "results.csv", "machine": out / "machine.json", "markdown": out / "results.md"}
-    write_atomic(paths["csv"], csv_text(rows))
-    write_atomic(paths["machine"], json.dumps(info, indent=2) + "\n")
-    write_atomic(paths["markdown"], report_markdown(rows, info, command, limit_rows))
+    atomic_write_text(paths["csv"], csv_text(rows))
+    atomic_write_text(paths["machine"], json.dumps(info, indent=2) + "\n")
+    atomic_write_text(paths["markdown"], report_markdown(rows, info, command, limit_rows))
     if limit_rows:
         from .limits import COLUMNS as LIMIT_COLUMNS
 
         paths["limits"] = out / "limits.csv"
-        write_atomic(paths["limits"], csv_text(limit_rows, LIMIT_COLUMNS))
+        atomic_write_text(paths["limits"], csv_text(limit_rows, LIMIT_COLUMNS))
     return paths

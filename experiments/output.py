@@ -1,4 +1,4 @@
-"""Writing results: CSV tables, JSON, figures (all atomically, through :mod:`learners.files`), printed tables."""
+"""Writing results: CSV tables, JSON, figures (all atomically, through :mod:`ratff_gym.files`), printed tables."""
 
 from __future__ import annotations
 
@@ -8,7 +8,9 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from learners.files import atomic_path, atomic_write_text
+import numpy as np
+
+from ratff_gym.files import atomic_path, atomic_write_text
 
 __all__ = ["atomic_write_text", "format_table", "out_dir", "save_figure", "write_csv", "write_json"]
 
@@ -49,15 +51,12 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> None:
 
 
 def _plain(v):
-    try:
-        import numpy as np
-
-        if isinstance(v, np.ndarray):
-            return " ".join(f"{x:.6g}" for x in v.ravel())
-        if isinstance(v, np.generic):
-            return v.item()
-    except ImportError:  # pragma: no cover
-        pass
+    """A CSV/JSON-ready value: an array as space-separated numbers (6 significant digits), a numpy
+    scalar as its Python value, anything else unchanged."""
+    if isinstance(v, np.ndarray):
+        return " ".join(f"{x:.6g}" for x in v.ravel())
+    if isinstance(v, np.generic):
+        return v.item()
     return v
 
 

@@ -44,7 +44,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from learners.files import OutputLock, atomic_write_text
+from ratff_gym.files import OutputLock, atomic_write_text
 
 __all__ = ["BACKENDS", "DamagedResultsWarning", "SweepSettings", "check_jobs", "finished_keys", "read_rows",
            "run_sweep", "sweep_settings"]
@@ -198,7 +198,7 @@ def run_sweep(cells: Sequence[dict], fn: Callable[[dict], dict], out: str | os.P
         Duplicate keys, an unknown backend, a bad ``jobs``, or ``resume`` together with ``overwrite``.
     FileExistsError
         ``out`` already holds results and neither ``resume`` nor ``overwrite`` was given.
-    learners.files.OutputInUseError
+    ratff_gym.files.OutputInUseError
         Another sweep is writing into ``out``.
     """
     settings = _current()

@@ -136,19 +136,6 @@ class ThetaMap:
                 a[p] = 2.0 * np.log(safe / self.low[p]) / np.log(self.high[p] / self.low[p]) - 1.0
         return np.clip(np.nan_to_num(a, nan=-1.0), -1.0, 1.0)
 
-    def describe(self) -> list[dict[str, Any]]:
-        """One row per parameter: name, map, low, high, theta at a = -1, 0, 1."""
-        rows = []
-        for i, name in enumerate(self.names):
-            e = np.zeros(self.n_params)
-            vals = []
-            for v in (-1.0, 0.0, 1.0):
-                e[i] = v
-                vals.append(float(self.to_theta(e)[i]))
-            rows.append({"name": name, "map": "log" if self.positive[i] else "symlog", "low": float(self.low[i]),
-                         "high": float(self.high[i]), "theta(-1)": vals[0], "theta(0)": vals[1], "theta(1)": vals[2]})
-        return rows
-
 
 # ---------------------------------------------------------------------------------------------- features
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Files of a ``ratff train-rl`` run: the trial and evaluation logs (CSV), checkpoints, ``run.json``.
 
-Checkpoints are written atomically (temporary name, fsync, rename; :mod:`learners.files`): the replay
+Checkpoints are written atomically (temporary name, fsync, rename; :mod:`ratff_gym.files`): the replay
 buffer first, then the model zip, so a ``model_<trials>_steps.zip`` that exists is complete, and its
 buffer (for off-policy algorithms) is already there. :func:`latest_checkpoint` returns the newest
 checkpoint whose zip opens and passes its CRC check, so a damaged file left by an older version (or by a
@@ -27,7 +27,7 @@ import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from .files import atomic_file, atomic_write_text
+from ratff_gym.files import atomic_file, atomic_write_text
 
 __all__ = ["EVAL_COLUMNS", "TRIAL_COLUMNS", "DamagedLogWarning", "append_eval_row", "latest_checkpoint",
            "load_replay_buffer", "prepare_log", "prune_buffers", "read_csv", "remove_temporaries",

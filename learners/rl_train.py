@@ -43,7 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from .files import OutputLock
+from ratff_gym.files import OutputLock
+
 from .rl import WrapperOptions
 from .rl_algos import OFF_POLICY, TRAINABLE, algorithm_class
 from .rl_config import DEFAULT_ENV_ID, algorithm_kwargs, load_hyperparams
@@ -110,7 +111,7 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
         A bad argument (named), an unknown env id, an invalid config or hyperparameter.
     FileExistsError
         ``out`` holds a run and ``resume`` is False.
-    learners.files.OutputInUseError
+    ratff_gym.files.OutputInUseError
         Another run is writing into ``out``.
     """
     algo = str(algo).lower()

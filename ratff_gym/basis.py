@@ -135,11 +135,6 @@ class Rational:
         """True when B is not identically 1."""
         return self.n_b > 0
 
-    @property
-    def caches_regressors(self) -> bool:
-        """True when f is linear in theta through fixed regressors (B = 1), so trials can reuse them."""
-        return not self.is_rational
-
     def for_length(self, N: int) -> Rational:
         """The same basis (its size does not depend on the trial length)."""
         return self
@@ -396,7 +391,6 @@ class FreeSignal:
         return [f"f[{k}]" for k in range(self.n_params)]
 
     is_rational = False
-    caches_regressors = False
     n_b = 0
 
     def bind(self, Ts: float) -> FreeSignal:

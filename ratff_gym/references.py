@@ -39,7 +39,6 @@ __all__ = [
     "padding_for",
     "profile",
     "random_move",
-    "reference_pair",
     "validate_reference",
 ]
 
@@ -435,26 +434,10 @@ def default_move() -> Move:
 
 
 def second_move() -> Move:
-    """The second move of `reference_pair`: 60 % of the default distance, lower v, a, j and d bounds."""
+    """The second move of the extrapolation pair (``ratff_gym.tasks.TaskSet.pair``): 60 % of the default
+    distance, lower v, a, j and d bounds (v = 1 m/s, a = 35 m/s^2, j = 8e3 m/s^3, d = 4e6 m/s^4)."""
     base = default_move()
     return Move(p=0.6 * base.p, v=1.0, a=35.0, j=8e3, d=4e6)
-
-
-def reference_pair(Ts: float, pre: int = 0, post: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Paper-style pair (r1, r2) of position references (m) of equal length for extrapolation tests.
-
-    r1 is the default move; r2 moves 60 % of that distance with different bounds (v = 1 m/s, a = 35 m/s^2,
-    j = 8e3 m/s^3, d = 4e6 m/s^4). Both have `pre` leading zeros and `post` trailing held samples; the
-    shorter move gets extra dwell at its final position so that len(r1) == len(r2).
-    """
-    moves = (default_move(), second_move())
-    lengths = [fourth_order_reference(m, Ts).size for m in moves]
-    longest = max(lengths)
-    r1, r2 = (
-        fourth_order_reference(m, Ts, pre=pre, post=post, dwell=longest - n)
-        for m, n in zip(moves, lengths, strict=True)
-    )
-    return r1, r2
 
 
 def _log_uniform(rng: np.random.Generator, centre: float, spread: float) -> float:

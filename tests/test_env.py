@@ -59,7 +59,8 @@ def first_move_index(r: np.ndarray) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- env checker
-def _run_check_env(name: str, extra_ignored: tuple[str, ...]) -> None:
+@pytest.mark.parametrize("name", CONFIGS)
+def test_check_env_without_warnings(name):
     env_id, kwargs = CONFIGS[name]
     env = gym.make(env_id, **kwargs)
     try:
@@ -67,24 +68,9 @@ def _run_check_env(name: str, extra_ignored: tuple[str, ...]) -> None:
             warnings.simplefilter("error")
             # advice only: the action Box holds physical parameter ranges; an RL wrapper normalises it later
             warnings.filterwarnings("ignore", message=".*symmetric and normalized space")
-            for pattern in extra_ignored:
-                warnings.filterwarnings("ignore", message=pattern)
             check_env(env.unwrapped)
     finally:
         env.close()
-
-
-@pytest.mark.parametrize("name", CONFIGS)
-def test_check_env_without_warnings(name):
-    _run_check_env(name, ())
-
-
-@pytest.mark.parametrize("name", CONFIGS)
-def test_check_env_api(name):
-    """The same checks with the (separately reported) infinite observation bounds tolerated, so that every other
-    part of check_env (reset/step types, determinism, data reuse, render modes, close) is still enforced."""
-    _run_check_env(name, (".*Box observation space minimum value is -infinity",
-                          ".*Box observation space maximum value is infinity"))
 
 
 def test_registered_ids():

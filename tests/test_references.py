@@ -16,9 +16,9 @@ from ratff_gym.references import (
     padding_for,
     profile,
     random_move,
-    reference_pair,
     validate_reference,
 )
+from ratff_gym.tasks import TASKS
 
 WEIGHTS = np.array([8.0, 4.0, 2.0, 1.0])  # T = 8 t1 + 4 t2 + 2 t3 + t4
 HAND = (0.1, 0.5, 5.0, 200.0, 1e5)  # p, v, a, j, d of the hand-checkable case
@@ -290,10 +290,11 @@ def test_negative_move_is_mirrored() -> None:
 
 def test_reference_pair() -> None:
     Ts = 1 / 2500
-    r1, r2 = reference_pair(Ts, pre=20, post=30)
+    r1, r2 = TASKS["wafer"].pair(Ts)
+    pre = padding_for(Ts, TASKS["wafer"].pre_s)
     assert r1.shape == r2.shape
-    np.testing.assert_array_equal(r1[:20], 0.0)
-    np.testing.assert_array_equal(r2[:20], 0.0)
+    np.testing.assert_array_equal(r1[:pre], 0.0)
+    np.testing.assert_array_equal(r2[:pre], 0.0)
     assert r1[-1] == default_move().p
     assert 0.5 * r1[-1] < r2[-1] < 0.7 * r1[-1]
     np.testing.assert_array_equal(r1[-30:], r1[-1])

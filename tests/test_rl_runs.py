@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from learners.files import OutputInUseError
 from learners.rl_io import TRIAL_COLUMNS, DamagedLogWarning, latest_checkpoint, read_csv
 from learners.rl_train import train
+from ratff_gym.files import OutputInUseError
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Random actions only (no gradient steps): fast, and the replay buffer is still saved with each checkpoint.

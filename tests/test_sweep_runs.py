@@ -17,7 +17,7 @@ import pytest
 
 from experiments import cli
 from experiments.sweep import DamagedResultsWarning, read_rows, run_sweep, sweep_settings
-from learners.files import OutputInUseError, OutputLock, atomic_write_text
+from ratff_gym.files import OutputInUseError, OutputLock, atomic_write_text
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,7 +1,10 @@
 """Files a long run can trust: atomic writes and a lock on an output folder.
 
-The one atomic writer of the project (``experiments``, ``learners.rl_*`` and the checkpoints of
-``ratff train-rl`` use it): data goes to a temporary file in the target's folder, is flushed and fsynced,
+The one atomic writer of the project (``experiments``, ``benchmarks``, ``learners.rl_*`` and the
+checkpoints of ``ratff train-rl`` use it). It lives in ``ratff_gym``, the package every other one
+imports, because writing files is no learner's job and a module here may be imported from anywhere
+without reversing the import direction (experiments -> learners -> ratff_gym); it needs nothing but the
+standard library. Data goes to a temporary file in the target's folder, is flushed and fsynced,
 gets the permissions an ordinary ``open(path, "w")`` would give (``0o666`` minus the umask, not
 ``mkstemp``'s ``0o600``) and is renamed over the target, so a reader (or a crash) sees either the old
 file or the whole new one, never a part. :class:`OutputLock` keeps a second process from writing into
