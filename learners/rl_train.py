@@ -217,6 +217,8 @@ def _train_locked(p: _Plan) -> TrainResult:
         else:
             kwargs = algorithm_kwargs(p.algo, p.hyperparams, env.action_space.shape[0])
             model = cls(env=env, seed=p.seed, device="cpu", tensorboard_log=tb, verbose=p.verbose, **kwargs)
+        if tb is None:
+            model.set_logger(stdout_logger(p.verbose))
         model.ratff_wrapper = wrapper_kwargs  # saved with every checkpoint: RLAgent.load rebuilds the map
         model.ratff_env = {"env_id": p.env_id, "env_kwargs": p.env_kwargs}
         model.ratff_algo = p.algo
@@ -259,6 +261,29 @@ def _train_locked(p: _Plan) -> TrainResult:
                 vec.close()
         th.use_deterministic_algorithms(previous[0])
         th.set_num_threads(previous[1])
+
+
+def stdout_logger(verbose: int) -> Any:
+    """An SB3 logger that writes to stdout (``verbose`` >= 1) or nowhere, and creates no folder.
+
+    Without TensorBoard, SB3's default logger (``configure_logger``) makes a folder ``SB3-<date>`` in the
+    system temp directory for every ``learn()``, and leaves it there, though it writes nothing into it.
+
+    Parameters
+    ----------
+    verbose : int
+        SB3's verbosity: 0 writes nothing, 1 or more prints the training statistics.
+
+    Returns
+    -------
+    stable_baselines3.common.logger.Logger
+        A logger without a folder.
+    """
+    import sys
+
+    from stable_baselines3.common.logger import HumanOutputFormat, Logger
+
+    return Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)] if verbose >= 1 else [])
 
 
 def _final_evaluation(model, eval_env, path: Path, trials: int, wall: float) -> None:

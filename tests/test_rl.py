@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import csv
 import shutil
+import tempfile
 import warnings
 
 import gymnasium as gym
@@ -255,3 +256,12 @@ def test_resume_without_a_checkpoint_starts_over_cleanly(tmp_path):
     result = train("sac", 20, tmp_path, seed=0, overrides=fast, resume=True, progress=False, tensorboard=False)
     assert result.trials == 20
     assert [int(r["trial"]) for r in read_csv(tmp_path / "trials.csv")] == list(range(20))
+
+
+def test_training_without_tensorboard_creates_no_sb3_folder(tmp_path, monkeypatch):
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where SB3's default logger makes its folders
+    train("sac", 20, tmp_path / "run", seed=0, overrides={"learning_starts": 10_000}, progress=False,
+          tensorboard=False)
+    assert [p.name for p in scratch.glob("SB3-*")] == []
