@@ -29,11 +29,12 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from ratff_gym import ENV_ID
+
 from .problems import NOISE_STD, Problem, basis_of, closed_loop_system, forced_response_error, make_env
 
 WORKER = Path(__file__).with_name("limits_worker.py")
 HERE = Path(__file__).resolve().parents[1]
-ENV_ID = "ratff_gym/FlexibleStage-v0"
 #: A busy background process: numpy products in a loop (what parallel sweep workers do).
 BUSY = "import numpy as np\na = np.random.rand(400, 400)\nwhile True:\n    a @ a\n"
 #: The busy processes run their BLAS on one thread each, like the workers of a sweep with one per core.

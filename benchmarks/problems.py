@@ -12,14 +12,11 @@ import numpy as np
 
 from learners import BasisILC, IVFeedforward
 from ratff_gym import FlexibleStageEnv, Polynomial, Rational, plants
+from ratff_gym.conditions import MODEL_ERROR_5_PERCENT, NOISE_STD, wrong_model
 from ratff_gym.references import Move, default_move, fourth_order_reference
 
-#: Measurement noise of every benchmark env (m).
-NOISE_STD = 1e-8
 #: A shorter, gentler move for trials below 2000 samples (about 340 samples of motion at 2.5 kHz).
 SHORT_MOVE = Move(0.05, 0.5, 20.0, 5e3, 2e6)
-#: The ILC learners' plant model: the wafer stage with 5 % heavier bodies and a 5 % softer spring.
-MODEL_ERRORS = {"mass": 1.05, "stiffness": 0.95}
 
 
 def reference_of_length(N: int, Ts: float = plants.WAFER_TS) -> np.ndarray:
@@ -100,9 +97,9 @@ class Problem:
 
     @cached_property
     def ilc(self) -> Snapshot:
-        """A rational ILC learner (plant model with MODEL_ERRORS) one update into learning."""
+        """A rational ILC learner (plant model 5 % wrong: ``MODEL_ERROR_5_PERCENT``) one update into learning."""
         env = make_env(self.r, "rational")
-        model = plants.WAFER.perturbed(**MODEL_ERRORS).plant()
+        model = wrong_model(plants.WAFER, MODEL_ERROR_5_PERCENT)
         return learn_one_update(env, BasisILC.for_env(env, model), self.seed)
 
     def theta(self, kind: str) -> np.ndarray:

@@ -30,11 +30,11 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
+from ratff_gym import ENV_ID
+
 from .lifted import lifted_ilc, lifted_iv, matrix_gb, regressors_lifted
 from .measure import measure
 from .problems import NOISE_STD, Problem, basis_of, forced_response_error, make_env
-
-ENV_ID = "ratff_gym/FlexibleStage-v0"
 
 #: Columns of the results table (CSV), in order.
 COLUMNS = ["case", "basis", "N", "batch", "ours_s", "ours_median_s", "ours_repeats", "ours_mb", "reference",

@@ -15,6 +15,7 @@ import learners
 import ratff_gym  # noqa: F401
 from ratff_gym import plants
 from ratff_gym.basis import Polynomial, Rational
+from ratff_gym.conditions import wrong_model
 from ratff_gym.lti import discretize, evalfr
 from ratff_gym.tasks import TASKS
 
@@ -37,7 +38,7 @@ def main(out: str = "results/bolder", quick: bool = False, progress: bool = True
     r1, r2 = TASKS["bolder"].pair(Ts)
     trials = SWITCH + (6 if quick else 31)
     refs = [r1] * SWITCH + [r2] * (trials - SWITCH)
-    model = plants.BOLDER.perturbed(mass=1.1, stiffness=0.9, damping=1.1).plant()
+    model = wrong_model(plants.BOLDER)
     results, rows = {}, []
     for name, basis, cls in lineup():
         env = gym.make("ratff_gym/BolderMotion-v0", basis=basis, reference=r1)

@@ -1,4 +1,4 @@
-"""Per-trial table of every learner in the iterative-tuning env (issue 11, point 2).
+"""Per-trial table of every learner in the iterative-tuning env.
 
     python -m experiments.iterative_table [--episodes 5] [--trials 10] [--basis rational] [--noise 1e-8]
                                           [--reference random] [--seed 0]
@@ -22,7 +22,8 @@ import learners
 import ratff_gym  # noqa: F401  (registers the envs)
 from learners.blackbox import BlackBoxAgent
 from learners.iterative import compare, per_trial_table
-from ratff_gym import Polynomial, Rational, plants
+from ratff_gym import Polynomial, Rational
+from ratff_gym.conditions import wrong_model
 
 from .output import format_table
 
@@ -31,7 +32,7 @@ BASES = {"rational": Rational, "polynomial": Polynomial}
 
 def ilc_model():
     """The ILC's plant model: the wafer stage with mass +10 %, stiffness -10 %, damping +10 %."""
-    return plants.WAFER.perturbed(mass=1.1, stiffness=0.9, damping=1.1).plant()
+    return wrong_model()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,14 +14,15 @@ import numpy as np
 
 import learners
 import ratff_gym
+from ratff_gym import ENV_ID
+from ratff_gym.conditions import NOISE_STD, wrong_model
 from ratff_gym.env import FlexibleStageEnv
 from ratff_gym.references import default_move, fourth_order_reference
 
-from .compare import ENV_ID, oracles
-from .lineup import deterministic_lineup, wafer_model
+from .compare import oracles
+from .lineup import deterministic_lineup
 from .output import format_table, out_dir, write_csv
 
-NOISE = 1e-8
 SHOWN = (0, 1, 2, 3, 4, 5, 10)
 
 
@@ -34,7 +35,7 @@ def long_reference(N: int) -> np.ndarray:
 def update_time(spec, N: int) -> float:
     """Wall time (s) of one update after a feedback-only trial and of one after a learned trial."""
     basis = spec.basis()
-    env = FlexibleStageEnv(reference=long_reference(N), basis=basis, noise_std=NOISE)
+    env = FlexibleStageEnv(reference=long_reference(N), basis=basis, noise_std=NOISE_STD)
     agent = spec.make(env)
     times = []
     for rec in learners.run(env, agent, 3, seed=0):
@@ -48,10 +49,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="skip N = 1e5")
     args = parser.parse_args(argv)
     folder = out_dir(args.out)
-    best = oracles(NOISE)
+    best = oracles(NOISE_STD)
     rows = []
-    for spec in deterministic_lineup(wafer_model()):
-        env = gym.make(ENV_ID, basis=spec.basis(), noise_std=NOISE)
+    for spec in deterministic_lineup(wrong_model()):
+        env = gym.make(ENV_ID, basis=spec.basis(), noise_std=NOISE_STD)
         recs = learners.run(env, spec.make(env), 11, seed=1)
         ref = best.get(spec.kind, np.nan)
         row = {"learner": spec.name}

@@ -8,11 +8,10 @@ from dataclasses import dataclass
 import gymnasium as gym
 
 import learners
-from ratff_gym import plants
 from ratff_gym.basis import FreeSignal, Polynomial, Rational
+from ratff_gym.conditions import wrong_model
 
 #: Model errors of the model-based learners: mass, stiffness and damping factors (Bolder et al. V).
-MODEL_ERROR = {"mass": 1.1, "stiffness": 0.9, "damping": 1.1}
 
 
 @dataclass(frozen=True)
@@ -25,14 +24,9 @@ class LearnerSpec:
     kind: str  # "polynomial", "rational" or "lifted": which oracle it is compared with
 
 
-def wafer_model():
-    """The default stage with 10 % errors in mass, stiffness and damping: what ILC is given."""
-    return plants.WAFER.perturbed(**MODEL_ERROR).plant()
-
-
 def deterministic_lineup(model=None) -> list[LearnerSpec]:
     """Lifted ILC, polynomial/rational ILC, extended FIR, and IV with and without ``optimal``."""
-    model = wafer_model() if model is None else model
+    model = wrong_model() if model is None else model
     return [
         LearnerSpec("lifted ILC", FreeSignal, lambda env: learners.LiftedILC.for_env(env, model=model), "lifted"),
         LearnerSpec("ILC polynomial", Polynomial, lambda env: learners.BasisILC.for_env(env, model=model),

@@ -12,14 +12,11 @@ import gymnasium as gym
 import numpy as np
 
 import learners
-import ratff_gym
-from ratff_gym import evaluation
+from ratff_gym import ENV_ID, evaluation
+from ratff_gym.conditions import BASES
 
 from .output import format_table, out_dir, save_figure, write_csv
 from .sweep import run_sweep
-
-ENV_ID = "ratff_gym/FlexibleStage-v0"
-BASES = {"polynomial": ratff_gym.Polynomial, "rational": ratff_gym.Rational}
 
 
 def cell(c: dict) -> dict:

@@ -17,12 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from ratff_gym import ENV_ID as DEFAULT_ENV_ID
+
 from .rl_algos import algorithm_class
 
 __all__ = ["DEFAULT_ENV_ID", "SPECIAL_KEYS", "algorithm_kwargs", "default_config_path", "load_hyperparams",
            "parse_override"]
 
-DEFAULT_ENV_ID = "ratff_gym/FlexibleStage-v0"
 #: Keys of a YAML entry that are not keyword arguments of the algorithm.
 SPECIAL_KEYS = ("n_timesteps", "n_envs", "noise_type", "noise_std", "wrapper_kwargs", "env_kwargs")
 #: Keyword arguments of the algorithm that train-rl sets itself (not hyperparameters).

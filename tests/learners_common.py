@@ -15,20 +15,20 @@ import gymnasium as gym
 import numpy as np
 
 import learners
-import ratff_gym  # noqa: F401  (registers the environments)
-from ratff_gym import Polynomial, Rational, plants
+import ratff_gym
+from ratff_gym import conditions, plants
 from ratff_gym.loop import close_loop
 
-WAFER_ID = "ratff_gym/FlexibleStage-v0"
+WAFER_ID = ratff_gym.ENV_ID
 BOLDER_ID = "ratff_gym/BolderMotion-v0"
 NONCOLLOCATED_ID = "ratff_gym/NoncollocatedStage-v0"
 TS = plants.WAFER_TS
 #: Measurement noise of the "realistic" runs (m).
-NOISE = 1e-8
+NOISE = conditions.NOISE_STD
 #: Seed of every cached run.
 SEED = 1
 #: The two bases of the wafer-stage tests: the default polynomial xi^1..xi^5 and the default rational basis.
-BASES = {"polynomial": Polynomial, "rational": Rational}
+BASES = conditions.BASES
 
 
 def wafer_env(basis: str = "polynomial", noise_std: float = NOISE, **kwargs) -> gym.Env:
@@ -38,7 +38,7 @@ def wafer_env(basis: str = "polynomial", noise_std: float = NOISE, **kwargs) -> 
 
 def wrong_wafer_model() -> ct.StateSpace:
     """The wafer stage with 10 % errors in mass, stiffness and damping (the ILC's model)."""
-    return plants.WAFER.perturbed(mass=1.1, stiffness=0.9, damping=1.1).plant()
+    return conditions.wrong_model()
 
 
 def costs(records) -> np.ndarray:

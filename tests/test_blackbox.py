@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 import learners
+import ratff_gym
 from learners.blackbox import COORDINATES, BlackBoxAgent
 from learners.coordinates import SearchCoordinates
 from learners.rl import theta_map_for
 
-ENV_ID = "ratff_gym/FlexibleStage-v0"
+ENV_ID = ratff_gym.ENV_ID
 
 
 def _costs(records):

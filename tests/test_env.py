@@ -17,7 +17,7 @@ from ratff_gym import FreeSignal, Polynomial, Rational, UnitCircleRootError, Uns
 from ratff_gym.env import PRIOR_LOW_HZ, PRIOR_MASS
 from ratff_gym.trial import DIVERGED_VALUE
 
-WAFER_ID = "ratff_gym/FlexibleStage-v0"
+WAFER_ID = ratff_gym.ENV_ID
 M = plants.WAFER.mass
 TS = plants.WAFER_TS
 INFO_KEYS = {"cost", "f", "theta", "n_pre_needed", "n_pre_available", "n_post_needed", "n_post_available",

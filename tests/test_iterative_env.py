@@ -23,7 +23,7 @@ from ratff_gym import FlexibleStageEnv, IterativeTuningEnv, Polynomial
 from ratff_gym.iterative_env import log_cost_reward
 
 ITERATIVE_ID = "ratff_gym/IterativeTuning-v0"
-WAFER_ID = "ratff_gym/FlexibleStage-v0"
+WAFER_ID = ratff_gym.ENV_ID
 
 
 def make(trials: int = 4, **kwargs) -> gym.Env:

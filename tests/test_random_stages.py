@@ -9,7 +9,7 @@ import ratff_gym
 from ratff_gym import plants
 from ratff_gym.loop import close_loop
 
-ENV_ID = "ratff_gym/FlexibleStage-v0"
+ENV_ID = ratff_gym.ENV_ID
 SEEDS = range(20)
 
 

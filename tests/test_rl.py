@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import learners
+import ratff_gym
 from learners.rl import (
     LogCostReward,
     ObservationFeatures,
@@ -26,7 +27,7 @@ from learners.rl import (
 from learners.rl_train import add_arguments, default_args, latest_checkpoint, load_hyperparams, read_csv, run, train
 from ratff_gym import FreeSignal, Polynomial
 
-ENV_ID = "ratff_gym/FlexibleStage-v0"
+ENV_ID = ratff_gym.ENV_ID
 #: The packaged SAC hyperparameters with fewer random trials at the start, so a few hundred trials learn.
 SMOKE = {"learning_starts": 100}
 

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from conftest import b_coefficients, rel_err
 
+import ratff_gym
 from ratff_gym import FreeSignal, Polynomial, plants
 from ratff_gym.trial import DIVERGED_VALUE
 from ratff_gym.vector_env import FlexibleStageVectorEnv
 
-WAFER_ID = "ratff_gym/FlexibleStage-v0"
+WAFER_ID = ratff_gym.ENV_ID
 NUM_ENVS = 4
 M = plants.WAFER.mass
 TS = plants.WAFER_TS
