@@ -1,4 +1,5 @@
-"""Feedforward learners for ratff_gym, all behind one agent interface, and the comparison loop.
+"""Feedforward learners for ratff_gym, all behind one interface (``Learner``: act / observe / reset /
+predict), and the comparison loop.
 
 - ``IVFeedforward``: instrumental-variable iterative feedforward (data only; Blanken Procedure 2).
 - ``BasisILC``, ``ExtendedFIR``, ``LiftedILC``: model-based norm-optimal ILC (Bolder et al.).
@@ -7,7 +8,7 @@
 - ``run``: the comparison loop; ``oracle``: the best theta of the env's basis (evaluation only).
 """
 
-from .agent import Agent, check_observation
+from .agent import Agent, Learner, Safeguard, check_observation
 from .blackbox import BlackBoxAgent
 from .comparison import run
 from .ilc import BasisILC, ExtendedFIR, LiftedILC
@@ -15,5 +16,5 @@ from .iv import IVFeedforward
 from .oracle import oracle
 from .rl import RLAgent, wrap_for_sb3
 
-__all__ = ["Agent", "BasisILC", "BlackBoxAgent", "ExtendedFIR", "IVFeedforward", "LiftedILC", "RLAgent",
-           "check_observation", "oracle", "run", "wrap_for_sb3"]
+__all__ = ["Agent", "BasisILC", "BlackBoxAgent", "ExtendedFIR", "IVFeedforward", "Learner", "LiftedILC", "RLAgent",
+           "Safeguard", "check_observation", "oracle", "run", "wrap_for_sb3"]

@@ -1,12 +1,19 @@
-"""The interface every learner shares, and the measurement checks they all need.
+"""The interface every learner shares, the trial-level safeguard of the iterative ones, and the
+measurement checks they all need.
 
-An agent is deterministic: ``act(obs)`` gives the theta of the next trial, ``observe(...)`` learns from
-the trial just run, ``reset()`` forgets everything. ``predict`` is the stable-baselines3 policy call, so
-``stable_baselines3.common.evaluation.evaluate_policy`` accepts any agent like an RL model.
+- :class:`Learner`: the protocol (``act`` / ``observe`` / ``reset``, and ``predict``, the one
+  stable-baselines3 policy call, so ``stable_baselines3.common.evaluation.evaluate_policy`` accepts any
+  learner like an RL model). A learner is deterministic: ``act(obs)`` gives the theta of the next trial,
+  ``observe(...)`` learns from the trial just run, ``reset()`` forgets everything.
+- :class:`Safeguard`: back to the best theta when a trial on the same task costs far more than the best.
+- :class:`Agent`: the base of the iterative learners (IV, ILC): a :class:`Learner` that holds theta, moves
+  it by a gain towards its subclass' update and applies the :class:`Safeguard`.
+- :func:`check_observation`, :func:`trial_cost`: what every learner checks and reads of a trial.
 """
 
 from __future__ import annotations
 
+import abc
 import time
 from typing import Any
 
@@ -39,15 +46,34 @@ def check_observation(obs: Any, n: int | None = None) -> tuple[np.ndarray, np.nd
     return arrays[0], arrays[1], arrays[2]
 
 
+def trial_cost(e: np.ndarray, info: dict) -> float:
+    """The measured cost of a trial: ``info["cost"]`` (||e||_W^2, m^2) when the env reports it, else
+    ||e||^2 of the measured error.
+
+    Parameters
+    ----------
+    e : numpy.ndarray
+        The trial's measured error (m).
+    info : dict
+        The trial's info dict.
+
+    Returns
+    -------
+    float
+        The cost (m^2; inf for a diverged trial).
+    """
+    return float(info["cost"]) if "cost" in info else float(np.sum(e * e))
+
+
 def predict_with(act, observation: Any, state=None) -> tuple[np.ndarray, Any]:
     """The stable-baselines3 policy call ``(action, state)`` of any agent, given its ``act``.
 
-    The one implementation behind every agent's ``predict`` (``Agent``, ``BlackBoxAgent``, ``RLAgent``), so
-    that ``stable_baselines3.common.evaluation.evaluate_policy`` accepts each of them like an RL model. A
-    single observation (a dict of 1-D arrays, as the env gives it) gets ``act(observation)``; a batched one
-    (a dict whose ``'r'`` has shape (n_envs, N), as a VecEnv gives it) is split into rows and gets one row of
-    theta per environment, shape (n_envs, n_params). ``state`` is passed through unchanged (the agents have
-    no recurrent state).
+    The implementation of :meth:`Learner.predict`, the ``predict`` of every learner, so that
+    ``stable_baselines3.common.evaluation.evaluate_policy`` accepts each of them like an RL model. A single
+    observation (a dict of 1-D arrays, as the env gives it) gets ``act(observation)``; a batched one (a dict
+    whose ``'r'`` has shape (n_envs, N), as a VecEnv gives it) is split into rows and gets one row of theta
+    per environment, shape (n_envs, n_params). ``state`` is passed through unchanged (the learners have no
+    recurrent state).
 
     Parameters
     ----------
@@ -70,8 +96,111 @@ def predict_with(act, observation: Any, state=None) -> tuple[np.ndarray, Any]:
     return np.asarray(act(observation), dtype=float), state
 
 
-class Agent:
-    """Base class of the feedforward learners: holds theta and the trial-level safeguard.
+class Learner(abc.ABC):
+    """The protocol of every learner: ``reset``, ``act``, ``observe`` (Gymnasium's step outputs) and
+    ``predict`` (stable-baselines3's policy call, the same for all: :func:`predict_with`).
+
+    The comparison loop (``learners.run``) calls ``reset()`` once, then per trial ``act(obs)`` with the
+    reset observation and ``observe(...)`` with what ``env.step`` returned. A learner reads only what an
+    engineer knows (the env's controller, Ts, basis and weight, and the measured trials), never the true
+    plant. ``last_update`` is a dict describing the last ``observe`` (empty before the first).
+    """
+
+    name = "learner"
+    last_update: dict[str, Any]
+
+    @abc.abstractmethod
+    def reset(self) -> None:
+        """Forget all data: the next trial is the learner's first."""
+
+    @abc.abstractmethod
+    def act(self, obs: dict) -> np.ndarray:
+        """theta (float64, the basis' physical units) for the next trial.
+
+        Parameters
+        ----------
+        obs : dict
+            The env's observation after ``reset``: ``r`` (m), and ``e``, ``y`` (zeros).
+
+        Returns
+        -------
+        numpy.ndarray
+            The parameters to apply.
+        """
+
+    @abc.abstractmethod
+    def observe(self, obs: dict, reward: float, terminated: bool, truncated: bool, info: dict) -> None:
+        """Learn from a finished trial (the outputs of ``env.step``).
+
+        Parameters
+        ----------
+        obs : dict
+            The measured ``r``, ``e``, ``y`` (m).
+        reward : float
+            -cost / feedback-only cost.
+        terminated, truncated : bool
+            Gymnasium's episode flags (every trial is one episode).
+        info : dict
+            The trial's info: ``theta`` (applied), ``cost`` (m^2), ``normalized_cost``, ...
+        """
+
+    def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
+        """stable-baselines3 policy interface: (theta, state), one row of theta per environment for a
+        batched observation; see :func:`predict_with`. ``episode_start`` and ``deterministic`` are
+        accepted for SB3's signature (every learner acts deterministically)."""
+        return predict_with(self.act, observation, state)
+
+
+class Safeguard:
+    """The trial-level safeguard of the iterative learners: it remembers the best trial of the current
+    task, and rejects a trial that costs more than ``reject_factor`` times it (the caller then goes back to
+    the best theta). Costs of different tasks are not compared: :meth:`new_task` forgets the best.
+
+    Parameters
+    ----------
+    reject_factor : float
+        How many times the best cost a trial may cost before it is rejected.
+    """
+
+    def __init__(self, reject_factor: float = 2.0):
+        self.reject_factor = float(reject_factor)
+        self.best: tuple[float, np.ndarray] | None = None
+
+    def new_task(self) -> None:
+        """Forget the best trial (a new task, or a reset)."""
+        self.best = None
+
+    def rejects(self, cost: float, applied: np.ndarray) -> bool:
+        """Whether the trial of ``applied`` with ``cost`` (m^2) is rejected; if not, it becomes the best
+        when it is cheaper than the best so far.
+
+        Parameters
+        ----------
+        cost : float
+            The trial's measured cost (m^2).
+        applied : numpy.ndarray
+            The theta the trial applied.
+
+        Returns
+        -------
+        bool
+            True when the trial cost more than ``reject_factor`` times the best (finite) cost so far.
+        """
+        if self.best is not None and np.isfinite(self.best[0]) and not cost <= self.reject_factor * self.best[0]:
+            return True
+        if self.best is None or cost < self.best[0]:
+            self.best = (cost, np.array(applied, dtype=float))
+        return False
+
+    @property
+    def best_theta(self) -> np.ndarray | None:
+        """theta of the best trial of the current task (a copy; None before the first)."""
+        return None if self.best is None else self.best[1].copy()
+
+
+class Agent(Learner):
+    """Base class of the iterative feedforward learners: holds theta, moves it by ``gain`` towards the
+    subclass' update, and applies a :class:`Safeguard`.
 
     Subclasses implement ``_update(r, e, y, theta_applied, info) -> (theta_next, record)``.
 
@@ -91,8 +220,13 @@ class Agent:
         if self.theta0.shape != (self.n_params,) or not np.all(np.isfinite(self.theta0)):
             raise ValueError(f"theta0 must be a finite vector of length {self.n_params}")
         self.initial_gain = float(gain)
-        self.reject_factor = float(reject_factor)
+        self.safeguard = Safeguard(reject_factor)
         self.reset()
+
+    @property
+    def reject_factor(self) -> float:
+        """The safeguard's factor: a trial may cost that many times the best before it is rejected."""
+        return self.safeguard.reject_factor
 
     # ------------------------------------------------------------------ interface
     def reset(self) -> None:
@@ -101,7 +235,7 @@ class Agent:
         self.gain = self.initial_gain
         self.last_update: dict[str, Any] = {}
         self._task: np.ndarray | None = None
-        self._best: tuple[float, np.ndarray] | None = None
+        self.safeguard.new_task()
         self._on_reset()
 
     def act(self, obs: dict) -> np.ndarray:
@@ -118,17 +252,14 @@ class Agent:
         start = time.perf_counter()
         if self._task is None or self._task.shape != r.shape or not np.array_equal(self._task, r):
             self._task = r.copy()
-            self._best = None
+            self.safeguard.new_task()
             self._on_new_task(r)
-        cost = float(info["cost"]) if "cost" in info else float(np.sum(e * e))
         record: dict[str, Any] = {"rejected": False}
-        if self._best is not None and np.isfinite(self._best[0]) and not cost <= self.reject_factor * self._best[0]:
-            self.theta = self._best[1].copy()
+        if self.safeguard.rejects(trial_cost(e, info), applied):
+            self.theta = self.safeguard.best_theta
             self.gain *= 0.5
             record.update(rejected=True, gain=self.gain, status="trial cost rose: back to best theta, gain halved")
         else:
-            if self._best is None or cost < self._best[0]:
-                self._best = (cost, applied.copy())
             target, rec = self._update(r, e, y, applied, info)
             record.update(rec)
             step = self.gain * (target - applied)
@@ -136,10 +267,6 @@ class Agent:
             record["gain"] = self.gain
         record["update_s"] = time.perf_counter() - start
         self.last_update = record
-
-    def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
-        """stable-baselines3 policy interface: (action, state); see :func:`predict_with`."""
-        return predict_with(self.act, observation, state)
 
     def prepare_task(self, r: np.ndarray) -> None:
         """Build the per-task cache for reference r (m), as ``observe`` does when the reference changes.

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .agent import check_observation, predict_with
+from .agent import Learner, check_observation, trial_cost
 from .coordinates import SearchCoordinates
 from .rl import DEFAULT_MASS_RANGE, DEFAULT_RESONANCE_RANGE_HZ, ThetaMap
 
@@ -35,7 +35,7 @@ COORDINATES = ("physical", "action")
 DEFAULT_SIGMA0 = {"physical": 0.15, "action": 0.3}
 
 
-class BlackBoxAgent:
+class BlackBoxAgent(Learner):
     """CMA-ES (``method="cmaes"``, the ``cma`` package) or optuna (``method="optuna"``) over search coordinates.
 
     ``theta_map``: the map from search coordinates x to theta, with ``to_theta(x)``, ``n_params`` and a box
@@ -59,7 +59,8 @@ class BlackBoxAgent:
     (cma's ``randn`` option; the global numpy state is neither used nor changed), and ``reset()`` restarts the
     search from scratch with the same seed. ``best_theta``/``best_cost`` are the best trial so far: what a
     practitioner would deploy after the search. ``observe`` refuses (ValueError) an ``info["theta"]`` of the
-    wrong length or with NaN/inf entries, and a cost that is NaN.
+    wrong length or with NaN/inf entries, and a cost that is NaN. ``predict`` (a batched observation) gives
+    every row the current candidate.
     """
 
     name = "cma-es"
@@ -148,7 +149,7 @@ class BlackBoxAgent:
                                  f"{self.n_params} parameters; run it on an env with the basis it was built for")
             if not np.all(np.isfinite(applied)):
                 raise ValueError(f"info['theta'] has NaN or inf entries ({applied}); pass the theta that was applied")
-        cost = float(info["cost"]) if "cost" in info else float(np.sum(e * e))
+        cost = trial_cost(e, info)
         if np.isnan(cost):
             raise ValueError("the trial's cost is NaN; a diverged trial must report a finite or infinite cost")
         ratio = float(info["normalized_cost"]) if "normalized_cost" in info else cost
@@ -170,11 +171,6 @@ class BlackBoxAgent:
             self._optuna_trial = None
             self._pending = []
         self.last_update = record
-
-    def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
-        """stable-baselines3 policy interface: (theta, state), one row per environment for a batched
-        observation (:func:`learners.agent.predict_with`). All rows get the current candidate."""
-        return predict_with(self.act, observation, state)
 
     @property
     def mean_theta(self) -> np.ndarray:

@@ -32,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .agent import check_observation, predict_with
+from .agent import Learner, check_observation
 from .coordinates import prior_ranges
 from .rl_algos import ALGORITHMS, algorithm_class
 
@@ -313,7 +313,7 @@ def detect_algo(path: str | Path) -> str:
     raise ValueError(f"{path} does not look like a stable-baselines3 model (policy module {module!r})")
 
 
-class RLAgent:
+class RLAgent(Learner):
     """A trained SB3 model behind the shared agent interface, acting on the raw env.
 
     ``act(obs)`` turns the raw observation into the wrapper's features, asks the policy for an action
@@ -368,11 +368,6 @@ class RLAgent:
         """Record the trial (no learning: the policy is frozen)."""
         check_observation(obs)
         self.last_update = {"learning": False}
-
-    def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
-        """stable-baselines3 policy interface on the raw env: (theta, state), one row per environment for a
-        batched observation (:func:`learners.agent.predict_with`)."""
-        return predict_with(self.act, observation, state)
 
 
 __all__ = ["DEFAULT_MASS_RANGE", "DEFAULT_RESONANCE_RANGE_HZ", "LogCostReward", "NormalizedThetaAction",
