@@ -13,15 +13,12 @@ import numpy as np
 
 import learners
 import ratff_gym
-from ratff_gym import plants
+from ratff_gym import ENV_ID, plants
+from ratff_gym.conditions import BASES, NOISE_STD, wrong_model
 from ratff_gym.references import default_move, make4_rounded_together, padding_for, profile
 from ratff_gym.trial import motion_window
 
-from .lineup import wafer_model
 from .output import format_table, out_dir, save_figure, write_csv
-
-ENV_ID = "ratff_gym/FlexibleStage-v0"
-NOISE = 1e-8
 
 
 def cumulative_power_spectrum(e: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -47,16 +44,16 @@ def main(out: str = "results/blanken", quick: bool = False, progress: bool = Tru
     folder = out_dir(out)
     trials = 6 if quick else 11
     runs = {}
-    for kind, basis in (("polynomial", ratff_gym.Polynomial()), ("rational", ratff_gym.Rational())):
-        env = gym.make(ENV_ID, basis=basis, noise_std=NOISE)
+    for kind, basis in BASES.items():
+        env = gym.make(ENV_ID, basis=basis(), noise_std=NOISE_STD)
         agent = learners.IVFeedforward.for_env(env)
         recs = learners.run(env, agent, trials, seed=0, progress=progress)
         obs, info = _final_trial(env, recs[-1]["theta"])
         runs[kind] = (np.array([r["cost"] for r in recs]), obs, info)
-    env = gym.make(ENV_ID, basis=ratff_gym.Rational(), noise_std=NOISE)
+    env = gym.make(ENV_ID, basis=ratff_gym.Rational(), noise_std=NOISE_STD)
     recs = learners.run(env, learners.IVFeedforward.for_env(env, optimal=True), trials, seed=0, progress=progress)
     opt_obs, opt_info = _final_trial(env, recs[-1]["theta"])
-    ilc = learners.BasisILC.for_env(env, model=wafer_model())
+    ilc = learners.BasisILC.for_env(env, model=wrong_model())
     ilc_costs = np.array([r["cost"] for r in learners.run(env, ilc, trials, seed=0, progress=progress)])
     Ts = plants.WAFER_TS
     r = env.unwrapped.reference
@@ -103,9 +100,27 @@ def _final_trial(env, theta):
 
 
 def _figures(folder, runs, ilc_costs, r, Ts, f_cps, cps_poly, cps_rat, f_optimal) -> None:
+    """Figures 5-10 of Blanken et al. as PNG files in ``folder``."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = {
+        "fig5_reference": reference_figure(Ts),
+        "fig6_cost": cost_figure(runs),
+        "fig7_error": error_figure(runs, Ts),
+        "fig8_cps": power_spectrum_figure(f_cps, cps_poly, cps_rat),
+        "fig9_feedforward": feedforward_figure(runs, f_optimal, r, Ts),
+        "fig10_ilc_vs_iv": ilc_vs_iv_figure(runs["rational"][0], ilc_costs),
+    }
+    for name, fig in figures.items():
+        save_figure(fig, folder / f"{name}.png")
+        plt.close(fig)
+
+
+def reference_figure(Ts: float):
+    """Fig. 5: position, velocity, acceleration, jerk and snap of the default move at Ts (s)."""
     import matplotlib.pyplot as plt
 
     move = default_move()
@@ -117,8 +132,12 @@ def _figures(folder, runs, ilc_costs, r, Ts, f_cps, cps_poly, cps_rat, f_optimal
         ax.plot(tt, prof[key])
         ax.set_ylabel(f"{key} [{unit}]")
     axes[-1].set_xlabel("time [s]")
-    save_figure(fig, folder / "fig5_reference.png")
-    plt.close(fig)
+    return fig
+
+
+def cost_figure(runs: dict):
+    """Fig. 6: ||e||^2 per trial of IV with each basis."""
+    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for kind in runs:
@@ -127,18 +146,26 @@ def _figures(folder, runs, ilc_costs, r, Ts, f_cps, cps_poly, cps_rat, f_optimal
     ax.set_ylabel(r"$\|e\|^2$ [m$^2$]")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
-    save_figure(fig, folder / "fig6_cost.png")
-    plt.close(fig)
+    return fig
 
-    t = np.arange(r.size) * Ts
+
+def error_figure(runs: dict, Ts: float):
+    """Fig. 7: the error e (m) of the last trial with each basis."""
+    import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(7, 4))
     for kind in runs:
-        ax.plot(t, runs[kind][1]["e"], label=f"{kind}")
+        e = runs[kind][1]["e"]
+        ax.plot(np.arange(e.size) * Ts, e, label=f"{kind}")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("e [m]")
     ax.legend()
-    save_figure(fig, folder / "fig7_error.png")
-    plt.close(fig)
+    return fig
+
+
+def power_spectrum_figure(f_cps: np.ndarray, cps_poly: np.ndarray, cps_rat: np.ndarray):
+    """Fig. 8: the cumulative power spectrum of e (m^2) over frequency (Hz), both bases."""
+    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.semilogx(f_cps[1:], cps_poly[1:], label="polynomial")
@@ -147,9 +174,14 @@ def _figures(folder, runs, ilc_costs, r, Ts, f_cps, cps_poly, cps_rat, f_optimal
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("cumulative power of e [m²]")
     ax.legend()
-    save_figure(fig, folder / "fig8_cps.png")
-    plt.close(fig)
+    return fig
 
+
+def feedforward_figure(runs: dict, f_optimal: np.ndarray, r: np.ndarray, Ts: float):
+    """Fig. 9: the feedforward f (N) of each basis and of IV-optimal, with zooms on pre- and post-actuation."""
+    import matplotlib.pyplot as plt
+
+    t = np.arange(r.size) * Ts
     start, end = motion_window(r)
     fig, axes = plt.subplots(3, 1, figsize=(7, 8))
     windows = [(max(start - padding_for(Ts, 0.03), 0), min(end + padding_for(Ts, 0.06), r.size - 1)),
@@ -171,17 +203,18 @@ def _figures(folder, runs, ilc_costs, r, Ts, f_cps, cps_poly, cps_rat, f_optimal
     axes[-1].set_xlabel("time [s]")
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    save_figure(fig, folder / "fig9_feedforward.png")
-    plt.close(fig)
+    return fig
+
+
+def ilc_vs_iv_figure(iv_costs: np.ndarray, ilc_costs: np.ndarray):
+    """Fig. 10: ||e||^2 per trial of rational IV (data only) and rational ILC (10 % model error)."""
+    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.semilogy(runs["rational"][0], marker="o", label="IV rational (data only)")
+    ax.semilogy(iv_costs, marker="o", label="IV rational (data only)")
     ax.semilogy(ilc_costs, marker="s", label="ILC rational (10 % model error)")
     ax.set_xlabel("trial")
     ax.set_ylabel(r"$\|e\|^2$ [m$^2$]")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
-    save_figure(fig, folder / "fig10_ilc_vs_iv.png")
-    plt.close(fig)
-
-
+    return fig

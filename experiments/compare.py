@@ -10,13 +10,13 @@ import gymnasium as gym
 import numpy as np
 
 import learners
-import ratff_gym  # noqa: F401  (registers the envs)
+import ratff_gym
+from ratff_gym import ENV_ID
+from ratff_gym.conditions import BASES, NOISE_STD
 from ratff_gym.tasks import TASKS
 
 from .lineup import LearnerSpec, deterministic_lineup
 from .output import format_table, out_dir, save_figure, write_csv
-
-ENV_ID = "ratff_gym/FlexibleStage-v0"
 
 
 def converged_at(costs: np.ndarray, tol: float = 0.1) -> int:
@@ -28,11 +28,38 @@ def converged_at(costs: np.ndarray, tol: float = 0.1) -> int:
 def oracles(noise_std: float) -> dict[str, float]:
     """The best cost of each basis on the default task (noise-free, true plant)."""
     out = {}
-    for kind, basis in (("polynomial", ratff_gym.Polynomial()), ("rational", ratff_gym.Rational())):
-        env = gym.make(ENV_ID, basis=basis, noise_std=noise_std)
+    for kind, basis in BASES.items():
+        env = gym.make(ENV_ID, basis=basis(), noise_std=noise_std)
         env.reset(seed=0)
         out[kind] = learners.oracle(env)[1]
     return out
+
+
+def unseen_task() -> np.ndarray:
+    """The reference no learner trains on: the second move of the wafer stage's pair (m)."""
+    return TASKS["wafer"].pair(ratff_gym.plants.WAFER_TS)[1]
+
+
+def unseen_trial(env, agent, unseen: np.ndarray) -> dict:
+    """One trial of the learner's current theta, unchanged, on a reference it never trained on.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The env the learner ran on (its generator continues).
+    agent : learners.Learner
+        The learner; asked for theta with the unseen task's reset observation (it does not learn from it).
+    unseen : numpy.ndarray
+        The reference (m), of the env's trial length.
+
+    Returns
+    -------
+    dict
+        The trial's info (``cost`` in m^2, ``normalized_cost``, ...).
+    """
+    env.reset(options={"reference": unseen})
+    zeros = np.zeros_like(unseen)
+    return env.step(agent.act({"r": unseen, "e": zeros, "y": zeros.copy()}))[4]
 
 
 def run_one(spec: LearnerSpec, trials: int, seed: int, noise_std: float, unseen: np.ndarray,
@@ -43,9 +70,7 @@ def run_one(spec: LearnerSpec, trials: int, seed: int, noise_std: float, unseen:
     start = time.perf_counter()
     records = learners.run(env, agent, trials, seed=seed, progress=progress)
     wall = time.perf_counter() - start
-    # apply the last theta, unchanged, to a reference the learner never saw
-    env.reset(options={"reference": unseen})
-    _, _, _, _, info = env.step(agent.act({"r": unseen, "e": np.zeros_like(unseen), "y": np.zeros_like(unseen)}))
+    info = unseen_trial(env, agent, unseen)
     costs = np.array([r["cost"] for r in records])
     summary = {
         "learner": spec.name, "kind": spec.kind,
@@ -59,13 +84,12 @@ def run_one(spec: LearnerSpec, trials: int, seed: int, noise_std: float, unseen:
     return records, summary
 
 
-def run_compare(out: str | Path = "results/compare", trials: int = 10, seed: int = 0, noise_std: float = 1e-8,
+def run_compare(out: str | Path = "results/compare", trials: int = 10, seed: int = 0, noise_std: float = NOISE_STD,
                 progress: bool = True) -> list[dict]:
     """The head-to-head of the deterministic learners on the default stage; writes CSVs and a PNG into
     ``out`` and returns the summary rows."""
     folder = out_dir(out)
-    Ts = ratff_gym.plants.WAFER_TS
-    _, unseen = TASKS["wafer"].pair(Ts)
+    unseen = unseen_task()
     best = oracles(noise_std)
     specs = deterministic_lineup()
     rows, curves = [], {}

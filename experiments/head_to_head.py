@@ -17,15 +17,13 @@ import numpy as np
 
 import learners
 import ratff_gym
-from ratff_gym.tasks import TASKS
+from ratff_gym import ENV_ID
+from ratff_gym.conditions import BASES, NOISE_STD
 
-from .compare import ENV_ID, converged_at, oracles
+from .compare import converged_at, oracles, unseen_task, unseen_trial
 from .lineup import deterministic_lineup
 from .output import format_table, out_dir, save_figure, write_csv
 from .sweep import run_sweep
-
-NOISE = 1e-8
-BASES = {"polynomial": ratff_gym.Polynomial, "rational": ratff_gym.Rational}
 
 
 def _black_box(env, seed: int):
@@ -54,7 +52,7 @@ def _rl_agent(env, seed: int, quick: bool, folder: Path):
 def cell(c: dict) -> dict:
     """Run one learner with one seed; returns its summary row and its cost curve."""
     basis = BASES[c["basis"]]() if c["basis"] in BASES else ratff_gym.FreeSignal()
-    env = gym.make(ENV_ID, basis=basis, noise_std=NOISE)
+    env = gym.make(ENV_ID, basis=basis, noise_std=NOISE_STD)
     if c["learner"] == "CMA-ES":
         agent = _black_box(env, c["seed"])
     elif c["learner"] == "SAC":
@@ -65,10 +63,7 @@ def cell(c: dict) -> dict:
     start = time.perf_counter()
     recs = learners.run(env, agent, c["trials"], seed=c["seed"])
     wall = time.perf_counter() - start
-    _, unseen = TASKS["wafer"].pair(ratff_gym.plants.WAFER_TS)
-    env.reset(options={"reference": unseen})
-    zeros = np.zeros_like(unseen)
-    _, _, _, _, info = env.step(agent.act({"r": unseen, "e": zeros, "y": zeros}))
+    info = unseen_trial(env, agent, unseen_task())
     costs = np.array([r["cost"] for r in recs])
     best_so_far = np.minimum.accumulate(costs)
     return {"learner": c["learner"], "basis": c["basis"], "seed": c["seed"], "trials": c["trials"],
@@ -88,7 +83,7 @@ def main(out: str = "results/head-to-head", quick: bool = False, resume: bool = 
     cells = [{"key": f"{name}-{seed}", "learner": name, "basis": kind, "seed": seed, "trials": trials,
               "quick": quick, "folder": str(folder)} for name, kind, trials in specs for seed in seeds]
     rows = run_sweep(cells, cell, folder / "cells", resume, backend, jobs, progress)
-    best = oracles(NOISE)
+    best = oracles(NOISE_STD)
     summary = []
     for name, kind, _ in specs:
         sel = [r for r in rows if r["learner"] == name]

@@ -52,12 +52,11 @@ import ratff_gym  # noqa: F401  (registers the envs)
 from learners.blackbox import BlackBoxAgent
 from learners.rl import RLAgent
 from learners.rl_train import read_csv, train
-from ratff_gym import plants
+from ratff_gym import ENV_ID
+from ratff_gym.conditions import NOISE_STD, wrong_model
 
 from .output import format_table, out_dir, save_figure, write_csv, write_json
 
-ENV_ID = "ratff_gym/FlexibleStage-v0"
-NOISE_STD = 1e-8
 CURVE_COLUMNS = ("learner", "kind", "trials", "cost")
 TABLE_COLUMNS = ("learner", "trials_run", "trials_to_1000x", "trials_to_100x", "trials_to_10x", "trials_to_2x",
                  "final_cost", "final_vs_oracle", "wall_ms_per_trial", "learner_ms_per_trial")
@@ -70,7 +69,7 @@ def make_env():
 
 def ilc_model():
     """The ILC's plant model: the wafer stage with mass +10 %, stiffness -10 %, damping +10 %."""
-    return plants.WAFER.perturbed(mass=1.1, stiffness=0.9, damping=1.1).plant()
+    return wrong_model()
 
 
 def simulation_ms(env, theta, n: int = 30) -> float:
@@ -259,7 +258,7 @@ def _plot(out: Path, learners_found, oracle) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- main
-def main(argv=None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m experiments.sample_efficiency", description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True)
     parser.add_argument("--sac-trials", type=int, default=20000)
@@ -274,7 +273,39 @@ def main(argv=None) -> int:
     parser.add_argument("--resume", action="store_true", help="continue SAC from its last checkpoint")
     parser.add_argument("--report-only", action="store_true", help="only rebuild the table and plot")
     parser.add_argument("--no-progress", action="store_true")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def _write_oracle_and_machine(out: Path, env, todo: set[str]) -> None:
+    """oracle.json (the basis optimum of the default task) and machine_<learners>.json."""
+    theta_o, J_o = learners.oracle(env)
+    J_fb = env.unwrapped.feedback_cost
+    write_json(out / "oracle.json", {"cost": J_o, "theta": theta_o.tolist(), "feedback_cost": J_fb,
+                                     "normalized_cost": J_o / J_fb})
+    machine = {"platform": platform.platform(), "python": sys.version.split()[0], "cpus": os.cpu_count(),
+               "load_average_at_start": os.getloadavg(), "command": " ".join(sys.argv),
+               "learners": sorted(todo), "simulation_ms_per_trial": simulation_ms(make_env(), theta_o)}
+    write_json(out / f"machine_{'_'.join(sorted(todo))}.json", machine)
+
+
+def _run_learners(todo: set[str], env, args: argparse.Namespace, out: Path, progress: bool) -> None:
+    """Run the chosen learners in order, rebuilding the report after each."""
+    loop_learners = {
+        "iv": (lambda: learners.IVFeedforward.for_env(env), args.iv_trials, "trial"),
+        "ilc": (lambda: learners.BasisILC.for_env(env, model=ilc_model()), args.ilc_trials, "trial"),
+        "cmaes": (lambda: BlackBoxAgent.for_env(env, seed=args.seed), args.cmaes_trials, "best"),
+        "optuna": (lambda: BlackBoxAgent.for_env(env, method="optuna", seed=args.seed), args.optuna_trials, "best"),
+    }
+    for name, (make, trials, recommended) in loop_learners.items():
+        if name in todo and (name != "optuna" or trials > 0):
+            run_loop_learner(name, make(), trials, args.seed, out, recommended, progress)
+            report(out)
+    if "sac" in todo:
+        run_sac(args.sac_trials, args.seed, out, args.eval_every, args.resume, progress)
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
     if args.quick:
         args.sac_trials, args.cmaes_trials = min(args.sac_trials, 600), min(args.cmaes_trials, 300)
         args.optuna_trials = min(args.optuna_trials, 100)
@@ -285,37 +316,12 @@ def main(argv=None) -> int:
         print((out / "table.md").read_text() if rows else "no results yet")
         return 0
     todo = set(args.only or ("iv", "ilc", "cmaes", "optuna", "sac"))
-    progress = not args.no_progress
     start = time.perf_counter()
     env = make_env()
     env.reset(seed=args.seed)
-    theta_o, J_o = learners.oracle(env)
-    J_fb = env.unwrapped.feedback_cost
-    write_json(out / "oracle.json", {"cost": J_o, "theta": theta_o.tolist(), "feedback_cost": J_fb,
-                                     "normalized_cost": J_o / J_fb})
-    machine = {"platform": platform.platform(), "python": sys.version.split()[0], "cpus": os.cpu_count(),
-               "load_average_at_start": os.getloadavg(), "command": " ".join(sys.argv),
-               "learners": sorted(todo), "simulation_ms_per_trial": simulation_ms(make_env(), theta_o)}
-    write_json(out / f"machine_{'_'.join(sorted(todo))}.json", machine)
+    _write_oracle_and_machine(out, env, todo)
     try:
-        if "iv" in todo:
-            run_loop_learner("iv", learners.IVFeedforward.for_env(env), args.iv_trials, args.seed, out, "trial",
-                             progress)
-            report(out)
-        if "ilc" in todo:
-            run_loop_learner("ilc", learners.BasisILC.for_env(env, model=ilc_model()), args.ilc_trials, args.seed,
-                             out, "trial", progress)
-            report(out)
-        if "cmaes" in todo:
-            run_loop_learner("cmaes", BlackBoxAgent.for_env(env, seed=args.seed), args.cmaes_trials, args.seed, out,
-                             "best", progress)
-            report(out)
-        if "optuna" in todo and args.optuna_trials > 0:
-            agent = BlackBoxAgent.for_env(env, method="optuna", seed=args.seed)
-            run_loop_learner("optuna", agent, args.optuna_trials, args.seed, out, "best", progress)
-            report(out)
-        if "sac" in todo:
-            run_sac(args.sac_trials, args.seed, out, args.eval_every, args.resume, progress)
+        _run_learners(todo, env, args, out, not args.no_progress)
     except KeyboardInterrupt:
         print("interrupted: partial results below (continue SAC with --resume)", file=sys.stderr)
     report(out)
@@ -324,7 +330,6 @@ def main(argv=None) -> int:
     print((out / "table.md").read_text())
     print(f"plot: {out / 'sample_efficiency.png'}")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())
