@@ -1,5 +1,5 @@
 """Benchmarks of ratff_gym: O(N) trials and learner updates against control.forced_response, the lifted
-N x N formulation of the papers, and sequential env steps (issue 6).
+N x N formulation of the papers, and sequential env steps.
 
 Run ``python -m benchmarks`` (full: N = 10^3, 4 10^3, 10^4, 10^5) or ``python -m benchmarks --quick``;
 results go to ``results/benchmarks/`` (``--out``). Modules: ``suite`` (the cases and the run),

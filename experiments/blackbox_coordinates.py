@@ -1,4 +1,4 @@
-"""CMA-ES in the physical search coordinates against IV and the oracle (issue 11, point 3).
+"""CMA-ES in the physical search coordinates against IV and the oracle.
 
     python -m experiments.blackbox_coordinates [--trials 2000] [--seeds 0 1 2 3 4] [--stage wafer]
                                                [--coordinates physical action] [--noise 1e-8]

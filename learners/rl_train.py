@@ -102,8 +102,8 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
     """Train ``algo`` for ``trials`` trials in total (see the module docstring for what is written).
 
     ``torch_threads``: torch's CPU threads while training (restored afterwards; None leaves it). One is the
-    default: the networks are small, and with two threads on a busy two-core machine a SAC update took
-    168 ms instead of 25 ms (measured), because the threads wait for each other.
+    default: the networks are small, and on a busy machine two threads make a SAC update several times
+    slower, because they wait for each other.
 
     Raises
     ------

@@ -1,11 +1,10 @@
 """Flush-to-zero for subnormal floats during filtering (x86-64 Linux with glibc; elsewhere a no-op).
 
 An IIR filter whose input has ended decays its state towards zero, through the subnormal range, where
-x86 arithmetic is 20-50x slower: 1e5 samples through the loop filter took 44 ms instead of 1.6 ms. With
-the SSE flags FTZ and DAZ set, subnormal results and operands are treated as zero (values below
-2.2e-308, far below anything physical here), and the filter runs at full speed. The flags are per thread
-and are restored on exit; where they cannot be set, ``ratff_gym.filters`` falls back to flushing the
-filter state between chunks.
+x86 arithmetic is one to two orders of magnitude slower. With the SSE flags FTZ and DAZ set, subnormal
+results and operands are treated as zero (values below 2.2e-308, far below anything physical here), and
+the filter runs at full speed. The flags are per thread and are restored on exit; where they cannot be
+set, ``ratff_gym.filters`` falls back to flushing the filter state between chunks.
 """
 
 from __future__ import annotations

@@ -62,7 +62,7 @@ def test_sb3_check_env(env_id):
         warnings.simplefilter("always")
         sb3_check_env(env, warn=True, skip_render_check=True)
     # SB3 asks for a float32 [-1, 1] action Box: theta spans 15 orders of magnitude and stays float64 in
-    # physical units; the RL baseline wraps it in a rescaling float32 wrapper (NOTES.md, learners.rl)
+    # physical units; the RL baseline wraps it in a rescaling float32 wrapper (learners.rl.wrap_for_sb3)
     allowed = ("symmetric and normalized Box action space", "action space has dtype float64")
     assert [str(w.message) for w in caught if not any(a in str(w.message) for a in allowed)] == []
 

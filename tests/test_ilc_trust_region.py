@@ -104,7 +104,7 @@ def test_lifted_ilc_ten_percent_model_error_never_oscillates():
     assert max_rise(c) <= 1.2, c
 
 
-# ---------------------------------------------------------------------- the SM step's W_df term (issue 16)
+# ---------------------------------------------------------------------- the SM step's W_df term
 @pytest.mark.parametrize("basis", [Polynomial(), Rational()], ids=["polynomial", "rational"])
 def test_sm_step_with_only_the_change_weight_returns_theta_j(basis):
     """With we = wf = 0 and W_df > 0, J = W_df ||f(theta) - f_j||^2 is minimised by theta_j itself; the
@@ -160,7 +160,7 @@ def test_noise_estimate_from_the_rest_before_the_motion():
     assert 0.3e-12 <= agent._noise_var <= 3e-12
 
 
-# ---------------------------------------------------------------------- LiftedILC: LSQR to the tolerance (issue 13)
+# ---------------------------------------------------------------------- LiftedILC: LSQR to the tolerance
 def test_lifted_lsqr_solves_the_norm_optimal_problem_exactly_on_small_n():
     """Against the lifted N x N least squares (N = 300): relative error <= 1e-8 with a small trust
     region, where iter_lim = 300 left 6e-6..2e-5."""
@@ -178,7 +178,7 @@ def test_lifted_lsqr_solves_the_norm_optimal_problem_exactly_on_small_n():
         assert record["status"].startswith("converged"), record
 
 
-# ---------------------------------------------------------------------- weights and options (issue 13)
+# ---------------------------------------------------------------------- weights and options
 @pytest.mark.parametrize("options", [{"wf": -1.0}, {"wf": np.nan}, {"wdf": -1e-3}, {"wdf": np.inf}, {"we": 0.0},
                                      {"we": -1.0}, {"we": np.nan}, {"wf": "0"}, {"trust_region": "loose"},
                                      {"max_iter": 0}, {"tol": np.nan}, {"tol": 0.0}],

@@ -57,7 +57,8 @@ def test_iv_converges_in_one_trial(basis):
 
 @pytest.mark.parametrize("basis, low, high", [("polynomial", 1.0, 1.5), ("rational", 1.0, 4.5)])
 def test_plain_iv_relative_to_the_oracle(basis, low, high):
-    """Plain IV is consistent but not optimal: its fixed point is not the basis optimum (NOTES)."""
+    """Plain IV is consistent but not optimal: its fixed point is not the basis optimum
+    (the module doc of learners.iv)."""
     r = ratios(iv_records(basis), basis)[1:]
     assert np.all(r >= low * (1 - 1e-3)), r  # nobody beats the oracle (noise 1e-8 adds, it cannot subtract much)
     assert np.all(r <= high), r

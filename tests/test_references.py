@@ -420,7 +420,8 @@ def test_other_bad_inputs() -> None:
 
 
 def test_make4_gives_make4m_durations_for_the_default_move() -> None:
-    """NOTES.md (make4.m under GNU Octave): the default wafer move at Ts = 0.4 ms has t/Ts = [5, 8, 57, 357]."""
+    """make4.m (the published MATLAB implementation, run under GNU Octave) gives the default wafer move at
+    Ts = 0.4 ms the durations t/Ts = [5, 8, 57, 357]."""
     m = default_move()
     Ts = 4e-4
     t, d_used = make4(m.p, m.v, m.a, m.j, m.d, Ts=Ts)
