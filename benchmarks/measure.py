@@ -23,9 +23,25 @@ class Timing:
 def time_call(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, repeats: int = 5,
               budget_s: float = 10.0) -> Timing:
     """Time ``fn(*prepare())`` up to ``repeats`` times (at least once), stopping early once the calls
-    have taken ``budget_s`` in total; ``prepare`` (untimed) builds fresh arguments for each call. The
-    garbage collector is off during each call, as in ``timeit`` (a collection just before a short call
-    would also leave the caches cold)."""
+    have taken ``budget_s`` in total. The garbage collector is off during each call, as in ``timeit`` (a
+    collection just before a short call would also leave the caches cold).
+
+    Parameters
+    ----------
+    fn : callable
+        The timed call.
+    prepare : callable, optional
+        Builds fresh arguments for each call (untimed).
+    repeats : int
+        Most calls.
+    budget_s : float
+        Total time (s) after which no further call is made.
+
+    Returns
+    -------
+    Timing
+        Best and median wall time (s) and the last result.
+    """
     times, result = [], None
     spent = 0.0
     gc.collect()
@@ -56,7 +72,24 @@ def measure(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, 
     timing is ``time_call``'s, except with ``single_pass`` (the quick variant) and, with
     ``traced_timing``, when the traced call alone took ``budget_s`` or more: the traced call is then the
     timing. Use ``traced_timing`` only for work made of a few large array operations (the lifted
-    products), where tracing costs nothing; it slows code with many small allocations several-fold."""
+    products), where tracing costs nothing; it slows code with many small allocations several-fold.
+
+    Parameters
+    ----------
+    fn, prepare, repeats, budget_s
+        As in :func:`time_call`.
+    single_pass : bool
+        Time the traced call only.
+    prepare_in_memory : bool
+        Count the memory ``prepare`` allocates.
+    traced_timing : bool
+        Use the traced call as the timing when it alone took ``budget_s`` or more.
+
+    Returns
+    -------
+    (Timing, float)
+        The timing and the peak traced memory (MB, 1e6 bytes).
+    """
     args = () if prepare is None or prepare_in_memory else prepare()
     gc.collect()
     tracemalloc.start()

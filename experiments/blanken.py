@@ -18,7 +18,10 @@ from ratff_gym.conditions import BASES, NOISE_STD, wrong_model
 from ratff_gym.references import default_move, make4_rounded_together, padding_for, profile
 from ratff_gym.trial import motion_window
 
-from .output import format_table, out_dir, save_figure, write_csv
+from .output import format_table, label_axes, out_dir, save_figure, write_csv
+
+#: The y label of the cost figures.
+COST_LABEL = r"$\|e\|^2$ [m$^2$]"
 
 
 def cumulative_power_spectrum(e: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -142,10 +145,7 @@ def cost_figure(runs: dict):
     fig, ax = plt.subplots(figsize=(7, 4))
     for kind in runs:
         ax.semilogy(runs[kind][0], marker="o", label=f"IV {kind}")
-    ax.set_xlabel("trial")
-    ax.set_ylabel(r"$\|e\|^2$ [m$^2$]")
-    ax.legend()
-    ax.grid(True, which="both", alpha=0.3)
+    label_axes(ax, "trial", COST_LABEL)
     return fig
 
 
@@ -157,9 +157,7 @@ def error_figure(runs: dict, Ts: float):
     for kind in runs:
         e = runs[kind][1]["e"]
         ax.plot(np.arange(e.size) * Ts, e, label=f"{kind}")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("e [m]")
-    ax.legend()
+    label_axes(ax, "time [s]", "e [m]", grid=False)
     return fig
 
 
@@ -171,9 +169,7 @@ def power_spectrum_figure(f_cps: np.ndarray, cps_poly: np.ndarray, cps_rat: np.n
     ax.semilogx(f_cps[1:], cps_poly[1:], label="polynomial")
     ax.semilogx(f_cps[1:], cps_rat[1:], label="rational")
     ax.axvspan(180, 220, color="0.9", label="180-220 Hz")
-    ax.set_xlabel("frequency [Hz]")
-    ax.set_ylabel("cumulative power of e [m²]")
-    ax.legend()
+    label_axes(ax, "frequency [Hz]", "cumulative power of e [m²]", grid=False)
     return fig
 
 
@@ -213,8 +209,5 @@ def ilc_vs_iv_figure(iv_costs: np.ndarray, ilc_costs: np.ndarray):
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.semilogy(iv_costs, marker="o", label="IV rational (data only)")
     ax.semilogy(ilc_costs, marker="s", label="ILC rational (10 % model error)")
-    ax.set_xlabel("trial")
-    ax.set_ylabel(r"$\|e\|^2$ [m$^2$]")
-    ax.legend()
-    ax.grid(True, which="both", alpha=0.3)
+    label_axes(ax, "trial", COST_LABEL)
     return fig

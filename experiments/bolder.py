@@ -19,7 +19,7 @@ from ratff_gym.conditions import wrong_model
 from ratff_gym.lti import discretize, evalfr
 from ratff_gym.tasks import TASKS
 
-from .output import format_table, out_dir, save_figure, write_csv
+from .output import format_table, label_axes, out_dir, save_figure, write_csv
 
 SWITCH = 49
 SETTINGS = {"we": 1e3, "wf": 0.0, "wdf": 0.0}
@@ -66,21 +66,34 @@ def main(out: str = "results/bolder", quick: bool = False, progress: bool = True
 
 
 def _figures(results, P0, Ts, r, folder) -> None:
+    """Figures 3-5 of Bolder et al. as PNG files in ``folder``."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = {"fig3_cost": cost_figure(results), "fig4_bode": bode_figure(results, P0, Ts),
+               "fig5_errors": errors_figure(results, r, Ts)}
+    for name, fig in figures.items():
+        save_figure(fig, folder / f"{name}.png")
+        plt.close(fig)
+
+
+def cost_figure(results: dict):
+    """Fig. 3: the normalised cost per trial of each learner, with the switch from r1 to r2."""
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for name, (c, *_rest) in results.items():
         ax.semilogy(c, marker="o", ms=3, label=name)
     ax.axvline(SWITCH - 0.5, color="k", ls="--", lw=1, label="r1 -> r2")
-    ax.set_xlabel("trial")
-    ax.set_ylabel("cost / feedback-only cost")
-    ax.legend()
-    ax.grid(True, which="both", alpha=0.3)
-    save_figure(fig, folder / "fig3_cost.png")
-    plt.close(fig)
+    label_axes(ax, "trial", "cost / feedback-only cost")
+    return fig
+
+
+def bode_figure(results: dict, P0, Ts: float):
+    """Fig. 4: |P0| (m/N) against the inverse of each learned feedforward, over frequency (Hz)."""
+    import matplotlib.pyplot as plt
 
     Pd, _ = discretize(P0, Ts, "plant")
     f = np.logspace(-1, np.log10(0.49 / Ts), 600)
@@ -89,12 +102,13 @@ def _figures(results, P0, Ts, r, folder) -> None:
     ax.loglog(f, np.abs([evalfr(Pd, zz) for zz in z]), color="0.6", lw=3, label="P0")
     for name, (_, theta, basis, _e) in results.items():
         ax.loglog(f, 1.0 / np.abs(basis.freqresp(theta, z)), label=f"F(theta)^-1 {name}")
-    ax.set_xlabel("frequency [Hz]")
-    ax.set_ylabel("magnitude [m/N]")
-    ax.legend()
-    ax.grid(True, which="both", alpha=0.3)
-    save_figure(fig, folder / "fig4_bode.png")
-    plt.close(fig)
+    label_axes(ax, "frequency [Hz]", "magnitude [m/N]")
+    return fig
+
+
+def errors_figure(results: dict, r: np.ndarray, Ts: float):
+    """Fig. 5: the errors e (m) of trials 48 (last on r1) and 49 (first on r2)."""
+    import matplotlib.pyplot as plt
 
     t = np.arange(r.size) * Ts
     fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
@@ -105,5 +119,4 @@ def _figures(results, P0, Ts, r, folder) -> None:
     axes[1].set_ylabel("e_49 [m]")
     axes[1].set_xlabel("time [s]")
     axes[0].legend()
-    save_figure(fig, folder / "fig5_errors.png")
-    plt.close(fig)
+    return fig

@@ -20,13 +20,37 @@ from .output import format_table, out_dir, save_figure, write_csv
 
 
 def converged_at(costs: np.ndarray, tol: float = 0.1) -> int:
-    """First trial whose cost is within ``tol`` of the best cost of the run."""
+    """First trial whose cost is within ``tol`` of the best cost of the run.
+
+    Parameters
+    ----------
+    costs : numpy.ndarray
+        Cost per trial (m^2).
+    tol : float
+        Relative tolerance: within (1 + tol) times the best.
+
+    Returns
+    -------
+    int
+        The index of that trial in ``costs``.
+    """
     best = float(np.min(costs))
     return int(np.flatnonzero(costs <= (1 + tol) * best)[0])
 
 
 def oracles(noise_std: float) -> dict[str, float]:
-    """The best cost of each basis on the default task (noise-free, true plant)."""
+    """The best cost of each basis on the default task (noise-free, true plant: ``learners.oracle``).
+
+    Parameters
+    ----------
+    noise_std : float
+        Measurement noise of the envs (m); the oracle itself is noise-free.
+
+    Returns
+    -------
+    dict
+        Basis name (``conditions.BASES``) -> oracle cost (m^2).
+    """
     out = {}
     for kind, basis in BASES.items():
         env = gym.make(ENV_ID, basis=basis(), noise_std=noise_std)
@@ -64,7 +88,28 @@ def unseen_trial(env, agent, unseen: np.ndarray) -> dict:
 
 def run_one(spec: LearnerSpec, trials: int, seed: int, noise_std: float, unseen: np.ndarray,
             progress: bool = False) -> tuple[list[dict], dict]:
-    """Run one learner: its per-trial records and a summary including the unseen-task cost."""
+    """Run one learner: its per-trial records and a summary including the unseen-task cost.
+
+    Parameters
+    ----------
+    spec : LearnerSpec
+        The learner, its basis and the oracle it is compared with.
+    trials : int
+        Trials to run.
+    seed : int
+        Seed of the noise.
+    noise_std : float
+        Measurement noise (m).
+    unseen : numpy.ndarray
+        The reference (m) of the unseen-task trial after the run.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    (list of dict, dict)
+        The records of ``learners.run`` and the summary row.
+    """
     env = gym.make(ENV_ID, basis=spec.basis(), noise_std=noise_std)
     agent = spec.make(env)
     start = time.perf_counter()
@@ -86,8 +131,26 @@ def run_one(spec: LearnerSpec, trials: int, seed: int, noise_std: float, unseen:
 
 def run_compare(out: str | Path = "results/compare", trials: int = 10, seed: int = 0, noise_std: float = NOISE_STD,
                 progress: bool = True) -> list[dict]:
-    """The head-to-head of the deterministic learners on the default stage; writes CSVs and a PNG into
-    ``out`` and returns the summary rows."""
+    """The head-to-head of the deterministic learners on the default stage.
+
+    Parameters
+    ----------
+    out : str or pathlib.Path
+        Output folder: ``summary.csv``, ``oracle.csv``, one ``trials_<learner>.csv`` each, ``compare.png``.
+    trials : int
+        Trials per learner.
+    seed : int
+        Seed of the noise.
+    noise_std : float
+        Measurement noise (m).
+    progress : bool
+        Show a progress bar over the learners.
+
+    Returns
+    -------
+    list of dict
+        One summary row per learner.
+    """
     folder = out_dir(out)
     unseen = unseen_task()
     best = oracles(noise_std)

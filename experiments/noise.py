@@ -29,7 +29,21 @@ def cell(c: dict) -> dict:
 
 
 def noise_floor(noise: float, seeds: int = 20) -> float:
-    """Mean ||S v||^2 (m^2) of white measurement noise of this std on the default task."""
+    """Mean ||S v||^2 (m^2) of white measurement noise of this std on the default task
+    (``ratff_gym.evaluation.noise_floor``).
+
+    Parameters
+    ----------
+    noise : float
+        Standard deviation of the noise (m).
+    seeds : int
+        Noise realisations averaged.
+
+    Returns
+    -------
+    float
+        The noise floor (m^2).
+    """
     return evaluation.noise_floor(gym.make(ENV_ID), noise, draws=seeds)
 
 

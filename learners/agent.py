@@ -21,8 +21,25 @@ import numpy as np
 
 
 def check_observation(obs: Any, n: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(r, e, y) of an env observation as float64 arrays; ValueError when a key is missing, the
-    arrays are not 1-D of one length (``n`` if given) or contain NaN/inf."""
+    """(r, e, y) of an env observation as float64 arrays.
+
+    Parameters
+    ----------
+    obs : dict
+        The observation, with keys ``r``, ``e``, ``y`` (m).
+    n : int, optional
+        The trial length the arrays must have.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray, numpy.ndarray)
+        r, e and y.
+
+    Raises
+    ------
+    ValueError
+        A key is missing, the arrays are not 1-D of one length (``n`` if given) or contain NaN/inf.
+    """
     if not isinstance(obs, dict):
         raise ValueError(f"observation must be a dict with keys 'r', 'e', 'y', got {type(obs).__name__}")
     missing = {"r", "e", "y"} - set(obs)

@@ -40,7 +40,24 @@ def _true_prediction(env) -> Prediction:
 
 
 def oracle(env, starts: int = 6, seed: int = 0, grid_starts: int = 4) -> tuple[np.ndarray, float]:
-    """(theta, cost): the minimiser of the noise-free ||e||_W^2 on the env's current task and its cost."""
+    """The minimiser of the noise-free ||e||_W^2 on the env's current task, from the true plant.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A ``FlexibleStageEnv`` (or a wrapper of one) with a ``Polynomial`` or ``Rational`` basis.
+    starts : int
+        Random restarts around the best result (rational basis).
+    seed : int
+        Seed of those restarts.
+    grid_starts : int
+        How many of the best denominators of the start grid are refined.
+
+    Returns
+    -------
+    (numpy.ndarray, float)
+        theta (the basis' physical units) and its cost (m^2).
+    """
     u = env.unwrapped
     if not isinstance(u.basis, Rational):
         raise ValueError("oracle needs a Polynomial or Rational basis")

@@ -40,8 +40,20 @@ def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
     """A temporary path next to ``path``; on a clean exit the file written there is fsynced, given an
     ordinary file's mode and renamed to ``path``; on an exception it is removed and ``path`` is untouched.
 
-    For writers that want a file name (``fig.savefig(tmp)``); ``suffix`` keeps an extension a writer
-    looks at (e.g. ``".png"``)."""
+    For writers that want a file name (``fig.savefig(tmp)``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to replace (its folder must exist).
+    suffix : str
+        Ending of the temporary name: keeps an extension a writer looks at (e.g. ``".png"``).
+
+    Yields
+    ------
+    pathlib.Path
+        The temporary file to write.
+    """
     path = Path(path)
     fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
     os.close(fd)
@@ -59,7 +71,22 @@ def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
 
 @contextlib.contextmanager
 def atomic_file(path: str | os.PathLike, mode: str = "w", **open_kwargs) -> Iterator[IO]:
-    """An open file (``mode`` ``"w"`` or ``"wb"``) that replaces ``path`` atomically when the block ends."""
+    """An open file that replaces ``path`` atomically when the block ends.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to replace (its folder must exist).
+    mode : str
+        ``"w"`` (text) or ``"wb"`` (bytes).
+    **open_kwargs
+        Passed to ``open`` (e.g. ``encoding``).
+
+    Yields
+    ------
+    file object
+        The open temporary file.
+    """
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_file mode must be 'w' or 'wb', got {mode!r}")
     with atomic_path(path) as tmp, open(tmp, mode, **open_kwargs) as fh:
@@ -68,13 +95,31 @@ def atomic_file(path: str | os.PathLike, mode: str = "w", **open_kwargs) -> Iter
 
 
 def atomic_write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> None:
-    """Write ``text`` to ``path`` atomically (temporary file in the same folder, fsync, rename)."""
+    """Write ``text`` to ``path`` atomically (temporary file in the same folder, fsync, rename).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to replace (its folder must exist).
+    text : str
+        The whole new content (newlines written as given).
+    encoding : str
+        The text encoding.
+    """
     with atomic_file(path, "w", encoding=encoding, newline="") as fh:
         fh.write(text)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically."""
+    """Write ``data`` to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to replace (its folder must exist).
+    data : bytes
+        The whole new content.
+    """
     with atomic_file(path, "wb") as fh:
         fh.write(data)
 
