@@ -84,8 +84,9 @@ class FlexibleStageEnv(gym.Env):
     ``weight``: W of ||e||_W^2, a scalar or a per-sample vector (diagonal W; a full matrix would not
     be O(N)). ``action_bounds``: override the Box bounds (array of half-widths).
 
-    What an engineer knows and learners may read: ``controller``, ``Ts``, ``basis``. The true plant is
-    private.
+    What an engineer knows and learners may read: ``controller``, ``Ts``, ``basis``, ``weight``,
+    ``reference``. The true plant is private; oracles and evaluation code read it through
+    :mod:`ratff_gym.evaluation`, never a learner.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4}
