@@ -1,15 +1,12 @@
-"""Timing, peak memory and atomic file writes."""
+"""Timing and peak memory of a call (files are written with :mod:`ratff_gym.files`)."""
 
 from __future__ import annotations
 
 import gc
-import os
-import tempfile
 import time
 import tracemalloc
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 
@@ -26,9 +23,25 @@ class Timing:
 def time_call(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, repeats: int = 5,
               budget_s: float = 10.0) -> Timing:
     """Time ``fn(*prepare())`` up to ``repeats`` times (at least once), stopping early once the calls
-    have taken ``budget_s`` in total; ``prepare`` (untimed) builds fresh arguments for each call. The
-    garbage collector is off during each call, as in ``timeit`` (a collection just before a short call
-    would also leave the caches cold: about 1 ms more per trial)."""
+    have taken ``budget_s`` in total. The garbage collector is off during each call, as in ``timeit`` (a
+    collection just before a short call would also leave the caches cold).
+
+    Parameters
+    ----------
+    fn : callable
+        The timed call.
+    prepare : callable, optional
+        Builds fresh arguments for each call (untimed).
+    repeats : int
+        Most calls.
+    budget_s : float
+        Total time (s) after which no further call is made.
+
+    Returns
+    -------
+    Timing
+        Best and median wall time (s) and the last result.
+    """
     times, result = [], None
     spent = 0.0
     gc.collect()
@@ -49,39 +62,6 @@ def time_call(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None
     return Timing(ordered[0], ordered[len(ordered) // 2], len(times), result)
 
 
-def peak_mb(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None) -> tuple[float, Any]:
-    """Peak traced memory (MB, 1e6 bytes) allocated while running ``fn(*prepare())`` once, and its result.
-
-    ``tracemalloc`` sees numpy's array buffers as well as Python objects; memory held before the call
-    (e.g. the prepared arguments) is not counted. Pass the set-up inside ``fn`` to include it."""
-    args = prepare() if prepare is not None else ()
-    gc.collect()
-    tracemalloc.start()
-    try:
-        tracemalloc.reset_peak()
-        result = fn(*args)
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
-    return peak / 1e6, result
-
-
-def write_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and os.replace."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are ordinary files
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def measure(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, repeats: int = 5,
             budget_s: float = 10.0, single_pass: bool = False, prepare_in_memory: bool = False,
             traced_timing: bool = False) -> tuple[Timing, float]:
@@ -92,7 +72,24 @@ def measure(fn: Callable[..., Any], prepare: Callable[[], tuple] | None = None, 
     timing is ``time_call``'s, except with ``single_pass`` (the quick variant) and, with
     ``traced_timing``, when the traced call alone took ``budget_s`` or more: the traced call is then the
     timing. Use ``traced_timing`` only for work made of a few large array operations (the lifted
-    products), where tracing costs nothing; it slows code with many small allocations several-fold."""
+    products), where tracing costs nothing; it slows code with many small allocations several-fold.
+
+    Parameters
+    ----------
+    fn, prepare, repeats, budget_s
+        As in :func:`time_call`.
+    single_pass : bool
+        Time the traced call only.
+    prepare_in_memory : bool
+        Count the memory ``prepare`` allocates.
+    traced_timing : bool
+        Use the traced call as the timing when it alone took ``budget_s`` or more.
+
+    Returns
+    -------
+    (Timing, float)
+        The timing and the peak traced memory (MB, 1e6 bytes).
+    """
     args = () if prepare is None or prepare_in_memory else prepare()
     gc.collect()
     tracemalloc.start()

@@ -10,42 +10,112 @@ import gymnasium as gym
 import numpy as np
 
 import learners
-import ratff_gym  # noqa: F401  (registers the envs)
+import ratff_gym
+from ratff_gym import ENV_ID
+from ratff_gym.conditions import BASES, NOISE_STD
 from ratff_gym.tasks import TASKS
 
 from .lineup import LearnerSpec, deterministic_lineup
 from .output import format_table, out_dir, save_figure, write_csv
 
-ENV_ID = "ratff_gym/FlexibleStage-v0"
-
 
 def converged_at(costs: np.ndarray, tol: float = 0.1) -> int:
-    """First trial whose cost is within ``tol`` of the best cost of the run."""
+    """First trial whose cost is within ``tol`` of the best cost of the run.
+
+    Parameters
+    ----------
+    costs : numpy.ndarray
+        Cost per trial (m^2).
+    tol : float
+        Relative tolerance: within (1 + tol) times the best.
+
+    Returns
+    -------
+    int
+        The index of that trial in ``costs``.
+    """
     best = float(np.min(costs))
     return int(np.flatnonzero(costs <= (1 + tol) * best)[0])
 
 
 def oracles(noise_std: float) -> dict[str, float]:
-    """The best cost of each basis on the default task (noise-free, true plant)."""
+    """The best cost of each basis on the default task (noise-free, true plant: ``learners.oracle``).
+
+    Parameters
+    ----------
+    noise_std : float
+        Measurement noise of the envs (m); the oracle itself is noise-free.
+
+    Returns
+    -------
+    dict
+        Basis name (``conditions.BASES``) -> oracle cost (m^2).
+    """
     out = {}
-    for kind, basis in (("polynomial", ratff_gym.Polynomial()), ("rational", ratff_gym.Rational())):
-        env = gym.make(ENV_ID, basis=basis, noise_std=noise_std)
+    for kind, basis in BASES.items():
+        env = gym.make(ENV_ID, basis=basis(), noise_std=noise_std)
         env.reset(seed=0)
         out[kind] = learners.oracle(env)[1]
     return out
 
 
+def unseen_task() -> np.ndarray:
+    """The reference no learner trains on: the second move of the wafer stage's pair (m)."""
+    return TASKS["wafer"].pair(ratff_gym.plants.WAFER_TS)[1]
+
+
+def unseen_trial(env, agent, unseen: np.ndarray) -> dict:
+    """One trial of the learner's current theta, unchanged, on a reference it never trained on.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The env the learner ran on (its generator continues).
+    agent : learners.Learner
+        The learner; asked for theta with the unseen task's reset observation (it does not learn from it).
+    unseen : numpy.ndarray
+        The reference (m), of the env's trial length.
+
+    Returns
+    -------
+    dict
+        The trial's info (``cost`` in m^2, ``normalized_cost``, ...).
+    """
+    env.reset(options={"reference": unseen})
+    zeros = np.zeros_like(unseen)
+    return env.step(agent.act({"r": unseen, "e": zeros, "y": zeros.copy()}))[4]
+
+
 def run_one(spec: LearnerSpec, trials: int, seed: int, noise_std: float, unseen: np.ndarray,
             progress: bool = False) -> tuple[list[dict], dict]:
-    """Run one learner: its per-trial records and a summary including the unseen-task cost."""
+    """Run one learner: its per-trial records and a summary including the unseen-task cost.
+
+    Parameters
+    ----------
+    spec : LearnerSpec
+        The learner, its basis and the oracle it is compared with.
+    trials : int
+        Trials to run.
+    seed : int
+        Seed of the noise.
+    noise_std : float
+        Measurement noise (m).
+    unseen : numpy.ndarray
+        The reference (m) of the unseen-task trial after the run.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    (list of dict, dict)
+        The records of ``learners.run`` and the summary row.
+    """
     env = gym.make(ENV_ID, basis=spec.basis(), noise_std=noise_std)
     agent = spec.make(env)
     start = time.perf_counter()
     records = learners.run(env, agent, trials, seed=seed, progress=progress)
     wall = time.perf_counter() - start
-    # apply the last theta, unchanged, to a reference the learner never saw
-    env.reset(options={"reference": unseen})
-    _, _, _, _, info = env.step(agent.act({"r": unseen, "e": np.zeros_like(unseen), "y": np.zeros_like(unseen)}))
+    info = unseen_trial(env, agent, unseen)
     costs = np.array([r["cost"] for r in records])
     summary = {
         "learner": spec.name, "kind": spec.kind,
@@ -59,13 +129,30 @@ def run_one(spec: LearnerSpec, trials: int, seed: int, noise_std: float, unseen:
     return records, summary
 
 
-def run_compare(out: str | Path = "results/compare", trials: int = 10, seed: int = 0, noise_std: float = 1e-8,
+def run_compare(out: str | Path = "results/compare", trials: int = 10, seed: int = 0, noise_std: float = NOISE_STD,
                 progress: bool = True) -> list[dict]:
-    """The head-to-head of the deterministic learners on the default stage; writes CSVs and a PNG into
-    ``out`` and returns the summary rows."""
+    """The head-to-head of the deterministic learners on the default stage.
+
+    Parameters
+    ----------
+    out : str or pathlib.Path
+        Output folder: ``summary.csv``, ``oracle.csv``, one ``trials_<learner>.csv`` each, ``compare.png``.
+    trials : int
+        Trials per learner.
+    seed : int
+        Seed of the noise.
+    noise_std : float
+        Measurement noise (m).
+    progress : bool
+        Show a progress bar over the learners.
+
+    Returns
+    -------
+    list of dict
+        One summary row per learner.
+    """
     folder = out_dir(out)
-    Ts = ratff_gym.plants.WAFER_TS
-    _, unseen = TASKS["wafer"].pair(Ts)
+    unseen = unseen_task()
     best = oracles(noise_std)
     specs = deterministic_lineup()
     rows, curves = [], {}

@@ -19,6 +19,7 @@ import itertools
 
 import numpy as np
 
+from ratff_gym import evaluation
 from ratff_gym.basis import Rational
 from ratff_gym.inversion import UnitCircleRootError
 
@@ -33,13 +34,30 @@ GRID_DAMPING = (0.1, 0.7)
 
 def _true_prediction(env) -> Prediction:
     u = env.unwrapped
-    loop = u._runner.loop  # the true plant: allowed here, and only here
     r = u.reference
-    return Prediction(u.basis, loop.SP, r, u._task.Sr, np.zeros_like(r), u.weight)
+    return Prediction(u.basis, evaluation.true_loop(env).SP, r, evaluation.feedback_error(env), np.zeros_like(r),
+                      u.weight)
 
 
 def oracle(env, starts: int = 6, seed: int = 0, grid_starts: int = 4) -> tuple[np.ndarray, float]:
-    """(theta, cost): the minimiser of the noise-free ||e||_W^2 on the env's current task and its cost."""
+    """The minimiser of the noise-free ||e||_W^2 on the env's current task, from the true plant.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A ``FlexibleStageEnv`` (or a wrapper of one) with a ``Polynomial`` or ``Rational`` basis.
+    starts : int
+        Random restarts around the best result (rational basis).
+    seed : int
+        Seed of those restarts.
+    grid_starts : int
+        How many of the best denominators of the start grid are refined.
+
+    Returns
+    -------
+    (numpy.ndarray, float)
+        theta (the basis' physical units) and its cost (m^2).
+    """
     u = env.unwrapped
     if not isinstance(u.basis, Rational):
         raise ValueError("oracle needs a Polynomial or Rational basis")

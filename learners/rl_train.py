@@ -43,7 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from .files import OutputLock
+from ratff_gym.files import OutputLock
+
 from .rl import WrapperOptions
 from .rl_algos import OFF_POLICY, TRAINABLE, algorithm_class
 from .rl_config import DEFAULT_ENV_ID, algorithm_kwargs, load_hyperparams
@@ -101,8 +102,8 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
     """Train ``algo`` for ``trials`` trials in total (see the module docstring for what is written).
 
     ``torch_threads``: torch's CPU threads while training (restored afterwards; None leaves it). One is the
-    default: the networks are small, and with two threads on a busy two-core machine a SAC update took
-    168 ms instead of 25 ms (measured), because the threads wait for each other.
+    default: the networks are small, and on a busy machine two threads make a SAC update several times
+    slower, because they wait for each other.
 
     Raises
     ------
@@ -110,7 +111,7 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
         A bad argument (named), an unknown env id, an invalid config or hyperparameter.
     FileExistsError
         ``out`` holds a run and ``resume`` is False.
-    learners.files.OutputInUseError
+    ratff_gym.files.OutputInUseError
         Another run is writing into ``out``.
     """
     algo = str(algo).lower()
@@ -216,6 +217,8 @@ def _train_locked(p: _Plan) -> TrainResult:
         else:
             kwargs = algorithm_kwargs(p.algo, p.hyperparams, env.action_space.shape[0])
             model = cls(env=env, seed=p.seed, device="cpu", tensorboard_log=tb, verbose=p.verbose, **kwargs)
+        if tb is None:
+            model.set_logger(stdout_logger(p.verbose))
         model.ratff_wrapper = wrapper_kwargs  # saved with every checkpoint: RLAgent.load rebuilds the map
         model.ratff_env = {"env_id": p.env_id, "env_kwargs": p.env_kwargs}
         model.ratff_algo = p.algo
@@ -258,6 +261,29 @@ def _train_locked(p: _Plan) -> TrainResult:
                 vec.close()
         th.use_deterministic_algorithms(previous[0])
         th.set_num_threads(previous[1])
+
+
+def stdout_logger(verbose: int) -> Any:
+    """An SB3 logger that writes to stdout (``verbose`` >= 1) or nowhere, and creates no folder.
+
+    Without TensorBoard, SB3's default logger (``configure_logger``) makes a folder ``SB3-<date>`` in the
+    system temp directory for every ``learn()``, and leaves it there, though it writes nothing into it.
+
+    Parameters
+    ----------
+    verbose : int
+        SB3's verbosity: 0 writes nothing, 1 or more prints the training statistics.
+
+    Returns
+    -------
+    stable_baselines3.common.logger.Logger
+        A logger without a folder.
+    """
+    import sys
+
+    from stable_baselines3.common.logger import HumanOutputFormat, Logger
+
+    return Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)] if verbose >= 1 else [])
 
 
 def _final_evaluation(model, eval_env, path: Path, trials: int, wall: float) -> None:

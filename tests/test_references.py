@@ -16,9 +16,9 @@ from ratff_gym.references import (
     padding_for,
     profile,
     random_move,
-    reference_pair,
     validate_reference,
 )
+from ratff_gym.tasks import TASKS
 
 WEIGHTS = np.array([8.0, 4.0, 2.0, 1.0])  # T = 8 t1 + 4 t2 + 2 t3 + t4
 HAND = (0.1, 0.5, 5.0, 200.0, 1e5)  # p, v, a, j, d of the hand-checkable case
@@ -290,10 +290,11 @@ def test_negative_move_is_mirrored() -> None:
 
 def test_reference_pair() -> None:
     Ts = 1 / 2500
-    r1, r2 = reference_pair(Ts, pre=20, post=30)
+    r1, r2 = TASKS["wafer"].pair(Ts)
+    pre = padding_for(Ts, TASKS["wafer"].pre_s)
     assert r1.shape == r2.shape
-    np.testing.assert_array_equal(r1[:20], 0.0)
-    np.testing.assert_array_equal(r2[:20], 0.0)
+    np.testing.assert_array_equal(r1[:pre], 0.0)
+    np.testing.assert_array_equal(r2[:pre], 0.0)
     assert r1[-1] == default_move().p
     assert 0.5 * r1[-1] < r2[-1] < 0.7 * r1[-1]
     np.testing.assert_array_equal(r1[-30:], r1[-1])
@@ -419,7 +420,8 @@ def test_other_bad_inputs() -> None:
 
 
 def test_make4_gives_make4m_durations_for_the_default_move() -> None:
-    """NOTES.md (make4.m under GNU Octave): the default wafer move at Ts = 0.4 ms has t/Ts = [5, 8, 57, 357]."""
+    """make4.m (the published MATLAB implementation, run under GNU Octave) gives the default wafer move at
+    Ts = 0.4 ms the durations t/Ts = [5, 8, 57, 357]."""
     m = default_move()
     Ts = 4e-4
     t, d_used = make4(m.p, m.v, m.a, m.j, m.d, Ts=Ts)
