@@ -84,6 +84,7 @@ class InverseDenominators:
 
 
 _POWERS: dict = {}
+_COMPANIONS: dict = {}
 
 
 def _denominator_coefficients(basis, theta_b: np.ndarray) -> np.ndarray:
@@ -111,25 +112,32 @@ def _eigvals(a: np.ndarray) -> np.ndarray:
         return gufunc(a, signature="d->D")
 
 
+def _companions(desc: np.ndarray) -> np.ndarray:
+    """numpy.roots' companion matrices (rows, d, d) of polynomials in descending powers (rows, d + 1),
+    leading coefficients nonzero: ones on the subdiagonal, -desc[1:] / desc[0] in the first row."""
+    rows, d = desc.shape[0], desc.shape[1] - 1
+    template = _COMPANIONS.get(d)
+    if template is None:
+        template = _COMPANIONS[d] = np.eye(d, k=-1)
+    comp = np.empty((rows, d, d))
+    comp[:] = template
+    np.divide(-desc[:, 1:], desc[:, :1], out=comp[:, 0, :])
+    return comp
+
+
 def _roots_xi(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Roots in xi of each row's B (padded with zeros), their count per row and the leading coefficients.
     Rows of the same degree share one stacked eigenvalue call on numpy.roots' companion matrices."""
     rows, width = coeffs.shape
+    if width > 1 and coeffs[:, -1].all():  # the common case: every row has the full degree
+        return _eigvals(_companions(coeffs[:, ::-1])), np.full(rows, width - 1), coeffs[:, -1]
     roots = np.zeros((rows, max(width - 1, 1)), dtype=complex)
-    if np.all(coeffs[:, -1] != 0.0):  # the common case: every row has the full degree
-        degree = np.full(rows, width - 1)
-        groups = [(width - 1, slice(None))]
-    else:
-        degree = width - 1 - np.argmax(coeffs[:, ::-1] != 0.0, axis=1)
-        groups = [(int(d), np.flatnonzero(degree == d)) for d in np.unique(degree) if d > 0]
+    degree = width - 1 - np.argmax(coeffs[:, ::-1] != 0.0, axis=1)
     lead = coeffs[np.arange(rows), degree]
-    for d, idx in groups:
-        desc = coeffs[idx, d::-1]  # descending powers, leading coefficient first
-        comp = np.zeros((desc.shape[0], d, d))
-        comp[:, 0, :] = -desc[:, 1:] / desc[:, :1]
-        if d > 1:
-            comp[:, np.arange(1, d), np.arange(d - 1)] = 1.0
-        roots[idx, :d] = _eigvals(comp)
+    for d in np.unique(degree):
+        if d > 0:
+            idx = np.flatnonzero(degree == d)
+            roots[idx, :d] = _eigvals(_companions(coeffs[idx, d::-1]))
     return roots, degree, lead
 
 
@@ -137,16 +145,18 @@ def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: i
     """B(theta)^-1 for each row of ``thetas`` (rows, n_params) of a rational basis. Raises
     :class:`UnitCircleRootError` for a pole on the unit circle and ValueError for a pole at infinity, as
     the reference path does."""
-    coeffs = _denominator_coefficients(basis, thetas[:, basis.n_a:])
-    xi, count, lead = _roots_xi(coeffs)
-    causal, anti, gain, n_pre, n_post, n_ext, tail, needs, status, bad = kernel_module().binv_sections(
-        np.ascontiguousarray(xi.real), np.ascontiguousarray(xi.imag), count.astype(np.int64), lead,
-        float(basis.time_scale), bool(stable_inversion), REAL_TOL, UNIT_CIRCLE_TOL, INFO_EPS, EXTENSION_EPS,
-        max_extension(N))
-    if np.any(status):
-        code = int(status[status != 0][0])
+    xi, count, lead = _roots_xi(_denominator_coefficients(basis, thetas[:, basis.n_a:]))
+    rows, m = xi.shape
+    sections = np.empty((2, rows, max((m + 1) // 2, 1), 5))
+    info = np.empty((9, rows))
+    mc, ma = kernel_module().binv_sections(
+        xi, count, lead, float(basis.time_scale), bool(stable_inversion), REAL_TOL, UNIT_CIRCLE_TOL, INFO_EPS,
+        EXTENSION_EPS, max_extension(N), sections, info, np.empty((2, rows, 2 * max(m, 1))))
+    status = info[6]
+    if status.any():
         row = int(np.flatnonzero(status)[0])
-        p = complex(bad[row, 0], bad[row, 1])
+        code = int(status[row])
+        p = complex(info[7, row], info[8, row])
         if code == 1:
             raise ValueError("B(theta) has a root at xi = 1/tau (a pole at z = infinity): C_ff would be "
                              "improper; change theta_B")
@@ -156,7 +166,13 @@ def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: i
             f"pole at z = {p:.12g} (|z| = {abs(p):.12g}) lies on the unit circle; such a filter "
             f"has no bounded inverse (stable inversion needs | |z| - 1 | > {UNIT_CIRCLE_TOL:g}); "
             "regularise or change the parameters")
-    return InverseDenominators(causal, anti, gain, n_ext, tail, needs, n_pre, n_post)
+    whole = info.astype(np.int64)
+    causal, anti = sections[0, :, :mc], sections[1, :, :ma]
+    if not causal.flags.c_contiguous:
+        causal = np.ascontiguousarray(causal)
+    if not anti.flags.c_contiguous:
+        anti = np.ascontiguousarray(anti)
+    return InverseDenominators(causal, anti, info[0], whole[3], info[4], info[5] != 0.0, whole[1], whole[2])
 
 
 _NONE_3D = np.zeros((1, 1, 1))

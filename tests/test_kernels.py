@@ -201,3 +201,16 @@ def test_batch_rows_equal_single_trials():
         np.testing.assert_array_equal(batch.e[i], e)
         assert batch.info["cost"][i] == cost
         assert batch.info["n_pre_needed"][i] == info["n_pre_needed"]
+
+
+def test_generated_kernel_is_in_sync_with_its_generator():
+    """The register kernels in ratff_gym/_trial_kernel.py are what tools/gen_trial_kernel.py generates."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("gen_trial_kernel", root / "tools" / "gen_trial_kernel.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    text = (root / "ratff_gym" / "_trial_kernel.py").read_text(encoding="utf-8")
+    assert gen.regenerated(text) == text, "run python tools/gen_trial_kernel.py"
