@@ -129,6 +129,9 @@ class Limits:
         self.log = log
         self.rng = np.random.default_rng(config.seed)
         self._problems: dict[int, Problem] = {}
+        #: of the last ``compare``: CPU times per task (ours, reference) and what the workers reported
+        self.cpu: tuple[list, list] = ([], [])
+        self.extras: tuple[list, list] = ([], [])
 
     def problem(self, N: int) -> Problem:
         if N not in self._problems:
@@ -142,9 +145,11 @@ class Limits:
         """Per task: (our times, reference times), alternating the two trees ``rounds`` times."""
         ours = [[] for _ in tasks]
         ref = [[] for _ in tasks]
-        trees = [(HERE, ours)] + ([(self.config.reference, ref)] if self.config.reference else [])
+        self.cpu = ([[] for _ in tasks], [[] for _ in tasks])
+        self.extras = ([{} for _ in tasks], [{} for _ in tasks])
+        trees = [(HERE, ours, 0)] + ([(self.config.reference, ref, 1)] if self.config.reference else [])
         for _ in range(self.config.rounds):
-            for tree, sink in trees:
+            for tree, sink, side in trees:
                 if busy:
                     with BusyProcesses(2):
                         results = run_worker(tree, tasks, extra_env)
@@ -152,6 +157,8 @@ class Limits:
                     results = run_worker(tree, tasks, extra_env)
                 for i, res in enumerate(results):
                     sink[i].extend(res.get("times", [res.get("seconds")]))
+                    self.cpu[side][i].extend(res.get("cpu_times", []))
+                    self.extras[side][i].update({k: res[k] for k in ("threads", "numba_pool") if k in res})
         return ours, ref
 
     # ------------------------------------------------------------------ cases
@@ -190,9 +197,15 @@ class Limits:
         tasks.append({"kind": "vector", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
         self.log(f"limits: trials and vector env ({cfg.rounds} rounds per tree)")
         ours, ref = self.compare(tasks)
+        cpu = self.cpu
         for i, N in enumerate(cfg.trial_sizes):
+            note = "median env.step"
+            if cpu[0][i] and cpu[1][i]:
+                ours_cpu, ref_cpu = _median(cpu[0][i]), _median(cpu[1][i])
+                note += f"; in process CPU time {ours_cpu * 1e6:.0f} us vs {ref_cpu * 1e6:.0f} us " \
+                        f"({ref_cpu / ours_cpu:.2f}x)"
             self._vs("one rational trial, fresh theta, noise on: faster than today's code", "trial", N, ours[i],
-                     ref[i], ("trial", N), goals.get(N), note="median env.step")
+                     ref[i], ("trial", N), goals.get(N), note=note)
         n = len(cfg.trial_sizes)
         seq_ours, vec_ours = _median(ours[n]), _median(ours[n + 1])
         seq_ref = _median(ref[n]) if ref[n] else (ISSUE.get(("sequential", cfg.vector_n)) if cfg.batch == 256
@@ -304,27 +317,58 @@ class Limits:
                  f"({cfg.batch}, N) array is {array_bytes / 1e6:.0f} MB; goal: 3 arrays + at most 16 MB of buffers"))
 
     def under_load(self) -> None:
+        """Trials at N = 1e5 idle, beside two busy processes, and beside them with BLAS on one thread.
+
+        Wall time beside busy processes measures how the OS shares the cores (three runnable processes on
+        two cores give each 2/3 of a core, and other jobs on a shared machine take more); the trial's own
+        cost is its process CPU time. CPU / wall is the share of a core the trial got: above 1 it ran more
+        than one thread (oversubscription), below 1 it waited for a core (starved)."""
         N = self.config.big_n or max(self.config.trial_sizes)
         self.log(f"limits: trials at N = {N} beside two busy BLAS processes")
+        kinds = ("polynomial", "rational")
         tasks = [{"kind": "trial", "N": N, "basis": kind, "noise": NOISE_STD, "repeats": self.config.repeats,
-                  "thetas": self.thetas(N, self.config.repeats, kind)} for kind in ("polynomial", "rational")]
+                  "thetas": self.thetas(N, self.config.repeats, kind)} for kind in kinds]
         idle_ours, idle_ref = self.compare(tasks)
+        idle_cpu = self.cpu
         busy_ours, busy_ref = self.compare(tasks, busy=True)
+        busy_cpu, busy_extras = self.cpu, self.extras
         one_ours, one_ref = self.compare(tasks, extra_env=BUSY_ENV, busy=True)
-        for i, kind in enumerate(("polynomial", "rational")):
+
+        def share(cpu, wall):
+            return _median(cpu) / _median(wall) if cpu and wall else float("nan")
+
+        for i, kind in enumerate(kinds):
             threads = _median(busy_ours[i]) / _median(one_ours[i])
             note = f"ours {_median(one_ours[i]) * 1e3:.2f} ms with BLAS on one thread, " \
-                   f"{_median(busy_ours[i]) * 1e3:.2f} ms with the default BLAS threads"
+                   f"{_median(busy_ours[i]) * 1e3:.2f} ms with the default BLAS threads " \
+                   f"(CPU / wall {share(busy_cpu[0][i], busy_ours[i]):.2f})"
             if one_ref[i]:
                 note += f"; reference tree {_median(busy_ref[i]) / _median(one_ref[i]):.2f}x " \
-                        f"({_median(one_ref[i]) * 1e3:.2f} -> {_median(busy_ref[i]) * 1e3:.2f} ms)"
+                        f"({_median(one_ref[i]) * 1e3:.2f} -> {_median(busy_ref[i]) * 1e3:.2f} ms, CPU / wall " \
+                        f"{share(busy_cpu[1][i], busy_ref[i]):.2f})"
             self.rows.append(_row(
                 target=f"{kind} trial beside two busy processes: default BLAS threads vs one thread (at most 1.5x)",
                 case="BLAS threads", N=N, ours=_median(busy_ours[i]), reference=_median(one_ours[i]), ratio=threads,
                 goal=1.5, holds=threads <= 1.5, note=note))
-        for i, kind in enumerate(("polynomial", "rational")):
+        for i, kind in enumerate(kinds):
+            cpu_idle, cpu_busy = _median(idle_cpu[0][i]), _median(busy_cpu[0][i])
+            slow = cpu_busy / cpu_idle
+            extras = busy_extras[0][i]
+            pool = {True: "started", False: "not started"}.get(extras.get("numba_pool"), "not loaded")
+            note = f"process CPU time {cpu_idle * 1e3:.2f} ms idle, {cpu_busy * 1e3:.2f} ms beside the busy " \
+                   f"processes; CPU / wall {share(idle_cpu[0][i], idle_ours[i]):.2f} idle, " \
+                   f"{share(busy_cpu[0][i], busy_ours[i]):.2f} beside them; {extras.get('threads')} OS threads " \
+                   f"(idle BLAS pool included), numba thread pool {pool}"
+            if idle_ref[i] and idle_cpu[1][i]:
+                note += f"; reference tree {_median(busy_cpu[1][i]) / _median(idle_cpu[1][i]):.2f}x in CPU time"
+            self.rows.append(_row(
+                target=f"{kind} trial beside two busy BLAS processes: CPU-time slow-down (at most 1.5x)",
+                case="under load", N=N, ours=cpu_busy, reference=cpu_idle, ratio=slow, goal=1.5, holds=slow <= 1.5,
+                note=note))
+        for i, kind in enumerate(kinds):
             slow = _median(busy_ours[i]) / _median(idle_ours[i])
-            note = f"ours {_median(idle_ours[i]) * 1e3:.2f} ms without, {_median(busy_ours[i]) * 1e3:.2f} ms with"
+            note = f"ours {_median(idle_ours[i]) * 1e3:.2f} ms without, {_median(busy_ours[i]) * 1e3:.2f} ms with " \
+                   "(wall: includes the share of the cores the OS gives the trial)"
             ref_note = ""
             if idle_ref[i]:
                 ref_slow = _median(busy_ref[i]) / _median(idle_ref[i])
@@ -333,9 +377,9 @@ class Limits:
             elif ("loaded", kind) in ISSUE:
                 ref_note = f"; issue 12 measured {ISSUE[('loaded', kind)]:.0f}x on e69e9ad"
             self.rows.append(_row(
-                target=f"{kind} trial beside two busy BLAS processes: slow-down (at most 1.5x)", case="under load",
-                N=N, ours=_median(busy_ours[i]), reference=_median(idle_ours[i]), ratio=slow, goal=1.5,
-                holds=slow <= 1.5, note=note + ref_note))
+                target=f"{kind} trial beside two busy BLAS processes: wall-time slow-down (at most 1.5x)",
+                case="under load", N=N, ours=_median(busy_ours[i]), reference=_median(idle_ours[i]), ratio=slow,
+                goal=1.5, holds=slow <= 1.5, note=note + ref_note))
 
     def import_and_first_trial(self) -> None:
         self.log("limits: import time and first trial")

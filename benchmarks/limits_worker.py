@@ -5,7 +5,8 @@ tree to measure (this project, or a worktree of an older commit: the script impo
 and ``gymnasium`` from it, no benchmark helpers). Prints one JSON object: a list of results, one per task.
 
 Tasks (dicts): ``{"kind": "trial", "N", "basis", "noise", "thetas"}`` times one ``env.step`` per theta
-(fresh theta each call); ``{"kind": "sequential", "N", "thetas"}`` one loop of ``env.step`` over all
+(fresh theta each call), in wall and in process CPU time, and reports the thread count and whether
+numba's thread pool was started; ``{"kind": "sequential", "N", "thetas"}`` one loop of ``env.step`` over all
 thetas; ``{"kind": "vector", "N", "thetas"}`` one batched step of the vector entry point (the thetas are
 the batch), three times; ``{"kind": "import"}`` the time of ``import ratff_gym`` after its
 dependencies; ``{"kind": "first_trial"}`` the wall time from nothing imported to the end of the first
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import sys
 import time
 
@@ -37,14 +39,31 @@ def _basis(kind: str):
 
 
 def _timed(fn, args_list):
-    times = []
+    """Wall times of ``fn(*args)`` for each args."""
+    return _timed_cpu(fn, args_list)["times"]
+
+
+def _timed_cpu(fn, args_list) -> dict:
+    """Wall times (``times``) and CPU times of the whole process (``cpu_times``: every thread's, so a call
+    that ran more than one thread shows CPU > wall, and one that waited for a core CPU < wall) of each
+    call, and the process's thread count after them (``threads``, Linux; None elsewhere)."""
+    times, cpu = [], []
     for args in args_list:
         gc.disable()
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn(*args)
+        cpu.append(time.process_time() - start_cpu)
         times.append(time.perf_counter() - start)
         gc.enable()
-    return times
+    return {"times": times, "cpu_times": cpu, "threads": _thread_count()}
+
+
+def _thread_count() -> int | None:
+    """OS threads of this process (idle BLAS pool threads included), from /proc; None without it."""
+    try:
+        return len(os.listdir("/proc/self/task"))
+    except OSError:
+        return None
 
 
 def run_task(task: dict) -> dict:
@@ -89,7 +108,13 @@ def run_task(task: dict) -> dict:
         env.reset(seed=0)
         env.step(thetas[0])
         idx = np.arange(repeats) % len(thetas)
-        return {"times": _timed(env.step, [(thetas[i],) for i in idx])}
+        result = _timed_cpu(env.step, [(thetas[i],) for i in idx])
+        numba = sys.modules.get("numba")
+        if numba is not None:  # numba's thread pool starts only for parallel code: it must not have
+            from numba.np.ufunc import parallel
+
+            result["numba_pool"] = bool(getattr(parallel, "_is_initialized", False))
+        return result
     if kind == "sequential":
         env = FlexibleStageEnv(reference=r, basis=_basis(task.get("basis", "rational")), noise_std=noise)
         env.reset(seed=0)
