@@ -180,8 +180,8 @@ class TrialRunner:
 
         def draw(start, stop):
             count = stop - start
-            noise = np.empty((count, N)) if self.noise_std > 0 else np.empty((count, 0))
-            dist = np.empty((count, N)) if self.disturbance is not None else np.empty((count, 0))
+            noise = self._scratch("noise", count, N if self.noise_std > 0 else 0)
+            dist = self._scratch("dist", count, N if self.disturbance is not None else 0)
             for j in range(count):
                 g = rngs[start + j]
                 if self.disturbance is not None:
@@ -196,6 +196,20 @@ class TrialRunner:
         cost, peak, f_finite = kernels.run_trials(mode, kernel_thetas, task.r, task.Sr, psi, sp_psi, binv, S, SP,
                                                   weight, draw, self.noise_std, E, Y, F)
         return E, Y, F, cost, peak, f_finite, binv
+
+    def _scratch(self, name: str, rows: int, N: int) -> np.ndarray:
+        """A (rows, N) float64 buffer kept between trials (the block buffers of the noise and the
+        disturbance: never handed to the caller, so reusing them spares an allocation per trial)."""
+        buffers = self.__dict__.setdefault("_buffers", {})
+        buf = buffers.get(name)
+        if buf is None or buf.shape[1] != N or buf.shape[0] < rows:
+            buf = buffers[name] = np.empty((rows, N))
+        return buf[:rows]
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state.pop("_buffers", None)  # scratch, rebuilt on the next trial
+        return state
 
     def _finish_single(self, E, Y, F, cost, peak, f_finite, binv, thetas, task):
         """Row 0 as the single env's (e, y, cost, reward, info), with Python scalars (the same values as
