@@ -350,9 +350,501 @@ def _sort(v, n):
 
 # --- GENERATED (tools/gen_trial_kernel.py) ---
 @njit(cache=True, error_model="numpy")
-def _fast_rational(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
+def _fast_rational_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
+                     weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
+    """``run_block_fast`` for mode rational, at most 4 sections of S and of SP."""
+    rows, N = E.shape
+    has_noise = noise.shape[1] > 0
+    has_dist = dist.shape[1] > 0
+    per_sample_w = weight.shape[0] > 1
+    nS = S.shape[0]
+    nP = SP.shape[0]
+    nC = causal.shape[1]
+    nA = anti.shape[1]
+    s0b0, s0b1, s0b2, s0a1, s0a2 = S[0, 0], S[0, 1], S[0, 2], S[0, 3], S[0, 4]
+    s1b0, s1b1, s1b2, s1a1, s1a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nS > 1:
+        s1b0, s1b1, s1b2, s1a1, s1a2 = S[1, 0], S[1, 1], S[1, 2], S[1, 3], S[1, 4]
+    s2b0, s2b1, s2b2, s2a1, s2a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nS > 2:
+        s2b0, s2b1, s2b2, s2a1, s2a2 = S[2, 0], S[2, 1], S[2, 2], S[2, 3], S[2, 4]
+    s3b0, s3b1, s3b2, s3a1, s3a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nS > 3:
+        s3b0, s3b1, s3b2, s3a1, s3a2 = S[3, 0], S[3, 1], S[3, 2], S[3, 3], S[3, 4]
+    p0b0, p0b1, p0b2, p0a1, p0a2 = SP[0, 0], SP[0, 1], SP[0, 2], SP[0, 3], SP[0, 4]
+    p1b0, p1b1, p1b2, p1a1, p1a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nP > 1:
+        p1b0, p1b1, p1b2, p1a1, p1a2 = SP[1, 0], SP[1, 1], SP[1, 2], SP[1, 3], SP[1, 4]
+    p2b0, p2b1, p2b2, p2a1, p2a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nP > 2:
+        p2b0, p2b1, p2b2, p2a1, p2a2 = SP[2, 0], SP[2, 1], SP[2, 2], SP[2, 3], SP[2, 4]
+    p3b0, p3b1, p3b2, p3a1, p3a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nP > 3:
+        p3b0, p3b1, p3b2, p3a1, p3a2 = SP[3, 0], SP[3, 1], SP[3, 2], SP[3, 3], SP[3, 4]
+    for i in range(rows):
+        th = theta[i]
+        f = F[i]
+        e_row = E[i]
+        y_row = Y[i]
+        ti = i if r.shape[0] > 1 else 0
+        r_row = r[ti]
+        sr_row = Sr[ti]
+        n_cols = psi.shape[2]
+        psi_row = psi[i if psi.shape[0] > 1 else 0]
+        s0z0 = s0z1 = s1z0 = s1z1 = s2z0 = s2z1 = s3z0 = s3z1 = 0.0
+        p0z0 = p0z1 = p1z0 = p1z1 = p2z0 = p2z1 = p3z0 = p3z1 = 0.0
+        g = gain[i]
+        sec_c = causal[i]
+        sec_a = anti[i]
+        c0b0, c0b1, c0b2, c0a1, c0a2 = sec_c[0, 0], sec_c[0, 1], sec_c[0, 2], sec_c[0, 3], sec_c[0, 4]
+        c1b0, c1b1, c1b2, c1a1, c1a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+        if nC > 1:
+            c1b0, c1b1, c1b2, c1a1, c1a2 = sec_c[1, 0], sec_c[1, 1], sec_c[1, 2], sec_c[1, 3], sec_c[1, 4]
+        a0b0, a0b1, a0b2, a0a1, a0a2 = sec_a[0, 0], sec_a[0, 1], sec_a[0, 2], sec_a[0, 3], sec_a[0, 4]
+        a1b0, a1b1, a1b2, a1a1, a1a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+        if nA > 1:
+            a1b0, a1b1, a1b2, a1a1, a1a2 = sec_a[1, 0], sec_a[1, 1], sec_a[1, 2], sec_a[1, 3], sec_a[1, 4]
+        c0z0 = c0z1 = c1z0 = c1z1 = 0.0
+        a0z0 = a0z1 = a1z0 = a1z1 = 0.0
+        # backward: the anticausal part of B^-1 on x = (Psi_A r) theta_A, the input held at its last
+        # value beyond the window, then continued with zero input before it
+        x_end = 0.0
+        for j in range(n_cols):
+            x_end += psi_row[N - 1, j] * th[j]
+        c = x_end
+        y = c * (a0b0 + a0b1 + a0b2) / (1.0 + a0a1 + a0a2)
+        a0z0 = y - a0b0 * c
+        a0z1 = a0b2 * c - a0a2 * y
+        c = y
+        if nA > 1:
+            y = c * (a1b0 + a1b1 + a1b2) / (1.0 + a1a1 + a1a2)
+            a1z0 = y - a1b0 * c
+            a1z1 = a1b2 * c - a1a2 * y
+            c = y
+        countdown = FLUSH_EVERY
+        for k in range(N - 1, -1, -1):
+            x = 0.0
+            for j in range(n_cols):
+                x += psi_row[k, j] * th[j]
+            v = x
+            y = a0b0 * v + a0z0
+            a0z0 = a0b1 * v - a0a1 * y + a0z1
+            a0z1 = a0b2 * v - a0a2 * y
+            v = y
+            if nA > 1:
+                y = a1b0 * v + a1z0
+                a1z0 = a1b1 * v - a1a1 * y + a1z1
+                a1z1 = a1b2 * v - a1a2 * y
+                v = y
+            f[k] = v
+            countdown -= 1
+            if countdown == 0:
+                countdown = FLUSH_EVERY
+                a0z0 = _ftz(a0z0)
+                a0z1 = _ftz(a0z1)
+                a1z0 = _ftz(a1z0)
+                a1z1 = _ftz(a1z1)
+        m = n_ext[i]
+        for j in range(m):
+            v = 0.0
+            y = a0b0 * v + a0z0
+            a0z0 = a0b1 * v - a0a1 * y + a0z1
+            a0z1 = a0b2 * v - a0a2 * y
+            v = y
+            if nA > 1:
+                y = a1b0 * v + a1z0
+                a1z0 = a1b1 * v - a1a1 * y + a1z1
+                a1z1 = a1b2 * v - a1a2 * y
+                v = y
+            ext[j] = v
+        for j in range(m - 1, -1, -1):  # the causal part from rest, long before the window
+            v = g * ext[j]
+            y = c0b0 * v + c0z0
+            c0z0 = c0b1 * v - c0a1 * y + c0z1
+            c0z1 = c0b2 * v - c0a2 * y
+            v = y
+            if nC > 1:
+                y = c1b0 * v + c1z0
+                c1z0 = c1b1 * v - c1a1 * y + c1z1
+                c1z1 = c1b2 * v - c1a2 * y
+                v = y
+            ext[j] = v
+        c0z0 = _ftz(c0z0)
+        c0z1 = _ftz(c0z1)
+        c1z0 = _ftz(c1z0)
+        c1z1 = _ftz(c1z1)
+        acc = 0.0
+        peak = 0.0
+        finite = True
+        countdown = FLUSH_EVERY
+        for k in range(N):
+            v = g * f[k]
+            y = c0b0 * v + c0z0
+            c0z0 = c0b1 * v - c0a1 * y + c0z1
+            c0z1 = c0b2 * v - c0a2 * y
+            v = y
+            if nC > 1:
+                y = c1b0 * v + c1z0
+                c1z0 = c1b1 * v - c1a1 * y + c1z1
+                c1z1 = c1b2 * v - c1a2 * y
+                v = y
+            fk = v
+            f[k] = fk
+            if fk - fk != 0.0:
+                finite = False
+            loop = 0.0
+            if k >= delay_SP:
+                force = f[k - delay_SP]
+                if has_dist:
+                    force += dist[i, k - delay_SP]
+                v = force
+                y = p0b0 * v + p0z0
+                p0z0 = p0b1 * v - p0a1 * y + p0z1
+                p0z1 = p0b2 * v - p0a2 * y
+                v = y
+                if nP > 1:
+                    y = p1b0 * v + p1z0
+                    p1z0 = p1b1 * v - p1a1 * y + p1z1
+                    p1z1 = p1b2 * v - p1a2 * y
+                    v = y
+                if nP > 2:
+                    y = p2b0 * v + p2z0
+                    p2z0 = p2b1 * v - p2a1 * y + p2z1
+                    p2z1 = p2b2 * v - p2a2 * y
+                    v = y
+                if nP > 3:
+                    y = p3b0 * v + p3z0
+                    p3z0 = p3b1 * v - p3a1 * y + p3z1
+                    p3z1 = p3b2 * v - p3a2 * y
+                    v = y
+                loop = v
+            if has_noise and k >= delay_S:
+                v = noise_std * noise[i, k - delay_S]
+                y = s0b0 * v + s0z0
+                s0z0 = s0b1 * v - s0a1 * y + s0z1
+                s0z1 = s0b2 * v - s0a2 * y
+                v = y
+                if nS > 1:
+                    y = s1b0 * v + s1z0
+                    s1z0 = s1b1 * v - s1a1 * y + s1z1
+                    s1z1 = s1b2 * v - s1a2 * y
+                    v = y
+                if nS > 2:
+                    y = s2b0 * v + s2z0
+                    s2z0 = s2b1 * v - s2a1 * y + s2z1
+                    s2z1 = s2b2 * v - s2a2 * y
+                    v = y
+                if nS > 3:
+                    y = s3b0 * v + s3z0
+                    s3z0 = s3b1 * v - s3a1 * y + s3z1
+                    s3z1 = s3b2 * v - s3a2 * y
+                    v = y
+                sv = v
+                loop += sv
+            ek = sr_row[k] - loop
+            e_row[k] = ek
+            y_row[k] = r_row[k] - ek
+            wk = weight[k] if per_sample_w else weight[0]
+            acc += wk * ek * ek
+            a = abs(ek)
+            if a > peak:
+                peak = a
+            countdown -= 1
+            if countdown == 0:
+                countdown = FLUSH_EVERY
+                s0z0 = _ftz(s0z0)
+                s0z1 = _ftz(s0z1)
+                s1z0 = _ftz(s1z0)
+                s1z1 = _ftz(s1z1)
+                s2z0 = _ftz(s2z0)
+                s2z1 = _ftz(s2z1)
+                s3z0 = _ftz(s3z0)
+                s3z1 = _ftz(s3z1)
+                p0z0 = _ftz(p0z0)
+                p0z1 = _ftz(p0z1)
+                p1z0 = _ftz(p1z0)
+                p1z1 = _ftz(p1z1)
+                p2z0 = _ftz(p2z0)
+                p2z1 = _ftz(p2z1)
+                p3z0 = _ftz(p3z0)
+                p3z1 = _ftz(p3z1)
+                c0z0 = _ftz(c0z0)
+                c0z1 = _ftz(c0z1)
+                c1z0 = _ftz(c1z0)
+                c1z1 = _ftz(c1z1)
+        cost[i] = acc
+        max_abs[i] = peak
+        f_finite[i] = finite
+
+
+@njit(cache=True, error_model="numpy")
+def _fast_linear_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
                    weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
-    """``run_block_fast`` for mode rational."""
+    """``run_block_fast`` for mode linear, at most 4 sections of S and of SP."""
+    rows, N = E.shape
+    has_noise = noise.shape[1] > 0
+    has_dist = dist.shape[1] > 0
+    per_sample_w = weight.shape[0] > 1
+    nS = S.shape[0]
+    nP = SP.shape[0]
+    s0b0, s0b1, s0b2, s0a1, s0a2 = S[0, 0], S[0, 1], S[0, 2], S[0, 3], S[0, 4]
+    s1b0, s1b1, s1b2, s1a1, s1a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nS > 1:
+        s1b0, s1b1, s1b2, s1a1, s1a2 = S[1, 0], S[1, 1], S[1, 2], S[1, 3], S[1, 4]
+    s2b0, s2b1, s2b2, s2a1, s2a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nS > 2:
+        s2b0, s2b1, s2b2, s2a1, s2a2 = S[2, 0], S[2, 1], S[2, 2], S[2, 3], S[2, 4]
+    s3b0, s3b1, s3b2, s3a1, s3a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nS > 3:
+        s3b0, s3b1, s3b2, s3a1, s3a2 = S[3, 0], S[3, 1], S[3, 2], S[3, 3], S[3, 4]
+    p0b0, p0b1, p0b2, p0a1, p0a2 = SP[0, 0], SP[0, 1], SP[0, 2], SP[0, 3], SP[0, 4]
+    p1b0, p1b1, p1b2, p1a1, p1a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nP > 1:
+        p1b0, p1b1, p1b2, p1a1, p1a2 = SP[1, 0], SP[1, 1], SP[1, 2], SP[1, 3], SP[1, 4]
+    p2b0, p2b1, p2b2, p2a1, p2a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nP > 2:
+        p2b0, p2b1, p2b2, p2a1, p2a2 = SP[2, 0], SP[2, 1], SP[2, 2], SP[2, 3], SP[2, 4]
+    p3b0, p3b1, p3b2, p3a1, p3a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nP > 3:
+        p3b0, p3b1, p3b2, p3a1, p3a2 = SP[3, 0], SP[3, 1], SP[3, 2], SP[3, 3], SP[3, 4]
+    for i in range(rows):
+        th = theta[i]
+        f = F[i]
+        e_row = E[i]
+        y_row = Y[i]
+        ti = i if r.shape[0] > 1 else 0
+        r_row = r[ti]
+        sr_row = Sr[ti]
+        n_cols = psi.shape[2]
+        psi_row = psi[i if psi.shape[0] > 1 else 0]
+        sp_row = sp_psi[i if sp_psi.shape[0] > 1 else 0]
+        s0z0 = s0z1 = s1z0 = s1z1 = s2z0 = s2z1 = s3z0 = s3z1 = 0.0
+        p0z0 = p0z1 = p1z0 = p1z1 = p2z0 = p2z1 = p3z0 = p3z1 = 0.0
+        acc = 0.0
+        peak = 0.0
+        finite = True
+        countdown = FLUSH_EVERY
+        for k in range(N):
+            fk = 0.0
+            for j in range(n_cols):
+                fk += psi_row[k, j] * th[j]
+            f[k] = fk
+            if fk - fk != 0.0:
+                finite = False
+            loop = 0.0
+            if has_dist and k >= delay_SP:
+                v = dist[i, k - delay_SP]
+                y = p0b0 * v + p0z0
+                p0z0 = p0b1 * v - p0a1 * y + p0z1
+                p0z1 = p0b2 * v - p0a2 * y
+                v = y
+                if nP > 1:
+                    y = p1b0 * v + p1z0
+                    p1z0 = p1b1 * v - p1a1 * y + p1z1
+                    p1z1 = p1b2 * v - p1a2 * y
+                    v = y
+                if nP > 2:
+                    y = p2b0 * v + p2z0
+                    p2z0 = p2b1 * v - p2a1 * y + p2z1
+                    p2z1 = p2b2 * v - p2a2 * y
+                    v = y
+                if nP > 3:
+                    y = p3b0 * v + p3z0
+                    p3z0 = p3b1 * v - p3a1 * y + p3z1
+                    p3z1 = p3b2 * v - p3a2 * y
+                    v = y
+                loop = v
+            for j in range(n_cols):
+                loop += sp_row[k, j] * th[j]
+            if has_noise and k >= delay_S:
+                v = noise_std * noise[i, k - delay_S]
+                y = s0b0 * v + s0z0
+                s0z0 = s0b1 * v - s0a1 * y + s0z1
+                s0z1 = s0b2 * v - s0a2 * y
+                v = y
+                if nS > 1:
+                    y = s1b0 * v + s1z0
+                    s1z0 = s1b1 * v - s1a1 * y + s1z1
+                    s1z1 = s1b2 * v - s1a2 * y
+                    v = y
+                if nS > 2:
+                    y = s2b0 * v + s2z0
+                    s2z0 = s2b1 * v - s2a1 * y + s2z1
+                    s2z1 = s2b2 * v - s2a2 * y
+                    v = y
+                if nS > 3:
+                    y = s3b0 * v + s3z0
+                    s3z0 = s3b1 * v - s3a1 * y + s3z1
+                    s3z1 = s3b2 * v - s3a2 * y
+                    v = y
+                sv = v
+                loop += sv
+            ek = sr_row[k] - loop
+            e_row[k] = ek
+            y_row[k] = r_row[k] - ek
+            wk = weight[k] if per_sample_w else weight[0]
+            acc += wk * ek * ek
+            a = abs(ek)
+            if a > peak:
+                peak = a
+            countdown -= 1
+            if countdown == 0:
+                countdown = FLUSH_EVERY
+                s0z0 = _ftz(s0z0)
+                s0z1 = _ftz(s0z1)
+                s1z0 = _ftz(s1z0)
+                s1z1 = _ftz(s1z1)
+                s2z0 = _ftz(s2z0)
+                s2z1 = _ftz(s2z1)
+                s3z0 = _ftz(s3z0)
+                s3z1 = _ftz(s3z1)
+                p0z0 = _ftz(p0z0)
+                p0z1 = _ftz(p0z1)
+                p1z0 = _ftz(p1z0)
+                p1z1 = _ftz(p1z1)
+                p2z0 = _ftz(p2z0)
+                p2z1 = _ftz(p2z1)
+                p3z0 = _ftz(p3z0)
+                p3z1 = _ftz(p3z1)
+        cost[i] = acc
+        max_abs[i] = peak
+        f_finite[i] = finite
+
+
+@njit(cache=True, error_model="numpy")
+def _fast_free_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
+                 weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
+    """``run_block_fast`` for mode free, at most 4 sections of S and of SP."""
+    rows, N = E.shape
+    has_noise = noise.shape[1] > 0
+    has_dist = dist.shape[1] > 0
+    per_sample_w = weight.shape[0] > 1
+    nS = S.shape[0]
+    nP = SP.shape[0]
+    s0b0, s0b1, s0b2, s0a1, s0a2 = S[0, 0], S[0, 1], S[0, 2], S[0, 3], S[0, 4]
+    s1b0, s1b1, s1b2, s1a1, s1a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nS > 1:
+        s1b0, s1b1, s1b2, s1a1, s1a2 = S[1, 0], S[1, 1], S[1, 2], S[1, 3], S[1, 4]
+    s2b0, s2b1, s2b2, s2a1, s2a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nS > 2:
+        s2b0, s2b1, s2b2, s2a1, s2a2 = S[2, 0], S[2, 1], S[2, 2], S[2, 3], S[2, 4]
+    s3b0, s3b1, s3b2, s3a1, s3a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nS > 3:
+        s3b0, s3b1, s3b2, s3a1, s3a2 = S[3, 0], S[3, 1], S[3, 2], S[3, 3], S[3, 4]
+    p0b0, p0b1, p0b2, p0a1, p0a2 = SP[0, 0], SP[0, 1], SP[0, 2], SP[0, 3], SP[0, 4]
+    p1b0, p1b1, p1b2, p1a1, p1a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nP > 1:
+        p1b0, p1b1, p1b2, p1a1, p1a2 = SP[1, 0], SP[1, 1], SP[1, 2], SP[1, 3], SP[1, 4]
+    p2b0, p2b1, p2b2, p2a1, p2a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nP > 2:
+        p2b0, p2b1, p2b2, p2a1, p2a2 = SP[2, 0], SP[2, 1], SP[2, 2], SP[2, 3], SP[2, 4]
+    p3b0, p3b1, p3b2, p3a1, p3a2 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if nP > 3:
+        p3b0, p3b1, p3b2, p3a1, p3a2 = SP[3, 0], SP[3, 1], SP[3, 2], SP[3, 3], SP[3, 4]
+    for i in range(rows):
+        th = theta[i]
+        f = F[i]
+        e_row = E[i]
+        y_row = Y[i]
+        ti = i if r.shape[0] > 1 else 0
+        r_row = r[ti]
+        sr_row = Sr[ti]
+        s0z0 = s0z1 = s1z0 = s1z1 = s2z0 = s2z1 = s3z0 = s3z1 = 0.0
+        p0z0 = p0z1 = p1z0 = p1z1 = p2z0 = p2z1 = p3z0 = p3z1 = 0.0
+        acc = 0.0
+        peak = 0.0
+        finite = True
+        countdown = FLUSH_EVERY
+        for k in range(N):
+            fk = th[k]
+            f[k] = fk
+            if fk - fk != 0.0:
+                finite = False
+            loop = 0.0
+            if k >= delay_SP:
+                force = f[k - delay_SP]
+                if has_dist:
+                    force += dist[i, k - delay_SP]
+                v = force
+                y = p0b0 * v + p0z0
+                p0z0 = p0b1 * v - p0a1 * y + p0z1
+                p0z1 = p0b2 * v - p0a2 * y
+                v = y
+                if nP > 1:
+                    y = p1b0 * v + p1z0
+                    p1z0 = p1b1 * v - p1a1 * y + p1z1
+                    p1z1 = p1b2 * v - p1a2 * y
+                    v = y
+                if nP > 2:
+                    y = p2b0 * v + p2z0
+                    p2z0 = p2b1 * v - p2a1 * y + p2z1
+                    p2z1 = p2b2 * v - p2a2 * y
+                    v = y
+                if nP > 3:
+                    y = p3b0 * v + p3z0
+                    p3z0 = p3b1 * v - p3a1 * y + p3z1
+                    p3z1 = p3b2 * v - p3a2 * y
+                    v = y
+                loop = v
+            if has_noise and k >= delay_S:
+                v = noise_std * noise[i, k - delay_S]
+                y = s0b0 * v + s0z0
+                s0z0 = s0b1 * v - s0a1 * y + s0z1
+                s0z1 = s0b2 * v - s0a2 * y
+                v = y
+                if nS > 1:
+                    y = s1b0 * v + s1z0
+                    s1z0 = s1b1 * v - s1a1 * y + s1z1
+                    s1z1 = s1b2 * v - s1a2 * y
+                    v = y
+                if nS > 2:
+                    y = s2b0 * v + s2z0
+                    s2z0 = s2b1 * v - s2a1 * y + s2z1
+                    s2z1 = s2b2 * v - s2a2 * y
+                    v = y
+                if nS > 3:
+                    y = s3b0 * v + s3z0
+                    s3z0 = s3b1 * v - s3a1 * y + s3z1
+                    s3z1 = s3b2 * v - s3a2 * y
+                    v = y
+                sv = v
+                loop += sv
+            ek = sr_row[k] - loop
+            e_row[k] = ek
+            y_row[k] = r_row[k] - ek
+            wk = weight[k] if per_sample_w else weight[0]
+            acc += wk * ek * ek
+            a = abs(ek)
+            if a > peak:
+                peak = a
+            countdown -= 1
+            if countdown == 0:
+                countdown = FLUSH_EVERY
+                s0z0 = _ftz(s0z0)
+                s0z1 = _ftz(s0z1)
+                s1z0 = _ftz(s1z0)
+                s1z1 = _ftz(s1z1)
+                s2z0 = _ftz(s2z0)
+                s2z1 = _ftz(s2z1)
+                s3z0 = _ftz(s3z0)
+                s3z1 = _ftz(s3z1)
+                p0z0 = _ftz(p0z0)
+                p0z1 = _ftz(p0z1)
+                p1z0 = _ftz(p1z0)
+                p1z1 = _ftz(p1z1)
+                p2z0 = _ftz(p2z0)
+                p2z1 = _ftz(p2z1)
+                p3z0 = _ftz(p3z0)
+                p3z1 = _ftz(p3z1)
+        cost[i] = acc
+        max_abs[i] = peak
+        f_finite[i] = finite
+
+
+@njit(cache=True, error_model="numpy")
+def _fast_rational_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
+                     weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
+    """``run_block_fast`` for mode rational, at most 6 sections of S and of SP."""
     rows, N = E.shape
     has_noise = noise.shape[1] > 0
     has_dist = dist.shape[1] > 0
@@ -618,9 +1110,9 @@ def _fast_rational(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, dela
 
 
 @njit(cache=True, error_model="numpy")
-def _fast_linear(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
-                 weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
-    """``run_block_fast`` for mode linear."""
+def _fast_linear_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
+                   weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
+    """``run_block_fast`` for mode linear, at most 6 sections of S and of SP."""
     rows, N = E.shape
     has_noise = noise.shape[1] > 0
     has_dist = dist.shape[1] > 0
@@ -792,9 +1284,9 @@ def _fast_linear(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_
 
 
 @njit(cache=True, error_model="numpy")
-def _fast_free(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
-               weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
-    """``run_block_fast`` for mode free."""
+def _fast_free_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
+                 weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
+    """``run_block_fast`` for mode free, at most 6 sections of S and of SP."""
     rows, N = E.shape
     has_noise = noise.shape[1] > 0
     has_dist = dist.shape[1] > 0
@@ -961,16 +1453,26 @@ def _fast_free(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S,
         f_finite[i] = finite
 
 
-_FAST = {MODE_RATIONAL: _fast_rational, MODE_LINEAR: _fast_linear, MODE_FREE: _fast_free}
+_FAST = {
+    (0, 4): _fast_rational_4,
+    (1, 4): _fast_linear_4,
+    (2, 4): _fast_free_4,
+    (0, 6): _fast_rational_6,
+    (1, 6): _fast_linear_6,
+    (2, 6): _fast_free_6,
+}
+_LOOP_SIZES = (4, 6)
 
 
 def run_block_fast(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
                    weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):
     """``run_block`` with the filter states in local variables: for at most 6 sections of S and of SP
-    and 2 of each part of B^-1 (``fits_fast``); one compiled function per mode. Generated by
-    tools/gen_trial_kernel.py."""
-    _FAST[mode](psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP, weight,
-                noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext)
+    and 2 of each part of B^-1 (``fits_fast``); one compiled function per mode and loop size (the
+    smallest that holds S and SP). Generated by tools/gen_trial_kernel.py."""
+    need = max(S.shape[0], SP.shape[0])
+    size = next(n for n in _LOOP_SIZES if n >= need)
+    _FAST[mode, size](psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,
+                      weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext)
 
 
 def fits_fast(S, SP, causal, anti):
