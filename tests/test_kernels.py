@@ -214,3 +214,16 @@ def test_generated_kernel_is_in_sync_with_its_generator():
     spec.loader.exec_module(gen)
     text = (root / "ratff_gym" / "_trial_kernel.py").read_text(encoding="utf-8")
     assert gen.regenerated(text) == text, "run python tools/gen_trial_kernel.py"
+
+
+def test_trials_start_no_numba_thread_pool():
+    """The kernels are serial: trials (single and batched) never start numba's thread pool, so parallel
+    workers (one process per core) do not oversubscribe the cores."""
+    from numba.np.ufunc import parallel
+
+    env = FlexibleStageEnv(noise_std=1e-8)
+    env.reset(seed=0)
+    theta = _rational_theta(plants.WAFER.mass, env.Ts, POLE_SETS["antistable_pair"])
+    env.step(theta)
+    env._runner.run_batch(np.stack([theta, theta]), env._task, [np.random.default_rng(i) for i in range(2)])
+    assert not parallel._is_initialized
