@@ -126,11 +126,12 @@ def _companions(desc: np.ndarray) -> np.ndarray:
 
 
 def _roots_xi(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Roots in xi of each row's B (padded with zeros), their count per row and the leading coefficients.
+    """Roots in xi of each row's B (padded with zeros), their count per row and the leading coefficients
+    (contiguous arrays in both branches, so that the compiled set-up has one signature to compile).
     Rows of the same degree share one stacked eigenvalue call on numpy.roots' companion matrices."""
     rows, width = coeffs.shape
     if width > 1 and coeffs[:, -1].all():  # the common case: every row has the full degree
-        return _eigvals(_companions(coeffs[:, ::-1])), np.full(rows, width - 1), coeffs[:, -1]
+        return _eigvals(_companions(coeffs[:, ::-1])), np.full(rows, width - 1), np.ascontiguousarray(coeffs[:, -1])
     roots = np.zeros((rows, max(width - 1, 1)), dtype=complex)
     degree = width - 1 - np.argmax(coeffs[:, ::-1] != 0.0, axis=1)
     lead = coeffs[np.arange(rows), degree]
