@@ -89,7 +89,8 @@ def run_learner(name: str, stage_seed: int, relative: float, seed: int, trials: 
     records = learners.run(env, agent, trials if model_based else min(trials, JUDGE_TRIAL + 1), seed=seed)
     costs = [float(clean.step(rec["theta"])[4]["cost"]) for rec in records]  # noise-free, applied theta
     return {"costs": costs, "oracle": stage_oracle(stage_seed, kind) if oracle is None else oracle,
-            "feedback_cost": clean.feedback_cost, "steps": [rec.get("step", np.nan) for rec in records]}
+            "feedback_cost": clean.feedback_cost, "steps": [rec.get("step", np.nan) for rec in records],
+            "measured": [float(rec["cost"]) for rec in records]}  # with the noise floor
 
 
 def cell(c: dict) -> dict:
@@ -177,11 +178,16 @@ def cells_for(stages, noise_levels=NOISE_LEVELS, seeds=(0,), names=tuple(LEARNER
 
 
 def main(out: str = "results/robustness", quick: bool = False, resume: bool = False, backend: str = "loky",
-         jobs: int = 2, progress: bool = True, stages: int | None = None) -> str:
-    """Run the sweep (quick: 6 stages, full: 200) and write summary.csv and robustness.png."""
+         jobs: int = 2, progress: bool = True, stages: int | None = None,
+         names: tuple[str, ...] = tuple(LEARNERS)) -> str:
+    """Run the sweep (quick: 6 stages, full: 200; ``names``: the learners, keys of LEARNERS) and write
+    summary.csv, worst.csv and robustness.png."""
+    unknown = [n for n in names if n not in LEARNERS]
+    if unknown:
+        raise ValueError(f"names must be learners of the sweep, got {unknown}; choose from {list(LEARNERS)}")
     folder = out_dir(out)
     n_stages = stages if stages is not None else (6 if quick else 200)
-    cells = cells_for(range(n_stages))
+    cells = cells_for(range(n_stages), names=tuple(names))
     rows = run_sweep(cells, cell, folder / "cells", resume, backend, jobs, progress)
     refused = [r for r in rows if "error" in r]
     rows = flatten(rows)

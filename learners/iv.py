@@ -79,6 +79,9 @@ DIVERGED_RATIO = 1e6
 #: changes w by more than this (relative).
 RELIABLE_TOL = 1e-7
 
+#: Thetas whose filters an IV learner keeps (an update visits a few dozen at most).
+FILTER_CACHE_SIZE = 64
+
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
 
@@ -184,13 +187,31 @@ class IVFeedforward(Agent):
         self._data = []
 
     # ------------------------------------------------------------------ filters from what is known
+    def _filters_at(self, theta: np.ndarray) -> dict:
+        """The filters already built at this theta (C, C^-1, the prefilter), kept for the update that
+        asks for them again: an update visits each theta several times (iteration, step check, the
+        next trial's data), and building C = C_fb + C_ff(theta) and its sections dominates small N."""
+        key = np.asarray(theta, dtype=float).tobytes()
+        cache = self.__dict__.setdefault("_theta_filters", {})
+        if key not in cache:
+            while len(cache) >= FILTER_CACHE_SIZE:
+                cache.pop(next(iter(cache)))
+            cache[key] = {}
+        return cache[key]
+
     def controller_sum(self, theta: np.ndarray) -> ZpkFilter:
-        """C = C_fb + C_ff(theta) as an accurate zpk filter."""
-        return add_filters(self.controller_filter, self.basis.zpk(theta), self.Ts)
+        """C = C_fb + C_ff(theta) as an accurate zpk filter (built once per theta)."""
+        filters = self._filters_at(theta)
+        if "C" not in filters:
+            filters["C"] = add_filters(self.controller_filter, self.basis.zpk(theta), self.Ts)
+        return filters["C"]
 
     def controller_inverse(self, theta: np.ndarray) -> NoncausalFilter:
-        """(C_fb + C_ff(theta))^-1 as a two-sided filter."""
-        return inverse(self.controller_sum(theta))
+        """(C_fb + C_ff(theta))^-1 as a two-sided filter (built once per theta)."""
+        filters = self._filters_at(theta)
+        if "C_inv" not in filters:
+            filters["C_inv"] = inverse(self.controller_sum(theta))
+        return filters["C_inv"]
 
     def measured_sp_r(self, theta_j: np.ndarray, y: np.ndarray) -> np.ndarray:
         """w = (C_fb + C_ff(theta_j))^-1 y_j, the data-based estimate of S P r (eq. 12).
@@ -199,7 +220,7 @@ class IVFeedforward(Agent):
         samples beyond the window: they are extrapolated by a quadratic through the last three samples
         instead of held (held, the error of the last sample, amplified by xi^5, dominated the first
         update's prediction on a slow loop whose y has not settled at the end of the window)."""
-        C_inv = inverse(self.controller_sum(theta_j))  # a filter on any length (the window plus pad)
+        C_inv = self.controller_inverse(theta_j)  # a filter on any length (the window plus pad)
         pad = max(-C_inv.delay, 0)
         if pad == 0 or y.size < 3:
             return C_inv.apply(y)
@@ -207,6 +228,13 @@ class IVFeedforward(Agent):
         y2, y1, y0 = y[-3], y[-2], y[-1]
         tail = y0 + k * (y0 - y1) + 0.5 * k * (k + 1) * (y0 - 2 * y1 + y2)
         return C_inv.apply(np.concatenate([y, tail]))[: y.size]
+
+    def prefilter(self, theta: np.ndarray) -> NoncausalFilter:
+        """B(theta)^-1 C_fb C(theta)^-1 (``_prefilter``), built once per theta."""
+        filters = self._filters_at(theta)
+        if "prefilter" not in filters:
+            filters["prefilter"] = self._prefilter(self.controller_sum(theta), theta)
+        return filters["prefilter"]
 
     def _prefilter(self, C: ZpkFilter, theta: np.ndarray) -> NoncausalFilter:
         """B(theta)^-1 C_fb C^-1 with C = C_fb + C_ff(theta), roots shared by the factors cancelled.
@@ -233,6 +261,7 @@ class IVFeedforward(Agent):
     def _update(self, r, e, y, theta_j, info):
         """theta^{j+1} from the trial at theta^j: the data of the trial (eq. 10, 12), Procedure 2 on the
         averaged data, then the safeguards (each its own method)."""
+        self._theta_filters = {}  # filters of earlier updates' thetas are not reused (see _filters_at)
         trial = self._trial_data(e, y, theta_j)
         data = self._remember(trial)
         used = _averaging_set(data)
@@ -263,7 +292,7 @@ class IVFeedforward(Agent):
         the invertible set), a stop when an iterate cannot be formed, and a fall back to the last
         iterate at which C_fb + C_ff could be formed."""
         b = self.basis
-        X = np.hstack([b.numerator_regressors(w), -b.denominator_regressors(e_tilde), e_tilde[:, None]])
+        X = np.concatenate([b.numerator_regressors(w).T, -b.denominator_regressors(e_tilde).T, e_tilde[None]])
         theta_k = theta_j.copy()  # theta_<0>^{j+1} = theta^j
         result, result_J = theta_k.copy(), self.predicted_cost(theta_k, w, e_tilde)
         status, ls_start, k, accel, formable = "max_iter", False, 0, None, theta_j.copy()
@@ -320,7 +349,7 @@ class IVFeedforward(Agent):
         (measured on the Bolder stage: a zero at |z| = 1.02, 1e-4 relative error in w, a 26x worse next
         trial). The check recomputes w with y continued along its final slope instead of held: if the
         two differ by more than ``RELIABLE_TOL`` (relative), w is unreliable."""
-        C_inv = inverse(self.controller_sum(theta_j))
+        C_inv = self.controller_inverse(theta_j)
         if not C_inv.needs_stable_inversion:
             return True
         n_tail = min(C_inv.n_pre, 4 * y.size)
@@ -436,19 +465,19 @@ class IVFeedforward(Agent):
     def _iteration(self, theta, r, X):
         """One IV (or LS) step from iterate theta: (new theta, whether instruments were used).
 
-        X holds the unfiltered regressors [Psi_A w, -Psi_B e_tilde] and e_tilde as its last column."""
-        b = self.basis
-        C = self.controller_sum(theta)
-        Z = None if self.method == "ls" else self._instruments(theta, r, inverse(C))
-        cols = X if Z is None else np.hstack([X, Z])
-        filtered = self._prefilter(C, theta).apply(cols.T).T
-        Xf, yf = filtered[:, : b.n_params], filtered[:, b.n_params]
+        X holds the unfiltered regressors [Psi_A w, -Psi_B e_tilde] and e_tilde as its rows (n_params
+        + 1, N); regressors and instruments are prefiltered together, in one pass over contiguous rows."""
+        n = self.basis.n_params
+        Z = None if self.method == "ls" else self._instruments(theta, r, self.controller_inverse(theta))
+        rows = X if Z is None else np.concatenate([X, Z], axis=0)
+        filtered = self.prefilter(theta).apply(rows)
         if Z is not None:
-            Zf = filtered[:, b.n_params + 1 :]
             try:
+                Xf, yf, Zf = filtered[:n].T, filtered[n], filtered[n + 1 :].T
                 return scaled_iv(self._weighted(Zf), self._weighted(Xf), self._weighted(yf)), True
             except SingularSystemError:
                 pass  # e.g. B = 1: the denominator instruments repeat numerator ones; take an LS step
+        Xf, yf = filtered[:n].T, filtered[n]
         return scaled_lstsq(self._weighted(Xf), self._weighted(yf)), False
 
     def _polish(self, theta_iv, theta_j, data: list[TrialData]):
@@ -489,10 +518,10 @@ class IVFeedforward(Agent):
         if not np.any(ta):
             return None
         w_k = C_inv.apply(r)
-        cols = [b.numerator_regressors(w_k)]
+        rows = [b.numerator_regressors(w_k).T]
         if b.is_rational:
-            cols.append(-b.denominator_regressors(b.apply(theta, w_k)))
-        return np.hstack(cols)
+            rows.append(-b.denominator_regressors(b.apply(theta, w_k)).T)
+        return np.concatenate(rows, axis=0)
 
     def predicted_cost(self, theta, w, e_tilde) -> float:
         """||e_tilde - C_ff(theta) w||_W^2 from data (inf if B(theta) is not invertible)."""

@@ -8,7 +8,10 @@ its basis allows:
    second-order factors whose frequencies span the band (0.5 Hz to Nyquist), each with its exactly
    optimal numerator (the cost is linear in theta_A for fixed theta_B); the ``grid_starts`` best of
    them are started from;
-3. ``starts`` random perturbations of the best result so far.
+3. ``starts`` random perturbations of the best result so far;
+4. ``denominator_starts`` random denominators around the best one (coefficients scaled log-normally by
+   about a factor e), each with its exactly optimal numerator: variable projection again, reaching
+   basins whose denominator differs by more than the perturbations of step 3.
 
 A local minimum that the fixed starts fall into is thereby left if another basin is better
 (``tests/test_learners_oracle.py`` has a task built so)."""
@@ -46,8 +49,28 @@ def oracle(env, starts: int = 6, seed: int = 0, grid_starts: int = 4) -> tuple[n
     return best_theta(_true_prediction(env), starts, seed, grid_starts)
 
 
-def best_theta(pred: Prediction, starts: int = 6, seed: int = 0, grid_starts: int = 4) -> tuple[np.ndarray, float]:
-    """(theta, J): the minimiser of ``pred.cost`` (exact for a polynomial basis, multi-start otherwise)."""
+#: Log-normal spread of the denominator coefficients of the variable-projection restarts: a factor of
+#: e per standard deviation reaches basins that 30 % perturbations of every parameter do not.
+DENOMINATOR_SPREAD = 1.0
+
+
+def best_theta(pred: Prediction, starts: int = 6, seed: int = 0, grid_starts: int = 4,
+               denominator_starts: int = 8) -> tuple[np.ndarray, float]:
+    """(theta, J): the minimiser of ``pred.cost`` (exact for a polynomial basis, multi-start otherwise).
+
+    Parameters
+    ----------
+    pred : the noise-free prediction of the task (true plant).
+    starts : random perturbations (30 % per parameter) of the best theta so far.
+    seed : seed of the perturbations.
+    grid_starts : best denominators of the variable-projection grid started from.
+    denominator_starts : random denominators around the best one (each coefficient scaled by
+        exp(DENOMINATOR_SPREAD x a standard normal), the numerator solved exactly), started from.
+
+    Returns
+    -------
+    (theta, J) with J in m^2 (weighted).
+    """
     b = pred.basis
     if not b.is_rational:
         theta = _numerator_fit(pred, None)
@@ -64,11 +87,21 @@ def best_theta(pred: Prediction, starts: int = 6, seed: int = 0, grid_starts: in
     best_J, best = min(results, key=lambda t: t[0])
     for _ in range(starts):
         trial = best * (1 + 0.3 * rng.standard_normal(best.size))
-        theta, _ = levenberg_marquardt(pred, trial, max_iter=100, tol=1e-14)
-        J = pred.cost(theta)
-        if J < best_J:
-            best_J, best = J, theta
+        best_J, best = _better(pred, trial, best_J, best)
+    for _ in range(denominator_starts):
+        try:
+            trial = _numerator_fit(pred, best[b.n_a :] * np.exp(DENOMINATOR_SPREAD * rng.standard_normal(b.n_b)))
+        except (UnitCircleRootError, ValueError, np.linalg.LinAlgError):
+            continue  # B has a root on the unit circle: no start there
+        best_J, best = _better(pred, trial, best_J, best)
     return best, best_J
+
+
+def _better(pred: Prediction, start: np.ndarray, best_J: float, best: np.ndarray) -> tuple[float, np.ndarray]:
+    """(J, theta) of Levenberg-Marquardt from ``start`` if it beats (best_J, best), else (best_J, best)."""
+    theta, _ = levenberg_marquardt(pred, start, max_iter=100, tol=1e-14)
+    J = pred.cost(theta)
+    return (J, theta) if J < best_J else (best_J, best)
 
 
 def _numerator_fit(pred: Prediction, theta_b: np.ndarray | None) -> np.ndarray:

@@ -1,0 +1,131 @@
+"""One IV update (issue 12, point 4), timed in this tree and, optionally, in a reference tree.
+
+The update timed is the second one of a task: a learner that has learned from a feedback-only trial
+learns from the trial at the theta it proposed (``copy.deepcopy(learner).observe(*trial)``), on the
+default wafer stage with the default move padded to N samples and 1e-8 m of measurement noise. Each
+tree runs in its own fresh process (``PYTHONPATH=tree``), alternately, ``rounds`` times; the median per
+side is reported, and the ratio reference / ours. The script also checks that both trees give the same
+theta (relative difference), so a faster update that changes the result shows.
+
+Run: ``python -m benchmarks.iv_update --reference PATH`` (PATH: a worktree of an older commit, e.g.
+``git worktree add /tmp/ratff-ref e69e9ad``); ``--sizes 10000 100000``, ``--rounds 3``,
+``--repeats 3``, ``--kinds rational polynomial``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parents[1]
+
+#: What the worker process runs: builds the problem from the tree's public API, times the update.
+WORKER = r'''
+import copy, json, sys, time
+import numpy as np
+from learners import IVFeedforward
+from ratff_gym import FlexibleStageEnv, Polynomial, Rational, plants
+from ratff_gym.references import default_move, fourth_order_reference
+
+def reference_of_length(N):
+    x = fourth_order_reference(default_move(), plants.WAFER_TS, pre=500)
+    return np.concatenate([x, np.full(N - x.size, x[-1])])
+
+out = []
+for task in json.loads(sys.stdin.read()):
+    basis = Rational() if task["kind"] == "rational" else Polynomial()
+    env = FlexibleStageEnv(reference=reference_of_length(task["N"]), basis=basis, noise_std=1e-8)
+    learner = IVFeedforward.for_env(env)
+    obs, _ = env.reset(seed=0)
+    obs, reward, _, _, info = env.step(learner.act(obs))
+    learner.observe(obs, reward, True, False, info)
+    obs, reward, _, _, info = env.step(learner.act(obs))
+    times, theta = [], None
+    for _ in range(task["repeats"]):
+        fresh = copy.deepcopy(learner)
+        start = time.perf_counter()
+        fresh.observe(obs, reward, True, False, info)
+        times.append(time.perf_counter() - start)
+        theta = fresh.theta
+    out.append({**task, "seconds": float(np.median(times)), "theta": list(map(float, theta))})
+print(json.dumps(out))
+'''
+
+
+def run_tree(tree: Path, tasks: list[dict]) -> list[dict]:
+    """The tasks timed in a fresh process that imports the project from ``tree``."""
+    env = dict(os.environ, PYTHONPATH=str(tree), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+               MKL_NUM_THREADS="1")
+    done = subprocess.run([sys.executable, "-c", WORKER], input=json.dumps(tasks), capture_output=True,
+                          text=True, env=env, cwd=tempfile.gettempdir(), check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"IV update worker failed for {tree}:\n{done.stderr[-3000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def measure(sizes=(10_000, 100_000), kinds=("rational",), reference: Path | None = None, rounds: int = 3,
+            repeats: int = 3) -> list[dict]:
+    """One row per (kind, N): seconds per update here and in ``reference`` (medians over ``rounds``
+    alternating fresh processes), their ratio and the largest relative difference of theta.
+
+    Parameters
+    ----------
+    sizes : trial lengths N (samples).
+    kinds : "rational" and/or "polynomial" (the env's default bases).
+    reference : a tree of another version of the project, or None (this tree only).
+    rounds : alternating fresh processes per tree.
+    repeats : updates timed per process (their median is the process's figure).
+
+    Returns
+    -------
+    list of dict with kind, N, ours_s, reference_s, speedup, theta_rel_diff.
+    """
+    tasks = [{"kind": k, "N": int(n), "repeats": int(repeats)} for k in kinds for n in sizes]
+    trees = {"ours": HERE} | ({"reference": Path(reference)} if reference else {})
+    seconds: dict[tuple[str, str, int], list[float]] = {}
+    thetas: dict[tuple[str, str, int], np.ndarray] = {}
+    for _ in range(rounds):
+        for side, tree in trees.items():
+            for res in run_tree(tree, tasks):
+                key = (side, res["kind"], res["N"])
+                seconds.setdefault(key, []).append(res["seconds"])
+                thetas[key] = np.asarray(res["theta"])
+    rows = []
+    for t in tasks:
+        ours = float(np.median(seconds["ours", t["kind"], t["N"]]))
+        row = {"kind": t["kind"], "N": t["N"], "ours_s": ours, "reference_s": np.nan, "speedup": np.nan,
+               "theta_rel_diff": np.nan}
+        if reference:
+            ref = float(np.median(seconds["reference", t["kind"], t["N"]]))
+            a, b = thetas["ours", t["kind"], t["N"]], thetas["reference", t["kind"], t["N"]]
+            row.update(reference_s=ref, speedup=ref / ours,
+                       theta_rel_diff=float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300))))
+        rows.append(row)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    p = argparse.ArgumentParser(description="Time one IV update here and in a reference tree.")
+    p.add_argument("--reference", type=Path, default=None, help="tree of the version to compare with")
+    p.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000], help="trial lengths N")
+    p.add_argument("--kinds", nargs="+", default=["rational"], choices=["rational", "polynomial"])
+    p.add_argument("--rounds", type=int, default=3, help="alternating fresh processes per tree")
+    p.add_argument("--repeats", type=int, default=3, help="updates timed per process")
+    a = p.parse_args(argv)
+    rows = measure(a.sizes, a.kinds, a.reference, a.rounds, a.repeats)
+    print(f"{'kind':10s} {'N':>7s} {'ours (s)':>9s} {'ref (s)':>9s} {'speed-up':>8s} {'theta rel diff':>14s}")
+    for r in rows:
+        print(f"{r['kind']:10s} {r['N']:7d} {r['ours_s']:9.4f} {r['reference_s']:9.4f} {r['speedup']:8.2f} "
+              f"{r['theta_rel_diff']:14.2e}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
