@@ -272,8 +272,8 @@ class IVFeedforward(Agent):
                       unreliable_w=sum(not d.reliable for d in data))
         if self.optimal and len(with_feedforward) >= 2 and not trial.feedback_only:
             theta = self._polished_step(theta, theta_j, data, record)
-            theta, record["step"] = self._checked_step(theta_j, theta, with_feedforward)
-        elif with_feedforward and not trial.feedback_only:
+        theta, record["preactuation_projected"] = self._within_lead_in(theta, w, e_tilde, _lead_in(r, info))
+        if with_feedforward and not trial.feedback_only:
             theta, record["step"] = self._checked_step(theta_j, theta, with_feedforward)
         if self._causal_only:
             theta, record["causal_step"] = self._causal_step(theta_j, theta)
@@ -382,6 +382,38 @@ class IVFeedforward(Agent):
             return polished
         record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
         return theta_iv
+
+    def _within_lead_in(self, theta, w, e_tilde, lead_in: int | None) -> tuple[np.ndarray, bool]:
+        """Safeguard: theta with a pre-actuation that fits in the ``lead_in`` samples before the move;
+        returns (theta, whether it was changed).
+
+        Stable inversion of B(theta) needs pre-actuation; where it needs more samples than the window
+        has before the move, the env cuts it, and the trial then breaks eq. (12): C^-1 y differs from
+        S P r by the response to the cut tail, so every later prediction from its data is off (a pole
+        of B^-1 at |z| = 1.0001 needs ~2e5 samples). Such a theta is replaced by the nearest one that
+        fits: each anti-stable pole of B^-1 too close to the circle is moved radially out to the
+        smallest modulus whose tail decays to the filters' eps within ``lead_in`` samples, and the
+        numerator is then refitted to the data for that denominator (the cost is linear in theta_A;
+        weighted least squares on e_tilde - B^-1 Psi_A w)."""
+        b = self.basis
+        if not b.is_rational or lead_in is None or not _invertible(b, theta):
+            return theta, False
+        inv_b = b.inverse_denominator(theta)
+        if inv_b.n_pre <= lead_in:
+            return theta, False
+        radius = (1.0 / inv_b.eps) ** (1.0 / max(lead_in, 1)) * (1 + 1e-9)
+        poles = inv_b.poles
+        slow = (np.abs(poles) > 1) & (np.abs(poles) < radius)
+        poles = np.where(slow, poles / np.abs(poles) * radius, poles)
+        theta_b = _denominator_of_poles(b, poles)
+        if theta_b is None:
+            return theta, False
+        candidate = np.concatenate([np.zeros(b.n_a), theta_b])
+        if not _invertible(b, candidate) or b.inverse_denominator(candidate).n_pre > lead_in:
+            return theta, False
+        cols = b.inverse_denominator(candidate).apply(b.numerator_regressors(w).T).T
+        theta_a = scaled_lstsq(self._weighted(cols), self._weighted(e_tilde))
+        return np.concatenate([theta_a, theta_b]), True
 
     def _causal_step(self, theta_j, theta_new, halvings: int = 8) -> tuple[np.ndarray, float]:
         """Safeguard for an env that applies B^-1 forward: the step theta_j -> theta_new, halved until
@@ -538,6 +570,29 @@ def _diverged(info: dict) -> bool:
     """True when the env reports the trial diverged or it cost over DIVERGED_RATIO x feedback-only."""
     ratio = info.get("normalized_cost", 0.0)
     return bool(info.get("diverged", False)) or not (np.isfinite(ratio) and ratio <= DIVERGED_RATIO)
+
+
+def _lead_in(r: np.ndarray, info: dict) -> int | None:
+    """Samples before the move (r at rest at its first value), for pre-actuation: the env's
+    ``n_pre_available`` if it reports one, else counted from r (None when r never moves)."""
+    if "n_pre_available" in info:
+        return int(np.min(info["n_pre_available"]))
+    moving = np.flatnonzero(np.asarray(r) != r[0])
+    return int(moving[0]) if moving.size else None
+
+
+def _denominator_of_poles(basis: Rational, poles: np.ndarray) -> np.ndarray | None:
+    """theta_B whose B(theta)^-1 has the given poles (z = 1/(1 - tau xi)), constant term 1; None when
+    that B needs a power of xi the basis lacks."""
+    xi = (1.0 - 1.0 / np.asarray(poles, dtype=complex)) / basis.time_scale
+    coeffs = np.real(np.poly(xi))[::-1]  # ascending powers of xi
+    coeffs = coeffs / coeffs[0]
+    full = np.zeros(max(basis.denominator) + 1)
+    full[: coeffs.size] = coeffs[: full.size]
+    missing = [q for q in range(1, full.size) if q not in basis.denominator]
+    if coeffs.size > full.size or np.any(np.abs(full[missing]) > 1e-12 * np.max(np.abs(full))):
+        return None
+    return full[list(basis.denominator)]
 
 
 def _invertible(basis: Rational, theta: np.ndarray) -> bool:
