@@ -90,7 +90,8 @@ def run_learner(name: str, stage_seed: int, relative: float, seed: int, trials: 
     costs = [float(clean.step(rec["theta"])[4]["cost"]) for rec in records]  # noise-free, applied theta
     return {"costs": costs, "oracle": stage_oracle(stage_seed, kind) if oracle is None else oracle,
             "feedback_cost": clean.feedback_cost, "steps": [rec.get("step", np.nan) for rec in records],
-            "measured": [float(rec["cost"]) for rec in records]}  # with the noise floor
+            "measured": [float(rec["cost"]) for rec in records],  # with the noise floor
+            "N": int(clean.N), "n_params": int(clean.basis.n_params)}
 
 
 def cell(c: dict) -> dict:
@@ -138,6 +139,21 @@ def learner_metrics(run: dict, model_based: bool, judge: int = JUDGE_TRIAL) -> d
             "beats_oracle_by": float(np.min(later)) if later.size else 1.0}
 
 
+def estimation_bound(noise: float, run: dict, trials: int = JUDGE_TRIAL) -> float:
+    """The least excess cost / oracle that any estimate of the basis' parameters from ``trials`` trials
+    can expect at a relative noise floor ``noise`` (nan without N or a finite oracle).
+
+    Near the optimum the cost is quadratic in theta and the measured error carries white noise of
+    variance sigma^2 = noise * feedback_cost / N per sample; an unbiased estimate of n_params parameters
+    from ``trials`` trials of N samples then raises the expected cost by at least n_params sigma^2 /
+    trials (the excess of least squares with the true regressors, the best linear unbiased estimate).
+    Where this exceeds 0.1 no learner can be expected within 1.1x of the oracle by that trial."""
+    if "N" not in run or not np.isfinite(run["oracle"]) or run["oracle"] <= 0:
+        return np.nan
+    sigma2 = noise * run["feedback_cost"] / run["N"]
+    return float(run["n_params"] * sigma2 / (trials * run["oracle"]))
+
+
 def summarise(rows: list[dict]) -> list[dict]:
     """One row per learner over every run of the sweep."""
     summary = []
@@ -145,6 +161,9 @@ def summarise(rows: list[dict]) -> list[dict]:
         runs = [r["learners"][name] for r in rows if name in r.get("learners", {})]
         ok = [x for x in runs if "exception" not in x]
         m = [learner_metrics(x, model_based) for x in ok]
+        bounds = np.array([estimation_bound(r["noise"], r["learners"][name]) for r in rows
+                           if name in r.get("learners", {}) and "exception" not in r["learners"][name]])
+        reachable = bounds <= 0.1  # 1.1x is within reach of an efficient estimate (nan: unknown)
         if not runs:
             continue
         judged = np.array([x["ratio_judged"] for x in m]) if m else np.array([np.nan])
@@ -160,14 +179,18 @@ def summarise(rows: list[dict]) -> list[dict]:
             "worse_than_fb": float(np.mean([x["worse_than_feedback"] for x in m])) if m else np.nan,
             "min_vs_oracle": float(np.min([x["beats_oracle_by"] for x in m])) if m and kind != "lifted" else np.nan,
             "exceptions": len(runs) - len(ok),
+            "reachable_1.1x": float(np.mean(reachable)) if m and not model_based and kind != "lifted" else np.nan,
+            "within_1.1x_of_reachable": float(np.mean(judged[reachable] <= 1.1))
+            if m and np.any(reachable) and not model_based else np.nan,
         })
     return summary
 
 
 COLUMNS = ["learner", "runs", "vs", "judged_at", "within_1.1x", "within_2x", "median", "worst",
-           "median_trials_to_2x", "never_2x", "rise_gt_1.2", "worse_than_fb", "min_vs_oracle", "exceptions"]
+           "median_trials_to_2x", "never_2x", "rise_gt_1.2", "worse_than_fb", "min_vs_oracle", "exceptions",
+           "reachable_1.1x", "within_1.1x_of_reachable"]
 FORMATS = {"within_1.1x": ".3f", "within_2x": ".3f", "median": ".3g", "worst": ".3g", "rise_gt_1.2": ".3f",
-           "worse_than_fb": ".3f", "min_vs_oracle": ".4f"}
+           "worse_than_fb": ".3f", "min_vs_oracle": ".4f", "reachable_1.1x": ".3f", "within_1.1x_of_reachable": ".3f"}
 
 
 def cells_for(stages, noise_levels=NOISE_LEVELS, seeds=(0,), names=tuple(LEARNERS), trials=TRIALS) -> list[dict]:

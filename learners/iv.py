@@ -23,11 +23,14 @@ theta just applied is halved until it is not, or refused (``step`` in the record
 so without this a new estimate can be worse than the last. The cost estimate keeps the measurement
 noise from favouring one candidate over another (see ``_checked_step``).
 
-That the check refuses every step after the first update at noise 1e-8 m on the default stage is
-intended: the first estimate already sits at IV's fixed point (3.22x the oracle, as noise-free), later
-estimates only scatter around it, and the unbiased cost estimate finds none better. Averaging then
-cannot show in the applied theta; it shows where steps are accepted (e.g. 1e-7 m, see
-``tests/test_learners_iv_safeguards.py``) and in ``record["estimate"]``.
+Near the noise floor the check may refuse every step after the first update: when the first estimate
+already sits at IV's fixed point, later estimates only scatter around it. The averaging then shows in
+``record["estimate"]`` (Procedure 2's theta before the safeguards) rather than in the applied theta.
+
+Pre-actuation (``_within_lead_in``): stable inversion of B(theta) needs samples before the move; a
+theta that needs more than the window has before the move has its slow anti-stable poles moved out and
+its numerator refitted to the data, since the env would cut the tail and the trial's data would then
+break eq. (12).
 
 Trial data (``TrialData``): w = C_j^-1 y_j needs y beyond the window where C_j has a time advance
 (extrapolated) or zeros outside the unit circle (y taken at rest after the window). A trial whose w
@@ -40,13 +43,13 @@ point of ||e||^2 only when Z is the gradient of e_hat, i.e. when w_k equals S P 
 basis contains the plant inverse. From the second trial of a task on, the optimal variant therefore
 polishes the IV solution by Levenberg-Marquardt on
 
-    ||e_tilde - C_ff(theta) w_avg||_W^2,
+    ||e_tilde - C_ff(theta) w_prev||_W^2,
 
-where w_avg is the mean of w = C^-1 y over the earlier trials of the task: an estimate of S P r that is
+where w_prev is the mean of w = C^-1 y over the earlier trials of the task: an estimate of S P r that is
 independent of the current trial's noise, so the current noise enters only additively (no
 errors-in-variables bias), and that is exact without noise, so the minimiser is the minimiser of the
-trial cost within the basis. The noise of w_avg still adds ||C_ff(theta) n_avg||^2, which depends on
-theta (measured: a first polish 1.36x the oracle instead of 1.00x); a second stage therefore minimises
+trial cost within the basis. The noise of w_prev still adds ||C_ff(theta) n_prev||^2, which depends on
+theta and pulls the minimiser off the optimum; a second stage therefore minimises
 the cross product <e_hat_j, e_hat_prev>_W of this trial's data and the earlier trials' data, whose noise
 is independent: an unbiased estimate of the noise-free cost (``_polish``).
 """
@@ -54,7 +57,9 @@ is independent: an unbiased estimate of the noise-free cost (``_polish``).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import TypeVar
 
 import numpy as np
 
@@ -66,6 +71,8 @@ from ratff_gym.lti import add_filters, zpk_of
 from .agent import Agent
 from .linalg import Anderson, SingularSystemError, scaled_iv, scaled_lstsq
 from .nls import Prediction, cross_cost, cross_levenberg_marquardt, levenberg_marquardt
+
+T = TypeVar("T")
 
 #: Anderson acceleration starts once the plain IV iteration changes theta by less than this
 #: (relative): early acceleration can jump to another fixed point.
@@ -421,11 +428,9 @@ class IVFeedforward(Agent):
         alpha = 1.0
         for _ in range(halvings + 1):
             candidate = theta_j + alpha * (theta_new - theta_j)
-            try:
-                if not self.basis.denominator_info(candidate).needs_stable_inversion:
-                    return candidate, alpha
-            except (UnitCircleRootError, ValueError):
-                pass
+            roots = _formed(lambda c=candidate: self.basis.denominator_info(c))
+            if roots is not None and not roots.needs_stable_inversion:
+                return candidate, alpha
             alpha *= 0.5
         return theta_j.copy(), 0.0
 
@@ -465,25 +470,21 @@ class IVFeedforward(Agent):
         """||(C_j / C(theta)) (e_tilde_j - C_ff(theta) w_j)||_W^2 for the data of one trial taken with
         C_j = C_fb + C_ff(theta_j): the predicted error with the trial's noise made independent of theta
         (inf if C(theta) cannot be formed or inverted)."""
-        try:
-            C = self.controller_sum(theta)
-            zeros, poles = _cancel_common(np.concatenate([C_j.zeros, C.poles]),
-                                          np.concatenate([C_j.poles, C.zeros]))
-            ratio = NoncausalFilter(zeros, poles, C_j.gain / C.gain, C_j.delay - C.delay)
-            with np.errstate(over="ignore", invalid="ignore"):
-                e_hat = ratio.apply(e_tilde_j - self.basis.apply(theta, w_j))
-                J = float(np.sum(np.asarray(self.weight) * e_hat**2))
-        except (UnitCircleRootError, ValueError):
+        C = _formed(lambda: self.controller_sum(theta))
+        if C is None or not _invertible(self.basis, theta):
             return np.inf
+        zeros, poles = _cancel_common(np.concatenate([C_j.zeros, C.poles]), np.concatenate([C_j.poles, C.zeros]))
+        ratio = _formed(lambda: NoncausalFilter(zeros, poles, C_j.gain / C.gain, C_j.delay - C.delay))
+        if ratio is None:
+            return np.inf
+        with np.errstate(over="ignore", invalid="ignore"):
+            e_hat = ratio.apply(e_tilde_j - self.basis.apply(theta, w_j))
+            J = float(np.sum(np.asarray(self.weight) * e_hat**2))
         return J if np.isfinite(J) else np.inf
 
     def _formable(self, theta) -> bool:
         """True when C_fb + C_ff(theta) can be formed accurately and inverted (the next update needs it)."""
-        try:
-            self.controller_inverse(theta)
-        except (UnitCircleRootError, ValueError):
-            return False
-        return True
+        return _formed(lambda: self.controller_inverse(theta)) is not None
 
     @staticmethod
     def _mean_data(data: list[TrialData]) -> tuple[np.ndarray, np.ndarray]:
@@ -557,12 +558,11 @@ class IVFeedforward(Agent):
 
     def predicted_cost(self, theta, w, e_tilde) -> float:
         """||e_tilde - C_ff(theta) w||_W^2 from data (inf if B(theta) is not invertible)."""
-        try:
-            with np.errstate(over="ignore", invalid="ignore"):
-                e_hat = e_tilde - self.basis.apply(theta, w)
-                J = float(np.sum(np.asarray(self.weight) * e_hat**2))
-        except UnitCircleRootError:
+        if not _invertible(self.basis, theta):
             return np.inf
+        with np.errstate(over="ignore", invalid="ignore"):
+            e_hat = e_tilde - self.basis.apply(theta, w)
+            J = float(np.sum(np.asarray(self.weight) * e_hat**2))
         return J if np.isfinite(J) else np.inf
 
 
@@ -595,13 +595,20 @@ def _denominator_of_poles(basis: Rational, poles: np.ndarray) -> np.ndarray | No
     return full[list(basis.denominator)]
 
 
+def _formed(build: Callable[[], T]) -> T | None:
+    """``build()``, or None when the filter it builds cannot be formed at that theta: a root on the unit
+    circle (``UnitCircleRootError``), an improper or zero-gain filter, roots that cannot be computed
+    (``ValueError``). The one place where the learner turns such a theta into "outside the set it can
+    use"; every safeguard asks through it."""
+    try:
+        return build()
+    except ValueError:  # UnitCircleRootError is a ValueError
+        return None
+
+
 def _invertible(basis: Rational, theta: np.ndarray) -> bool:
     """True when B(theta) has no root on the unit circle."""
-    try:
-        basis.inverse_denominator(theta)
-    except (UnitCircleRootError, ValueError):
-        return False
-    return True
+    return _formed(lambda: basis.inverse_denominator(theta)) is not None
 
 
 def _cancel_common(a: np.ndarray, b: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:

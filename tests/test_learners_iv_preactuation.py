@@ -1,0 +1,84 @@
+"""The IV learner never proposes a theta whose stable inversion needs more pre-actuation than the window has
+before the move (``IVFeedforward._within_lead_in``): the env would cut that tail, and the trial's data
+would break eq. (12) for every later update."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import learners
+from experiments import robustness as R
+from learners.iv import _denominator_of_poles, _lead_in
+from ratff_gym import Rational
+
+
+def _learner(stage: int = 1) -> learners.IVFeedforward:
+    _, env = R._envs(stage, "rational", 0.0)
+    env.reset(seed=0)
+    return learners.IVFeedforward.for_env(env)
+
+
+def test_denominator_of_poles_inverts_the_pole_map():
+    basis = Rational().bind(1e-3)
+    theta = np.array([1e-3, 2e-5, 3e-11, 1e-14, 4e-4, 1e-7, 2e-11])
+    poles = basis.inverse_denominator(theta).poles
+    theta_b = _denominator_of_poles(basis, poles)
+    np.testing.assert_allclose(theta_b, theta[basis.n_a :], rtol=1e-8)
+    # a basis without xi^2 cannot hold a generic cubic B
+    assert _denominator_of_poles(Rational(denominator=(1, 3)).bind(1e-3), poles) is None
+
+
+def test_lead_in_is_read_from_the_env_or_counted_from_r():
+    r = np.concatenate([np.zeros(37), np.linspace(0.1, 1, 10)])
+    assert _lead_in(r, {}) == 37
+    assert _lead_in(r, {"n_pre_available": 12}) == 12
+    assert _lead_in(np.ones(5), {}) is None
+
+
+def test_a_slow_anti_stable_pole_is_moved_out_and_the_numerator_refitted():
+    agent = _learner()
+    b = agent.basis
+    lead_in = 100
+    # B(xi) = (1 - xi/x1)(1 + 2 zeta xi/w + xi^2/w^2) with 1 - tau xi1 = 1/1.0001: B^-1 has a pole at
+    # |z| = 1.0001 (anti-stable, ~2.3e5 samples of pre-actuation)
+    tau = b.time_scale
+    xi1 = (1 - 1 / 1.0001) / tau
+    w0 = 2 * np.pi * 50.0
+    poly = np.convolve([1.0, -1 / xi1], [1.0, 2 * 0.3 / w0, 1 / w0**2])  # ascending powers
+    theta = np.concatenate([[0.01, 1.0, 1e-6, 1e-9], poly[1:]])
+    assert b.inverse_denominator(theta).n_pre > lead_in
+    rng = np.random.default_rng(0)
+    w = np.cumsum(rng.standard_normal(600)) * 1e-3
+    e_tilde = b.apply(theta, w) + 1e-6 * rng.standard_normal(600)
+    projected, changed = agent._within_lead_in(theta, w, e_tilde, lead_in)
+    assert changed
+    inv_b = b.inverse_denominator(projected)
+    assert inv_b.n_pre <= lead_in
+    assert np.isclose(np.max(np.abs(inv_b.poles[np.abs(inv_b.poles) > 1])), 1e10 ** (1 / lead_in), rtol=1e-6)
+    # the numerator is the least-squares fit for that denominator: no other numerator predicts better
+    J = agent.predicted_cost(projected, w, e_tilde)
+    for k in range(b.n_a):
+        for factor in (0.99, 1.01):
+            other = projected.copy()
+            other[k] *= factor
+            assert agent.predicted_cost(other, w, e_tilde) >= J
+    # a theta that already fits, and a polynomial basis, are left alone
+    assert agent._within_lead_in(projected, w, e_tilde, lead_in) == (projected, False)
+    assert not agent._within_lead_in(theta, w, e_tilde, None)[1]
+    _, poly_env = R._envs(1, "polynomial", 0.0)
+    poly_agent = learners.IVFeedforward.for_env(poly_env)
+    assert not poly_agent._within_lead_in(np.ones(5), w, e_tilde, lead_in)[1]
+
+
+@pytest.mark.slow
+def test_no_trial_cuts_its_preactuation_on_a_stage_whose_first_estimate_would():
+    """Stage 174: the first IV estimate from feedback-only data puts a pole of B^-1 at |z| ~ 1.0002 (35930
+    samples of pre-actuation, 120 available); with the safeguard no trial is cut and IV-optimal reaches
+    the oracle noise-free (before: 24x at trial 5, rising)."""
+    run = R.run_learner("IV-optimal rational", 174, 0.0, seed=0)
+    m = R.learner_metrics(run, False)
+    assert m["ratio_judged"] <= 1.1 and m["max_rise"] <= 1.2, m
+    clean, env = R._envs(174, "rational", 0.0)
+    records = learners.run(env, learners.IVFeedforward.for_env(env, optimal=True), 4, seed=0)
+    assert not any(rec["preactuation_truncated"] for rec in records[1:])
