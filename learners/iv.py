@@ -86,6 +86,11 @@ DIVERGED_RATIO = 1e6
 #: changes w by more than this (relative).
 RELIABLE_TOL = 1e-7
 
+#: Largest relative size of B^-1's pre-actuation tail that may fall before the window's lead-in. Above it
+#: the plant is already moving when the window starts and the trial's data break eq. (12); the default
+#: stage's optimum leaves 2e-4 out, harmlessly.
+PREACTUATION_TAIL = 1e-3
+
 #: Thetas whose filters an IV learner keeps (an update visits a few dozen at most).
 FILTER_CACHE_SIZE = 64
 
@@ -397,18 +402,19 @@ class IVFeedforward(Agent):
         Stable inversion of B(theta) needs pre-actuation; where it needs more samples than the window
         has before the move, the env cuts it, and the trial then breaks eq. (12): C^-1 y differs from
         S P r by the response to the cut tail, so every later prediction from its data is off (a pole
-        of B^-1 at |z| = 1.0001 needs ~2e5 samples). Such a theta is replaced by the nearest one that
-        fits: each anti-stable pole of B^-1 too close to the circle is moved radially out to the
-        smallest modulus whose tail decays to the filters' eps within ``lead_in`` samples, and the
+        of B^-1 at |z| = 1.0001 needs ~2e5 samples). Such a theta (more than ``PREACTUATION_TAIL`` of
+        the tail before the lead-in) is replaced by the nearest one that fits: each anti-stable pole of
+        B^-1 too close to the circle is moved radially out to the smallest modulus whose tail decays to
+        ``PREACTUATION_TAIL`` within ``lead_in`` samples, and the
         numerator is then refitted to the data for that denominator (the cost is linear in theta_A;
         weighted least squares on e_tilde - B^-1 Psi_A w)."""
         b = self.basis
         if not b.is_rational or lead_in is None or not _invertible(b, theta):
             return theta, False
         inv_b = b.inverse_denominator(theta)
-        if inv_b.n_pre <= lead_in:
+        if _cut_tail(inv_b.poles, lead_in) <= PREACTUATION_TAIL:
             return theta, False
-        radius = (1.0 / inv_b.eps) ** (1.0 / max(lead_in, 1)) * (1 + 1e-9)
+        radius = (1.0 / PREACTUATION_TAIL) ** (1.0 / max(lead_in, 1)) * (1 + 1e-9)
         poles = inv_b.poles
         slow = (np.abs(poles) > 1) & (np.abs(poles) < radius)
         poles = np.where(slow, poles / np.abs(poles) * radius, poles)
@@ -416,7 +422,8 @@ class IVFeedforward(Agent):
         if theta_b is None:
             return theta, False
         candidate = np.concatenate([np.zeros(b.n_a), theta_b])
-        if not _invertible(b, candidate) or b.inverse_denominator(candidate).n_pre > lead_in:
+        if not _invertible(b, candidate) or \
+                _cut_tail(b.inverse_denominator(candidate).poles, lead_in) > PREACTUATION_TAIL:
             return theta, False
         cols = b.inverse_denominator(candidate).apply(b.numerator_regressors(w).T).T
         theta_a = scaled_lstsq(self._weighted(cols), self._weighted(e_tilde))
@@ -579,6 +586,13 @@ def _lead_in(r: np.ndarray, info: dict) -> int | None:
         return int(np.min(info["n_pre_available"]))
     moving = np.flatnonzero(np.asarray(r) != r[0])
     return int(moving[0]) if moving.size else None
+
+
+def _cut_tail(poles: np.ndarray, lead_in: int) -> float:
+    """Relative size of the pre-actuation of B^-1 (poles in z) that lies before a lead-in of ``lead_in``
+    samples: rho^lead_in for the slowest anti-stable pole, rho = 1/|p| (0 without one)."""
+    outside = np.abs(poles[np.abs(poles) > 1])
+    return float((1.0 / np.min(outside)) ** lead_in) if outside.size else 0.0
 
 
 def _denominator_of_poles(basis: Rational, poles: np.ndarray) -> np.ndarray | None:

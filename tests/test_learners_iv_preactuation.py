@@ -9,7 +9,7 @@ import pytest
 
 import learners
 from experiments import robustness as R
-from learners.iv import _denominator_of_poles, _lead_in
+from learners.iv import PREACTUATION_TAIL, _denominator_of_poles, _lead_in
 from ratff_gym import Rational
 
 
@@ -54,8 +54,9 @@ def test_a_slow_anti_stable_pole_is_moved_out_and_the_numerator_refitted():
     projected, changed = agent._within_lead_in(theta, w, e_tilde, lead_in)
     assert changed
     inv_b = b.inverse_denominator(projected)
-    assert inv_b.n_pre <= lead_in
-    assert np.isclose(np.max(np.abs(inv_b.poles[np.abs(inv_b.poles) > 1])), 1e10 ** (1 / lead_in), rtol=1e-6)
+    outside = np.abs(inv_b.poles[np.abs(inv_b.poles) > 1])
+    assert np.isclose(np.min(outside), (1 / PREACTUATION_TAIL) ** (1 / lead_in), rtol=1e-6)
+    assert np.min(outside) ** -lead_in <= PREACTUATION_TAIL * (1 + 1e-6)
     # the numerator is the least-squares fit for that denominator: no other numerator predicts better
     J = agent.predicted_cost(projected, w, e_tilde)
     for k in range(b.n_a):
@@ -81,4 +82,6 @@ def test_no_trial_cuts_its_preactuation_on_a_stage_whose_first_estimate_would():
     assert m["ratio_judged"] <= 1.1 and m["max_rise"] <= 1.2, m
     clean, env = R._envs(174, "rational", 0.0)
     records = learners.run(env, learners.IVFeedforward.for_env(env, optimal=True), 4, seed=0)
-    assert not any(rec["preactuation_truncated"] for rec in records[1:])
+    tails = [env.unwrapped.basis.inverse_denominator(rec["theta"]).poles for rec in records[1:]]
+    assert all(float(np.min(np.abs(p[np.abs(p) > 1]), initial=np.inf)) ** -120 <= PREACTUATION_TAIL * 1.001
+               for p in tails)

@@ -183,7 +183,7 @@ def test_oracle_restarts_leave_a_worse_local_minimum():
     scan = min((pred.cost(oracle_module._numerator_fit(pred, np.array([g]))), g) for g in grid)
     best_scan, _ = learners.nls.levenberg_marquardt(pred, oracle_module._numerator_fit(pred, np.array([scan[1]])))
     J_global = pred.cost(best_scan)
-    fixed_only = oracle_module.best_theta(pred, starts=0, grid_starts=0)[1]
+    fixed_only = oracle_module.best_theta(pred, starts=0, grid_starts=0, denominator_starts=0)[1]
     assert fixed_only > 10 * J_global  # the trap is real: the fixed starts alone miss the better basin
     theta, J = oracle_module.best_theta(pred)
     assert J <= (1 + 1e-6) * J_global
