@@ -23,11 +23,14 @@ theta just applied is halved until it is not, or refused (``step`` in the record
 so without this a new estimate can be worse than the last. The cost estimate keeps the measurement
 noise from favouring one candidate over another (see ``_checked_step``).
 
-That the check refuses every step after the first update at noise 1e-8 m on the default stage is
-intended: the first estimate already sits at IV's fixed point (3.22x the oracle, as noise-free), later
-estimates only scatter around it, and the unbiased cost estimate finds none better. Averaging then
-cannot show in the applied theta; it shows where steps are accepted (e.g. 1e-7 m, see
-``tests/test_learners_iv_safeguards.py``) and in ``record["estimate"]``.
+Near the noise floor the check may refuse every step after the first update: when the first estimate
+already sits at IV's fixed point, later estimates only scatter around it. The averaging then shows in
+``record["estimate"]`` (Procedure 2's theta before the safeguards) rather than in the applied theta.
+
+Pre-actuation (``_within_lead_in``): stable inversion of B(theta) needs samples before the move; a
+theta that needs more than the window has before the move has its slow anti-stable poles moved out and
+its numerator refitted to the data, since the env would cut the tail and the trial's data would then
+break eq. (12).
 
 Trial data (``TrialData``): w = C_j^-1 y_j needs y beyond the window where C_j has a time advance
 (extrapolated) or zeros outside the unit circle (y taken at rest after the window). A trial whose w
@@ -40,13 +43,13 @@ point of ||e||^2 only when Z is the gradient of e_hat, i.e. when w_k equals S P 
 basis contains the plant inverse. From the second trial of a task on, the optimal variant therefore
 polishes the IV solution by Levenberg-Marquardt on
 
-    ||e_tilde - C_ff(theta) w_avg||_W^2,
+    ||e_tilde - C_ff(theta) w_prev||_W^2,
 
-where w_avg is the mean of w = C^-1 y over the earlier trials of the task: an estimate of S P r that is
+where w_prev is the mean of w = C^-1 y over the earlier trials of the task: an estimate of S P r that is
 independent of the current trial's noise, so the current noise enters only additively (no
 errors-in-variables bias), and that is exact without noise, so the minimiser is the minimiser of the
-trial cost within the basis. The noise of w_avg still adds ||C_ff(theta) n_avg||^2, which depends on
-theta (measured: a first polish 1.36x the oracle instead of 1.00x); a second stage therefore minimises
+trial cost within the basis. The noise of w_prev still adds ||C_ff(theta) n_prev||^2, which depends on
+theta and pulls the minimiser off the optimum; a second stage therefore minimises
 the cross product <e_hat_j, e_hat_prev>_W of this trial's data and the earlier trials' data, whose noise
 is independent: an unbiased estimate of the noise-free cost (``_polish``).
 """
@@ -54,7 +57,9 @@ is independent: an unbiased estimate of the noise-free cost (``_polish``).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import TypeVar
 
 import numpy as np
 
@@ -67,6 +72,8 @@ from .agent import Agent
 from .linalg import Anderson, SingularSystemError, scaled_iv, scaled_lstsq
 from .nls import Prediction, cross_cost, cross_levenberg_marquardt, levenberg_marquardt
 
+T = TypeVar("T")
+
 #: Anderson acceleration starts once the plain IV iteration changes theta by less than this
 #: (relative): early acceleration can jump to another fixed point.
 ACCELERATE_BELOW = 1e-2
@@ -78,6 +85,14 @@ DIVERGED_RATIO = 1e6
 #: A trial's w is unreliable when continuing y beyond the window along its final slope instead of at rest
 #: changes w by more than this (relative).
 RELIABLE_TOL = 1e-7
+
+#: Largest relative size of B^-1's pre-actuation tail that may fall before the window's lead-in. Above it
+#: the plant is already moving when the window starts and the trial's data break eq. (12); the default
+#: stage's optimum leaves 2e-4 out, harmlessly.
+PREACTUATION_TAIL = 1e-3
+
+#: Thetas whose filters an IV learner keeps (an update visits a few dozen at most).
+FILTER_CACHE_SIZE = 64
 
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
@@ -184,13 +199,31 @@ class IVFeedforward(Agent):
         self._data = []
 
     # ------------------------------------------------------------------ filters from what is known
+    def _filters_at(self, theta: np.ndarray) -> dict:
+        """The filters already built at this theta (C, C^-1, the prefilter), kept for the update that
+        asks for them again: an update visits each theta several times (iteration, step check, the
+        next trial's data), and building C = C_fb + C_ff(theta) and its sections dominates small N."""
+        key = np.asarray(theta, dtype=float).tobytes()
+        cache = self.__dict__.setdefault("_theta_filters", {})
+        if key not in cache:
+            while len(cache) >= FILTER_CACHE_SIZE:
+                cache.pop(next(iter(cache)))
+            cache[key] = {}
+        return cache[key]
+
     def controller_sum(self, theta: np.ndarray) -> ZpkFilter:
-        """C = C_fb + C_ff(theta) as an accurate zpk filter."""
-        return add_filters(self.controller_filter, self.basis.zpk(theta), self.Ts)
+        """C = C_fb + C_ff(theta) as an accurate zpk filter (built once per theta)."""
+        filters = self._filters_at(theta)
+        if "C" not in filters:
+            filters["C"] = add_filters(self.controller_filter, self.basis.zpk(theta), self.Ts)
+        return filters["C"]
 
     def controller_inverse(self, theta: np.ndarray) -> NoncausalFilter:
-        """(C_fb + C_ff(theta))^-1 as a two-sided filter."""
-        return inverse(self.controller_sum(theta))
+        """(C_fb + C_ff(theta))^-1 as a two-sided filter (built once per theta)."""
+        filters = self._filters_at(theta)
+        if "C_inv" not in filters:
+            filters["C_inv"] = inverse(self.controller_sum(theta))
+        return filters["C_inv"]
 
     def measured_sp_r(self, theta_j: np.ndarray, y: np.ndarray) -> np.ndarray:
         """w = (C_fb + C_ff(theta_j))^-1 y_j, the data-based estimate of S P r (eq. 12).
@@ -199,7 +232,7 @@ class IVFeedforward(Agent):
         samples beyond the window: they are extrapolated by a quadratic through the last three samples
         instead of held (held, the error of the last sample, amplified by xi^5, dominated the first
         update's prediction on a slow loop whose y has not settled at the end of the window)."""
-        C_inv = inverse(self.controller_sum(theta_j))  # a filter on any length (the window plus pad)
+        C_inv = self.controller_inverse(theta_j)  # a filter on any length (the window plus pad)
         pad = max(-C_inv.delay, 0)
         if pad == 0 or y.size < 3:
             return C_inv.apply(y)
@@ -207,6 +240,13 @@ class IVFeedforward(Agent):
         y2, y1, y0 = y[-3], y[-2], y[-1]
         tail = y0 + k * (y0 - y1) + 0.5 * k * (k + 1) * (y0 - 2 * y1 + y2)
         return C_inv.apply(np.concatenate([y, tail]))[: y.size]
+
+    def prefilter(self, theta: np.ndarray) -> NoncausalFilter:
+        """B(theta)^-1 C_fb C(theta)^-1 (``_prefilter``), built once per theta."""
+        filters = self._filters_at(theta)
+        if "prefilter" not in filters:
+            filters["prefilter"] = self._prefilter(self.controller_sum(theta), theta)
+        return filters["prefilter"]
 
     def _prefilter(self, C: ZpkFilter, theta: np.ndarray) -> NoncausalFilter:
         """B(theta)^-1 C_fb C^-1 with C = C_fb + C_ff(theta), roots shared by the factors cancelled.
@@ -233,6 +273,7 @@ class IVFeedforward(Agent):
     def _update(self, r, e, y, theta_j, info):
         """theta^{j+1} from the trial at theta^j: the data of the trial (eq. 10, 12), Procedure 2 on the
         averaged data, then the safeguards (each its own method)."""
+        self._theta_filters = {}  # filters of earlier updates' thetas are not reused (see _filters_at)
         trial = self._trial_data(e, y, theta_j)
         data = self._remember(trial)
         used = _averaging_set(data)
@@ -243,8 +284,8 @@ class IVFeedforward(Agent):
                       unreliable_w=sum(not d.reliable for d in data))
         if self.optimal and len(with_feedforward) >= 2 and not trial.feedback_only:
             theta = self._polished_step(theta, theta_j, data, record)
-            theta, record["step"] = self._checked_step(theta_j, theta, with_feedforward)
-        elif with_feedforward and not trial.feedback_only:
+        theta, record["preactuation_projected"] = self._within_lead_in(theta, w, e_tilde, _lead_in(r, info))
+        if with_feedforward and not trial.feedback_only:
             theta, record["step"] = self._checked_step(theta_j, theta, with_feedforward)
         if self._causal_only:
             theta, record["causal_step"] = self._causal_step(theta_j, theta)
@@ -263,7 +304,7 @@ class IVFeedforward(Agent):
         the invertible set), a stop when an iterate cannot be formed, and a fall back to the last
         iterate at which C_fb + C_ff could be formed."""
         b = self.basis
-        X = np.hstack([b.numerator_regressors(w), -b.denominator_regressors(e_tilde), e_tilde[:, None]])
+        X = np.concatenate([b.numerator_regressors(w).T, -b.denominator_regressors(e_tilde).T, e_tilde[None]])
         theta_k = theta_j.copy()  # theta_<0>^{j+1} = theta^j
         result, result_J = theta_k.copy(), self.predicted_cost(theta_k, w, e_tilde)
         status, ls_start, k, accel, formable = "max_iter", False, 0, None, theta_j.copy()
@@ -320,7 +361,7 @@ class IVFeedforward(Agent):
         (measured on the Bolder stage: a zero at |z| = 1.02, 1e-4 relative error in w, a 26x worse next
         trial). The check recomputes w with y continued along its final slope instead of held: if the
         two differ by more than ``RELIABLE_TOL`` (relative), w is unreliable."""
-        C_inv = inverse(self.controller_sum(theta_j))
+        C_inv = self.controller_inverse(theta_j)
         if not C_inv.needs_stable_inversion:
             return True
         n_tail = min(C_inv.n_pre, 4 * y.size)
@@ -354,17 +395,49 @@ class IVFeedforward(Agent):
         record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
         return theta_iv
 
+    def _within_lead_in(self, theta, w, e_tilde, lead_in: int | None) -> tuple[np.ndarray, bool]:
+        """Safeguard: theta with a pre-actuation that fits in the ``lead_in`` samples before the move;
+        returns (theta, whether it was changed).
+
+        Stable inversion of B(theta) needs pre-actuation; where it needs more samples than the window
+        has before the move, the env cuts it, and the trial then breaks eq. (12): C^-1 y differs from
+        S P r by the response to the cut tail, so every later prediction from its data is off (a pole
+        of B^-1 at |z| = 1.0001 needs ~2e5 samples). Such a theta (more than ``PREACTUATION_TAIL`` of
+        the tail before the lead-in) is replaced by the nearest one that fits: each anti-stable pole of
+        B^-1 too close to the circle is moved radially out to the smallest modulus whose tail decays to
+        ``PREACTUATION_TAIL`` within ``lead_in`` samples, and the
+        numerator is then refitted to the data for that denominator (the cost is linear in theta_A;
+        weighted least squares on e_tilde - B^-1 Psi_A w)."""
+        b = self.basis
+        if not b.is_rational or lead_in is None or not _invertible(b, theta):
+            return theta, False
+        inv_b = b.inverse_denominator(theta)
+        if _cut_tail(inv_b.poles, lead_in) <= PREACTUATION_TAIL:
+            return theta, False
+        radius = (1.0 / PREACTUATION_TAIL) ** (1.0 / max(lead_in, 1)) * (1 + 1e-9)
+        poles = inv_b.poles
+        slow = (np.abs(poles) > 1) & (np.abs(poles) < radius)
+        poles = np.where(slow, poles / np.abs(poles) * radius, poles)
+        theta_b = _denominator_of_poles(b, poles)
+        if theta_b is None:
+            return theta, False
+        candidate = np.concatenate([np.zeros(b.n_a), theta_b])
+        if not _invertible(b, candidate) or \
+                _cut_tail(b.inverse_denominator(candidate).poles, lead_in) > PREACTUATION_TAIL:
+            return theta, False
+        cols = b.inverse_denominator(candidate).apply(b.numerator_regressors(w).T).T
+        theta_a = scaled_lstsq(self._weighted(cols), self._weighted(e_tilde))
+        return np.concatenate([theta_a, theta_b]), True
+
     def _causal_step(self, theta_j, theta_new, halvings: int = 8) -> tuple[np.ndarray, float]:
         """Safeguard for an env that applies B^-1 forward: the step theta_j -> theta_new, halved until
         B(theta)^-1 is stable (no root outside the unit circle), or no step."""
         alpha = 1.0
         for _ in range(halvings + 1):
             candidate = theta_j + alpha * (theta_new - theta_j)
-            try:
-                if not self.basis.denominator_info(candidate).needs_stable_inversion:
-                    return candidate, alpha
-            except (UnitCircleRootError, ValueError):
-                pass
+            roots = _formed(lambda c=candidate: self.basis.denominator_info(c))
+            if roots is not None and not roots.needs_stable_inversion:
+                return candidate, alpha
             alpha *= 0.5
         return theta_j.copy(), 0.0
 
@@ -404,25 +477,21 @@ class IVFeedforward(Agent):
         """||(C_j / C(theta)) (e_tilde_j - C_ff(theta) w_j)||_W^2 for the data of one trial taken with
         C_j = C_fb + C_ff(theta_j): the predicted error with the trial's noise made independent of theta
         (inf if C(theta) cannot be formed or inverted)."""
-        try:
-            C = self.controller_sum(theta)
-            zeros, poles = _cancel_common(np.concatenate([C_j.zeros, C.poles]),
-                                          np.concatenate([C_j.poles, C.zeros]))
-            ratio = NoncausalFilter(zeros, poles, C_j.gain / C.gain, C_j.delay - C.delay)
-            with np.errstate(over="ignore", invalid="ignore"):
-                e_hat = ratio.apply(e_tilde_j - self.basis.apply(theta, w_j))
-                J = float(np.sum(np.asarray(self.weight) * e_hat**2))
-        except (UnitCircleRootError, ValueError):
+        C = _formed(lambda: self.controller_sum(theta))
+        if C is None or not _invertible(self.basis, theta):
             return np.inf
+        zeros, poles = _cancel_common(np.concatenate([C_j.zeros, C.poles]), np.concatenate([C_j.poles, C.zeros]))
+        ratio = _formed(lambda: NoncausalFilter(zeros, poles, C_j.gain / C.gain, C_j.delay - C.delay))
+        if ratio is None:
+            return np.inf
+        with np.errstate(over="ignore", invalid="ignore"):
+            e_hat = ratio.apply(e_tilde_j - self.basis.apply(theta, w_j))
+            J = float(np.sum(np.asarray(self.weight) * e_hat**2))
         return J if np.isfinite(J) else np.inf
 
     def _formable(self, theta) -> bool:
         """True when C_fb + C_ff(theta) can be formed accurately and inverted (the next update needs it)."""
-        try:
-            self.controller_inverse(theta)
-        except (UnitCircleRootError, ValueError):
-            return False
-        return True
+        return _formed(lambda: self.controller_inverse(theta)) is not None
 
     @staticmethod
     def _mean_data(data: list[TrialData]) -> tuple[np.ndarray, np.ndarray]:
@@ -436,19 +505,19 @@ class IVFeedforward(Agent):
     def _iteration(self, theta, r, X):
         """One IV (or LS) step from iterate theta: (new theta, whether instruments were used).
 
-        X holds the unfiltered regressors [Psi_A w, -Psi_B e_tilde] and e_tilde as its last column."""
-        b = self.basis
-        C = self.controller_sum(theta)
-        Z = None if self.method == "ls" else self._instruments(theta, r, inverse(C))
-        cols = X if Z is None else np.hstack([X, Z])
-        filtered = self._prefilter(C, theta).apply(cols.T).T
-        Xf, yf = filtered[:, : b.n_params], filtered[:, b.n_params]
+        X holds the unfiltered regressors [Psi_A w, -Psi_B e_tilde] and e_tilde as its rows (n_params
+        + 1, N); regressors and instruments are prefiltered together, in one pass over contiguous rows."""
+        n = self.basis.n_params
+        Z = None if self.method == "ls" else self._instruments(theta, r, self.controller_inverse(theta))
+        rows = X if Z is None else np.concatenate([X, Z], axis=0)
+        filtered = self.prefilter(theta).apply(rows)
         if Z is not None:
-            Zf = filtered[:, b.n_params + 1 :]
             try:
+                Xf, yf, Zf = filtered[:n].T, filtered[n], filtered[n + 1 :].T
                 return scaled_iv(self._weighted(Zf), self._weighted(Xf), self._weighted(yf)), True
             except SingularSystemError:
                 pass  # e.g. B = 1: the denominator instruments repeat numerator ones; take an LS step
+        Xf, yf = filtered[:n].T, filtered[n]
         return scaled_lstsq(self._weighted(Xf), self._weighted(yf)), False
 
     def _polish(self, theta_iv, theta_j, data: list[TrialData]):
@@ -489,19 +558,18 @@ class IVFeedforward(Agent):
         if not np.any(ta):
             return None
         w_k = C_inv.apply(r)
-        cols = [b.numerator_regressors(w_k)]
+        rows = [b.numerator_regressors(w_k).T]
         if b.is_rational:
-            cols.append(-b.denominator_regressors(b.apply(theta, w_k)))
-        return np.hstack(cols)
+            rows.append(-b.denominator_regressors(b.apply(theta, w_k)).T)
+        return np.concatenate(rows, axis=0)
 
     def predicted_cost(self, theta, w, e_tilde) -> float:
         """||e_tilde - C_ff(theta) w||_W^2 from data (inf if B(theta) is not invertible)."""
-        try:
-            with np.errstate(over="ignore", invalid="ignore"):
-                e_hat = e_tilde - self.basis.apply(theta, w)
-                J = float(np.sum(np.asarray(self.weight) * e_hat**2))
-        except UnitCircleRootError:
+        if not _invertible(self.basis, theta):
             return np.inf
+        with np.errstate(over="ignore", invalid="ignore"):
+            e_hat = e_tilde - self.basis.apply(theta, w)
+            J = float(np.sum(np.asarray(self.weight) * e_hat**2))
         return J if np.isfinite(J) else np.inf
 
 
@@ -511,13 +579,50 @@ def _diverged(info: dict) -> bool:
     return bool(info.get("diverged", False)) or not (np.isfinite(ratio) and ratio <= DIVERGED_RATIO)
 
 
+def _lead_in(r: np.ndarray, info: dict) -> int | None:
+    """Samples before the move (r at rest at its first value), for pre-actuation: the env's
+    ``n_pre_available`` if it reports one, else counted from r (None when r never moves)."""
+    if "n_pre_available" in info:
+        return int(np.min(info["n_pre_available"]))
+    moving = np.flatnonzero(np.asarray(r) != r[0])
+    return int(moving[0]) if moving.size else None
+
+
+def _cut_tail(poles: np.ndarray, lead_in: int) -> float:
+    """Relative size of the pre-actuation of B^-1 (poles in z) that lies before a lead-in of ``lead_in``
+    samples: rho^lead_in for the slowest anti-stable pole, rho = 1/|p| (0 without one)."""
+    outside = np.abs(poles[np.abs(poles) > 1])
+    return float((1.0 / np.min(outside)) ** lead_in) if outside.size else 0.0
+
+
+def _denominator_of_poles(basis: Rational, poles: np.ndarray) -> np.ndarray | None:
+    """theta_B whose B(theta)^-1 has the given poles (z = 1/(1 - tau xi)), constant term 1; None when
+    that B needs a power of xi the basis lacks."""
+    xi = (1.0 - 1.0 / np.asarray(poles, dtype=complex)) / basis.time_scale
+    coeffs = np.real(np.poly(xi))[::-1]  # ascending powers of xi
+    coeffs = coeffs / coeffs[0]
+    full = np.zeros(max(basis.denominator) + 1)
+    full[: coeffs.size] = coeffs[: full.size]
+    missing = [q for q in range(1, full.size) if q not in basis.denominator]
+    if coeffs.size > full.size or np.any(np.abs(full[missing]) > 1e-12 * np.max(np.abs(full))):
+        return None
+    return full[list(basis.denominator)]
+
+
+def _formed(build: Callable[[], T]) -> T | None:
+    """``build()``, or None when the filter it builds cannot be formed at that theta: a root on the unit
+    circle (``UnitCircleRootError``), an improper or zero-gain filter, roots that cannot be computed
+    (``ValueError``). The one place where the learner turns such a theta into "outside the set it can
+    use"; every safeguard asks through it."""
+    try:
+        return build()
+    except ValueError:  # UnitCircleRootError is a ValueError
+        return None
+
+
 def _invertible(basis: Rational, theta: np.ndarray) -> bool:
     """True when B(theta) has no root on the unit circle."""
-    try:
-        basis.inverse_denominator(theta)
-    except (UnitCircleRootError, ValueError):
-        return False
-    return True
+    return _formed(lambda: basis.inverse_denominator(theta)) is not None
 
 
 def _cancel_common(a: np.ndarray, b: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
