@@ -31,7 +31,7 @@ import ratff_gym  # noqa: F401  (registers the envs)
 from learners.blackbox import COORDINATES, BlackBoxAgent
 
 IDS = {"wafer": "ratff_gym/FlexibleStage-v0", "noncollocated": "ratff_gym/NoncollocatedStage-v0",
-       "bolder": "ratff_gym/BolderMotion-v0"}
+       "bolder": "ratff_gym/BolderMotion-v0", "random": "ratff_gym/FlexibleStage-v0"}
 CHECKPOINTS = (400,)
 
 
@@ -83,40 +83,75 @@ def quadratic_model_run(agent: BlackBoxAgent, H: np.ndarray, x_star: np.ndarray,
     return out[:trials]
 
 
+#: Priors for the random family (``ratff_gym.plants.random_stage``), as its user knows them: moving mass 0.5..200
+#: kg; flexible dynamics from 20 Hz up to 0.45/Ts (the first mode lies below Nyquist/4, higher ones below 0.45/Ts).
+RANDOM_MASS_RANGE = (0.5, 200.0)
+RANDOM_LOWEST_HZ, RANDOM_HIGHEST_TS = 20.0, 0.45
+
+
+def priors(stage: str, env) -> dict:
+    """mass_range and resonance_range_hz of the agents for ``stage`` (the defaults for the built-in stages)."""
+    if stage != "random":
+        return {}
+    return {"mass_range": RANDOM_MASS_RANGE,
+            "resonance_range_hz": (RANDOM_LOWEST_HZ, RANDOM_HIGHEST_TS / env.unwrapped.Ts)}
+
+
+def stages(args) -> list[tuple[str, dict]]:
+    """(label, gym.make keyword arguments) of every stage of the run."""
+    out = []
+    for stage in args.stage:
+        if stage == "random":
+            out += [(f"random {k}", {"id": IDS[stage], "stage": "random", "plant_seed": k}) for k in args.plant_seeds]
+        else:
+            out.append((stage, {"id": IDS[stage]}))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=2000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--stage", nargs="+", choices=sorted(IDS), default=["wafer"])
+    parser.add_argument("--plant-seeds", type=int, nargs="+", default=list(range(20)),
+                        help="stages of the random family for --stage random")
     parser.add_argument("--coordinates", nargs="+", choices=COORDINATES, default=["physical"])
+    parser.add_argument("--plain", action="store_true", help="plain IPOP-CMA-ES instead of lq-CMA-ES (surrogate)")
     parser.add_argument("--noise", type=float, default=1e-8)
     parser.add_argument("--quadratic", action="store_true", help="also run CMA-ES on the local quadratic model")
     args = parser.parse_args(argv)
-    for stage in args.stage:
-        env_id = IDS[stage]
-        clean = gym.make(env_id, noise_std=0.0)
+    summary: dict[str, list[tuple[float, float]]] = {}
+    for label, spec in stages(args):
+        spec = dict(spec)
+        env_id = spec.pop("id")
+        clean = gym.make(env_id, noise_std=0.0, **spec)
         clean.reset(seed=0)
         oracle_theta, oracle_cost = learners.oracle(clean)
-        noisy = gym.make(env_id, noise_std=args.noise)
+        noisy = gym.make(env_id, noise_std=args.noise, **spec)
+        prior = priors(spec.get("stage", "wafer"), clean)
         iv = learners.run(noisy, learners.IVFeedforward.for_env(noisy), 20, seed=0)
         iv_cost = noise_free_cost(clean, iv[-1]["theta"])
-        print(f"{stage}: feedback {clean.unwrapped.feedback_cost:.3e} m^2, oracle {oracle_cost:.3e} m^2, "
-              f"IV converged (trial 20) {iv_cost:.3e} m^2 = {iv_cost / oracle_cost:.2f}x oracle")
+        floor = clean.unwrapped.N * args.noise**2
+        print(f"{label}: feedback {clean.unwrapped.feedback_cost:.3e} m^2, oracle {oracle_cost:.3e} m^2, "
+              f"IV converged (trial 20) {iv_cost:.3e} m^2 = {iv_cost / oracle_cost:.2f}x oracle, "
+              f"noise floor N sigma^2 {floor:.2e} m^2", flush=True)
         for coords in args.coordinates:
             for seed in args.seeds:
-                agent = BlackBoxAgent.for_env(noisy, seed=seed, coordinates=coords)
+                agent = BlackBoxAgent.for_env(noisy, seed=seed, coordinates=coords, surrogate=not args.plain, **prior)
                 start = time.perf_counter()
                 records = learners.run(noisy, agent, args.trials, seed=seed)
                 wall = time.perf_counter() - start
                 parts = []
-                for n in (*[c for c in CHECKPOINTS if c < args.trials], args.trials):
-                    cost = noise_free_cost(clean, best_theta(records, n))
+                marks = (*[c for c in CHECKPOINTS if c < args.trials], args.trials)
+                costs = [noise_free_cost(clean, best_theta(records, n)) for n in marks]
+                for n, cost in zip(marks, costs, strict=True):
                     parts.append(f"best of {n}: {cost:.3e} m^2 = {cost / iv_cost:.3g}x IV = "
                                  f"{cost / oracle_cost:.4g}x oracle")
+                summary.setdefault(coords, []).append((costs[0] / iv_cost, costs[-1] / oracle_cost))
                 print(f"  CMA-ES {coords:8s} seed {seed}: " + "; ".join(parts) +
-                      f"; {agent.n_restarts} restarts; {wall:.1f} s")
+                      f"; {agent.n_restarts} restarts; {wall:.1f} s", flush=True)
             if args.quadratic:
-                agent = BlackBoxAgent.for_env(noisy, coordinates=coords)
+                agent = BlackBoxAgent.for_env(noisy, coordinates=coords, **prior)
                 to_x = agent.theta_map.to_coordinates if coords == "physical" else agent.theta_map.to_action
                 x_star = to_x(oracle_theta)
                 H = gauss_newton_hessian(clean, agent.theta_map.to_theta, x_star)
@@ -128,6 +163,10 @@ def main(argv: list[str] | None = None) -> int:
                     marks = [c for c in CHECKPOINTS if c < args.trials] + [args.trials]
                     print(f"    CMA-ES on it, seed {seed}: " + "; ".join(f"best of {n}: {curve[n - 1]:.4g}x optimum"
                                                                       for n in marks))
+    for coords, rows in summary.items():
+        first, last = np.array(rows).T
+        print(f"{coords}, {len(rows)} runs: best of {CHECKPOINTS[0]} x IV median {np.median(first):.3g}, worst "
+              f"{first.max():.3g}; best of {args.trials} x oracle median {np.median(last):.3g}, worst {last.max():.3g}")
     return 0
 
 

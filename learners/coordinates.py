@@ -33,7 +33,9 @@ solution or from the true plant.
    with the true plant, for this design only; nothing here reads it).
 
 2. :class:`SearchCoordinates`, phi = phi0 + D u, coordinates u in which every coordinate matters about
-   equally. phi0 is the prior's nominal stage: a rigid body of the geometric-mean prior mass m0, with A's
+   equally. phi0 is the prior's nominal stage: a rigid body of the geometric-mean prior mass m0 (or, when
+   the known controller does not stabilise that rigid body, of the mass nearest to it in the prior range
+   that it does stabilise: a wide prior range of a controller tuned for a light or heavy stage), with A's
    and B's second-order terms at the geometric-mean prior frequency w0, cancelling (C_ff(phi0) = m0 xi^2).
    The prior model is that rigid body 1/(m0 s^2) (ZOH at Ts) in the known feedback loop: G0 = S0 P0. D is
    diagonal, D_ii = ||S0 r|| / ||G0 d f / d phi_i|| at phi0 on the task's reference: one unit of any u_i
@@ -398,7 +400,7 @@ class SearchCoordinates:
         SearchCoordinates
         """
         (m_lo, m_hi), (f_lo, f_hi) = prior_ranges(mass_range, resonance_range_hz)
-        m0 = float(np.sqrt(m_lo * m_hi))
+        m0 = _nominal_mass(controller, Ts, m_lo, m_hi)
         w0 = float(2 * np.pi * np.sqrt(f_lo * f_hi))
         phys = PhysicalCoordinates(basis, w0, m0, form)
         center = _nominal(phys, m0)
@@ -449,6 +451,42 @@ class SearchCoordinates:
         """u of theta (ValueError outside the physical map's domain)."""
         return (self.physical.to_physical(theta) - self.center) / self.scale
 
+    def restart_point(self, rng: np.random.Generator, u_best) -> np.ndarray:
+        """A start for a restarted search: the nominal stage with the mass of ``u_best`` (the best trial so
+        far: the mass is the coordinate any run identifies first) and every log-frequency coordinate at one
+        frequency drawn log-uniformly from the prior range (A's and B's second-order terms still cancel: a
+        rigid body), so that restarts try other resonance frequencies instead of the fork at w0.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The searcher's random stream.
+        u_best : array_like
+            Coordinates u of the best trial so far.
+
+        Returns
+        -------
+        numpy.ndarray
+            u of the start, inside ``bounds``.
+        """
+        u_best = np.asarray(u_best, dtype=float).reshape(-1)
+        if u_best.shape != (self.n_params,):
+            raise ValueError(f"u_best must have {self.n_params} entries ({self.names}), got {u_best.size}")
+        phys = self.physical
+        kinds = list(phys.numerator_kinds) + (["log_freq" if k == "log_freq" else "other"
+                                               for k in phys.denominator_kinds] if not phys.root_form else
+                                              ["log_freq" if n.startswith("log_w") else "other"
+                                               for n in self.names[phys.basis.n_a:]])
+        f_lo, f_hi = self.resonance_range_hz
+        log_freq = rng.uniform(np.log(2 * np.pi * f_lo / phys.w0), np.log(2 * np.pi * f_hi / phys.w0))
+        u = np.zeros(self.n_params)
+        for i, kind in enumerate(kinds):
+            if kind == "log_mass":
+                u[i] = u_best[i]
+            elif kind == "log_freq":
+                u[i] = (log_freq - self.center[i]) / self.scale[i]
+        return np.clip(u, self.lower, self.upper)
+
     def describe(self) -> list[dict]:
         """One row per coordinate: name, nominal phi0, scale (phi per unit u), u bounds."""
         return [{"name": n, "phi0": float(c), "scale": float(s), "lower": float(lo), "upper": float(hi)}
@@ -473,15 +511,36 @@ def _nominal(phys: PhysicalCoordinates, m0: float) -> np.ndarray:
     return phys.to_physical(theta)
 
 
+#: Masses tried (log-spaced over the prior range) when the known controller does not stabilise the nominal one.
+NOMINAL_MASS_GRID = 41
+
+
+def _nominal_mass(controller, Ts: float, m_lo: float, m_hi: float) -> float:
+    """The nominal mass m0 (kg): the geometric mean of the prior range when the known feedback controller
+    stabilises that rigid body; otherwise the mass of the range, on a log grid, nearest to it (in log) that the
+    controller stabilises (a controller tuned for a light stage may not hold a heavy one, and the other way
+    round). ValueError when it stabilises none."""
+    m_mid = float(np.sqrt(m_lo * m_hi))
+    grid = np.exp(np.linspace(np.log(m_lo), np.log(m_hi), NOMINAL_MASS_GRID))
+    for m in [m_mid, *sorted(grid, key=lambda v: abs(np.log(v / m_mid)))]:
+        try:
+            _rigid_body_loop(controller, Ts, float(m))
+        except UnstableLoopError:
+            continue
+        return float(m)
+    raise ValueError(f"the feedback controller stabilises no rigid body of the prior mass_range ({m_lo:.4g}.."
+                     f"{m_hi:.4g} kg, {NOMINAL_MASS_GRID} masses tried); give a mass_range around the stage's mass")
+
+
+def _rigid_body_loop(controller, Ts: float, m: float):
+    """The known loop around a rigid body 1/(m s^2) (UnstableLoopError when the controller does not hold it)."""
+    P0 = ct.ss([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0 / m]], [[1.0, 0.0]], [[0.0]])
+    return close_loop(P0, controller, Ts)
+
+
 def _prior_model(controller, Ts: float, m0: float, r: np.ndarray):
     """(G0 = S0 P0 filter, ||S0 r||) of the prior rigid body 1/(m0 s^2) in the known loop."""
-    P0 = ct.ss([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0 / m0]], [[1.0, 0.0]], [[0.0]])
-    try:
-        loop = close_loop(P0, controller, Ts)
-    except UnstableLoopError as exc:
-        raise ValueError(f"the prior model (a rigid body of {m0:.4g} kg, the geometric mean of mass_range) is not "
-                         f"stabilised by the feedback controller ({exc}); give a mass_range around the stage's "
-                         "mass") from exc
+    loop = _rigid_body_loop(controller, Ts, m0)
     return loop.SP, float(np.linalg.norm(loop.S.apply(r)))
 
 

@@ -53,6 +53,15 @@ class FlexibleStageEnv(gym.Env):
     an unstable B^-1 filtered forward with ``stable_inversion=False``) gets reward -1e30 and
     ``info["diverged"] = True``; rewards are never NaN or inf.
 
+    ## Evaluating with stable-baselines3's Monitor
+    ``Monitor`` rounds each episode return to 6 decimals before ``evaluate_policy`` reads it, so the reward
+    of any good learner (about -1e-8 for IV on the default stage) reads -0.0. Wrap the env in a reward scale
+    first, e.g. -log10 of the normalised cost (0 for feedback only, +1 per decade; a diverged trial gives
+    -30): ``Monitor(gymnasium.wrappers.TransformReward(env, lambda r: -math.log10(max(-r, 1e-300))))``
+    (the iterative env ``ratff_gym/IterativeTuning-v0`` uses this scale already), or read the unrounded
+    ``info["normalized_cost"]`` (``Monitor(env, info_keywords=("normalized_cost",))`` logs it too). Every
+    learner's ``predict`` accepts the batched observations of a VecEnv (``learners.agent.predict_with``).
+
     ## Episode end
     ``terminated=True`` after the one step. ``step`` may be called again without ``reset``: it runs
     another trial of the same task (with new noise).

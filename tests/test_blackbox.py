@@ -118,3 +118,61 @@ def test_optuna_option_runs_and_is_reproducible():
     # the first trial is the prior centre x = 0, as for CMA-ES' start
     np.testing.assert_allclose(first[0]["theta"], agent.theta_map.to_theta(np.zeros(7)))
     assert agent.best_cost < env.unwrapped.feedback_cost
+
+
+def test_lq_cmaes_reaches_3x_iv_within_400_trials_on_the_default_stage():
+    """Issue 11's target: the best of 400 trials (noise 1e-8 m) within 3x IV's converged cost, noise-free."""
+    noisy = gym.make(ENV_ID, noise_std=1e-8)
+    clean = gym.make(ENV_ID, noise_std=0.0)
+
+    def clean_cost(theta):
+        clean.reset(seed=0)
+        return clean.step(theta)[4]["cost"]
+
+    iv = learners.run(noisy, learners.IVFeedforward.for_env(noisy), 20, seed=0)
+    agent = BlackBoxAgent.for_env(noisy, seed=0)
+    records = learners.run(noisy, agent, 400, seed=0)
+    best = records[int(np.argmin(_costs(records)))]["theta"]
+    assert clean_cost(best) < 3.0 * clean_cost(iv[-1]["theta"])
+
+
+def test_plain_cmaes_is_the_former_search_and_lq_cmaes_needs_fewer_trials():
+    env = gym.make(ENV_ID, noise_std=1e-8)
+    plain = BlackBoxAgent.for_env(env, seed=0, surrogate=False)
+    lq = BlackBoxAgent.for_env(env, seed=0)
+    learners.run(env, plain, 300, seed=0)
+    learners.run(env, lq, 300, seed=0)
+    assert plain.last_update["objective"] < 0  # log10 of the normalised cost
+    assert lq.best_cost < 1e-2 * plain.best_cost
+
+
+def test_the_search_thread_ends_on_reset_and_when_the_agent_is_dropped():
+    import gc
+    import threading
+    import time
+
+    def searching():
+        return sum(t.name == "cma-es search" and t.is_alive() for t in threading.enumerate())
+
+    env = gym.make(ENV_ID)
+    before = searching()
+    agent = BlackBoxAgent.for_env(env, seed=0)
+    learners.run(env, agent, 3, seed=0)
+    for _ in range(3):
+        agent.reset()
+    del agent
+    gc.collect()
+    for _ in range(100):  # the threads end as soon as they read the stop
+        if searching() == before:
+            break
+        time.sleep(0.01)
+    assert searching() == before
+
+
+@pytest.mark.filterwarnings("ignore:float:UserWarning")  # cma on popsize 0, before it fails
+def test_an_error_inside_the_search_reaches_the_caller():
+    env = gym.make(ENV_ID)
+    agent = BlackBoxAgent.for_env(env, seed=0, cma_options={"popsize": 0})
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(RuntimeError, match="CMA-ES search failed"):
+        agent.act(obs)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 
+import control as ct
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from experiments.blackbox_coordinates import gauss_newton_hessian
 from learners.coordinates import FORMS, PhysicalCoordinates, SearchCoordinates, _prior_box
 from learners.rl import theta_map_for
 from ratff_gym import FreeSignal, Polynomial, Rational, plants
+from ratff_gym.loop import UnstableLoopError, close_loop
 
 TS = plants.WAFER_TS
 W0 = 2 * np.pi * np.sqrt(50.0 * 1000.0)
@@ -119,8 +121,10 @@ def test_bad_input_is_refused_with_the_reason():
     env = gym.make(WAFER_ID)
     with pytest.raises(ValueError, match="mass_range"):
         SearchCoordinates.for_env(env, mass_range=(0.0, 10.0))
-    with pytest.raises(ValueError, match="not stabilised by the feedback controller"):
+    with pytest.raises(ValueError, match="stabilises no rigid body of the prior mass_range"):
         SearchCoordinates.for_env(gym.make("ratff_gym/BolderMotion-v0"), mass_range=(1e3, 1e5))
+    with pytest.raises(ValueError, match="u_best must have 7"):
+        SearchCoordinates.for_env(env).restart_point(np.random.default_rng(0), np.zeros(3))
 
 
 # ---------------------------------------------------------------------------------------------- search coordinates
@@ -159,3 +163,43 @@ def test_every_search_coordinate_matters_about_equally_at_the_default_optimum():
     rl_map = theta_map_for(env)  # the RL action map of the same priors, for comparison
     H_rl = gauss_newton_hessian(env, rl_map.to_theta, rl_map.to_action(theta))
     assert np.linalg.cond(H_rl) > 1e6
+
+
+def test_the_nominal_mass_is_one_the_known_controller_stabilises():
+    """Random stage 0 (0.62 kg) has a controller that does not hold the 10 kg geometric mean of 0.5..200 kg:
+    the nominal moves to the nearest mass of the range that it holds, and the coordinates still round trip."""
+    env = gym.make(WAFER_ID, stage="random", plant_seed=0)
+    sc = SearchCoordinates.for_env(env, mass_range=(0.5, 200.0), resonance_range_hz=(20.0, 0.45 / env.unwrapped.Ts))
+    m0 = sc.to_theta(np.zeros(7))[1]
+    assert 0.5 <= m0 < 10.0
+    rigid_body = ct.ss([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0 / m0]], [[1.0, 0.0]], [[0.0]])
+    loop = close_loop(rigid_body, env.unwrapped.controller, env.unwrapped.Ts)  # UnstableLoopError if not held
+    assert np.max(np.abs(loop.closed_loop_poles)) < 1.0
+    with pytest.raises(UnstableLoopError):  # the geometric mean of the range is not held
+        close_loop(ct.ss([[0.0, 1.0], [0.0, 0.0]], [[0.0], [0.1]], [[1.0, 0.0]], [[0.0]]), env.unwrapped.controller,
+                   env.unwrapped.Ts)
+    u = np.random.default_rng(2).uniform(*sc.bounds)
+    np.testing.assert_allclose(sc.to_coordinates(sc.to_theta(u)), u, rtol=1e-9, atol=1e-12)
+
+
+def test_restart_points_are_rigid_bodies_of_the_best_mass_with_a_drawn_resonance():
+    env = gym.make(WAFER_ID)
+    sc = SearchCoordinates.for_env(env)
+    lower, upper = sc.bounds
+    u_best = np.random.default_rng(3).uniform(lower, upper)
+    rng = np.random.default_rng(4)
+    frequencies = []
+    for _ in range(20):
+        u = sc.restart_point(rng, u_best)
+        assert np.all(u >= lower) and np.all(u <= upper)
+        theta = sc.to_theta(u)
+        phi = dict(zip(sc.names, sc.to_physical(u), strict=True))
+        assert phi["log_mass"] == pytest.approx(sc.to_physical(u_best)[1], rel=1e-12)
+        assert phi["log_wA4_w0"] == pytest.approx(phi["log_wB2_w0"], abs=1e-12)  # A's and B's terms cancel
+        r = env.unwrapped.reference
+        np.testing.assert_allclose(env.unwrapped.basis.apply(theta, r),
+                                   env.unwrapped.basis.apply(np.r_[0.0, theta[1], 0, 0, 0, 0, 0], r),
+                                   rtol=1e-9, atol=1e-12 * np.max(np.abs(env.unwrapped.basis.apply(theta, r))))
+        frequencies.append(W0 * np.exp(phi["log_wB2_w0"]) / (2 * np.pi))
+    assert 50.0 <= min(frequencies) and max(frequencies) <= 1000.0
+    assert max(frequencies) / min(frequencies) > 5.0  # spread over the prior range, not stuck at w0
