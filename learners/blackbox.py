@@ -231,6 +231,7 @@ class BlackBoxAgent:
     def mean_theta(self) -> np.ndarray:
         """theta of the current CMA-ES mean (the best trial for optuna)."""
         if self.method == "cmaes":
+            self._search.candidate()  # waits until the search thread has built its CMA-ES and is idle
             return self.theta_map.to_theta(np.clip(self._search.es.mean, self.lower, self.upper))
         return self.best_theta if self.best_theta is not None else self.theta_map.to_theta(self.x0)
 
