@@ -1,15 +1,19 @@
 """CMA-ES in the physical search coordinates against IV and the oracle (issue 11, point 3).
 
-    python -m experiments.blackbox_coordinates [--trials 2000] [--seeds 0 1 2 3 4] [--stage wafer]
-                                               [--coordinates physical action] [--noise 1e-8]
+    python -m experiments.blackbox_coordinates [--trials 2000] [--seeds 0 1 2 3 4] [--stage wafer random]
+                                               [--plant-seeds 0 1 ... 19] [--coordinates physical action]
+                                               [--plain] [--noise 1e-8]
 
 For each stage and seed: IV (data only, 20 trials) gives the reference "IV converged" cost (the noise-free
 cost of its last theta); the oracle (``learners.oracle``, true plant, evaluation only) the best cost of the
-basis; CMA-ES (``learners.BlackBoxAgent``, one candidate per trial, measurement noise ``--noise``) runs
-``--trials`` trials in each ``--coordinates`` space. Printed per run: the noise-free cost of CMA-ES' best
-trial (lowest measured cost) after 400 and after ``--trials`` trials, as ratios to IV's converged cost and to
-the oracle, and the wall time. Targets (default stage): best of 400 within 3x IV, best of 2,000 within 1.1x
-the oracle.
+basis; CMA-ES (``learners.BlackBoxAgent``: lq-CMA-ES, or plain IPOP-CMA-ES with ``--plain``; one candidate
+per trial, measurement noise ``--noise``) runs ``--trials`` trials in each ``--coordinates`` space. Printed
+per run: the noise-free cost of CMA-ES' best trial (lowest measured cost) after 400 and after ``--trials``
+trials, as ratios to IV's converged cost and to the oracle, and the wall time; at the end the median and
+worst of both ratios over all runs. Targets (default stage): best of 400 within 3x IV, best of 2,000 within
+1.1x the oracle. ``--stage random`` runs the stages ``--plant-seeds`` of the random family with the priors
+its user knows (:func:`priors`: mass 0.5..200 kg, dynamics 20 Hz..0.45/Ts); the built-in stages use the
+default priors (1..100 kg, 50..1000 Hz).
 
 ``--quadratic`` also runs the same CMA-ES (same start, step size and coordinates, no noise, no bounds) on the
 local quadratic model of the cost at the oracle's theta, J* + (u - u*)^T H (u - u*) with H the Gauss-Newton
