@@ -21,7 +21,7 @@ from ratff_gym.tasks import TASKS
 from .output import format_table, out_dir, save_figure, write_csv
 
 SWITCH = 49
-SETTINGS = {"we": 1e3, "wf": 0.0, "wdf": 0.0}
+SETTINGS = {"weight": 1e3, "wf": 0.0, "wdf": 0.0}
 
 
 def lineup():

@@ -6,17 +6,20 @@ errors) and form SP_hat with the known controller through ``ratff_gym.loop.close
 
     e_hat(theta) = e_tilde - SP_hat C_ff(theta) r,     e_tilde = e_j + SP_hat f_j,
 
-and theta_{j+1} minimises J = we ||e_hat||^2 + wf ||f||^2 + wdf ||f - f_j||^2 (``learners.nls``).
+and theta_{j+1} minimises J = weight ||e_hat||^2 + wf ||f||^2 + wdf ||f - f_j||^2 (``learners.nls``).
 Robustness to model error comes from wf, wdf, the learning gain and the trial-level safeguard.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 from scipy.sparse.linalg import LinearOperator, lsqr
 
 from ratff_gym.basis import FreeSignal, Rational
 from ratff_gym.inversion import UnitCircleRootError
+from ratff_gym.kernels import single_threaded_blas
 from ratff_gym.loop import close_loop
 from ratff_gym.trial import motion_window
 
@@ -37,19 +40,32 @@ def _max_gain(filt) -> float:
     return float(np.max(np.abs(filt.freqresp(w))))
 
 
-def _check_weights(we, wf, wdf) -> tuple[float | np.ndarray, float, float | None]:
-    """we (scalar or per-sample vector, >= 0, not all zero), wf >= 0, wdf >= 0 or None; ValueError otherwise."""
-    we_arr = np.asarray(we, dtype=float)
-    if we_arr.ndim > 1 or not np.all(np.isfinite(we_arr)) or np.any(we_arr < 0) or not np.any(we_arr > 0):
-        raise ValueError(f"we must be a finite non-negative weight (scalar or per-sample vector) that is not "
-                         f"all zero, got {we!r}: use e.g. we=1.0")
+def _legacy_weight(weight, we):
+    """``weight``, or the former keyword ``we`` when it is given instead (a DeprecationWarning)."""
+    if we is None:
+        return weight
+    if weight is not None:
+        raise ValueError("give the error weight as weight=..., not both weight and the former we=")
+    warnings.warn("the keyword 'we' is now 'weight' (as in the env and IV)", DeprecationWarning, stacklevel=3)
+    return we
+
+
+def _check_weights(weight, wf, wdf) -> tuple[float | np.ndarray, float, float | None]:
+    """weight (scalar or per-sample vector, >= 0, not all zero; None: 1), wf >= 0, wdf >= 0 or None;
+    ValueError otherwise."""
+    if weight is None:
+        weight = 1.0
+    w = np.asarray(weight, dtype=float)
+    if w.ndim > 1 or not np.all(np.isfinite(w)) or np.any(w < 0) or not np.any(w > 0):
+        raise ValueError(f"weight must be a finite non-negative weight (scalar or per-sample vector) that is not "
+                         f"all zero, got {weight!r}: use e.g. weight=1.0")
     for name, value in (("wf", wf), ("wdf", wdf)):
         if value is None and name == "wdf":
             continue
         if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
                 or not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be a finite non-negative number, got {value!r}: use {name}=0.0 for none")
-    return (float(we_arr) if we_arr.ndim == 0 else we_arr), float(wf), (None if wdf is None else float(wdf))
+    return (float(w) if w.ndim == 0 else w), float(wf), (None if wdf is None else float(wdf))
 
 
 TRUST_REGIONS = ("adaptive", "fixed")
@@ -77,7 +93,7 @@ class _TrialTrustRegionMixin:
         self._noise_var: float | None = None
 
     def _measured_cost(self, e: np.ndarray) -> float:
-        return float(np.sum(self.we * e * e))
+        return float(np.sum(self.weight * e * e))
 
     def _estimate_noise(self, r: np.ndarray, e: np.ndarray, theta: np.ndarray) -> float:
         """Weighted noise variance per sample (m^2), from the samples before the motion starts, where the
@@ -87,7 +103,7 @@ class _TrialTrustRegionMixin:
             return 0.0
         f = self._feedforward(theta, r)
         e_model = self.model_loop.S.apply(r) - self.model_loop.SP.apply(f)
-        w = self.we if np.ndim(self.we) == 0 else self.we[:start]
+        w = self.weight if np.ndim(self.weight) == 0 else self.weight[:start]
         return float(np.mean(w * (e - e_model)[:start] ** 2))
 
     def _tolerance(self, J: float, n: int) -> float:
@@ -109,7 +125,7 @@ class _TrialTrustRegionMixin:
                 resolvable = self._base[2] - self._proposal[1] > 10 * self._tolerance(self._base[2], e.size)
                 extra = self._discrepancy(r, e, theta_j) if resolvable else {}
                 verdict = self.trust.judge(self._base[2], self._proposal[1], J, self._tolerance(self._base[2], e.size),
-                                           extra.get("eps2", 0.0))
+                                           extra.get("eps2", np.nan))
             else:
                 verdict = "restart: the applied theta is not the one proposed"
         if verdict != "step back":
@@ -130,7 +146,7 @@ class _TrialTrustRegionMixin:
                 step = float(np.sum((self._feedforward(desired, r) - f_b) ** 2))
             except UnitCircleRootError:
                 step = np.inf
-            robust = self.trust.robust_cost(J_pred, step / float(np.max(self.we)))
+            robust = self.trust.robust_cost(J_pred, step / float(np.max(self.weight)))
             # a step whose worst case (with the largest model error seen) could raise the cost is shortened
             if robust <= J_b or not self.trust.can_narrow():
                 break
@@ -151,7 +167,7 @@ class _TrialTrustRegionMixin:
             return {}
         df = self._feedforward(theta_j, r) - self._feedforward(theta_b, r)
         d2 = float(np.sum((e - e_hat) ** 2)) - 2 * e.size * (self._noise_var or 0.0)
-        den = self.trust.scale / float(np.max(self.we)) * float(np.sum(df * df))
+        den = self.trust.scale / float(np.max(self.weight)) * float(np.sum(df * df))
         return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan}
 
     def observe(self, obs, reward, terminated, truncated, info) -> None:
@@ -167,20 +183,20 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
     """Norm-optimal ILC with basis functions and a model (Bolder Thm 2 for B = 1, Thm 4 / Procedure 5
     = Blanken Procedure 1 for a rational basis), with a trust region that adapts to the trials.
 
-    Each update minimises J(theta) = we ||e_hat||^2 + wf ||f||^2 + W_df ||f - f_j||^2 (Bolder (3);
+    Each update minimises J(theta) = weight ||e_hat||^2 + wf ||f||^2 + W_df ||f - f_j||^2 (Bolder (3);
     Thm 2 solves it in closed form for a polynomial basis, Thm 4 / Procedure 5 iterate it with the frozen
     B^-1 weight, polished by Levenberg-Marquardt on J where Steiglitz-McBride cannot lower J).
 
     **Why adapt W_df.** W_df is a trust region: it limits the step to where the model is believed. A fixed
     W_df has no right value: the paper's W_df = 0 with an exact model gives the optimum in one trial, and
     with a 10 %-wrong model makes the iteration oscillate (23 <-> 580 x the oracle on the default stage);
-    a fixed W_df = 1e-3 we max|SP_hat|^2 keeps it stable but stalls at 21 x the oracle whatever the model,
+    a fixed W_df = 1e-3 weight max|SP_hat|^2 keeps it stable but stalls at 21 x the oracle whatever the model,
     even an exact one (the damped update stops in a local minimum of J that the plain update jumps over).
     The trials themselves say how far the model can be trusted.
 
     **The rule** (``trust_region="adaptive"``, ``nls.TrialTrustRegion``): a trial-level
-    Levenberg-Marquardt on W_df = mu we max|SP_hat|^2. Every update is computed from the data of a *base*
-    trial and predicts its own error cost J_pred = we ||e_hat(theta_next)||^2. The next trial measures
+    Levenberg-Marquardt on W_df = mu weight max|SP_hat|^2. Every update is computed from the data of a *base*
+    trial and predicts its own error cost J_pred = weight ||e_hat(theta_next)||^2. The next trial measures
     J_meas. Both contain one noise floor of the same expected size, so they are compared directly, with a
     tolerance of five standard deviations of the difference of two trials' noise terms (the noise
     variance is estimated from the samples before the motion starts in the first trial, where the model
@@ -197,7 +213,7 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
       above the noise measures eps2 = ||e_meas - e_hat||^2 / (max|SP_hat|^2 ||f - f_base||^2), a lower
       bound on the squared relative model error along that step; mu never goes below the largest eps2
       seen on the task. Reason: ||(SP - SP_hat) df||^2 <= eps^2 max|SP_hat|^2 ||df||^2, so with
-      W_df >= eps^2 we max|SP_hat|^2 the trust-region penalty covers the worst effect of the model error
+      W_df >= eps^2 weight max|SP_hat|^2 the trust-region penalty covers the worst effect of the model error
       on the step. A proposal whose worst case (sqrt(J_pred) + eps ||SP_hat|| ||df||)^2 exceeds J_base is
       re-solved at the floor. Without the floor a 10 %-wrong model loosened into a trial 5x worse (and
       into a worse basin, 430 x the oracle, on another noise seed). For a polynomial basis the floor is
@@ -218,13 +234,13 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
     controller, Ts : the feedback controller and the sample time (s) of the env.
     model : python-control system
         The plant model (never the env's own plant); SP_hat is formed with ``controller``.
-    we : float or ndarray
+    weight : float or ndarray
         Weight of the error (per sample, scalar or vector; >= 0, not all zero).
     wf : float
         Weight of ||f||^2 (N^-2 m^2: J is in m^2), >= 0.
     wdf : float or None
         Weight of ||f - f_j||^2 (N^-2 m^2), >= 0: the start of the adaptive trust region, or the fixed
-        value. None: 1e-3 we max|SP_hat|^2 for a rational basis, 0 for a polynomial one (``default_wdf``).
+        value. None: 1e-3 weight max|SP_hat|^2 for a rational basis, 0 for a polynomial one (``default_wdf``).
     trust_region : {"adaptive", "fixed"}
         Adapt W_df to the trials (default) or keep it (the papers' update).
     gain : float
@@ -242,14 +258,14 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
 
     name = "ILC"
 
-    def __init__(self, basis: Rational, controller, Ts: float, model, we: float | np.ndarray = 1.0,
+    def __init__(self, basis: Rational, controller, Ts: float, model, weight: float | np.ndarray | None = None,
                  wf: float = 0.0, wdf: float | None = None, gain: float = 1.0, optimal: bool = False,
                  prefilter: bool = True, max_iter: int = 30, tol: float = 1e-10,
                  theta0: np.ndarray | None = None, reject_factor: float = 2.0, trust_region: str = "adaptive",
-                 robust: bool | None = None):
+                 robust: bool | None = None, *, we: float | np.ndarray | None = None):
         if not isinstance(basis, Rational):
             raise ValueError("BasisILC needs a Polynomial or Rational basis (use LiftedILC for Psi = I)")
-        self.we, self.wf, wdf = _check_weights(we, wf, wdf)
+        self.weight, self.wf, wdf = _check_weights(_legacy_weight(weight, we), wf, wdf)
         if isinstance(max_iter, bool) or not float(max_iter).is_integer() or max_iter < 1:
             raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
         if not (np.isfinite(tol) and tol > 0):
@@ -259,7 +275,7 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
         self.model_loop = _model_loop(model, controller, Ts)
         self.optimal, self.prefilter = bool(optimal), bool(prefilter)
         self.max_iter, self.tol = int(max_iter), float(tol)
-        scale = float(np.max(self.we)) * _max_gain(self.model_loop.SP) ** 2
+        scale = float(np.max(self.weight)) * _max_gain(self.model_loop.SP) ** 2
         start = self.default_wdf() if wdf is None else wdf
         robust = self.basis.is_rational if robust is None else bool(robust)
         self.trust = TrialTrustRegion(scale, start / scale, adaptive=trust_region == "adaptive",
@@ -277,13 +293,14 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
         """The default start of the weight on the change of f (see the class doc)."""
         if not self.basis.is_rational:
             return 0.0
-        return 1e-3 * float(np.max(self.we)) * _max_gain(self.model_loop.SP) ** 2
+        return 1e-3 * float(np.max(self.weight)) * _max_gain(self.model_loop.SP) ** 2
 
     @classmethod
     def for_env(cls, env, model, **options) -> BasisILC:
         """An ILC learner for env with an explicit plant ``model`` (never the env's own plant)."""
         u = env.unwrapped
-        options.setdefault("we", u.weight)
+        if "we" not in options:
+            options.setdefault("weight", u.weight)
         return cls(u.basis, u.controller, u.Ts, model, **options)
 
     def _on_reset(self) -> None:
@@ -302,7 +319,7 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
         _, psi, g_psi = self._cache
         f_b = self.basis.apply(theta_base, r)
         e_tilde = e_base + self.model_loop.SP.apply(f_b)
-        return Prediction(self.basis, self.model_loop.SP, r, e_tilde, f_b, self.we, self.wf, wdf, psi, g_psi)
+        return Prediction(self.basis, self.model_loop.SP, r, e_tilde, f_b, self.weight, self.wf, wdf, psi, g_psi)
 
     def _predicted_error(self, r, e_base, theta_base, theta) -> np.ndarray | None:
         pred = self._prediction(r, e_base, theta_base, 0.0)
@@ -327,7 +344,8 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
         return theta, record
 
     def _update(self, r, e, y, theta_j, info):
-        return self._tr_update(r, e, theta_j)
+        with single_threaded_blas():  # tall, thin least squares: threads only contend for the cores
+            return self._tr_update(r, e, theta_j)
 
 
 class ExtendedFIR(BasisILC):
@@ -345,8 +363,11 @@ class ExtendedFIR(BasisILC):
     def __init__(self, basis: Rational, controller, Ts: float, model, **options):
         if not basis.is_rational:
             raise ValueError("ExtendedFIR needs a rational basis (numerator and denominator powers)")
+        for name, value in (("optimal", False), ("prefilter", False)):
+            if options.pop(name, value) != value:
+                raise ValueError(f"ExtendedFIR is the update without the B^-1 weight and without a polish, so "
+                                 f"{name}={value!r} is fixed; use BasisILC({name}=...) for the other update")
         options["prefilter"] = False
-        options.pop("optimal", None)
         options.setdefault("trust_region", "fixed")
         options.setdefault("robust", False)
         super().__init__(basis, controller, Ts, model, **options)
@@ -355,20 +376,26 @@ class ExtendedFIR(BasisILC):
 class LiftedILC(_TrialTrustRegionMixin, Agent):
     """Classical norm-optimal ILC without basis functions (Psi = I): theta is f itself.
 
-    Each update solves min we ||e_tilde - SP_hat f||^2 + wf ||f||^2 + W_df ||f - f_j||^2 over the whole
+    Each update solves min weight ||e_tilde - SP_hat f||^2 + wf ||f||^2 + W_df ||f - f_j||^2 over the whole
     signal with LSQR, where SP_hat and its adjoint are applied by filtering (forward and time-reversed),
     so no N x N matrix is formed; LSQR runs to its tolerance (``atol``, ``btol``; ``iter_lim`` is only
-    a cap against a stall, default 20 N). W_df adapts to the trials with the rule of ``BasisILC``
-    (``trust_region="adaptive"``), starting from ``wdf`` (None: 0.01 we max|SP_hat|^2); without any
-    trust region a 10 %-wrong model makes lifted ILC alternate between good and bad trials, with a
-    fixed one (``trust_region="fixed"``) it converges slowly (665 x the rational oracle after 10 trials
-    with an exact model). Needs an env with ``basis=FreeSignal()``; learns one reference only.
+    a cap against a stall, default 20 N). Needs an env with ``basis=FreeSignal()``; learns one reference
+    only.
+
+    W_df adapts to the trials by the rule of ``BasisILC`` (``trust_region="adaptive"``: step back,
+    loosen or tighten from the measured against the predicted cost, and the model-error floor, which is
+    always on here). The defaults differ from BasisILC's: the trust region starts at
+    ``wdf`` = 0.01 weight max|SP_hat|^2 (None), ten times BasisILC's rational start, because f has N
+    free samples instead of a few parameters and a step can put energy at every frequency, where the
+    model is least accurate. Without any trust region a 10 %-wrong model makes lifted ILC alternate
+    between good and bad trials; with a fixed one (``trust_region="fixed"``) it converges slowly (665 x
+    the rational oracle after 10 trials with an exact model).
 
     Parameters
     ----------
     N : int
         Trial length (samples).
-    controller, Ts, model, we, wf, wdf, gain, reject_factor, trust_region : as in ``BasisILC``.
+    controller, Ts, model, weight, wf, wdf, gain, reject_factor, trust_region : as in ``BasisILC``.
     iter_lim : int or None
         Cap on LSQR iterations (None: 20 N).
     atol, btol : float
@@ -377,10 +404,11 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
 
     name = "lifted ILC"
 
-    def __init__(self, N: int, controller, Ts: float, model, we: float | np.ndarray = 1.0, wf: float = 0.0,
-                 wdf: float | None = None, gain: float = 1.0, iter_lim: int | None = None, reject_factor: float = 2.0,
-                 trust_region: str = "adaptive", atol: float = 1e-12, btol: float = 1e-12):
-        self.we, self.wf, wdf = _check_weights(we, wf, wdf)
+    def __init__(self, N: int, controller, Ts: float, model, weight: float | np.ndarray | None = None,
+                 wf: float = 0.0, wdf: float | None = None, gain: float = 1.0, iter_lim: int | None = None,
+                 reject_factor: float = 2.0, trust_region: str = "adaptive", atol: float = 1e-12, btol: float = 1e-12,
+                 *, we: float | np.ndarray | None = None):
+        self.weight, self.wf, wdf = _check_weights(_legacy_weight(weight, we), wf, wdf)
         if iter_lim is not None and (isinstance(iter_lim, bool) or not float(iter_lim).is_integer() or iter_lim < 1):
             raise ValueError(f"iter_lim must be a positive integer or None, got {iter_lim!r}")
         for name, value in (("atol", atol), ("btol", btol)):
@@ -389,7 +417,7 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
         self.trust_region = _check_trust_region(trust_region)
         self.model_loop = _model_loop(model, controller, Ts)
         self._scale = _max_gain(self.model_loop.SP)
-        scale = float(np.max(self.we)) * self._scale**2
+        scale = float(np.max(self.weight)) * self._scale**2
         start = 0.01 * scale if wdf is None else wdf
         self.trust = TrialTrustRegion(scale, start / scale, adaptive=trust_region == "adaptive")
         self.iter_lim = None if iter_lim is None else int(iter_lim)
@@ -407,7 +435,8 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
         u = env.unwrapped
         if not isinstance(u.basis, FreeSignal):
             raise ValueError("LiftedILC needs an env with basis=ratff_gym.FreeSignal() (theta is f itself)")
-        options.setdefault("we", u.weight)
+        if "we" not in options:
+            options.setdefault("weight", u.weight)
         return cls(u.N, u.controller, u.Ts, model, **options)
 
     def _on_reset(self) -> None:
@@ -423,12 +452,12 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
         return e_base - self.model_loop.SP.apply(f - f_base)
 
     def solve(self, e_tilde: np.ndarray, f_prev: np.ndarray, wdf: float) -> tuple[np.ndarray, dict]:
-        """argmin_f we ||e_tilde - SP_hat f||^2 + wf ||f||^2 + wdf ||f - f_prev||^2 by LSQR (filtering only)."""
+        """argmin_f weight ||e_tilde - SP_hat f||^2 + wf ||f||^2 + wdf ||f - f_prev||^2 by LSQR (filtering only)."""
         SP = self.model_loop.SP
         n = f_prev.size
         g = self._scale
         reg = self.wf + wdf
-        sw = np.sqrt(self.we)
+        sw = np.sqrt(self.weight)
 
         def matvec(x):  # x = g f: the operator has unit gain in its first block
             out = sw * SP.apply(x) / g
@@ -453,4 +482,5 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
         return self.solve(e_tilde, f_base, wdf)
 
     def _update(self, r, e, y, f_j, info):
-        return self._tr_update(r, e, f_j)
+        with single_threaded_blas():
+            return self._tr_update(r, e, f_j)

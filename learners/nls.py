@@ -7,7 +7,7 @@ Every learner in the papers predicts the next trial's error as
 where G is SP (the oracle, with the true plant) or a model of it (ILC); IV replaces G r by data
 (``learners.iv``). The criterion (Bolder et al. (3)) is
 
-    J(theta) = we ||e_hat||^2_W + wf ||f(theta)||^2 + wdf ||f(theta) - f_j||^2.
+    J(theta) = weight ||e_hat||^2_W + wf ||f(theta)||^2 + wdf ||f(theta) - f_j||^2.
 
 ``sm_step`` is one Steiglitz-McBride-like step of Bolder's Procedure 5 / Blanken's Procedure 1 (B^-1 of
 the previous iterate frozen as a weight); ``levenberg_marquardt`` minimises J itself with an analytic
@@ -16,7 +16,7 @@ Jacobian. Everything is filtering (O(N)) and scaled least squares.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,11 +37,12 @@ class Prediction:
     r: np.ndarray
     e_tilde: np.ndarray
     f_prev: np.ndarray
-    we: float | np.ndarray = 1.0
+    weight: float | np.ndarray = 1.0
     wf: float = 0.0
     wdf: float = 0.0
     psi_a_r: np.ndarray | None = None
     g_psi_a_r: np.ndarray | None = None
+    _psi_b: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.psi_a_r is None:
@@ -59,7 +60,8 @@ class Prediction:
         with np.errstate(over="ignore", invalid="ignore"):
             f = self.feedforward(theta)
             e_hat = self.e_tilde - self.G.apply(f)
-            J = float(np.sum(self.we * e_hat**2) + self.wf * np.sum(f**2) + self.wdf * np.sum((f - self.f_prev) ** 2))
+            J = float(np.sum(self.weight * e_hat**2) + self.wf * np.sum(f**2)
+                      + self.wdf * np.sum((f - self.f_prev) ** 2))
         return e_hat, f, (J if np.isfinite(J) else np.inf)
 
     def cost(self, theta: np.ndarray) -> float:
@@ -71,8 +73,8 @@ class Prediction:
 
     def _stack(self, Xe: np.ndarray, te: np.ndarray, Xf: np.ndarray, tf: np.ndarray, Xdf: np.ndarray,
                tdf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rows sqrt(we) [Xe | te], sqrt(wf) [Xf | tf], sqrt(wdf) [Xdf | tdf] of one least-squares problem."""
-        sw = np.sqrt(np.asarray(self.we, dtype=float))
+        """Rows sqrt(weight) [Xe | te], sqrt(wf) [Xf | tf], sqrt(wdf) [Xdf | tdf] of one least-squares problem."""
+        sw = np.sqrt(np.asarray(self.weight, dtype=float))
         rows, rhs = [Xe * (sw[:, None] if sw.ndim else sw)], [te * sw]
         if self.wf > 0:
             rows.append(np.sqrt(self.wf) * Xf)
@@ -82,24 +84,39 @@ class Prediction:
             rhs.append(np.sqrt(self.wdf) * tdf)
         return np.vstack(rows), np.concatenate(rhs)
 
+    def _denominator_columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Psi_B e_tilde, Psi_B f_j): fixed during one update, so computed once."""
+        if self._psi_b is None:
+            b = self.basis
+            self._psi_b = (b.denominator_regressors(self.e_tilde), b.denominator_regressors(self.f_prev))
+        return self._psi_b
+
     def sm_step(self, theta_k: np.ndarray, prefilter: bool = True) -> np.ndarray:
         """Minimiser of J with B(theta)^-1 replaced by the frozen B(theta_k)^-1 (Bolder Thm 4):
         e_hat ~ B_k^-1 [e_tilde - (G Psi_A r) theta_A + (Psi_B e_tilde) theta_B], f ~ B_k^-1 Psi_A r
         theta_A and, for the change of f in the same equation-error form, f - f_j ~ B_k^-1 [Psi_A r
         theta_A - f_j - (Psi_B f_j) theta_B]; all three are exact at a fixed point theta = theta_k.
-        ``prefilter=False`` drops B_k^-1 (extended FIR, Bolder IV-B)."""
+        ``prefilter=False`` drops B_k^-1 (extended FIR, Bolder IV-B). Only the terms with a positive
+        weight are formed, and B_k^-1 filters all their columns in one pass."""
         b = self.basis
-        zeros_b = np.zeros((self.r.size, b.n_b))
-        cols = [np.hstack([self.g_psi_a_r, -b.denominator_regressors(self.e_tilde)]),
-                np.hstack([self.psi_a_r, zeros_b]),
-                np.hstack([self.psi_a_r, -b.denominator_regressors(self.f_prev)])]
-        targets = [self.e_tilde, np.zeros(self.r.size), self.f_prev]
+        n_rows, n_p = self.r.size, b.n_params
+        psi_b_e, psi_b_f = self._denominator_columns()
+        # one block [columns | target] per term of J, with the square root of its weight
+        blocks = [(np.hstack([self.g_psi_a_r, -psi_b_e, self.e_tilde[:, None]]), np.sqrt(np.asarray(self.weight,
+                                                                                                     dtype=float)))]
+        if self.wf > 0:
+            blocks.append((np.hstack([self.psi_a_r, np.zeros((n_rows, b.n_b + 1))]), np.sqrt(self.wf)))
+        if self.wdf > 0:
+            blocks.append((np.hstack([self.psi_a_r, -psi_b_f, self.f_prev[:, None]]), np.sqrt(self.wdf)))
+        columns = np.hstack([blk for blk, _ in blocks])
         if prefilter and b.is_rational:
-            inv = b.inverse_denominator(theta_k)
-            cols = [inv.apply(c.T).T for c in cols]
-            targets = [inv.apply(t) for t in targets]
-        A, rhs = self._stack(cols[0], targets[0], cols[1], targets[1], cols[2], targets[2])
-        return scaled_lstsq(A, rhs)
+            columns = b.inverse_denominator(theta_k).apply(columns.T).T
+        rows = []
+        for k, (_, sw) in enumerate(blocks):
+            blk = columns[:, k * (n_p + 1):(k + 1) * (n_p + 1)]
+            rows.append(blk * (sw[:, None] if np.ndim(sw) else sw))
+        A = np.vstack(rows)
+        return scaled_lstsq(A[:, :n_p], A[:, n_p])
 
     def jacobian(self, theta: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(d e_hat / d theta, d f / d theta) at theta, by filtering (columns)."""
@@ -223,7 +240,7 @@ def _cross_residuals(pred_a: Prediction, pred_b: Prediction, theta: np.ndarray):
     try:
         with np.errstate(over="ignore", invalid="ignore"):
             (e_a, f_a, _), (e_b, f_b, _) = pred_a.residuals(theta), pred_b.residuals(theta)
-            J = float(np.sum(pred_a.we * e_a * e_b))
+            J = float(np.sum(pred_a.weight * e_a * e_b))
     except UnitCircleRootError:
         return np.inf, None
     return (J if np.isfinite(J) else np.inf), (e_a, f_a, e_b, f_b)
@@ -237,8 +254,8 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
     g = D_a^T b + D_b^T a and H = (D_a^T D_b + D_b^T D_a) / 2; each step solves (H + lam I) d = -g / 2 in
     scaled columns and is taken only if it lowers the cross cost. Squares of one data set would carry
     the noise energy ||C_ff(theta) n_w||^2, which depends on theta and biases the minimiser; the cross
-    product of independent data sets has no such term. Only we is used (wf = wdf = 0)."""
-    we = np.asarray(pred_a.we, dtype=float)
+    product of independent data sets has no such term. Only weight is used (wf = wdf = 0)."""
+    weight = np.asarray(pred_a.weight, dtype=float)
 
     def evaluate(theta):
         return _cross_residuals(pred_a, pred_b, theta)
@@ -249,8 +266,8 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
         s = np.sqrt(np.linalg.norm(D_a, axis=0) * np.linalg.norm(D_b, axis=0))
         s[s == 0] = 1.0
         D_a, D_b = D_a / s, D_b / s
-        W_a = D_a * (we[:, None] if we.ndim else we)
-        W_b = D_b * (we[:, None] if we.ndim else we)
+        W_a = D_a * (weight[:, None] if weight.ndim else weight)
+        W_b = D_b * (weight[:, None] if weight.ndim else weight)
         g = W_a.T @ e_b + W_b.T @ e_a
         H = W_a.T @ D_b
         H = 0.5 * (H + H.T)
@@ -289,7 +306,7 @@ class TrialTrustRegion:
 
     def __init__(self, scale: float, start: float, adaptive: bool = True, loosen: float = 100.0,
                  tighten: float = 10.0, agree: float = 0.8, poor: float = 0.25, floor: float = 1e-6,
-                 restart: float = 1e-4, model_floor: float = 1.0, memory: float = 1.0):
+                 restart: float = 1e-4, model_floor: float = 1.0, memory: float = 0.0):
         self.scale, self.start, self.adaptive = float(scale), float(start), bool(adaptive)
         self.loosen, self.tighten, self.agree, self.poor = float(loosen), float(tighten), float(agree), float(poor)
         self.floor, self.restart = float(floor), float(restart)
@@ -316,10 +333,17 @@ class TrialTrustRegion:
         if self.mu < self.floor:
             self.mu = 0.0
 
-    def judge(self, J_base: float, J_pred: float, J_meas: float, tol: float, eps2: float = 0.0) -> str:
+    def judge(self, J_base: float, J_pred: float, J_meas: float, tol: float, eps2: float = np.nan) -> str:
+        """Update mu (and the model-error estimate) from one trial; returns the verdict (see ``_judge``).
+
+        ``eps2`` is the squared relative model error measured along the step just tried (nan: not
+        measured, e.g. a step within the noise). After a trial that agreed with its prediction the
+        estimate follows the latest step, ``eps2 = max(eps2_new, memory * eps2_old)``; after a step
+        back it keeps the largest seen, since the step that failed is the one tried again, shorter."""
         verdict = self._judge(J_base, J_pred, J_meas, tol)
         if self.adaptive and np.isfinite(eps2):
-            self.eps2 = max(eps2, self.memory * self.eps2)
+            keep = 1.0 if verdict == "step back" else self.memory
+            self.eps2 = max(eps2, keep * self.eps2)
         if self.adaptive:
             self.mu = max(self.mu, self.model_floor * self.eps2)
         return verdict

@@ -79,7 +79,7 @@ def _numerator_fit(pred: Prediction, theta_b: np.ndarray | None) -> np.ndarray:
     if theta_b is not None and b.n_b:
         inv = b.inverse_denominator(np.concatenate([np.zeros(b.n_a), tb]))
         cols = inv.apply(cols.T).T
-    sw = np.sqrt(np.asarray(pred.we, dtype=float))
+    sw = np.sqrt(np.asarray(pred.weight, dtype=float))
     ta = scaled_lstsq(cols * (sw[:, None] if sw.ndim else sw), pred.e_tilde * sw)
     return np.concatenate([ta, tb])
 

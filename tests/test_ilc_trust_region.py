@@ -107,7 +107,7 @@ def test_lifted_ilc_ten_percent_model_error_never_oscillates():
 # ---------------------------------------------------------------------- the SM step's W_df term (issue 16)
 @pytest.mark.parametrize("basis", [Polynomial(), Rational()], ids=["polynomial", "rational"])
 def test_sm_step_with_only_the_change_weight_returns_theta_j(basis):
-    """With we = wf = 0 and W_df > 0, J = W_df ||f(theta) - f_j||^2 is minimised by theta_j itself; the
+    """With weight = wf = 0 and W_df > 0, J = W_df ||f(theta) - f_j||^2 is minimised by theta_j itself; the
     SM step must return it (a flipped sign, penalising ||f + f_j||, gives another theta)."""
     env = wafer_env("rational" if basis.is_rational else "polynomial", 0.0)
     u = env.unwrapped
@@ -117,7 +117,7 @@ def test_sm_step_with_only_the_change_weight_returns_theta_j(basis):
     model_sp = learners.BasisILC.for_env(env, model=wrong_wafer_model()).model_loop.SP
     f_j = b.apply(theta_j, r)
     e_tilde = np.random.default_rng(0).standard_normal(r.size) * 1e-6
-    pred = Prediction(b, model_sp, r, e_tilde, f_j, we=0.0, wf=0.0, wdf=1.0)
+    pred = Prediction(b, model_sp, r, e_tilde, f_j, weight=0.0, wf=0.0, wdf=1.0)
     theta = pred.sm_step(theta_j)
     np.testing.assert_allclose(theta, theta_j, rtol=1e-6, atol=1e-9 * np.max(np.abs(theta_j)))
 
@@ -143,8 +143,25 @@ def test_trust_region_model_error_floor_and_robust_cost():
     assert tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.04) == "loosen"
     assert tr.eps2 == 0.04 and tr.mu == 0.04 and not tr.can_narrow()  # loosened, but not below the floor
     assert tr.robust_cost(0.01, 1.0) == pytest.approx((0.1 + 0.2) ** 2)
-    tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.01)
-    assert tr.eps2 == 0.04 and tr.mu == 0.04  # the largest model error seen on the task is remembered
+    tr.judge(1.0, 0.01, 0.011, tol=0.0)  # nothing measured (a step within the noise): the estimate stays
+    assert tr.eps2 == 0.04
+    tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.01)  # a trial that agreed: the floor follows the latest step
+    assert tr.eps2 == 0.01 and tr.mu == pytest.approx(0.01)
+    tr.judge(1.0, 0.01, 2.0, tol=0.0, eps2=1e-4)  # a step back keeps the largest error seen
+    assert tr.eps2 == 0.01 and tr.mu >= 0.01
+    remembering = TrialTrustRegion(scale=1.0, start=0.0, memory=1.0)
+    remembering.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.04)
+    remembering.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.01)
+    assert remembering.eps2 == 0.04
+
+
+def test_the_former_weight_keyword_still_works():
+    env = wafer_env("rational")
+    with pytest.warns(DeprecationWarning, match="weight"):
+        agent = learners.BasisILC.for_env(env, model=wrong_wafer_model(), we=2.0)
+    assert agent.weight == 2.0
+    with pytest.raises(ValueError, match="weight"):
+        learners.BasisILC.for_env(env, model=wrong_wafer_model(), we=2.0, weight=1.0)
 
 
 def test_noise_tolerance_grows_with_noise_and_cost():
@@ -179,22 +196,29 @@ def test_lifted_lsqr_solves_the_norm_optimal_problem_exactly_on_small_n():
 
 
 # ---------------------------------------------------------------------- weights and options (issue 13)
-@pytest.mark.parametrize("options", [{"wf": -1.0}, {"wf": np.nan}, {"wdf": -1e-3}, {"wdf": np.inf}, {"we": 0.0},
-                                     {"we": -1.0}, {"we": np.nan}, {"wf": "0"}, {"trust_region": "loose"},
-                                     {"max_iter": 0}, {"tol": np.nan}, {"tol": 0.0}],
+@pytest.mark.parametrize("options", [{"wf": -1.0}, {"wf": np.nan}, {"wdf": -1e-3}, {"wdf": np.inf},
+                                     {"weight": 0.0}, {"weight": -1.0}, {"weight": np.nan}, {"wf": "0"},
+                                     {"trust_region": "loose"}, {"max_iter": 0}, {"tol": np.nan}, {"tol": 0.0}],
                          ids=lambda o: f"{next(iter(o))}={next(iter(o.values()))!r}")
 def test_basis_ilc_refuses_nonsense_options(options):
     with pytest.raises(ValueError, match=next(iter(options))):
         learners.BasisILC.for_env(wafer_env("rational"), model=wrong_wafer_model(), **options)
 
 
-@pytest.mark.parametrize("options", [{"wf": -1.0}, {"wdf": -1.0}, {"we": -1.0}, {"iter_lim": 0}, {"atol": 0.0},
+@pytest.mark.parametrize("options", [{"wf": -1.0}, {"wdf": -1.0}, {"weight": -1.0}, {"iter_lim": 0}, {"atol": 0.0},
                                      {"trust_region": None}],
                          ids=lambda o: next(iter(o)))
 def test_lifted_ilc_refuses_nonsense_options(options):
     env = gym.make(WAFER_ID, basis=FreeSignal())
     with pytest.raises(ValueError, match=next(iter(options))):
         learners.LiftedILC.for_env(env, model=wrong_wafer_model(), **options)
+
+
+@pytest.mark.parametrize("options", [{"optimal": True}, {"prefilter": True}], ids=lambda o: next(iter(o)))
+def test_extended_fir_refuses_what_it_cannot_honour(options):
+    with pytest.raises(ValueError, match=next(iter(options))):
+        learners.ExtendedFIR.for_env(wafer_env("rational"), model=wrong_wafer_model(), **options)
+    learners.ExtendedFIR.for_env(wafer_env("rational"), model=wrong_wafer_model(), optimal=False)
 
 
 def test_the_env_stays_usable_after_a_refused_option():

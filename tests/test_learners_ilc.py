@@ -93,7 +93,7 @@ def test_basis_ilc_extrapolates_to_a_second_reference(basis):
 
 def test_default_trust_region():
     """wdf defaults to 0 for a polynomial basis and to a positive trust region (``default_wdf()``, a
-    multiple of we max|SP_hat|^2) for a rational one."""
+    multiple of weight max|SP_hat|^2) for a rational one."""
     model = wrong_wafer_model()
     poly = learners.BasisILC.for_env(wafer_env("polynomial"), model=model)
     rat = learners.BasisILC.for_env(wafer_env("rational"), model=model)
@@ -129,7 +129,7 @@ BOLDER_TRIALS = 80
 
 def _bolder_learners():
     model = plants.BOLDER.perturbed(1.1, 0.9, 1.1).plant()
-    opts = {"we": 1e3, "wf": 0.0, "wdf": 0.0}
+    opts = {"weight": 1e3, "wf": 0.0, "wdf": 0.0}
     return {
         "FIR": (Polynomial([1, 2, 3, 4], tau=1.0), lambda env: learners.BasisILC.for_env(env, model=model, **opts)),
         "extended FIR": (Rational([1, 2], [1, 2], tau=1.0),
