@@ -125,7 +125,7 @@ class _TrialTrustRegionMixin:
                 resolvable = self._base[2] - self._proposal[1] > 10 * self._tolerance(self._base[2], e.size)
                 extra = self._discrepancy(r, e, theta_j) if resolvable else {}
                 verdict = self.trust.judge(self._base[2], self._proposal[1], J, self._tolerance(self._base[2], e.size),
-                                           extra.get("eps2", np.nan))
+                                           extra.get("eps2", np.nan), extra.get("step_energy", np.nan))
             else:
                 verdict = "restart: the applied theta is not the one proposed"
         if verdict != "step back":
@@ -146,12 +146,14 @@ class _TrialTrustRegionMixin:
                 step = float(np.sum((self._feedforward(desired, r) - f_b) ** 2))
             except UnitCircleRootError:
                 step = np.inf
-            robust = self.trust.robust_cost(J_pred, step / float(np.max(self.weight)))
-            # a step whose worst case (with the largest model error seen) could raise the cost is shortened
-            if robust <= J_b or not self.trust.can_narrow():
+            energy = step / float(np.max(self.weight))
+            robust = self.trust.robust_cost(J_pred, energy)
+            # a step whose worst case (with the model error measured at its size) could raise the cost is
+            # shortened: re-solved straight at that model-error floor
+            if robust <= J_b or not self.trust.can_narrow(energy):
                 break
             previous = (desired, record, J_pred, robust, wdf, self.trust.mu)
-            self.trust.mu = self.trust.model_floor * self.trust.eps2  # straight to the model-error floor
+            self.trust.mu = self.trust.model_floor * self.trust.model_error(energy)
         self._proposal = (desired.copy(), J_pred)
         target = theta_j + (desired - theta_j) / self.gain
         record.update(trust_region=verdict, wdf=wdf, robust_cost=robust, mu=self.trust.mu, predicted_error_cost=J_pred,
@@ -167,16 +169,26 @@ class _TrialTrustRegionMixin:
             return {}
         df = self._feedforward(theta_j, r) - self._feedforward(theta_b, r)
         d2 = float(np.sum((e - e_hat) ** 2)) - 2 * e.size * (self._noise_var or 0.0)
-        den = self.trust.scale / float(np.max(self.weight)) * float(np.sum(df * df))
-        return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan}
+        energy = float(np.sum(df * df)) / float(np.max(self.weight))
+        den = self.trust.scale * energy
+        return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan, "step_energy": energy}
 
     def observe(self, obs, reward, terminated, truncated, info) -> None:
         super().observe(obs, reward, terminated, truncated, info)
         if self.last_update.get("rejected") and self.trust.adaptive:
-            # the agent's safeguard went back to the best theta: that trial becomes the base, tighter
+            # the agent's safeguard went back to the best theta: that trial becomes the base, tighter, and
+            # the model error the failed step showed bounds every later step of the task
+            extra = {}
+            applied = np.asarray(info.get("theta", self.theta), dtype=float)
+            if self._base is not None and self._proposal is not None and np.allclose(applied, self._proposal[0]):
+                r, e = np.asarray(obs["r"], dtype=float), np.asarray(obs["e"], dtype=float)
+                with single_threaded_blas():
+                    extra = self._discrepancy(r, e, applied)
+                self.trust.failed(extra.get("eps2", np.nan))
             self.trust.narrow()
+            self.trust.mu = max(self.trust.mu, self.trust.model_floor * self.trust.eps2)
             self._proposal = None
-            self.last_update.update(trust_region="rejected: tighten", mu=self.trust.mu)
+            self.last_update.update(trust_region="rejected: tighten", mu=self.trust.mu, **extra)
 
 
 class BasisILC(_TrialTrustRegionMixin, Agent):
@@ -211,14 +223,21 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
       tolerance mu / 10 (a stalled prediction must not freeze the iteration);
     - *model-error floor* (``robust``, default for rational bases and LiftedILC): every step resolvable
       above the noise measures eps2 = ||e_meas - e_hat||^2 / (max|SP_hat|^2 ||f - f_base||^2), a lower
-      bound on the squared relative model error along that step; mu never goes below the largest eps2
-      seen on the task. Reason: ||(SP - SP_hat) df||^2 <= eps^2 max|SP_hat|^2 ||df||^2, so with
-      W_df >= eps^2 weight max|SP_hat|^2 the trust-region penalty covers the worst effect of the model error
-      on the step. A proposal whose worst case (sqrt(J_pred) + eps ||SP_hat|| ||df||)^2 exceeds J_base is
-      re-solved at the floor. Without the floor a 10 %-wrong model loosened into a trial 5x worse (and
-      into a worse basin, 430 x the oracle, on another noise seed). For a polynomial basis the floor is
-      off: the Thm 2 update is one linear least squares that converged monotonically with 10 % model
-      errors on every built-in stage, and the floor slowed it 20x.
+      bound on the squared relative model error along that step. Reason: ||(SP - SP_hat) df||^2 <=
+      eps^2 max|SP_hat|^2 ||df||^2, so with W_df >= eps^2 weight max|SP_hat|^2 the penalty of (3) on the
+      step covers the worst effect of the model error on it. mu never goes below the eps2 of the latest
+      step that agreed with its prediction, nor below that of any step that failed (a step back, or the
+      agent's safeguard). A proposal is checked with the error measured at its own size: its worst case
+      (sqrt(J_pred) + eps ||SP_hat|| ||df||)^2, with eps2 the largest measured along any step of the task
+      no larger than it (``nls.TrialTrustRegion.model_error``), must not exceed J_base, else it is
+      re-solved at that floor. Why by size: the relative model error grows with the step. The first
+      steps from feedback only are large and measure an eps2 one to three decades above the small
+      steps near convergence; holding W_df at the largest error seen slowed convergence by decades
+      (BolderMotion, 10 % model error: 2.8e4 instead of 28 x the oracle by trial 10), while following
+      only the latest small step let a large step into another basin through (default stage, 10 %
+      model, W_df started at 0: one trial 27 x worse than the one before). For a polynomial basis the
+      floor is off: the Thm 2 update (7) is one linear least squares that converged monotonically with
+      10 % model errors on every built-in stage, and the floor slowed it.
 
     Comparing decades rather than the LM gain ratio (J_base - J_meas)/(J_base - J_pred) matters at the
     trial level: from feedback only a 10 %-wrong model still achieves 99.6 % of the predicted reduction

@@ -298,25 +298,29 @@ class TrialTrustRegion:
       (mu / ``loosen``; below ``floor`` mu becomes 0, Bolder's plain update), ``alpha < poor`` tightens,
       anything in between keeps mu. A prediction whose improvement is within ``tol`` (a stall)
       divides mu by 10.
-    - mu never goes below ``model_floor`` x the largest ``eps2`` passed in on the task (a measured
-      lower bound on the squared relative model error; ``robust_cost`` uses it to bound a proposal).
+    - mu never goes below ``model_floor`` x ``eps2``, a measured lower bound on the squared relative
+      model error: that of the latest step that agreed, at least that of any step that failed. A
+      proposal is bounded with the error measured at its own size (``model_error``, ``robust_cost``);
+      ``learners.ilc.BasisILC`` gives the reasoning.
 
     ``adaptive=False`` keeps mu = ``start`` for ever (the papers' fixed W_df). mu and every factor are
     relative to ``scale`` (m^2 / N^2 units of W_df per unit mu)."""
 
     def __init__(self, scale: float, start: float, adaptive: bool = True, loosen: float = 100.0,
                  tighten: float = 10.0, agree: float = 0.8, poor: float = 0.25, floor: float = 1e-6,
-                 restart: float = 1e-4, model_floor: float = 1.0, memory: float = 0.0):
+                 restart: float = 1e-4, model_floor: float = 1.0):
         self.scale, self.start, self.adaptive = float(scale), float(start), bool(adaptive)
         self.loosen, self.tighten, self.agree, self.poor = float(loosen), float(tighten), float(agree), float(poor)
         self.floor, self.restart = float(floor), float(restart)
-        self.model_floor, self.memory = float(model_floor), float(memory)
+        self.model_floor = float(model_floor)
         self.reset()
 
     def reset(self) -> None:
         """Back to mu = start (a new task)."""
         self.mu = self.start
         self.eps2 = 0.0
+        self.eps2_failed = 0.0
+        self._measured: list[tuple[float, float]] = []
 
     @property
     def wdf(self) -> float:
@@ -333,30 +337,53 @@ class TrialTrustRegion:
         if self.mu < self.floor:
             self.mu = 0.0
 
-    def judge(self, J_base: float, J_pred: float, J_meas: float, tol: float, eps2: float = np.nan) -> str:
-        """Update mu (and the model-error estimate) from one trial; returns the verdict (see ``_judge``).
+    def judge(self, J_base: float, J_pred: float, J_meas: float, tol: float, eps2: float = np.nan,
+              step_energy: float = np.nan) -> str:
+        """Update mu (and the model-error estimates) from one trial; returns the verdict (see ``_judge``).
 
-        ``eps2`` is the squared relative model error measured along the step just tried (nan: not
-        measured, e.g. a step within the noise). After a trial that agreed with its prediction the
-        estimate follows the latest step, ``eps2 = max(eps2_new, memory * eps2_old)``; after a step
-        back it keeps the largest seen, since the step that failed is the one tried again, shorter."""
+        ``eps2`` is the squared relative model error measured along the step just tried, of energy
+        ``step_energy`` = ||f - f_base||^2 / max(weight) (N^2; nan: not measured, e.g. a step within the
+        noise). A step that agreed is remembered with its energy (``model_error``); the error of a step
+        that failed is kept for every later step of the task (``failed``)."""
         verdict = self._judge(J_base, J_pred, J_meas, tol)
         if self.adaptive and np.isfinite(eps2):
-            keep = 1.0 if verdict == "step back" else self.memory
-            self.eps2 = max(eps2, keep * self.eps2)
+            if verdict == "step back":
+                self.failed(eps2)
+            else:
+                self.eps2 = max(eps2, self.eps2_failed)
+                if np.isfinite(step_energy):
+                    self._measured.append((float(step_energy), float(eps2)))
         if self.adaptive:
             self.mu = max(self.mu, self.model_floor * self.eps2)
         return verdict
 
+    def failed(self, eps2: float) -> None:
+        """A step with squared relative model error ``eps2`` raised the cost: from now on no step of the
+        task is judged with a smaller model error."""
+        if np.isfinite(eps2):
+            self.eps2_failed = max(self.eps2_failed, float(eps2))
+            self.eps2 = max(self.eps2, self.eps2_failed)
+
+    def model_error(self, step_energy: float) -> float:
+        """The squared relative model error a step of energy ``step_energy`` (N^2) is judged with: the
+        largest measured along any step of the task that was no larger, at least the latest estimate
+        ``eps2`` (which includes the errors of failed steps). Model errors grow with the size of the
+        step (a large step reaches the frequencies and modes where the model is least accurate), so a
+        step as large as an early one gets the early, larger error and a small late step the error
+        measured at its own size."""
+        same_size = [e for E, e in self._measured if E <= step_energy]
+        return max([self.eps2, *same_size])
+
     def robust_cost(self, J_pred: float, step_energy: float) -> float:
         """(sqrt(J_pred) + eps sqrt(scale ||f - f_base||^2))^2: the predicted cost plus the largest effect a
-        relative model error eps (``eps2``, the largest seen) can have on the step (triangle inequality);
-        ``step_energy`` is ||f - f_base||^2 (N^2)."""
-        return float((np.sqrt(J_pred) + np.sqrt(self.eps2 * self.scale * step_energy)) ** 2)
+        relative model error eps (``model_error(step_energy)``) can have on the step (triangle
+        inequality); ``step_energy`` is ||f - f_base||^2 / max(weight) (N^2)."""
+        eps2 = self.model_error(step_energy)
+        return float((np.sqrt(J_pred) + np.sqrt(eps2 * self.scale * step_energy)) ** 2)
 
-    def can_narrow(self) -> bool:
-        """Whether mu is still below the model-error floor ``model_floor * eps2``."""
-        return self.adaptive and self.mu < self.model_floor * self.eps2
+    def can_narrow(self, step_energy: float = 0.0) -> bool:
+        """Whether mu is still below the model-error floor ``model_floor * model_error(step_energy)``."""
+        return self.adaptive and self.mu < self.model_floor * self.model_error(step_energy)
 
     def _judge(self, J_base: float, J_pred: float, J_meas: float, tol: float) -> str:
         """Update mu from one trial; returns the verdict: 'fixed', 'step back', 'loosen', 'tighten',

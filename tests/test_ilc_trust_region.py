@@ -140,19 +140,22 @@ def test_trust_region_verdicts():
 
 def test_trust_region_model_error_floor_and_robust_cost():
     tr = TrialTrustRegion(scale=1.0, start=0.0)
-    assert tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.04) == "loosen"
+    assert tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.04, step_energy=1.0) == "loosen"
     assert tr.eps2 == 0.04 and tr.mu == 0.04 and not tr.can_narrow()  # loosened, but not below the floor
     assert tr.robust_cost(0.01, 1.0) == pytest.approx((0.1 + 0.2) ** 2)
     tr.judge(1.0, 0.01, 0.011, tol=0.0)  # nothing measured (a step within the noise): the estimate stays
     assert tr.eps2 == 0.04
-    tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.01)  # a trial that agreed: the floor follows the latest step
-    assert tr.eps2 == 0.01 and tr.mu == pytest.approx(0.01)
-    tr.judge(1.0, 0.01, 2.0, tol=0.0, eps2=1e-4)  # a step back keeps the largest error seen
-    assert tr.eps2 == 0.01 and tr.mu >= 0.01
-    remembering = TrialTrustRegion(scale=1.0, start=0.0, memory=1.0)
-    remembering.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.04)
-    remembering.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.01)
-    assert remembering.eps2 == 0.04
+    tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.01, step_energy=0.01)  # a smaller step that agreed
+    assert tr.eps2 == 0.01 and tr.mu == pytest.approx(0.01)  # the floor follows the latest step
+    assert tr.model_error(0.001) == 0.01 and tr.model_error(0.5) == 0.01
+    assert tr.model_error(1.0) == 0.04  # a step as large as the first is judged with the first's error
+    assert tr.robust_cost(0.01, 1.0) == pytest.approx((0.1 + 0.2) ** 2) and tr.can_narrow(1.0)
+    tr.judge(1.0, 0.01, 2.0, tol=0.0, eps2=0.02, step_energy=0.001)  # a step back: its error holds for all
+    assert tr.eps2 == 0.02 and tr.mu >= 0.02 and tr.model_error(1e-9) == 0.02
+    tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=1e-4, step_energy=1e-4)
+    assert tr.eps2 == 0.02
+    tr.reset()
+    assert tr.eps2 == 0.0 and tr.model_error(1.0) == 0.0
 
 
 def test_the_former_weight_keyword_still_works():
