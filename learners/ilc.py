@@ -403,7 +403,10 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
 
     W_df adapts to the trials by the rule of ``BasisILC`` (``trust_region="adaptive"``: step back,
     loosen or tighten from the measured against the predicted cost, and the model-error floor, which is
-    always on here). The defaults differ from BasisILC's: the trust region starts at
+    always on here), with two differences. The model-error floor is the largest error measured on the
+    task, not that of the latest step: f has N free samples, so one step says little about the
+    direction of the next (following the latest step let the non-collocated stage with a 10 % model
+    rise 16x from one trial to the next). And the trust region starts at
     ``wdf`` = 0.01 weight max|SP_hat|^2 (None), ten times BasisILC's rational start, because f has N
     free samples instead of a few parameters and a step can put energy at every frequency, where the
     model is least accurate. Without any trust region a 10 %-wrong model makes lifted ILC alternate
@@ -438,7 +441,7 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
         self._scale = _max_gain(self.model_loop.SP)
         scale = float(np.max(self.weight)) * self._scale**2
         start = 0.01 * scale if wdf is None else wdf
-        self.trust = TrialTrustRegion(scale, start / scale, adaptive=trust_region == "adaptive")
+        self.trust = TrialTrustRegion(scale, start / scale, adaptive=trust_region == "adaptive", follow_latest=False)
         self.iter_lim = None if iter_lim is None else int(iter_lim)
         self.atol, self.btol = float(atol), float(btol)
         super().__init__(N, None, gain, reject_factor)

@@ -299,7 +299,8 @@ class TrialTrustRegion:
       anything in between keeps mu. A prediction whose improvement is within ``tol`` (a stall)
       divides mu by 10.
     - mu never goes below ``model_floor`` x ``eps2``, a measured lower bound on the squared relative
-      model error: that of the latest step that agreed, at least that of any step that failed. A
+      model error: that of the latest step that agreed, at least that of any step that failed
+      (``follow_latest=False``: the largest measured on the task). A
       proposal is bounded with the error measured at its own size (``model_error``, ``robust_cost``);
       ``learners.ilc.BasisILC`` gives the reasoning.
 
@@ -308,11 +309,12 @@ class TrialTrustRegion:
 
     def __init__(self, scale: float, start: float, adaptive: bool = True, loosen: float = 100.0,
                  tighten: float = 10.0, agree: float = 0.8, poor: float = 0.25, floor: float = 1e-6,
-                 restart: float = 1e-4, model_floor: float = 1.0):
+                 restart: float = 1e-4, model_floor: float = 1.0,
+                 follow_latest: bool = True):
         self.scale, self.start, self.adaptive = float(scale), float(start), bool(adaptive)
         self.loosen, self.tighten, self.agree, self.poor = float(loosen), float(tighten), float(agree), float(poor)
         self.floor, self.restart = float(floor), float(restart)
-        self.model_floor = float(model_floor)
+        self.model_floor, self.follow_latest = float(model_floor), bool(follow_latest)
         self.reset()
 
     def reset(self) -> None:
@@ -350,7 +352,7 @@ class TrialTrustRegion:
             if verdict == "step back":
                 self.failed(eps2)
             else:
-                self.eps2 = max(eps2, self.eps2_failed)
+                self.eps2 = max(eps2, self.eps2_failed if self.follow_latest else self.eps2)
                 if np.isfinite(step_energy):
                     self._measured.append((float(step_energy), float(eps2)))
         if self.adaptive:

@@ -263,13 +263,12 @@ def test_noncollocated_iv_refuses_steps_that_raise_the_predicted_cost(noncolloca
     assert min(steps) < 1.0 and all(0.0 <= s <= 1.0 for s in steps), steps
 
 
-@pytest.mark.parametrize("learner", ["IV", "IV-optimal", pytest.param("ILC", marks=pytest.mark.xfail(
-    strict=True, reason="known regression of the adaptive trust region's model-error floor on this stage: "
-                        "rational ILC 1.5e-7 at trial 19 against polynomial 6.4e-8 (fixed W_df: 2.7e-8)"))])
+@pytest.mark.parametrize("learner", ["IV", "IV-optimal", "ILC"])
 def test_noncollocated_rational_no_worse_than_polynomial(noncollocated, learner):
     """After convergence (trial 19) rational is no worse. Measured normalised cost at trial 19: IV
-    rational 8.1e-12 vs polynomial 8.7e-8; IV-optimal 5.7e-12 vs 6.2e-8; ILC rational 2.7e-8 vs
-    polynomial 6.4e-8 (rational ILC converges more slowly under its trust region: 2.0e-7 at trial 9)."""
+    rational 8.1e-12 vs polynomial 8.7e-8; IV-optimal 5.7e-12 vs 6.2e-8; ILC polynomial 6.4e-8, which
+    rational ILC reaches since its trust region judges each step by the model error measured at the
+    step's size (holding the largest error of the task it ended at 1.5e-7)."""
     rational, polynomial = (normalized(noncollocated[learner, b]) for b in ("rational", "polynomial"))
     assert rational[-1] <= polynomial[-1]
 
