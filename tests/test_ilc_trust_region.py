@@ -75,8 +75,8 @@ def test_two_percent_model_error_rational_within_twice_the_oracle():
 def test_ten_percent_model_error_never_oscillates(start):
     """After trial 1 no trial costs more than 1.2 x the one before, even when the trust region starts at
     W_df = 0 (Bolder's plain update, which with a fixed W_df oscillates 23 <-> 580 x the oracle).
-    Measured trial 10 (seed 1): 20.7 (default start), 21.0 (start at 0; the fixed W_df = 0 oscillated
-    and ended at 53); max rise 1.00."""
+    Measured trial 10 (seed 1), start at 0: 19.8, max rise 1.00 (the fixed W_df = 0 oscillated and ended
+    at 53; a floor following only the latest step's model error let trial 6 rise 27x)."""
     c = wafer_run("rational", 0.1, wdf=start)
     assert max_rise(c) <= 1.2, c
     assert c[10] <= (21.0 if start is None else 25.0), c
@@ -237,9 +237,10 @@ def test_the_env_stays_usable_after_a_refused_option():
 @pytest.mark.parametrize("stage", ["bolder", "noncollocated"])
 @pytest.mark.parametrize("error", [0.0, 0.02, 0.1])
 def test_rational_ilc_targets_on_the_other_stages(stage, error):
-    """Measured (seed 0): Bolder exact 1.00 by trial 3, 2 %: 1.01 at trial 10, 10 %: monotone (2.8e4 x the
-    oracle at trial 10, slower than the fixed W_df's 5.4e3); non-collocated exact 1.01 by trial 3, 2 %:
-    6.6e3 x at trial 10 (fixed W_df: 1.5e4; the 2x target is missed there), 10 %: monotone (9.6e5 x)."""
+    """Measured (seed 0): Bolder exact 1.00 by trial 3, 2 %: 1.01 at trial 10, 10 %: monotone (28 x the
+    oracle at trial 10; fixed W_df 5.4e3, a floor at the largest model error of the task 2.9e4);
+    non-collocated exact 1.01 by trial 3, 2 %: 16 x at trial 10 (fixed W_df: 1.5e4; the 2x target is
+    missed there), 10 %: monotone (4.1e3 x)."""
     from experiments.model_error import sweep, targets_met
 
     row = sweep(STAGES[stage], [error], ["ILC rational"])[0]
