@@ -7,7 +7,7 @@ Every learner in the papers predicts the next trial's error as
 where G is SP (the oracle, with the true plant) or a model of it (ILC); IV replaces G r by data
 (``learners.iv``). The criterion (Bolder et al. (3)) is
 
-    J(theta) = we ||e_hat||^2_W + wf ||f(theta)||^2 + wdf ||f(theta) - f_j||^2.
+    J(theta) = weight ||e_hat||^2_W + wf ||f(theta)||^2 + wdf ||f(theta) - f_j||^2.
 
 ``sm_step`` is one Steiglitz-McBride-like step of Bolder's Procedure 5 / Blanken's Procedure 1 (B^-1 of
 the previous iterate frozen as a weight); ``levenberg_marquardt`` minimises J itself with an analytic
@@ -16,7 +16,7 @@ Jacobian. Everything is filtering (O(N)) and scaled least squares.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,11 +37,12 @@ class Prediction:
     r: np.ndarray
     e_tilde: np.ndarray
     f_prev: np.ndarray
-    we: float | np.ndarray = 1.0
+    weight: float | np.ndarray = 1.0
     wf: float = 0.0
     wdf: float = 0.0
     psi_a_r: np.ndarray | None = None
     g_psi_a_r: np.ndarray | None = None
+    _psi_b: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.psi_a_r is None:
@@ -59,7 +60,8 @@ class Prediction:
         with np.errstate(over="ignore", invalid="ignore"):
             f = self.feedforward(theta)
             e_hat = self.e_tilde - self.G.apply(f)
-            J = float(np.sum(self.we * e_hat**2) + self.wf * np.sum(f**2) + self.wdf * np.sum((f - self.f_prev) ** 2))
+            J = float(np.sum(self.weight * e_hat**2) + self.wf * np.sum(f**2)
+                      + self.wdf * np.sum((f - self.f_prev) ** 2))
         return e_hat, f, (J if np.isfinite(J) else np.inf)
 
     def cost(self, theta: np.ndarray) -> float:
@@ -71,8 +73,8 @@ class Prediction:
 
     def _stack(self, Xe: np.ndarray, te: np.ndarray, Xf: np.ndarray, tf: np.ndarray, Xdf: np.ndarray,
                tdf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rows sqrt(we) [Xe | te], sqrt(wf) [Xf | tf], sqrt(wdf) [Xdf | tdf] of one least-squares problem."""
-        sw = np.sqrt(np.asarray(self.we, dtype=float))
+        """Rows sqrt(weight) [Xe | te], sqrt(wf) [Xf | tf], sqrt(wdf) [Xdf | tdf] of one least-squares problem."""
+        sw = np.sqrt(np.asarray(self.weight, dtype=float))
         rows, rhs = [Xe * (sw[:, None] if sw.ndim else sw)], [te * sw]
         if self.wf > 0:
             rows.append(np.sqrt(self.wf) * Xf)
@@ -82,24 +84,39 @@ class Prediction:
             rhs.append(np.sqrt(self.wdf) * tdf)
         return np.vstack(rows), np.concatenate(rhs)
 
+    def _denominator_columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Psi_B e_tilde, Psi_B f_j): fixed during one update, so computed once."""
+        if self._psi_b is None:
+            b = self.basis
+            self._psi_b = (b.denominator_regressors(self.e_tilde), b.denominator_regressors(self.f_prev))
+        return self._psi_b
+
     def sm_step(self, theta_k: np.ndarray, prefilter: bool = True) -> np.ndarray:
         """Minimiser of J with B(theta)^-1 replaced by the frozen B(theta_k)^-1 (Bolder Thm 4):
         e_hat ~ B_k^-1 [e_tilde - (G Psi_A r) theta_A + (Psi_B e_tilde) theta_B], f ~ B_k^-1 Psi_A r
         theta_A and, for the change of f in the same equation-error form, f - f_j ~ B_k^-1 [Psi_A r
         theta_A - f_j - (Psi_B f_j) theta_B]; all three are exact at a fixed point theta = theta_k.
-        ``prefilter=False`` drops B_k^-1 (extended FIR, Bolder IV-B)."""
+        ``prefilter=False`` drops B_k^-1 (extended FIR, Bolder IV-B). Only the terms with a positive
+        weight are formed, and B_k^-1 filters all their columns in one pass."""
         b = self.basis
-        zeros_b = np.zeros((self.r.size, b.n_b))
-        cols = [np.hstack([self.g_psi_a_r, -b.denominator_regressors(self.e_tilde)]),
-                np.hstack([self.psi_a_r, zeros_b]),
-                np.hstack([self.psi_a_r, -b.denominator_regressors(self.f_prev)])]
-        targets = [self.e_tilde, np.zeros(self.r.size), self.f_prev]
+        n_rows, n_p = self.r.size, b.n_params
+        psi_b_e, psi_b_f = self._denominator_columns()
+        # one block [columns | target] per term of J, with the square root of its weight
+        blocks = [(np.hstack([self.g_psi_a_r, -psi_b_e, self.e_tilde[:, None]]), np.sqrt(np.asarray(self.weight,
+                                                                                                     dtype=float)))]
+        if self.wf > 0:
+            blocks.append((np.hstack([self.psi_a_r, np.zeros((n_rows, b.n_b + 1))]), np.sqrt(self.wf)))
+        if self.wdf > 0:
+            blocks.append((np.hstack([self.psi_a_r, -psi_b_f, self.f_prev[:, None]]), np.sqrt(self.wdf)))
+        columns = np.hstack([blk for blk, _ in blocks])
         if prefilter and b.is_rational:
-            inv = b.inverse_denominator(theta_k)
-            cols = [inv.apply(c.T).T for c in cols]
-            targets = [inv.apply(t) for t in targets]
-        A, rhs = self._stack(cols[0], targets[0], cols[1], targets[1], cols[2], targets[2])
-        return scaled_lstsq(A, rhs)
+            columns = b.inverse_denominator(theta_k).apply(columns.T).T
+        rows = []
+        for k, (_, sw) in enumerate(blocks):
+            blk = columns[:, k * (n_p + 1):(k + 1) * (n_p + 1)]
+            rows.append(blk * (sw[:, None] if np.ndim(sw) else sw))
+        A = np.vstack(rows)
+        return scaled_lstsq(A[:, :n_p], A[:, n_p])
 
     def jacobian(self, theta: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(d e_hat / d theta, d f / d theta) at theta, by filtering (columns)."""
@@ -223,7 +240,7 @@ def _cross_residuals(pred_a: Prediction, pred_b: Prediction, theta: np.ndarray):
     try:
         with np.errstate(over="ignore", invalid="ignore"):
             (e_a, f_a, _), (e_b, f_b, _) = pred_a.residuals(theta), pred_b.residuals(theta)
-            J = float(np.sum(pred_a.we * e_a * e_b))
+            J = float(np.sum(pred_a.weight * e_a * e_b))
     except UnitCircleRootError:
         return np.inf, None
     return (J if np.isfinite(J) else np.inf), (e_a, f_a, e_b, f_b)
@@ -237,8 +254,8 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
     g = D_a^T b + D_b^T a and H = (D_a^T D_b + D_b^T D_a) / 2; each step solves (H + lam I) d = -g / 2 in
     scaled columns and is taken only if it lowers the cross cost. Squares of one data set would carry
     the noise energy ||C_ff(theta) n_w||^2, which depends on theta and biases the minimiser; the cross
-    product of independent data sets has no such term. Only we is used (wf = wdf = 0)."""
-    we = np.asarray(pred_a.we, dtype=float)
+    product of independent data sets has no such term. Only weight is used (wf = wdf = 0)."""
+    weight = np.asarray(pred_a.weight, dtype=float)
 
     def evaluate(theta):
         return _cross_residuals(pred_a, pred_b, theta)
@@ -249,8 +266,8 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
         s = np.sqrt(np.linalg.norm(D_a, axis=0) * np.linalg.norm(D_b, axis=0))
         s[s == 0] = 1.0
         D_a, D_b = D_a / s, D_b / s
-        W_a = D_a * (we[:, None] if we.ndim else we)
-        W_b = D_b * (we[:, None] if we.ndim else we)
+        W_a = D_a * (weight[:, None] if weight.ndim else weight)
+        W_b = D_b * (weight[:, None] if weight.ndim else weight)
         g = W_a.T @ e_b + W_b.T @ e_a
         H = W_a.T @ D_b
         H = 0.5 * (H + H.T)
@@ -281,25 +298,31 @@ class TrialTrustRegion:
       (mu / ``loosen``; below ``floor`` mu becomes 0, Bolder's plain update), ``alpha < poor`` tightens,
       anything in between keeps mu. A prediction whose improvement is within ``tol`` (a stall)
       divides mu by 10.
-    - mu never goes below ``model_floor`` x the largest ``eps2`` passed in on the task (a measured
-      lower bound on the squared relative model error; ``robust_cost`` uses it to bound a proposal).
+    - mu never goes below ``model_floor`` x ``eps2``, a measured lower bound on the squared relative
+      model error: that of the latest step that agreed, at least that of any step that failed
+      (``follow_latest=False``: the largest measured on the task). A
+      proposal is bounded with the error measured at its own size (``model_error``, ``robust_cost``);
+      ``learners.ilc.BasisILC`` gives the reasoning.
 
     ``adaptive=False`` keeps mu = ``start`` for ever (the papers' fixed W_df). mu and every factor are
     relative to ``scale`` (m^2 / N^2 units of W_df per unit mu)."""
 
     def __init__(self, scale: float, start: float, adaptive: bool = True, loosen: float = 100.0,
                  tighten: float = 10.0, agree: float = 0.8, poor: float = 0.25, floor: float = 1e-6,
-                 restart: float = 1e-4, model_floor: float = 1.0, memory: float = 1.0):
+                 restart: float = 1e-4, model_floor: float = 1.0,
+                 follow_latest: bool = True):
         self.scale, self.start, self.adaptive = float(scale), float(start), bool(adaptive)
         self.loosen, self.tighten, self.agree, self.poor = float(loosen), float(tighten), float(agree), float(poor)
         self.floor, self.restart = float(floor), float(restart)
-        self.model_floor, self.memory = float(model_floor), float(memory)
+        self.model_floor, self.follow_latest = float(model_floor), bool(follow_latest)
         self.reset()
 
     def reset(self) -> None:
         """Back to mu = start (a new task)."""
         self.mu = self.start
         self.eps2 = 0.0
+        self.eps2_failed = 0.0
+        self._measured: list[tuple[float, float]] = []
 
     @property
     def wdf(self) -> float:
@@ -316,23 +339,53 @@ class TrialTrustRegion:
         if self.mu < self.floor:
             self.mu = 0.0
 
-    def judge(self, J_base: float, J_pred: float, J_meas: float, tol: float, eps2: float = 0.0) -> str:
+    def judge(self, J_base: float, J_pred: float, J_meas: float, tol: float, eps2: float = np.nan,
+              step_energy: float = np.nan) -> str:
+        """Update mu (and the model-error estimates) from one trial; returns the verdict (see ``_judge``).
+
+        ``eps2`` is the squared relative model error measured along the step just tried, of energy
+        ``step_energy`` = ||f - f_base||^2 / max(weight) (N^2; nan: not measured, e.g. a step within the
+        noise). A step that agreed is remembered with its energy (``model_error``); the error of a step
+        that failed is kept for every later step of the task (``failed``)."""
         verdict = self._judge(J_base, J_pred, J_meas, tol)
         if self.adaptive and np.isfinite(eps2):
-            self.eps2 = max(eps2, self.memory * self.eps2)
+            if verdict == "step back":
+                self.failed(eps2)
+            else:
+                self.eps2 = max(eps2, self.eps2_failed if self.follow_latest else self.eps2)
+                if np.isfinite(step_energy):
+                    self._measured.append((float(step_energy), float(eps2)))
         if self.adaptive:
             self.mu = max(self.mu, self.model_floor * self.eps2)
         return verdict
 
+    def failed(self, eps2: float) -> None:
+        """A step with squared relative model error ``eps2`` raised the cost: from now on no step of the
+        task is judged with a smaller model error."""
+        if np.isfinite(eps2):
+            self.eps2_failed = max(self.eps2_failed, float(eps2))
+            self.eps2 = max(self.eps2, self.eps2_failed)
+
+    def model_error(self, step_energy: float) -> float:
+        """The squared relative model error a step of energy ``step_energy`` (N^2) is judged with: the
+        largest measured along any step of the task that was no larger, at least the latest estimate
+        ``eps2`` (which includes the errors of failed steps). Model errors grow with the size of the
+        step (a large step reaches the frequencies and modes where the model is least accurate), so a
+        step as large as an early one gets the early, larger error and a small late step the error
+        measured at its own size."""
+        same_size = [e for E, e in self._measured if E <= step_energy]
+        return max([self.eps2, *same_size])
+
     def robust_cost(self, J_pred: float, step_energy: float) -> float:
         """(sqrt(J_pred) + eps sqrt(scale ||f - f_base||^2))^2: the predicted cost plus the largest effect a
-        relative model error eps (``eps2``, the largest seen) can have on the step (triangle inequality);
-        ``step_energy`` is ||f - f_base||^2 (N^2)."""
-        return float((np.sqrt(J_pred) + np.sqrt(self.eps2 * self.scale * step_energy)) ** 2)
+        relative model error eps (``model_error(step_energy)``) can have on the step (triangle
+        inequality); ``step_energy`` is ||f - f_base||^2 / max(weight) (N^2)."""
+        eps2 = self.model_error(step_energy)
+        return float((np.sqrt(J_pred) + np.sqrt(eps2 * self.scale * step_energy)) ** 2)
 
-    def can_narrow(self) -> bool:
-        """Whether mu is still below the model-error floor ``model_floor * eps2``."""
-        return self.adaptive and self.mu < self.model_floor * self.eps2
+    def can_narrow(self, step_energy: float = 0.0) -> bool:
+        """Whether mu is still below the model-error floor ``model_floor * model_error(step_energy)``."""
+        return self.adaptive and self.mu < self.model_floor * self.model_error(step_energy)
 
     def _judge(self, J_base: float, J_pred: float, J_meas: float, tol: float) -> str:
         """Update mu from one trial; returns the verdict: 'fixed', 'step back', 'loosen', 'tighten',

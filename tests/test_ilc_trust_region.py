@@ -75,8 +75,8 @@ def test_two_percent_model_error_rational_within_twice_the_oracle():
 def test_ten_percent_model_error_never_oscillates(start):
     """After trial 1 no trial costs more than 1.2 x the one before, even when the trust region starts at
     W_df = 0 (Bolder's plain update, which with a fixed W_df oscillates 23 <-> 580 x the oracle).
-    Measured trial 10 (seed 1): 20.7 (default start), 21.0 (start at 0; the fixed W_df = 0 oscillated
-    and ended at 53); max rise 1.00."""
+    Measured trial 10 (seed 1), start at 0: 19.8, max rise 1.00 (the fixed W_df = 0 oscillated and ended
+    at 53; a floor following only the latest step's model error let trial 6 rise 27x)."""
     c = wafer_run("rational", 0.1, wdf=start)
     assert max_rise(c) <= 1.2, c
     assert c[10] <= (21.0 if start is None else 25.0), c
@@ -107,7 +107,7 @@ def test_lifted_ilc_ten_percent_model_error_never_oscillates():
 # ---------------------------------------------------------------------- the SM step's W_df term
 @pytest.mark.parametrize("basis", [Polynomial(), Rational()], ids=["polynomial", "rational"])
 def test_sm_step_with_only_the_change_weight_returns_theta_j(basis):
-    """With we = wf = 0 and W_df > 0, J = W_df ||f(theta) - f_j||^2 is minimised by theta_j itself; the
+    """With weight = wf = 0 and W_df > 0, J = W_df ||f(theta) - f_j||^2 is minimised by theta_j itself; the
     SM step must return it (a flipped sign, penalising ||f + f_j||, gives another theta)."""
     env = wafer_env("rational" if basis.is_rational else "polynomial", 0.0)
     u = env.unwrapped
@@ -117,7 +117,7 @@ def test_sm_step_with_only_the_change_weight_returns_theta_j(basis):
     model_sp = learners.BasisILC.for_env(env, model=wrong_wafer_model()).model_loop.SP
     f_j = b.apply(theta_j, r)
     e_tilde = np.random.default_rng(0).standard_normal(r.size) * 1e-6
-    pred = Prediction(b, model_sp, r, e_tilde, f_j, we=0.0, wf=0.0, wdf=1.0)
+    pred = Prediction(b, model_sp, r, e_tilde, f_j, weight=0.0, wf=0.0, wdf=1.0)
     theta = pred.sm_step(theta_j)
     np.testing.assert_allclose(theta, theta_j, rtol=1e-6, atol=1e-9 * np.max(np.abs(theta_j)))
 
@@ -140,11 +140,31 @@ def test_trust_region_verdicts():
 
 def test_trust_region_model_error_floor_and_robust_cost():
     tr = TrialTrustRegion(scale=1.0, start=0.0)
-    assert tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.04) == "loosen"
+    assert tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.04, step_energy=1.0) == "loosen"
     assert tr.eps2 == 0.04 and tr.mu == 0.04 and not tr.can_narrow()  # loosened, but not below the floor
     assert tr.robust_cost(0.01, 1.0) == pytest.approx((0.1 + 0.2) ** 2)
-    tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.01)
-    assert tr.eps2 == 0.04 and tr.mu == 0.04  # the largest model error seen on the task is remembered
+    tr.judge(1.0, 0.01, 0.011, tol=0.0)  # nothing measured (a step within the noise): the estimate stays
+    assert tr.eps2 == 0.04
+    tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=0.01, step_energy=0.01)  # a smaller step that agreed
+    assert tr.eps2 == 0.01 and tr.mu == pytest.approx(0.01)  # the floor follows the latest step
+    assert tr.model_error(0.001) == 0.01 and tr.model_error(0.5) == 0.01
+    assert tr.model_error(1.0) == 0.04  # a step as large as the first is judged with the first's error
+    assert tr.robust_cost(0.01, 1.0) == pytest.approx((0.1 + 0.2) ** 2) and tr.can_narrow(1.0)
+    tr.judge(1.0, 0.01, 2.0, tol=0.0, eps2=0.02, step_energy=0.001)  # a step back: its error holds for all
+    assert tr.eps2 == 0.02 and tr.mu >= 0.02 and tr.model_error(1e-9) == 0.02
+    tr.judge(1.0, 0.01, 0.011, tol=0.0, eps2=1e-4, step_energy=1e-4)
+    assert tr.eps2 == 0.02
+    tr.reset()
+    assert tr.eps2 == 0.0 and tr.model_error(1.0) == 0.0
+
+
+def test_the_former_weight_keyword_still_works():
+    env = wafer_env("rational")
+    with pytest.warns(DeprecationWarning, match="weight"):
+        agent = learners.BasisILC.for_env(env, model=wrong_wafer_model(), we=2.0)
+    assert agent.weight == 2.0
+    with pytest.raises(ValueError, match="weight"):
+        learners.BasisILC.for_env(env, model=wrong_wafer_model(), we=2.0, weight=1.0)
 
 
 def test_noise_tolerance_grows_with_noise_and_cost():
@@ -179,22 +199,29 @@ def test_lifted_lsqr_solves_the_norm_optimal_problem_exactly_on_small_n():
 
 
 # ---------------------------------------------------------------------- weights and options
-@pytest.mark.parametrize("options", [{"wf": -1.0}, {"wf": np.nan}, {"wdf": -1e-3}, {"wdf": np.inf}, {"we": 0.0},
-                                     {"we": -1.0}, {"we": np.nan}, {"wf": "0"}, {"trust_region": "loose"},
-                                     {"max_iter": 0}, {"tol": np.nan}, {"tol": 0.0}],
+@pytest.mark.parametrize("options", [{"wf": -1.0}, {"wf": np.nan}, {"wdf": -1e-3}, {"wdf": np.inf},
+                                     {"weight": 0.0}, {"weight": -1.0}, {"weight": np.nan}, {"wf": "0"},
+                                     {"trust_region": "loose"}, {"max_iter": 0}, {"tol": np.nan}, {"tol": 0.0}],
                          ids=lambda o: f"{next(iter(o))}={next(iter(o.values()))!r}")
 def test_basis_ilc_refuses_nonsense_options(options):
     with pytest.raises(ValueError, match=next(iter(options))):
         learners.BasisILC.for_env(wafer_env("rational"), model=wrong_wafer_model(), **options)
 
 
-@pytest.mark.parametrize("options", [{"wf": -1.0}, {"wdf": -1.0}, {"we": -1.0}, {"iter_lim": 0}, {"atol": 0.0},
+@pytest.mark.parametrize("options", [{"wf": -1.0}, {"wdf": -1.0}, {"weight": -1.0}, {"iter_lim": 0}, {"atol": 0.0},
                                      {"trust_region": None}],
                          ids=lambda o: next(iter(o)))
 def test_lifted_ilc_refuses_nonsense_options(options):
     env = gym.make(WAFER_ID, basis=FreeSignal())
     with pytest.raises(ValueError, match=next(iter(options))):
         learners.LiftedILC.for_env(env, model=wrong_wafer_model(), **options)
+
+
+@pytest.mark.parametrize("options", [{"optimal": True}, {"prefilter": True}], ids=lambda o: next(iter(o)))
+def test_extended_fir_refuses_what_it_cannot_honour(options):
+    with pytest.raises(ValueError, match=next(iter(options))):
+        learners.ExtendedFIR.for_env(wafer_env("rational"), model=wrong_wafer_model(), **options)
+    learners.ExtendedFIR.for_env(wafer_env("rational"), model=wrong_wafer_model(), optimal=False)
 
 
 def test_the_env_stays_usable_after_a_refused_option():
@@ -210,9 +237,10 @@ def test_the_env_stays_usable_after_a_refused_option():
 @pytest.mark.parametrize("stage", ["bolder", "noncollocated"])
 @pytest.mark.parametrize("error", [0.0, 0.02, 0.1])
 def test_rational_ilc_targets_on_the_other_stages(stage, error):
-    """Measured (seed 0): Bolder exact 1.00 by trial 3, 2 %: 1.01 at trial 10, 10 %: monotone (2.8e4 x the
-    oracle at trial 10, slower than the fixed W_df's 5.4e3); non-collocated exact 1.01 by trial 3, 2 %:
-    6.6e3 x at trial 10 (fixed W_df: 1.5e4; the 2x target is missed there), 10 %: monotone (9.6e5 x)."""
+    """Measured (seed 0): Bolder exact 1.00 by trial 3, 2 %: 1.01 at trial 10, 10 %: monotone (28 x the
+    oracle at trial 10; fixed W_df 5.4e3, a floor at the largest model error of the task 2.9e4);
+    non-collocated exact 1.01 by trial 3, 2 %: 16 x at trial 10 (fixed W_df: 1.5e4; the 2x target is
+    missed there), 10 %: monotone (4.1e3 x)."""
     from experiments.model_error import sweep, targets_met
 
     row = sweep(STAGES[stage], [error], ["ILC rational"])[0]
