@@ -8,17 +8,50 @@ and :func:`per_trial_table` compares them trial by trial.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from .oracle import oracle as basis_oracle
 
 
+class PlantSequence(gym.Wrapper):
+    """An iterative-tuning env whose k-th reset is stage ``plant_seeds[k]`` of the random family (in order,
+    then from the start again), so that an evaluation visits each of a set of stages once.
+
+    ``reset(options={"plant_seed": j})`` still chooses a stage directly (and does not advance the sequence).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        An iterative-tuning env with ``stage="random"``.
+    plant_seeds : sequence of int
+        The stages to visit, in order.
+    """
+
+    def __init__(self, env: gym.Env, plant_seeds):
+        super().__init__(env)
+        seeds = [int(k) for k in plant_seeds]
+        if not seeds or any(k < 0 for k in seeds):
+            raise ValueError(f"plant_seeds must be a non-empty sequence of non-negative integers, got {plant_seeds!r}")
+        self.plant_seeds = tuple(seeds)
+        self._next = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        if "plant_seed" not in options:
+            options["plant_seed"] = self.plant_seeds[self._next % len(self.plant_seeds)]
+            self._next += 1
+        return self.env.reset(seed=seed, options=options)
+
+
 def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_agent: bool = True,
-                 oracle: bool = False, progress: bool = False, oracle_cache: dict | None = None) -> list[dict]:
+                 oracle: bool = False, progress: bool = False, oracle_cache: dict | None = None,
+                 rebuild: Callable[[Any], Any] | None = None, oracle_options: dict | None = None) -> list[dict]:
     """Run ``episodes`` tasks of ``agent`` on an iterative-tuning env; one record per trial.
 
     Parameters
@@ -42,8 +75,15 @@ def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_a
     progress : bool
         Show a progress bar.
     oracle_cache : dict or None
-        Oracle costs already computed, by (plant seed, reference bytes); filled in (``compare`` shares one
-        between the agents, which see the same tasks).
+        Oracle costs already computed, by :func:`task_key`; filled in (``compare`` shares one between the
+        agents, which see the same tasks; a caller may keep it across runs).
+    rebuild : callable or None
+        ``factory(env) -> agent``, called after every reset to build the agent afresh for the task's stage
+        (needed when each task is a new stage of the random family: basis, Ts and controller change);
+        ``agent`` is then only used for its name. None: the same agent for every task.
+    oracle_options : dict or None
+        Keyword arguments of ``learners.oracle`` (``starts``, ``grid_starts``: fewer is faster, the same
+        for every agent).
 
     Returns
     -------
@@ -63,15 +103,18 @@ def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_a
     records: list[dict] = []
     for episode in range(int(episodes)):
         obs, info = env.reset(seed=seed if episode == 0 else None)
-        if reset_agent and hasattr(agent, "reset"):
+        if rebuild is not None:
+            agent = rebuild(env)
+            observe = getattr(agent, "observe", None)
+        elif reset_agent and hasattr(agent, "reset"):
             agent.reset()
         best = None
         if oracle:
             stage = env.unwrapped.stage_env
-            key = (info.get("plant_seed"), np.asarray(stage.reference).tobytes())
+            key = task_key(info.get("plant_seed"), stage.reference)
             cache = {} if oracle_cache is None else oracle_cache
             if key not in cache:
-                cache[key] = float(basis_oracle(stage)[1])
+                cache[key] = float(basis_oracle(stage, **(oracle_options or {}))[1])
             best = cache[key]
         state, start_flag, done = None, True, False
         while not done:
@@ -101,8 +144,29 @@ def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_a
     return records
 
 
+def task_key(plant_seed: int | None, reference: np.ndarray) -> str:
+    """The key of a task in an oracle cache: the plant seed and a SHA-1 of the reference's float64 bytes.
+
+    Parameters
+    ----------
+    plant_seed : int or None
+        The stage's plant seed (None for a stage not drawn from the random family).
+    reference : numpy.ndarray
+        The task's reference (m).
+
+    Returns
+    -------
+    str
+        ``"<plant_seed>:<sha1 hex>"``.
+    """
+    digest = hashlib.sha1(np.ascontiguousarray(reference, dtype=np.float64).tobytes()).hexdigest()
+    return f"{plant_seed}:{digest}"
+
+
 def compare(make_env: Callable[[], Any], agents: Mapping[str, Callable[[Any], Any]], episodes: int = 1,
-            seed: int | None = 0, oracle: bool = False, progress: bool = False) -> dict[str, list[dict]]:
+            seed: int | None = 0, oracle: bool = False, progress: bool = False,
+            rebuild: bool = False, oracle_cache: dict | None = None,
+            oracle_options: dict | None = None) -> dict[str, list[dict]]:
     """Run every agent on the same stages and seeds: ``{name: run_episodes(...) records}``.
 
     Parameters
@@ -114,6 +178,13 @@ def compare(make_env: Callable[[], Any], agents: Mapping[str, Callable[[Any], An
     episodes, seed, oracle, progress
         As in :func:`run_episodes`; the same ``seed`` for every agent gives every agent the same stages
         and noise streams.
+    rebuild : bool
+        Build each agent afresh (``factory(env)``) after every reset: needed when the tasks are different
+        stages (``plant_seeds``, :class:`PlantSequence`).
+    oracle_cache : dict or None
+        Oracle costs by :func:`task_key`, used and filled in (None: a new one for this call).
+    oracle_options : dict or None
+        As in :func:`run_episodes`.
 
     Returns
     -------
@@ -121,11 +192,12 @@ def compare(make_env: Callable[[], Any], agents: Mapping[str, Callable[[Any], An
         The records of each agent.
     """
     out: dict[str, list[dict]] = {}
-    cache: dict = {}
+    cache: dict = {} if oracle_cache is None else oracle_cache
     for name, factory in agents.items():
         env = make_env()
         out[name] = run_episodes(env, factory(env), episodes, seed=seed, oracle=oracle, progress=progress,
-                                 oracle_cache=cache)
+                                 oracle_cache=cache, rebuild=factory if rebuild else None,
+                                 oracle_options=oracle_options)
         env.close()
     return out
 
@@ -159,4 +231,4 @@ def per_trial_table(results: Mapping[str, list[dict]]) -> list[dict]:
     return rows
 
 
-__all__ = ["compare", "per_trial_table", "run_episodes"]
+__all__ = ["PlantSequence", "compare", "per_trial_table", "run_episodes", "task_key"]

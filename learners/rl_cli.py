@@ -8,14 +8,16 @@ from typing import Any
 
 from .cli_types import folder, non_negative_float, positive_int, seed
 from .rl_algos import TRAINABLE
-from .rl_config import DEFAULT_ENV_ID, parse_override
+from .rl_config import DEFAULT_ENV_ID, ENV_ALIASES, parse_override
 from .rl_io import read_csv
 from .rl_train import train
 
 __all__ = ["DESCRIPTION", "SECURITY_NOTE", "add_arguments", "default_args", "run"]
 
-DESCRIPTION = ("Train a stable-baselines3 agent (SAC, TD3, PPO) on the feedforward env; one env step is one "
-               "trial. Writes trials.csv, eval.csv, checkpoints/, model.zip, best_model.zip, tb/ and run.json "
+DESCRIPTION = ("Train a stable-baselines3 agent (SAC, TD3, PPO) on the feedforward env (--env trial, one trial per "
+               "episode) or the iterative-tuning env (--env iterative: ten trials per task, a new random stage per "
+               "task, the policy steps theta from the last trial's error); one env step is one trial. Writes "
+               "trials.csv, eval.csv, checkpoints/, model.zip, best_model.zip, tb/ and run.json "
                "into --out (a second run into the same --out is refused while one runs).")
 SECURITY_NOTE = ("Security: --resume loads the checkpoint (SB3 zip and replay buffer) with (cloud)pickle, which "
                  "runs code of whoever wrote it: resume only runs you trust. --env module:Env imports the "
@@ -44,7 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="continue from the newest complete checkpoint in --out (loads it with pickle: "
                              "only resume runs you trust)")
     parser.add_argument("--env", default=DEFAULT_ENV_ID,
-                        help=f"Gymnasium env id (default: {DEFAULT_ENV_ID}); 'module:Env-v0' imports module")
+                        help=f"'trial' (the one-trial env, {DEFAULT_ENV_ID}: the default), 'iterative' "
+                             f"({ENV_ALIASES['iterative']} over the random stage family, training plant seeds "
+                             "0-99999) or a Gymnasium env id; 'module:Env-v0' imports module")
     parser.add_argument("--noise-std", type=non_negative_float, default=None, help="measurement noise of the env (m)")
     parser.add_argument("--random-tasks", action="store_true", help="a new random reference every trial")
     parser.add_argument("--config", default=None, help="hyperparameter YAML (default: the packaged one)")

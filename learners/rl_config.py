@@ -19,14 +19,23 @@ import numpy as np
 
 from .rl_algos import algorithm_class
 
-__all__ = ["DEFAULT_ENV_ID", "SPECIAL_KEYS", "algorithm_kwargs", "default_config_path", "load_hyperparams",
-           "parse_override"]
+__all__ = ["DEFAULT_ENV_ID", "ENV_ALIASES", "ITERATIVE_ENV_ID", "SPECIAL_KEYS", "algorithm_kwargs",
+           "default_config_path", "load_hyperparams", "parse_override", "resolve_env_id"]
 
 DEFAULT_ENV_ID = "ratff_gym/FlexibleStage-v0"
+ITERATIVE_ENV_ID = "ratff_gym/IterativeTuning-v0"
+#: Short names of ``--env``: ``trial`` the one-trial env (the default), ``iterative`` the iterative-tuning env
+#: (one episode = one task of K trials; with the YAML's env_kwargs, a new stage of the random family per task).
+ENV_ALIASES = {"trial": DEFAULT_ENV_ID, "iterative": ITERATIVE_ENV_ID}
 #: Keys of a YAML entry that are not keyword arguments of the algorithm.
 SPECIAL_KEYS = ("n_timesteps", "n_envs", "noise_type", "noise_std", "wrapper_kwargs", "env_kwargs")
 #: Keyword arguments of the algorithm that train-rl sets itself (not hyperparameters).
 RESERVED = frozenset({"env", "seed", "device", "tensorboard_log", "verbose"})
+
+
+def resolve_env_id(env: str) -> str:
+    """The Gymnasium id of ``--env``: an alias of :data:`ENV_ALIASES` or an env id, returned as given."""
+    return ENV_ALIASES.get(str(env), str(env))
 
 
 def default_config_path() -> Path:

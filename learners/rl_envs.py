@@ -1,5 +1,6 @@
 """The envs ``ratff train-rl`` trains and evaluates on: SB3's own vectorised env of the raw env, wrapped
-for SB3 by :func:`learners.rl.wrap_for_sb3`, with an optional record of the raw cost of every trial.
+for SB3 by :func:`learners.rl.wrap_for_sb3` (the one-trial env) or :class:`learners.rl_iterative.IterativeFeatures`
+(the iterative-tuning env), with an optional record of the raw cost of every trial.
 
 Env ids follow Gymnasium's rules: ``"module:EnvName-v0"`` imports ``module`` first (running its code) so
 that it can register the env.
@@ -11,9 +12,41 @@ from dataclasses import dataclass, field
 
 import gymnasium as gym
 
-from .rl import wrap_for_sb3
+from .rl import WrapperOptions, wrap_for_sb3
 
-__all__ = ["CostMemory", "EnvFactory", "check_env_id", "make_vec"]
+__all__ = ["CostMemory", "EnvFactory", "check_env_id", "is_iterative_id", "make_kwargs", "make_vec",
+           "wrapper_options"]
+
+
+def is_iterative_id(env_id: str) -> bool:
+    """True when ``env_id`` names an iterative-tuning env (its entry point is ``IterativeTuningEnv``)."""
+    import ratff_gym  # noqa: F401  (registers the envs)
+
+    entry = gym.spec(env_id.rpartition(":")[2]).entry_point
+    return entry == "ratff_gym.iterative_env:IterativeTuningEnv" or getattr(entry, "__name__", "") == \
+        "IterativeTuningEnv"
+
+
+def wrapper_options(env_id: str, options: dict | None) -> dict:
+    """The checked, JSON-friendly SB3 wrapper options for ``env_id``: those of :class:`learners.rl.WrapperOptions`
+    for the one-trial env, of :class:`learners.rl_features.FeatureOptions` for the iterative-tuning env."""
+    from .rl_features import FeatureOptions
+
+    if is_iterative_id(env_id):
+        return FeatureOptions.from_dict(options).to_dict()
+    return WrapperOptions.from_dict(options).to_dict()
+
+
+def make_kwargs(env_kwargs: dict) -> dict:
+    """The ``gym.make`` keyword arguments of YAML/JSON env_kwargs: ``plant_seeds`` given as a mapping
+    ``{start: a, stop: b}`` becomes ``range(a, b)`` (a list of 100,000 seeds would not be readable)."""
+    kwargs = dict(env_kwargs)
+    seeds = kwargs.get("plant_seeds")
+    if isinstance(seeds, dict):
+        if set(seeds) != {"start", "stop"}:
+            raise ValueError(f"env_kwargs plant_seeds as a mapping must be {{start: a, stop: b}}, got {seeds!r}")
+        kwargs["plant_seeds"] = range(int(seeds["start"]), int(seeds["stop"]))
+    return kwargs
 
 
 def check_env_id(env_id: str) -> None:
@@ -43,7 +76,7 @@ class EnvFactory:
     def __call__(self) -> gym.Env:
         import ratff_gym  # noqa: F401  (registers the envs in subprocesses)
 
-        return gym.make(self.env_id, **self.env_kwargs)
+        return gym.make(self.env_id, **make_kwargs(self.env_kwargs))
 
 
 class CostMemory(gym.Wrapper):
@@ -66,20 +99,27 @@ class CostMemory(gym.Wrapper):
 
 @dataclass(frozen=True)
 class SB3Wrap:
-    """The picklable ``wrapper_class`` of :func:`make_vec`: SB3's wrappers, then optionally a CostMemory."""
+    """The picklable ``wrapper_class`` of :func:`make_vec`: SB3's wrappers (those of the iterative-tuning env for
+    it), then optionally a CostMemory."""
 
     options: dict
     memory: bool = False
 
     def __call__(self, env: gym.Env) -> gym.Env:
-        wrapped = wrap_for_sb3(env, **self.options)
+        from .rl_iterative import IterativeFeatures, is_iterative_env
+
+        if is_iterative_env(env):
+            wrapped = IterativeFeatures(env, **self.options)
+        else:
+            wrapped = wrap_for_sb3(env, **self.options)
         return CostMemory(wrapped) if self.memory else wrapped
 
 
 def make_vec(env_id: str, env_kwargs: dict, wrapper_kwargs: dict, n_envs: int, seed: int | None,
              vec_env: str = "dummy", memory: bool = False):
     """SB3's own vectorised env: ``make_vec_env`` of the raw env, each copy in a ``Monitor`` (which sees
-    the raw reward) and then :func:`learners.rl.wrap_for_sb3`; copy i is seeded with seed + i."""
+    the raw reward; the iterative env's reward is already the learning reward) and then the SB3 wrappers
+    (:class:`SB3Wrap`); copy i is seeded with seed + i."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 

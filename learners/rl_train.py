@@ -1,6 +1,10 @@
 """``ratff train-rl``'s training run: train a stable-baselines3 agent (SAC, TD3 or PPO) on the feedforward env.
 
-One env step is one trial, so SB3's timesteps are trials. Training writes into ``out`` (and holds a lock on
+One env step is one trial, so SB3's timesteps are trials. ``env_id="iterative"`` (``--env iterative``) trains on
+``ratff_gym/IterativeTuning-v0`` with the YAML's env_kwargs (a new stage of the random family per task) through
+:class:`learners.rl_iterative.IterativeFeatures`: there an episode is one task, its first trial (feedback
+only) runs inside the wrapper's reset and is not counted, and ``eval.csv`` averages the trials of an episode.
+Training writes into ``out`` (and holds a lock on
 it: a second run into the same folder is refused):
 
 - ``trials.csv``: every training trial (``trial`` 0-based and contiguous, ``env``, raw ``cost`` (m^2),
@@ -44,10 +48,9 @@ from typing import Any
 import numpy as np
 
 from .files import OutputLock
-from .rl import WrapperOptions
 from .rl_algos import OFF_POLICY, TRAINABLE, algorithm_class
-from .rl_config import DEFAULT_ENV_ID, algorithm_kwargs, load_hyperparams
-from .rl_envs import check_env_id, make_vec
+from .rl_config import DEFAULT_ENV_ID, algorithm_kwargs, load_hyperparams, resolve_env_id
+from .rl_envs import check_env_id, make_vec, wrapper_options
 from .rl_io import (
     EVAL_COLUMNS,
     TRIAL_COLUMNS,
@@ -124,6 +127,7 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
                         ("eval_episodes", eval_episodes)):
         _positive(name, value)
     _positive("torch_threads", torch_threads, allow_none=True)
+    env_id = resolve_env_id(env_id)
     check_env_id(env_id)
     hp = load_hyperparams(algo, env_id, config)
     hp.update(overrides or {})
@@ -134,7 +138,7 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
     trials, n_envs = int(trials), int(n_envs)
     algorithm_kwargs(algo, hp, 1)  # a bad hyperparameter is refused before anything is written
     env_kwargs = {**(hp.get("env_kwargs") or {}), **(env_kwargs or {})}
-    wrapper_kwargs = WrapperOptions.from_dict(hp.get("wrapper_kwargs")).to_dict()
+    wrapper_kwargs = wrapper_options(env_id, hp.get("wrapper_kwargs"))
     out = Path(out)
     plan = _Plan(algo, trials, out, int(seed), n_envs, bool(resume), env_id, env_kwargs, hp, wrapper_kwargs,
                  int(checkpoint_every), int(eval_every), int(eval_episodes), bool(progress), vec_env,

@@ -1,0 +1,173 @@
+"""RL that learns to tune (issue 11, point 4): SAC and PPO trained on the iterative-tuning env over the random
+stage family, evaluated on unseen stages next to IV and IV-optimal.
+
+    python -m experiments.rl_iterative --out results/rl_iterative --train --sac-trials 20000 --ppo-trials 36000
+    python -m experiments.rl_iterative --out results/rl_iterative            # evaluate the models in --out
+    python -m experiments.rl_iterative --sac-model runs/sac/model.zip --stages 50
+
+Training (``--train``) runs ``ratff train-rl --env iterative`` for each algorithm with a positive trial count
+(``--sac-trials``, ``--ppo-trials``) into ``OUT/<algo>``: ``ratff_gym/IterativeTuning-v0`` with ten trials
+per task, a new stage of the random family per task (training plant seeds 0-99,999), a random move of that
+stage, noise 1e-8 m, through :class:`learners.rl_iterative.IterativeFeatures` (the features of the last trial,
+steps in search coordinates; the first trial of a task is feedback only). ``--resume`` continues a run.
+
+Evaluation: every learner through :func:`learners.iterative.compare` on the same ``--stages`` stages
+(plant seeds from ``--first-seed`` = 1,000,000, disjoint from training), the same moves and noise, each agent
+built afresh per task. Learners: IV, IV-optimal, the fitted rigid body (the coordinates' origin, no policy),
+the prior model's Gauss-Newton step (the deterministic rule the features suggest, no learning), and each
+trained model. Printed: per learner and trial the median and worst measured cost over the stages as a ratio
+to that task's noise-free oracle (``learners.oracle`` with 2 random and 2 grid starts instead of 6 and 4, to
+fit the time budget: about 40 s per stage on a loaded machine; evaluation only), and the wall times. Each
+learner's records go to ``OUT/eval/<learner>.csv`` (a later run with ``--learners`` adds to them), the
+oracle costs to ``OUT/eval/oracle.json`` (reused), the table to ``OUT/per_trial.csv``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+import gymnasium as gym
+
+import learners
+import ratff_gym  # noqa: F401  (registers the envs)
+from learners.iterative import PlantSequence, compare, per_trial_table
+from learners.rl_algos import algorithm_class
+from learners.rl_iterative import FeaturePolicyAgent
+from learners.rl_train import train
+
+from .output import format_table, out_dir, write_csv, write_json
+
+#: First plant seed of the evaluation stages (training uses 0-99,999: see the packaged YAML).
+EVAL_FIRST_SEED = 1_000_000
+ALGOS = ("sac", "ppo")
+#: ``--learners`` keys and the names in the table.
+LEARNERS = {"iv": "IV", "iv-optimal": "IV-optimal", "rigid": "fitted rigid body", "gn": "prior-model Gauss-Newton",
+            "sac": "SAC", "ppo": "PPO"}
+
+
+def make_eval_env(first_seed: int, stages: int, trials: int, noise: float) -> gym.Env:
+    """The evaluation env: stages ``first_seed .. first_seed + stages - 1`` in order, a random move of each."""
+    env = gym.make("ratff_gym/IterativeTuning-v0", stage="random", reference="random", noise_std=noise,
+                   trials=trials, disable_env_checker=True)
+    return PlantSequence(env, range(first_seed, first_seed + stages))
+
+
+def _train(args, out: Path) -> dict[str, float]:
+    walls = {}
+    for algo in ALGOS:
+        trials = getattr(args, f"{algo}_trials")
+        if trials:
+            result = train(algo, trials, out / algo, seed=args.seed, env_id="iterative", resume=args.resume,
+                           eval_every=args.eval_every, eval_episodes=5, checkpoint_every=5000,
+                           progress=not args.no_progress)
+            walls[algo] = result.wall_s
+            print(f"{algo}: {result.trials} trials in {result.wall_s:.0f} s")
+    return walls
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="results/rl_iterative", help="folder of the runs and the tables")
+    parser.add_argument("--train", action="store_true", help="train before evaluating")
+    parser.add_argument("--resume", action="store_true", help="with --train: continue the runs in --out")
+    parser.add_argument("--sac-trials", type=int, default=20000, help="SAC training trials (0: no SAC)")
+    parser.add_argument("--ppo-trials", type=int, default=36000, help="PPO training trials (0: no PPO)")
+    parser.add_argument("--sac-model", default=None, help="SAC model zip (default: OUT/sac/model.zip)")
+    parser.add_argument("--ppo-model", default=None, help="PPO model zip (default: OUT/ppo/model.zip)")
+    parser.add_argument("--eval-every", type=int, default=3000, help="trials between training evaluations")
+    parser.add_argument("--stages", type=int, default=50, help="unseen evaluation stages")
+    parser.add_argument("--first-seed", type=int, default=EVAL_FIRST_SEED, help="plant seed of the first one")
+    parser.add_argument("--trials", type=int, default=10, help="trials per task")
+    parser.add_argument("--noise", type=float, default=1e-8, help="measurement noise (m)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--learners", default=None,
+                        help=f"comma-separated subset of {','.join(LEARNERS)} (default: all with a model); the "
+                             "table shows every learner evaluated into OUT/eval so far")
+    parser.add_argument("--oracle-starts", type=int, default=2, help="random restarts of the oracle (default 2)")
+    parser.add_argument("--oracle-grid-starts", type=int, default=2, help="grid starts of the oracle (default 2)")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    if args.stages < 1 or args.trials < 2:
+        parser.error(f"--stages must be >= 1 and --trials >= 2, got {args.stages} and {args.trials}")
+    if 0 <= args.first_seed < 100_000 and args.first_seed + args.stages > 0:
+        print(f"warning: evaluation seeds {args.first_seed}.. overlap the training seeds 0-99999")
+    out = out_dir(args.out)
+    if args.train:
+        _train(args, out)
+
+    agents = _agents(args, out, parser)
+    meta = {"first_seed": args.first_seed, "stages": args.stages, "trials": args.trials, "noise": args.noise,
+            "seed": args.seed, "oracle_starts": args.oracle_starts, "oracle_grid_starts": args.oracle_grid_starts}
+    folder = out_dir(out / "eval")
+    if (folder / "meta.json").exists() and json.loads((folder / "meta.json").read_text()) != meta:
+        parser.error(f"{folder} holds an evaluation with other settings ({(folder / 'meta.json').read_text()}); "
+                     "use another --out")
+    write_json(folder / "meta.json", meta)
+    cache_path = folder / "oracle.json"
+    cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
+
+    def make_env():
+        return make_eval_env(args.first_seed, args.stages, args.trials, args.noise)
+
+    for key, (name, factory) in agents.items():
+        start = time.perf_counter()
+        records = compare(make_env, {name: factory}, episodes=args.stages, seed=args.seed, oracle=True,
+                          progress=not args.no_progress, rebuild=True, oracle_cache=cache,
+                          oracle_options={"starts": args.oracle_starts, "grid_starts": args.oracle_grid_starts})[name]
+        write_json(cache_path, cache)
+        write_csv(folder / f"{key}.csv", [{k: v for k, v in r.items() if k != "theta"} for r in records])
+        print(f"{name}: {args.stages} tasks in {time.perf_counter() - start:.0f} s")
+    results = {}
+    for key, name in LEARNERS.items():
+        path = folder / f"{key}.csv"
+        if path.exists():
+            with open(path) as fh:
+                results[name] = [{k: (float(v) if k in ("cost", "oracle_cost", "normalized_cost") else v)
+                                  for k, v in r.items()} | {"trial": int(r["trial"])} for r in csv.DictReader(fh)]
+    rows = per_trial_table(results)
+    write_csv(out / "per_trial.csv", rows)
+    table = []
+    for name in results:
+        row = {"learner": name}
+        for r in rows:
+            if r["learner"] == name:
+                row[f"t{r['trial']}"] = f"{r['median_vs_oracle']:.3g}, {r['worst_vs_oracle']:.3g}"
+        table.append(row)
+    print(f"cost / oracle (median, worst) over {args.stages} unseen stages (plant seeds {args.first_seed}.."
+          f"{args.first_seed + args.stages - 1}), noise {args.noise} m, trial 0 = feedback only:")
+    print(format_table(table, ["learner"] + [f"t{k}" for k in range(args.trials)]))
+    return 0
+
+
+def _agents(args, out: Path, parser) -> dict[str, tuple[str, object]]:
+    """key -> (name, factory) of the learners to evaluate in this run (``--learners``)."""
+    chosen = [k.strip() for k in args.learners.split(",")] if args.learners else list(LEARNERS)
+    unknown = sorted(set(chosen) - set(LEARNERS))
+    if unknown:
+        parser.error(f"--learners: unknown {unknown}; choose from {list(LEARNERS)}")
+    factories = {
+        "iv": learners.IVFeedforward.for_env,
+        "iv-optimal": lambda env: learners.IVFeedforward.for_env(env, optimal=True),
+        "rigid": FeaturePolicyAgent.rigid_body,
+        "gn": FeaturePolicyAgent.gauss_newton,
+    }
+    for algo in ALGOS:
+        given = getattr(args, f"{algo}_model")
+        path = Path(given) if given else out / algo / "model.zip"
+        if path.exists():
+            model = algorithm_class(algo).load(str(path), device="cpu")
+            factories[algo] = (lambda m, name: lambda env: FeaturePolicyAgent.from_model(m, env, name=name))(
+                model, LEARNERS[algo])
+        elif given:
+            parser.error(f"--{algo}-model {path} does not exist")
+        elif algo in chosen and args.learners:
+            parser.error(f"no {algo} model at {path}: train it (--train) or pass --{algo}-model")
+    return {k: (LEARNERS[k], factories[k]) for k in chosen if k in factories}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
