@@ -16,8 +16,8 @@ Evaluation: every learner through :func:`learners.iterative.compare` on the same
 built afresh per task. Learners: IV, IV-optimal, the fitted rigid body (the coordinates' origin, no policy),
 the prior model's Gauss-Newton step (the deterministic rule the features suggest, no learning), and each
 trained model. Printed: per learner and trial the median and worst measured cost over the stages as a ratio
-to that task's noise-free oracle (``learners.oracle`` with 2 random and 2 grid starts instead of 6 and 4, to
-fit the time budget: about 40 s per stage on a loaded machine; evaluation only), and the wall times. Each
+to that task's noise-free oracle (``learners.oracle`` with 1 random and 1 grid start instead of 6 and 4, to
+fit the time budget: several CPU seconds per stage; evaluation only), and the wall times. Each
 learner's records go to ``OUT/eval/<learner>.csv`` (a later run with ``--learners`` adds to them), the
 oracle costs to ``OUT/eval/oracle.json`` (reused), the table to ``OUT/per_trial.csv``.
 """
@@ -87,10 +87,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--learners", default=None,
                         help=f"comma-separated subset of {','.join(LEARNERS)} (default: all with a model); the "
                              "table shows every learner evaluated into OUT/eval so far")
-    parser.add_argument("--oracle-starts", type=int, default=2, help="random restarts of the oracle (default 2)")
-    parser.add_argument("--oracle-grid-starts", type=int, default=2, help="grid starts of the oracle (default 2)")
+    parser.add_argument("--oracle-starts", type=int, default=1, help="random restarts of the oracle (default 1)")
+    parser.add_argument("--oracle-grid-starts", type=int, default=1, help="grid starts of the oracle (default 1)")
+    parser.add_argument("--no-oracle", action="store_true",
+                        help="do not compute the oracles in this run: the table takes them from another learner's "
+                             "records of the same tasks (the oracle is the slow part of an evaluation)")
+    parser.add_argument("--table-from", default=None,
+                        help="only print the table of the evaluations in these comma-separated --out folders")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    if args.table_from:
+        print_table([Path(p) for p in args.table_from.split(",")], args.stages, args.first_seed, args.noise,
+                    args.trials)
+        return 0
     if args.stages < 1 or args.trials < 2:
         parser.error(f"--stages must be >= 1 and --trials >= 2, got {args.stages} and {args.trials}")
     if 0 <= args.first_seed < 100_000 and args.first_seed + args.stages > 0:
@@ -115,32 +124,61 @@ def main(argv: list[str] | None = None) -> int:
 
     for key, (name, factory) in agents.items():
         start = time.perf_counter()
-        records = compare(make_env, {name: factory}, episodes=args.stages, seed=args.seed, oracle=True,
+        records = compare(make_env, {name: factory}, episodes=args.stages, seed=args.seed, oracle=not args.no_oracle,
                           progress=not args.no_progress, rebuild=True, oracle_cache=cache,
                           oracle_options={"starts": args.oracle_starts, "grid_starts": args.oracle_grid_starts})[name]
         write_json(cache_path, cache)
         write_csv(folder / f"{key}.csv", [{k: v for k, v in r.items() if k != "theta"} for r in records])
         print(f"{name}: {args.stages} tasks in {time.perf_counter() - start:.0f} s")
-    results = {}
-    for key, name in LEARNERS.items():
-        path = folder / f"{key}.csv"
-        if path.exists():
-            with open(path) as fh:
-                results[name] = [{k: (float(v) if k in ("cost", "oracle_cost", "normalized_cost") else v)
-                                  for k, v in r.items()} | {"trial": int(r["trial"])} for r in csv.DictReader(fh)]
-    rows = per_trial_table(results)
-    write_csv(out / "per_trial.csv", rows)
-    table = []
-    for name in results:
-        row = {"learner": name}
-        for r in rows:
-            if r["learner"] == name:
-                row[f"t{r['trial']}"] = f"{r['median_vs_oracle']:.3g}, {r['worst_vs_oracle']:.3g}"
-        table.append(row)
-    print(f"cost / oracle (median, worst) over {args.stages} unseen stages (plant seeds {args.first_seed}.."
-          f"{args.first_seed + args.stages - 1}), noise {args.noise} m, trial 0 = feedback only:")
-    print(format_table(table, ["learner"] + [f"t{k}" for k in range(args.trials)]))
+    print_table([out], args.stages, args.first_seed, args.noise, args.trials)
     return 0
+
+
+def read_results(folders: list[Path]) -> dict[str, list[dict]]:
+    """The evaluation records of every learner in ``folders``/eval (several folders: their stages joined); a
+    record without an oracle cost gets the one another learner's record of the same task carries."""
+    results: dict[str, list[dict]] = {}
+    for folder in folders:
+        for key, name in LEARNERS.items():
+            path = Path(folder) / "eval" / f"{key}.csv"
+            if path.exists():
+                with open(path) as fh:
+                    results.setdefault(name, []).extend(
+                        {**r, "trial": int(r["trial"]), "cost": float(r["cost"]),
+                         "normalized_cost": float(r["normalized_cost"])} for r in csv.DictReader(fh))
+    oracles = {r["task"]: float(r["oracle_cost"]) for recs in results.values() for r in recs if r.get("oracle_cost")}
+    for recs in results.values():
+        for r in recs:
+            if r["task"] in oracles:
+                r["oracle_cost"] = oracles[r["task"]]
+            else:
+                r.pop("oracle_cost", None)
+    return results
+
+
+def print_table(folders: list[Path], stages: int, first_seed: int, noise: float, trials: int) -> None:
+    """Print the per-trial tables of the records in ``folders`` (written to the first folder's
+    per_trial.csv): cost / feedback-only on every task, and cost / oracle on the tasks whose oracle is known."""
+    results = read_results(folders)
+    with_oracle = {name: [r for r in recs if "oracle_cost" in r] for name, recs in results.items()}
+    rows = per_trial_table(results) + [{**r, "subset": "oracle known"} for r in per_trial_table(with_oracle)
+                                       if "median_vs_oracle" in r]
+    write_csv(Path(folders[0]) / "per_trial.csv", rows)
+    for title, key, data in (("cost / feedback-only cost", "normalized_cost", results),
+                             ("cost / oracle cost", "vs_oracle", with_oracle)):
+        table = []
+        for name, recs in data.items():
+            if not recs:
+                continue
+            row = {"learner": name, "stages": len({r["plant_seed"] for r in recs})}
+            for r in per_trial_table({name: recs}):
+                if f"median_{key}" in r:
+                    row[f"t{r['trial']}"] = f"{r[f'median_{key}']:.3g}, {r[f'worst_{key}']:.3g}"
+            table.append(row)
+        if table:
+            print(f"{title} (median, worst) over unseen stages (plant seeds from {first_seed}), noise {noise} m, "
+                  "trial 0 = feedback only:")
+            print(format_table(table, ["learner", "stages"] + [f"t{k}" for k in range(trials)]))
 
 
 def _agents(args, out: Path, parser) -> dict[str, tuple[str, object]]:

@@ -88,9 +88,10 @@ def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_a
     Returns
     -------
     list of dict
-        Per trial: ``episode``, ``trial``, ``plant_seed``, ``cost`` (measured, m^2), ``normalized_cost``, ``reward``
-        (the env's -log10 reward), ``raw_reward``, ``theta`` (applied), ``update_s`` (wall time of
-        ``observe``, s), ``oracle_cost`` when asked, and what the agent reported about its update.
+        Per trial: ``episode``, ``trial``, ``plant_seed``, ``task`` (:func:`task_key`), ``cost`` (measured,
+        m^2), ``normalized_cost``, ``reward`` (the env's -log10 reward), ``raw_reward``, ``theta`` (applied),
+        ``update_s`` (wall time of ``observe``, s), ``oracle_cost`` when asked, and what the agent reported
+        about its update.
     """
     if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
@@ -109,9 +110,9 @@ def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_a
         elif reset_agent and hasattr(agent, "reset"):
             agent.reset()
         best = None
+        stage = env.unwrapped.stage_env
+        key = task_key(info.get("plant_seed"), stage.reference)
         if oracle:
-            stage = env.unwrapped.stage_env
-            key = task_key(info.get("plant_seed"), stage.reference)
             cache = {} if oracle_cache is None else oracle_cache
             if key not in cache:
                 cache[key] = float(basis_oracle(stage, **(oracle_options or {}))[1])
@@ -129,7 +130,7 @@ def run_episodes(env, agent, episodes: int = 1, seed: int | None = None, reset_a
                 elapsed = time.perf_counter() - start
             extra = {k: v for k, v in getattr(agent, "last_update", {}).items() if k != "update_s"}
             record: dict[str, Any] = {
-                "episode": episode, "trial": int(info["trial"]), "plant_seed": info.get("plant_seed"),
+                "episode": episode, "trial": int(info["trial"]), "plant_seed": info.get("plant_seed"), "task": key,
                 "cost": float(info["cost"]), "normalized_cost": float(info["normalized_cost"]),
                 "reward": float(reward), "raw_reward": float(info.get("raw_reward", np.nan)),
                 "theta": theta.copy(), "update_s": elapsed, **extra}
