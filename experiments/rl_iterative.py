@@ -4,6 +4,8 @@ stage family, evaluated on unseen stages next to IV and IV-optimal.
     python -m experiments.rl_iterative --out results/rl_iterative --train --sac-trials 20000 --ppo-trials 36000
     python -m experiments.rl_iterative --out results/rl_iterative            # evaluate the models in --out
     python -m experiments.rl_iterative --sac-model runs/sac/model.zip --stages 50
+    python -m experiments.rl_iterative --out OUT_i --first-seed S_i --stages 10 --no-oracle   # one part, fast
+    python -m experiments.rl_iterative --table-from OUT_1,OUT_2,...                         # the parts' table
 
 Training (``--train``) runs ``ratff train-rl --env iterative`` for each algorithm with a positive trial count
 (``--sac-trials``, ``--ppo-trials``) into ``OUT/<algo>``: ``ratff_gym/IterativeTuning-v0`` with ten trials
@@ -16,8 +18,10 @@ Evaluation: every learner through :func:`learners.iterative.compare` on the same
 built afresh per task. Learners: IV, IV-optimal, the fitted rigid body (the coordinates' origin, no policy),
 the prior model's Gauss-Newton step (the deterministic rule the features suggest, no learning), and each
 trained model. Printed: per learner and trial the median and worst measured cost over the stages as a ratio
-to that task's noise-free oracle (``learners.oracle`` with 1 random and 1 grid start instead of 6 and 4, to
-fit the time budget: several CPU seconds per stage; evaluation only), and the wall times. Each
+to the task's feedback-only cost and, where it is known, to the task's noise-free oracle (``learners.oracle``
+with 1 random and 1 grid start instead of 6 and 4: the oracle is the slow part, minutes per stage on a loaded
+machine; evaluation only; ``--no-oracle`` skips it and takes it from another learner's records of the same
+tasks), and the wall times. Each
 learner's records go to ``OUT/eval/<learner>.csv`` (a later run with ``--learners`` adds to them), the
 oracle costs to ``OUT/eval/oracle.json`` (reused), the table to ``OUT/per_trial.csv``.
 """
