@@ -19,7 +19,7 @@ import time
 import gymnasium as gym
 
 import learners
-import ratff_gym  # noqa: F401  (registers the envs)
+import ratff_gym  # registers the envs
 from learners.blackbox import BlackBoxAgent
 from learners.iterative import compare, per_trial_table
 from ratff_gym import Polynomial, Rational
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         kwargs["reference"] = "random"
 
     def make_env():
-        return gym.make("ratff_gym/IterativeTuning-v0", **kwargs)
+        return gym.make(ratff_gym.ITERATIVE_ENV_ID, **kwargs)
 
     agents = {
         "IV": learners.IVFeedforward.for_env,

@@ -35,11 +35,12 @@ for _id, _kwargs in ENV_IDS.items():
 
 #: Registered ids of the iterative-tuning env (one episode = one task of K trials; ``gym.make_vec`` gives a
 #: ``SyncVectorEnv`` of them) and their keyword arguments.
-ITERATIVE_ENV_IDS = {"ratff_gym/IterativeTuning-v0": {}}
+ITERATIVE_ENV_ID = "ratff_gym/IterativeTuning-v0"
+ITERATIVE_ENV_IDS = {ITERATIVE_ENV_ID: {}}
 
 for _id, _kwargs in ITERATIVE_ENV_IDS.items():
     if _id not in registry:
         register(id=_id, entry_point="ratff_gym.iterative_env:IterativeTuningEnv", kwargs=_kwargs)
 
-__all__ = ["ENV_ID", "ENV_IDS", "ITERATIVE_ENV_IDS", "FlexibleStageEnv", "FreeSignal", "IterativeTuningEnv",
-           "NoncausalFilter", "Polynomial", "Rational", "UnitCircleRootError", "UnstableLoopError"]
+__all__ = ["ENV_ID", "ENV_IDS", "ITERATIVE_ENV_ID", "ITERATIVE_ENV_IDS", "FlexibleStageEnv", "FreeSignal",
+           "IterativeTuningEnv", "NoncausalFilter", "Polynomial", "Rational", "UnitCircleRootError", "UnstableLoopError"]
