@@ -43,4 +43,5 @@ for _id, _kwargs in ITERATIVE_ENV_IDS.items():
         register(id=_id, entry_point="ratff_gym.iterative_env:IterativeTuningEnv", kwargs=_kwargs)
 
 __all__ = ["ENV_ID", "ENV_IDS", "ITERATIVE_ENV_ID", "ITERATIVE_ENV_IDS", "FlexibleStageEnv", "FreeSignal",
-           "IterativeTuningEnv", "NoncausalFilter", "Polynomial", "Rational", "UnitCircleRootError", "UnstableLoopError"]
+           "IterativeTuningEnv", "NoncausalFilter", "Polynomial", "Rational", "UnitCircleRootError",
+           "UnstableLoopError"]
