@@ -79,8 +79,9 @@ def lifted_matrix(filt: ZpkFilter | NoncausalFilter, N: int) -> np.ndarray:
 
 
 class LiftedOperator:
-    """A filter applied by its N x N lifted matrix (built on the first ``apply``). Everything else (roots,
-    gain, tails, frequency response) is the filter's own, so code that reads them works unchanged."""
+    """A filter applied by its N x N lifted matrix (built on the first ``apply``) to signals of N samples.
+    Everything else (signals of another length, roots, gain, tails, frequency response) is the filter's
+    own, so code that reads them works unchanged."""
 
     def __init__(self, filt: ZpkFilter | NoncausalFilter, N: int):
         self.filt = filt
@@ -100,7 +101,9 @@ class LiftedOperator:
             self.matrix = lifted_matrix(self.filt, self.N)
         x = np.asarray(x, dtype=float)
         if x.shape[-1] != self.N:
-            raise ValueError(f"lifted operator is {self.N} x {self.N}, signal has {x.shape[-1]} samples")
+            # a signal continued past the window (IV's reliability check of w): the filter itself, which
+            # the N x N matrix cannot represent
+            return self.filt.apply(x, **boundary)
         return self.matrix @ x if x.ndim == 1 else np.matmul(x, self.matrix.T)
 
 
