@@ -29,7 +29,22 @@ from .inversion import NoncausalFilter
 
 
 def differentiate(x: np.ndarray, power: int, tau: float) -> np.ndarray:
-    """xi^power x along the last axis, xi = (1 - z^-1)/tau, zero initial conditions."""
+    """xi^power x along the last axis, xi = (1 - z^-1)/tau, zero initial conditions.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Signal, samples along the last axis (any unit u).
+    power : int
+        Number of times xi is applied (>= 0).
+    tau : float
+        Time scale of the differentiator (s).
+
+    Returns
+    -------
+    numpy.ndarray
+        xi^power x, same shape as ``x`` (u / s^power).
+    """
     y = np.asarray(x, dtype=float)
     for _ in range(power):
         d = np.empty_like(y)
@@ -136,7 +151,18 @@ class Rational:
         return self.n_b > 0
 
     def for_length(self, N: int) -> Rational:
-        """The same basis (its size does not depend on the trial length)."""
+        """The same basis (its size does not depend on the trial length).
+
+        Parameters
+        ----------
+        N : int
+            Trial length (samples); unused.
+
+        Returns
+        -------
+        Rational
+            ``self``.
+        """
         return self
 
     @property
@@ -153,7 +179,23 @@ class Rational:
         return float(tau)
 
     def bind(self, Ts: float) -> Rational:
-        """This basis at sample time Ts (s). Raises ValueError if it is already bound to another Ts."""
+        """This basis at sample time Ts (s). Raises ValueError if it is already bound to another Ts.
+
+        Parameters
+        ----------
+        Ts : float
+            Sample time of the environment (s).
+
+        Returns
+        -------
+        Rational
+            ``self`` if already bound to ``Ts``, else a copy bound to it.
+
+        Raises
+        ------
+        ValueError
+            If the basis is already bound to a different sample time.
+        """
         if self.Ts is not None:
             if abs(self.Ts - Ts) > 1e-9 * Ts:
                 raise ValueError(f"basis is bound to Ts = {self.Ts} s but the environment runs at Ts = {Ts} s")
@@ -164,12 +206,44 @@ class Rational:
         return out
 
     def split(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(theta_A, theta_B) of a validated parameter vector."""
+        """(theta_A, theta_B) of a validated parameter vector.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,).
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            theta_A, shape (n_a,), and theta_B, shape (n_b,).
+
+        Raises
+        ------
+        ValueError
+            As :meth:`check_theta`.
+        """
         theta = self.check_theta(theta)
         return theta[: self.n_a], theta[self.n_a :]
 
     def check_theta(self, theta) -> np.ndarray:
-        """theta as a float64 vector of length n_params; ValueError on a wrong shape or non-finite entry."""
+        """theta as a float64 vector of length n_params; ValueError on a wrong shape or non-finite entry.
+
+        Parameters
+        ----------
+        theta : array_like
+            Parameter vector, shape (n_params,), real and finite.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``theta`` as float64, shape (n_params,).
+
+        Raises
+        ------
+        ValueError
+            For a complex or non-numeric array, a wrong shape or a non-finite entry.
+        """
         arr = _real_vector(theta, "theta")
         if arr.shape != (self.n_params,):
             raise ValueError(f"theta must have shape ({self.n_params},) for basis {self.names}, got {arr.shape}")
@@ -195,31 +269,101 @@ class Rational:
         return out
 
     def numerator_regressors(self, x: np.ndarray) -> np.ndarray:
-        """Psi_A x: columns xi^p_i x, shape x.shape + (n_a,)."""
+        """Psi_A x: columns xi^p_i x, shape x.shape + (n_a,).
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Signal, samples along the last axis (e.g. the reference r, m).
+
+        Returns
+        -------
+        numpy.ndarray
+            Columns xi^p_i x (units of x / s^p_i), shape x.shape + (n_a,).
+        """
         return self._derivatives(x, self.numerator)
 
     def denominator_regressors(self, x: np.ndarray) -> np.ndarray:
-        """Psi_B x: columns xi^q_i x, shape x.shape + (n_b,)."""
+        """Psi_B x: columns xi^q_i x, shape x.shape + (n_b,).
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Signal, samples along the last axis (e.g. the feedforward f, N).
+
+        Returns
+        -------
+        numpy.ndarray
+            Columns xi^q_i x (units of x / s^q_i), shape x.shape + (n_b,).
+        """
         return self._derivatives(x, self.denominator)
 
     def regressors(self, x: np.ndarray) -> np.ndarray:
-        """[Psi_A x, Psi_B x], shape x.shape + (n_params,)."""
+        """[Psi_A x, Psi_B x], shape x.shape + (n_params,).
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Signal, samples along the last axis.
+
+        Returns
+        -------
+        numpy.ndarray
+            Numerator then denominator columns, shape x.shape + (n_params,).
+        """
         return np.concatenate([self.numerator_regressors(x), self.denominator_regressors(x)], axis=-1)
 
     def numerator_apply(self, theta: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """A(theta) x."""
+        """A(theta) x.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,); only theta_A is used.
+        x : numpy.ndarray
+            Signal, samples along the last axis (the reference r, m).
+
+        Returns
+        -------
+        numpy.ndarray
+            A(theta) x, shape of ``x`` (N when x is a position in m and theta has physical units).
+        """
         ta, _ = self.split(theta)
         return self.numerator_regressors(x) @ ta
 
     def denominator_apply(self, theta: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """B(theta) x."""
+        """B(theta) x.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,); only theta_B is used.
+        x : numpy.ndarray
+            Signal, samples along the last axis.
+
+        Returns
+        -------
+        numpy.ndarray
+            B(theta) x, shape and units of ``x``.
+        """
         _, tb = self.split(theta)
         x = np.asarray(x, dtype=float)
         return x + self.denominator_regressors(x) @ tb if self.n_b else x.copy()
 
     # ----------------------------------------------------------------- B^-1
     def denominator_roots_xi(self, theta: np.ndarray) -> np.ndarray:
-        """Roots of B(theta) as a polynomial in xi."""
+        """Roots of B(theta) as a polynomial in xi.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,).
+
+        Returns
+        -------
+        numpy.ndarray
+            Complex roots in xi (1/s); empty for a polynomial basis.
+        """
         if not self.n_b:
             return np.zeros(0, dtype=complex)
         return np.roots(self._denominator_coefficients(theta)[::-1]).astype(complex)
@@ -236,7 +380,27 @@ class Rational:
         return coeffs
 
     def inverse_denominator(self, theta: np.ndarray, eps: float = 1e-10) -> NoncausalFilter:
-        """B(theta)^-1 as a (possibly two-sided) filter; raises UnitCircleRootError for a root on the circle."""
+        """B(theta)^-1 as a (possibly two-sided) filter; raises UnitCircleRootError for a root on the circle.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,).
+        eps : float, optional
+            Relative size at which the filter's tails count as decayed (sets n_pre, n_post).
+
+        Returns
+        -------
+        NoncausalFilter
+            B(theta)^-1 in z (cached per theta and eps).
+
+        Raises
+        ------
+        UnitCircleRootError
+            If a pole of B^-1 lies on the unit circle.
+        ValueError
+            If B has a root at xi = 1/tau (a pole at z = infinity), or for an invalid theta.
+        """
         theta = self.check_theta(theta)
         key = ("invB", theta.tobytes(), eps)
         if key in self._cache:
@@ -258,7 +422,18 @@ class Rational:
         return filt
 
     def denominator_info(self, theta: np.ndarray) -> RootInfo:
-        """Poles of B(theta)^-1 and the pre-/post-actuation they need."""
+        """Poles of B(theta)^-1 and the pre-/post-actuation they need.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,).
+
+        Returns
+        -------
+        RootInfo
+            Poles in z, whether stable inversion is needed, and n_pre, n_post (samples).
+        """
         if not self.n_b:
             return RootInfo(np.zeros(0, dtype=complex), False, 0, 0)
         filt = self.inverse_denominator(theta)
@@ -267,7 +442,22 @@ class Rational:
     def inverse_denominator_apply(self, theta: np.ndarray, x: np.ndarray,
                                   stable_inversion: bool = True) -> np.ndarray:
         """B(theta)^-1 x: two-sided (stable inversion) by default; with ``stable_inversion=False`` every
-        pole is filtered forward in time (unbounded when B has a root outside the circle)."""
+        pole is filtered forward in time (unbounded when B has a root outside the circle).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,).
+        x : numpy.ndarray
+            Signal, samples along the last axis.
+        stable_inversion : bool, optional
+            Two-sided (bounded) application when True; causal only when False.
+
+        Returns
+        -------
+        numpy.ndarray
+            B(theta)^-1 x, shape and units of ``x``.
+        """
         if not self.n_b:
             return np.asarray(x, dtype=float).copy()
         filt = self.inverse_denominator(theta)
@@ -276,12 +466,38 @@ class Rational:
         return ZpkFilter(filt.zeros, filt.poles, filt.gain, filt.delay).apply(x)
 
     def apply(self, theta: np.ndarray, r: np.ndarray, stable_inversion: bool = True) -> np.ndarray:
-        """f = C_ff(theta) r = B(theta)^-1 A(theta) r along the last axis."""
+        """f = C_ff(theta) r = B(theta)^-1 A(theta) r along the last axis.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,).
+        r : numpy.ndarray
+            Reference (m), samples along the last axis.
+        stable_inversion : bool, optional
+            Two-sided (bounded) application of B^-1 when True; causal only when False.
+
+        Returns
+        -------
+        numpy.ndarray
+            Feedforward force f (N), shape of ``r``.
+        """
         return self.inverse_denominator_apply(theta, self.numerator_apply(theta, r), stable_inversion)
 
     def zpk(self, theta: np.ndarray) -> ZpkFilter:
         """C_ff(theta) as a zpk filter with accurately placed roots (from the roots of A and B in xi,
-        mapped by z = 1/(1 - tau xi)); zeros of A at xi = 0 land exactly on z = 1."""
+        mapped by z = 1/(1 - tau xi)); zeros of A at xi = 0 land exactly on z = 1.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,).
+
+        Returns
+        -------
+        ZpkFilter
+            Zeros, poles and gain of C_ff(theta, z); zero gain when theta_A = 0.
+        """
         theta = self.check_theta(theta)
         ta, _ = self.split(theta)
         tau = self.time_scale
@@ -315,7 +531,23 @@ class Rational:
 
     def transfer_function(self, theta: np.ndarray) -> ct.TransferFunction:
         """C_ff(theta, z) as a discrete python-control transfer function (for analysis and plots;
-        simulation uses the root form)."""
+        simulation uses the root form).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,).
+
+        Returns
+        -------
+        control.TransferFunction
+            C_ff(theta, z) with sample time Ts (s).
+
+        Raises
+        ------
+        ValueError
+            If the basis is not bound to a sample time.
+        """
         ta, tb = self.split(theta)
         if self.Ts is None:
             raise ValueError("basis has no sample time yet: bind it with basis.bind(Ts)")
@@ -325,7 +557,20 @@ class Rational:
         return ct.tf(num, den, self.Ts)
 
     def freqresp(self, theta: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """C_ff(theta, z) at complex points, evaluated in xi (accurate)."""
+        """C_ff(theta, z) at complex points, evaluated in xi (accurate).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Parameter vector, shape (n_params,).
+        z : numpy.ndarray
+            Complex points, e.g. exp(1j omega Ts).
+
+        Returns
+        -------
+        numpy.ndarray
+            Complex C_ff(theta, z) (N/m for physical parameters), shape of ``z``.
+        """
         ta, tb = self.split(theta)
         xi = (1.0 - 1.0 / np.asarray(z, dtype=complex)) / self.time_scale
         a = sum(c * xi**p for p, c in zip(self.numerator, ta, strict=True))
@@ -340,6 +585,25 @@ class Rational:
         For a plant ~ 1/(M s^2) with dynamics between omega_low and omega_high, the xi^p numerator
         coefficient is at most ~ M w^(2-p) (w = omega_high for p < 2, omega_low for p >= 2) and the
         xi^q denominator coefficient ~ omega_low^-q, all divided by tau^p for the differentiator scale.
+
+        Parameters
+        ----------
+        mass : float
+            Largest plausible mass (kg), > 0.
+        omega_low : float
+            Lowest angular frequency of the plant's dynamics (rad/s), > 0.
+        omega_high : float
+            Highest angular frequency of the plant's dynamics (rad/s), >= omega_low.
+
+        Returns
+        -------
+        numpy.ndarray
+            Typical magnitude of each parameter, shape (n_params,), in theta's units.
+
+        Raises
+        ------
+        ValueError
+            Unless mass > 0 and 0 < omega_low <= omega_high.
         """
         if not (mass > 0 and 0 < omega_low <= omega_high):
             raise ValueError("need mass > 0 and 0 < omega_low <= omega_high")
@@ -394,19 +658,67 @@ class FreeSignal:
     n_b = 0
 
     def bind(self, Ts: float) -> FreeSignal:
-        """This basis at sample time Ts (s)."""
+        """This basis at sample time Ts (s).
+
+        Parameters
+        ----------
+        Ts : float
+            Sample time of the environment (s).
+
+        Returns
+        -------
+        FreeSignal
+            A copy bound to ``Ts``.
+
+        Raises
+        ------
+        ValueError
+            If the basis is already bound to a different sample time.
+        """
         if self.Ts is not None and abs(self.Ts - Ts) > 1e-9 * Ts:
             raise ValueError(f"basis is bound to Ts = {self.Ts} s but the environment runs at Ts = {Ts} s")
         return FreeSignal(self.n_samples, float(Ts))
 
     def for_length(self, N: int) -> FreeSignal:
-        """This basis for trials of N samples."""
+        """This basis for trials of N samples.
+
+        Parameters
+        ----------
+        N : int
+            Trial length (samples).
+
+        Returns
+        -------
+        FreeSignal
+            A copy with ``n_samples = N``.
+
+        Raises
+        ------
+        ValueError
+            If the basis is already set for another length.
+        """
         if self.n_samples is not None and self.n_samples != N:
             raise ValueError(f"FreeSignal is set for N = {self.n_samples} samples but trials have N = {N}")
         return FreeSignal(int(N), self.Ts)
 
     def check_theta(self, theta) -> np.ndarray:
-        """theta as a float64 vector of length N; ValueError on a wrong shape or non-finite entry."""
+        """theta as a float64 vector of length N; ValueError on a wrong shape or non-finite entry.
+
+        Parameters
+        ----------
+        theta : array_like
+            The feedforward signal (N), shape (N,), real and finite.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``theta`` as float64, shape (N,).
+
+        Raises
+        ------
+        ValueError
+            For a complex or non-numeric array, a wrong shape or a non-finite entry.
+        """
         arr = _real_vector(theta, "theta (the feedforward signal)")
         if arr.shape != (self.n_params,):
             raise ValueError(f"theta (the feedforward signal) must have shape ({self.n_params},), got {arr.shape}")
@@ -415,14 +727,55 @@ class FreeSignal:
         return arr
 
     def apply(self, theta: np.ndarray, r: np.ndarray, stable_inversion: bool = True) -> np.ndarray:
-        """f = theta (independent of r)."""
+        """f = theta (independent of r).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            The feedforward signal (N), shape (N,).
+        r : numpy.ndarray
+            Reference (m); only its shape is used.
+        stable_inversion : bool, optional
+            Unused (no denominator).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``theta`` broadcast to the shape of ``r`` (N).
+        """
         theta = self.check_theta(theta)
         return np.broadcast_to(theta, np.shape(r)).copy()
 
     def denominator_info(self, theta: np.ndarray) -> RootInfo:
-        """No denominator: nothing to invert."""
+        """No denominator: nothing to invert.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Unused.
+
+        Returns
+        -------
+        RootInfo
+            No poles, no stable inversion, zero pre-/post-actuation.
+        """
         return RootInfo(np.zeros(0, dtype=complex), False, 0, 0)
 
     def parameter_scale(self, mass: float, omega_low: float, omega_high: float) -> np.ndarray:
-        """Force bound per sample (N): the largest mass times 100 m/s^2."""
+        """Force bound per sample (N): the largest mass times 100 m/s^2.
+
+        Parameters
+        ----------
+        mass : float
+            Largest plausible mass (kg).
+        omega_low : float
+            Unused (rad/s).
+        omega_high : float
+            Unused (rad/s).
+
+        Returns
+        -------
+        numpy.ndarray
+            100 mass (N) for every sample, shape (N,).
+        """
         return np.full(self.n_params, 100.0 * mass)

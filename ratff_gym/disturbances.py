@@ -30,7 +30,22 @@ class CableSlab:
             raise ValueError("CableSlab.bandwidth_hz must be positive")
 
     def sample(self, rng: np.random.Generator, r: np.ndarray, Ts: float) -> np.ndarray:
-        """One trial's force (N), same shape as r (time on the last axis), drawn from ``rng``."""
+        """One trial's force (N), same shape as r (time on the last axis), drawn from ``rng``.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            Source of the random force.
+        r : numpy.ndarray
+            Reference (m), samples along the last axis.
+        Ts : float
+            Sample time (s).
+
+        Returns
+        -------
+        numpy.ndarray
+            Force (N), shape of ``r``.
+        """
         r = np.asarray(r, dtype=float)
         force = -self.stiffness * (r - r[..., :1])
         if self.force_std > 0:
@@ -43,7 +58,23 @@ class CableSlab:
 
 def as_disturbance(value) -> CableSlab | None:
     """Normalise the env's ``disturbance`` argument: None/False (off), True (default CableSlab), a dict
-    of CableSlab fields, or a CableSlab."""
+    of CableSlab fields, or a CableSlab.
+
+    Parameters
+    ----------
+    value : None, bool, dict or CableSlab
+        The env's ``disturbance`` argument.
+
+    Returns
+    -------
+    CableSlab or None
+        The disturbance, or None when off.
+
+    Raises
+    ------
+    ValueError
+        For any other value (and as CableSlab for invalid fields).
+    """
     if value is None or value is False:
         return None
     if value is True:

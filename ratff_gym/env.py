@@ -199,6 +199,29 @@ class FlexibleStageEnv(gym.Env):
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode (one trial): seed the generator and set the task.
+
+        Parameters
+        ----------
+        seed : int or None, optional
+            Seed of the env's generator (noise, disturbances, random tasks); None keeps it.
+        options : dict or None, optional
+            ``"reference"``: a reference (m) of N samples to use from now on; ``"plant_seed"``: switch to that
+            stage of the random family (stage="random" only). Other keys are refused.
+
+        Returns
+        -------
+        dict
+            Observation: "r" (m), and "e", "y" (m) as zeros, each of shape (N,).
+        dict
+            Info with "feedback_cost", the feedback-only cost of the task (m^2 times the weight's unit).
+
+        Raises
+        ------
+        ValueError
+            For an unknown option, an invalid reference or one of another length, or ``plant_seed`` on a
+            stage other than "random".
+        """
         super().reset(seed=seed)
         options = options or {}
         unknown = set(options) - {"reference", "plant_seed"}
@@ -229,6 +252,31 @@ class FlexibleStageEnv(gym.Env):
         self._np_random = rng
 
     def step(self, action):
+        """Run one trial with feedforward parameters ``action``; the episode ends with it.
+
+        Parameters
+        ----------
+        action : numpy.ndarray
+            Feedforward parameters theta, shape (n_params,), in the basis' units.
+
+        Returns
+        -------
+        dict
+            Observation: "r", "e" and "y" (m), each of shape (N,).
+        float
+            Reward -J/J_fb (-``DIVERGED_VALUE`` for a diverged trial).
+        bool
+            terminated, always True.
+        bool
+            truncated, always False.
+        dict
+            Info of the trial (keys ``ratff_gym.trial.INFO_KEYS``: cost, f (N), stable-inversion figures, ...).
+
+        Raises
+        ------
+        ValueError
+            For an action of the wrong shape or with non-finite entries.
+        """
         theta = self.basis.check_theta(action)
         e, y, cost, reward, info = self._runner.run(theta, self._task, self.np_random)
         self._last = {"e": e, "y": y, "f": info["f"]}

@@ -55,7 +55,22 @@ def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:
 
 def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None) -> np.ndarray:
     """``scipy.signal.sosfilt`` along the last axis, from state ``zi`` (zero by default), with the state
-    flushed of near-zero entries every ``CHUNK`` samples (see ``FLUSH_THRESHOLD``)."""
+    flushed of near-zero entries every ``CHUNK`` samples (see ``FLUSH_THRESHOLD``).
+
+    Parameters
+    ----------
+    sos : numpy.ndarray
+        Second-order sections, shape (n_sections, 6).
+    x : numpy.ndarray
+        Input, samples along the last axis.
+    zi : numpy.ndarray or None, optional
+        Initial state, shape (n_sections,) + x.shape[:-1] + (2,).
+
+    Returns
+    -------
+    numpy.ndarray
+        The filtered signal, shape of ``x``.
+    """
     x = np.asarray(x, dtype=float)
     n = x.shape[-1]
     if zi is None:
@@ -76,6 +91,22 @@ def shift(x: np.ndarray, delay: int, hold_end: bool = False, hold_start: bool = 
 
     The samples shifted in come from outside the window: zeros by default; ``hold_start`` repeats the
     first sample for a delay, ``hold_end`` the last sample for an advance (a signal at rest there).
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Signal, samples along the last axis.
+    delay : int
+        Samples of delay (> 0) or advance (< 0).
+    hold_end : bool, optional
+        For an advance, fill with the last sample instead of zeros.
+    hold_start : bool, optional
+        For a delay, fill with the first sample instead of zeros.
+
+    Returns
+    -------
+    numpy.ndarray
+        The shifted signal, shape of ``x`` (``x`` itself when delay is 0).
     """
     if delay == 0:
         return x
@@ -110,7 +141,26 @@ def _all_pole_sos(poles: np.ndarray, gain: float) -> np.ndarray:
 
 
 def zpk_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, z) -> np.ndarray:
-    """gain z^-delay prod(1 - z_i/z) / prod(1 - p_i/z) at complex points z."""
+    """gain z^-delay prod(1 - z_i/z) / prod(1 - p_i/z) at complex points z.
+
+    Parameters
+    ----------
+    zeros : numpy.ndarray
+        Complex zeros z_i.
+    poles : numpy.ndarray
+        Complex poles p_i.
+    gain : float
+        Gain.
+    delay : int
+        Delay (samples); negative for an advance.
+    z : complex or numpy.ndarray
+        Complex points of evaluation.
+
+    Returns
+    -------
+    numpy.ndarray
+        Complex response, shape of ``z``.
+    """
     z = np.asarray(z, dtype=complex)
     zinv = 1.0 / z
     num = np.prod(1.0 - np.multiply.outer(zinv, zeros), axis=-1) if np.size(zeros) else 1.0
@@ -167,6 +217,18 @@ class ZpkFilter:
         By default the filter starts from zero state (the input was zero before the window); with
         ``at_rest=True`` it starts in the steady state of a constant input equal to the first sample
         (the input was at rest at that value), which needs all poles off z = 1.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Input, samples along the last axis.
+        at_rest : bool, optional
+            Start in the steady state of the first sample (True) or from zero state.
+
+        Returns
+        -------
+        numpy.ndarray
+            The filtered signal, shape of ``x``.
         """
         x = np.asarray(x, dtype=float)
         zi = None
@@ -178,7 +240,18 @@ class ZpkFilter:
         return shift(sosfilt_flushed(self.sos, x, zi), self.delay, hold_start=at_rest)
 
     def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
-        """Evaluate H at complex points z (e.g. exp(1j*w*Ts))."""
+        """Evaluate H at complex points z (e.g. exp(1j*w*Ts)).
+
+        Parameters
+        ----------
+        z : complex or numpy.ndarray
+            Complex points of evaluation.
+
+        Returns
+        -------
+        numpy.ndarray
+            Complex H(z), shape of ``z``.
+        """
         return zpk_response(self.zeros, self.poles, self.gain, self.delay, z)
 
     def __mul__(self, other: ZpkFilter) -> ZpkFilter:
@@ -197,6 +270,27 @@ def zpk_from_roots(zeros: np.ndarray, poles: np.ndarray, gain_at: complex, value
     The delay is the relative degree ``len(poles) - len(zeros)``; the gain is fixed by one reference
     evaluation (for instance from a state-space frequency response), which avoids ever forming the
     ill-conditioned polynomial coefficients.
+
+    Parameters
+    ----------
+    zeros : numpy.ndarray
+        Complex zeros in z (conjugate pairs complete).
+    poles : numpy.ndarray
+        Complex poles in z (conjugate pairs complete).
+    gain_at : complex
+        Point where the reference response is known.
+    value : complex
+        The reference response at ``gain_at``.
+
+    Returns
+    -------
+    ZpkFilter
+        The filter with a real gain.
+
+    Raises
+    ------
+    ValueError
+        If the fitted gain comes out complex (the roots do not match the response).
     """
     zeros = np.asarray(zeros, dtype=complex)
     poles = np.asarray(poles, dtype=complex)

@@ -45,21 +45,60 @@ EXTENSION_EPS = 1e-18
 
 
 def decay_samples(rho: float, eps: float) -> int:
-    """Samples for a geometric tail with ratio rho (< 1) to fall below eps (0 when rho is 0)."""
+    """Samples for a geometric tail with ratio rho (< 1) to fall below eps (0 when rho is 0).
+
+    Parameters
+    ----------
+    rho : float
+        Ratio of the geometric tail (a pole magnitude), < 1.
+    eps : float
+        Relative size at which the tail counts as decayed, in (0, 1).
+
+    Returns
+    -------
+    int
+        Samples n with rho^n <= eps.
+    """
     if rho <= 0.0:
         return 0
     return int(np.ceil(np.log(eps) / np.log(rho)))
 
 
 def max_extension(N: int) -> int:
-    """Most samples the backward pass is continued before a window of N samples."""
+    """Most samples the backward pass is continued before a window of N samples.
+
+    Parameters
+    ----------
+    N : int
+        Window length (samples).
+
+    Returns
+    -------
+    int
+        The cap, max(4 N, 100000) samples.
+    """
     return max(4 * int(N), 100_000)
 
 
 def extension_samples(rho: float, N: int) -> tuple[int, float]:
     """(samples, tail): how far before a window of N samples the anticausal part with slowest reversed-time
     pole magnitude rho (< 1; 0 for none) is continued, and the relative size rho^samples of what is still
-    left out (<= ``EXTENSION_EPS`` unless the cap ``max_extension(N)`` applies; 0 for rho = 0)."""
+    left out (<= ``EXTENSION_EPS`` unless the cap ``max_extension(N)`` applies; 0 for rho = 0).
+
+    Parameters
+    ----------
+    rho : float
+        Slowest reversed-time pole magnitude of the anticausal part (< 1; 0 for none).
+    N : int
+        Window length (samples).
+
+    Returns
+    -------
+    int
+        Samples of continuation before the window.
+    float
+        Relative size rho^samples of the tail left out.
+    """
     if rho <= 0.0:
         return 0, 0.0
     n = min(decay_samples(rho, EXTENSION_EPS), max_extension(N))
@@ -125,7 +164,18 @@ class NoncausalFilter:
 
     def extension(self, N: int) -> tuple[int, float]:
         """(samples, tail) of the backward pass's continuation before a window of N samples (see
-        :func:`extension_samples`); (0, 0.0) without anti-stable poles."""
+        :func:`extension_samples`); (0, 0.0) without anti-stable poles.
+
+        Parameters
+        ----------
+        N : int
+            Window length (samples).
+
+        Returns
+        -------
+        tuple
+            Samples of continuation (int) and relative tail left out (float).
+        """
         if self.anticausal is None:
             return 0, 0.0
         return extension_samples(float(np.max(np.abs(self.anticausal.poles))), N)
@@ -136,7 +186,20 @@ class NoncausalFilter:
         (see the module doc), then the causal part forward from rest. Beyond the end the input is taken
         at rest at its last value (``hold_end=True``, the default: a motion that has settled) or zero;
         this sets the time advance (delay < 0) and the backward pass's initial state. The backward pass
-        runs first, on the raw input, so that this assumption is exact for a settled signal."""
+        runs first, on the raw input, so that this assumption is exact for a settled signal.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Input, samples along the last axis (any unit u).
+        hold_end : bool, optional
+            Whether the input beyond the window holds its last value (True) or is zero.
+
+        Returns
+        -------
+        numpy.ndarray
+            The filtered signal on the window, shape of ``x`` (units of u times the filter's).
+        """
         x = np.asarray(x, dtype=float)
         # an advance moves the first samples before the window, where the causal part still sees them
         ahead = min(-self.delay, x.shape[-1]) if self.delay < 0 else 0
@@ -152,13 +215,44 @@ class NoncausalFilter:
         return np.ascontiguousarray(self.causal.apply(timeline)[..., ext + ahead :])
 
     def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
-        """The transfer function H(z) at complex points (the same for the two-sided realisation)."""
+        """The transfer function H(z) at complex points (the same for the two-sided realisation).
+
+        Parameters
+        ----------
+        z : complex or numpy.ndarray
+            Complex points, e.g. exp(1j omega Ts).
+
+        Returns
+        -------
+        numpy.ndarray
+            Complex H(z), shape of ``z``.
+        """
         return zpk_response(self.zeros, self.poles, self.gain, self.delay, z)
 
 
 def inverse(filt: ZpkFilter | NoncausalFilter, eps: float = 1e-10) -> NoncausalFilter:
     """The two-sided inverse H^-1 (zeros become poles, delay becomes advance). Raises
-    :class:`UnitCircleRootError` if H has a zero on the unit circle and ValueError for a zero gain."""
+    :class:`UnitCircleRootError` if H has a zero on the unit circle and ValueError for a zero gain.
+
+    Parameters
+    ----------
+    filt : ZpkFilter or NoncausalFilter
+        Filter H to invert.
+    eps : float, optional
+        Relative size at which the inverse's tails count as decayed.
+
+    Returns
+    -------
+    NoncausalFilter
+        H^-1, applied two-sided when H has zeros outside the unit circle.
+
+    Raises
+    ------
+    UnitCircleRootError
+        If H has a zero on the unit circle.
+    ValueError
+        If the gain of H is zero.
+    """
     if filt.gain == 0.0:
         raise ValueError("cannot invert a filter with zero gain")
     return NoncausalFilter(filt.poles, filt.zeros, 1.0 / filt.gain, -filt.delay, eps)

@@ -165,6 +165,28 @@ class IterativeTuningEnv(gym.Env):
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode: a task of ``trials`` trials on the stage env (reset with the same seed and options).
+
+        Parameters
+        ----------
+        seed : int or None, optional
+            Seed passed to the stage env's reset.
+        options : dict or None, optional
+            ``"reference"`` (m) and ``"plant_seed"``, as the stage env takes them; without ``"plant_seed"`` one
+            is drawn from ``plant_seeds`` when given. Other keys are refused.
+
+        Returns
+        -------
+        dict
+            Observation: "r", "e", "y" (m; e and y zero), "theta" (zeros, shape (n_params,)) and "trial" ([0]).
+        dict
+            The stage env's info with "plant_seed" (None when none was used).
+
+        Raises
+        ------
+        ValueError
+            For an unknown option, or a plant seed the stage env refuses.
+        """
         super().reset(seed=seed)
         options = dict(options or {})
         unknown = set(options) - set(RESET_OPTIONS)
@@ -187,6 +209,34 @@ class IterativeTuningEnv(gym.Env):
         return _copy(self._obs), {**info, "plant_seed": self._plant_seed}
 
     def step(self, action):
+        """Run the next trial of the episode with feedforward parameters ``action``.
+
+        Parameters
+        ----------
+        action : numpy.ndarray
+            Feedforward parameters theta, shape (n_params,), in the basis' units.
+
+        Returns
+        -------
+        dict
+            Observation: this trial's "r", "e", "y" (m), the applied "theta" (clipped to the observation Box)
+            and "trial" (trials done).
+        float
+            Reward :func:`log_cost_reward` of the trial's normalised cost.
+        bool
+            terminated, always False.
+        bool
+            truncated, True after the episode's last trial.
+        dict
+            The stage env's info with "raw_reward", "trial" (index of this trial) and "plant_seed".
+
+        Raises
+        ------
+        RuntimeError
+            Before ``reset`` or after the episode's last trial.
+        ValueError
+            For an invalid action (as the stage env).
+        """
         if self._trial is None:
             raise RuntimeError("call reset() before step()")
         if self._trial >= self.trials:

@@ -145,7 +145,31 @@ def _roots_xi(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: int) -> InverseDenominators:
     """B(theta)^-1 for each row of ``thetas`` (rows, n_params) of a rational basis. Raises
     :class:`UnitCircleRootError` for a pole on the unit circle and ValueError for a pole at infinity, as
-    the reference path does."""
+    the reference path does.
+
+    Parameters
+    ----------
+    basis : Rational
+        A bound rational basis.
+    thetas : numpy.ndarray
+        Parameter vectors, shape (rows, n_params).
+    stable_inversion : bool
+        Whether anti-stable poles are applied backward in time (two-sided) or forward.
+    N : int
+        Trial length (samples), which caps the backward continuation.
+
+    Returns
+    -------
+    InverseDenominators
+        The sections, gains and per-row stable-inversion figures.
+
+    Raises
+    ------
+    UnitCircleRootError
+        If a row has a pole on the unit circle.
+    ValueError
+        If a row has a pole at z = infinity or a non-finite pole.
+    """
     xi, count, lead = _roots_xi(_denominator_coefficients(basis, thetas[:, basis.n_a:]))
     rows, m = xi.shape
     sections = np.empty((2, rows, max((m + 1) // 2, 1), 5))
@@ -189,8 +213,48 @@ def run_trials(mode: int, thetas: np.ndarray, r: np.ndarray, Sr: np.ndarray, psi
                sp_psi: np.ndarray | None, binv: InverseDenominators | None, S, SP, weight,
                draw_rows, noise_std: float, E: np.ndarray, Y: np.ndarray, F: np.ndarray):
     """Run the trials of every row in blocks; fills E, Y, F (rows, N) and returns (cost, max|e|,
-    all(isfinite(f))) per row. ``draw_rows(start, stop, noise, dist)`` fills the block's standard normals
-    and disturbance forces (arrays with zero columns when absent), row by row from each row's generator."""
+    all(isfinite(f))) per row. ``draw_rows(start, stop)`` returns the block's standard normals and
+    disturbance forces (arrays with zero columns when absent), drawn row by row from each row's generator.
+
+    Parameters
+    ----------
+    mode : int
+        ``MODE_FREE``, ``MODE_LINEAR`` or ``MODE_RATIONAL``.
+    thetas : numpy.ndarray
+        Parameters per row, shape (rows, n) (theta_A only in the rational mode).
+    r : numpy.ndarray
+        Reference (m), shape (N,) or (rows, N).
+    Sr : numpy.ndarray
+        Feedback-only error S r (m), shaped as ``r``.
+    psi : numpy.ndarray or None
+        Regressors Psi r, shape r.shape + (n,); None in the free mode.
+    sp_psi : numpy.ndarray or None
+        Their loop responses SP Psi r (linear mode only), else None.
+    binv : InverseDenominators or None
+        B(theta)^-1 per row (rational mode), else None.
+    S : LoopSections
+        Sensitivity S.
+    SP : LoopSections
+        Process sensitivity SP (m/N).
+    weight : float or numpy.ndarray
+        Cost weight, a scalar or one per sample.
+    draw_rows : callable
+        ``draw_rows(start, stop)`` returning (noise, dist) for those rows: standard normals and forces (N)
+        of shape (stop - start, N), or with zero columns when absent.
+    noise_std : float
+        Standard deviation of the measurement noise (m).
+    E : numpy.ndarray
+        Output, the error e (m), shape (rows, N).
+    Y : numpy.ndarray
+        Output, the measured position y (m), shape (rows, N).
+    F : numpy.ndarray
+        Output, the feedforward f (N), shape (rows, N).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        Cost (m^2 times the weight's unit), max|e| (m) and whether f is finite, each of shape (rows,).
+    """
     k = kernel_module()
     rows, N = E.shape
     r, Sr = _as_rows(r, N), _as_rows(Sr, N)
@@ -234,7 +298,23 @@ class LoopSections:
 
     @classmethod
     def of(cls, filt) -> LoopSections:
-        """From a :class:`ratff_gym.filters.ZpkFilter` (gain in its first section)."""
+        """From a :class:`ratff_gym.filters.ZpkFilter` (gain in its first section).
+
+        Parameters
+        ----------
+        filt : ZpkFilter
+            A causal filter (delay >= 0).
+
+        Returns
+        -------
+        LoopSections
+            Its normalised sections and delay.
+
+        Raises
+        ------
+        ValueError
+            If the filter's delay is negative.
+        """
         if filt.delay < 0:
             raise ValueError(f"the loop filters must be causal (delay >= 0), got delay {filt.delay}")
         sos = np.asarray(filt.sos, dtype=float)

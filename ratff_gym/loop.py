@@ -63,7 +63,24 @@ class ClosedLoop:
     def error(self, r: np.ndarray, f: np.ndarray | None = None, v: np.ndarray | None = None,
               d: np.ndarray | None = None) -> np.ndarray:
         """Measured error e (m) for reference r (m), feedforward f (N), noise v (m), force disturbance d
-        (N). Arrays broadcast over leading axes; time is the last axis."""
+        (N). Arrays broadcast over leading axes; time is the last axis.
+
+        Parameters
+        ----------
+        r : numpy.ndarray
+            Reference (m), samples along the last axis.
+        f : numpy.ndarray or None, optional
+            Feedforward force (N); None for none.
+        v : numpy.ndarray or None, optional
+            Measurement noise (m); None for none.
+        d : numpy.ndarray or None, optional
+            Force disturbance (N); None for none.
+
+        Returns
+        -------
+        numpy.ndarray
+            e = S (r - v) - SP (f + d) (m), the broadcast shape of the inputs.
+        """
         e = self.S.apply(np.asarray(r, float) if v is None else np.asarray(r, float) - v)
         force = _add(f, d)
         if force is not None:
@@ -71,11 +88,33 @@ class ClosedLoop:
         return e
 
     def sensitivity_response(self, z: complex) -> complex:
-        """S(z) from the state-space systems."""
+        """S(z) from the state-space systems.
+
+        Parameters
+        ----------
+        z : complex
+            Point of evaluation, e.g. exp(1j omega Ts).
+
+        Returns
+        -------
+        complex
+            S(z) (dimensionless).
+        """
         return 1.0 / (1.0 + evalfr(self.plant, z) * evalfr(self.controller, z))
 
     def process_sensitivity_response(self, z: complex) -> complex:
-        """S(z)P(z) from the state-space systems."""
+        """S(z)P(z) from the state-space systems.
+
+        Parameters
+        ----------
+        z : complex
+            Point of evaluation, e.g. exp(1j omega Ts).
+
+        Returns
+        -------
+        complex
+            S(z) P(z) (m/N).
+        """
         p = evalfr(self.plant, z)
         return p / (1.0 + p * evalfr(self.controller, z))
 
@@ -87,7 +126,25 @@ def _add(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
 
 
 def closed_loop_matrix(plant: ct.StateSpace, controller: ct.StateSpace) -> np.ndarray:
-    """State matrix of the loop with states [x_plant, x_controller] (negative feedback)."""
+    """State matrix of the loop with states [x_plant, x_controller] (negative feedback).
+
+    Parameters
+    ----------
+    plant : control.StateSpace
+        Discrete plant (force in N to position in m).
+    controller : control.StateSpace
+        Discrete controller at the same sample time (N/m).
+
+    Returns
+    -------
+    numpy.ndarray
+        The closed-loop state matrix, shape (n_plant + n_controller,) * 2.
+
+    Raises
+    ------
+    ValueError
+        If 1 + Dp Dc = 0 (an ill-posed algebraic loop).
+    """
     Ap, Bp, Cp, Dp = (np.asarray(m, float) for m in (plant.A, plant.B, plant.C, plant.D))
     Ac, Bc, Cc, Dc = (np.asarray(m, float) for m in (controller.A, controller.B, controller.C,
                                                       controller.D))
@@ -114,6 +171,23 @@ def refine_closed_loop_poles(poles: np.ndarray, plant: ZpkFilter, controller: Zp
     either. A step is taken as (1 + L) / (sum_p 1/(z - p) + L sum_z 1/(z - z_i)) (Newton on that
     polynomial, finite next to an open-loop pole); a pole is only moved when the residual falls, and
     the whole set is kept unless refinement leaves every pole distinct and conjugate-closed.
+
+    Parameters
+    ----------
+    poles : numpy.ndarray
+        Closed-loop poles in z (eigenvalues of the closed-loop matrix).
+    plant : ZpkFilter
+        Discrete plant in root form.
+    controller : ZpkFilter
+        Discrete controller in root form.
+    steps : int, optional
+        Most Newton steps per pole.
+
+    Returns
+    -------
+    numpy.ndarray
+        The refined complex poles, or ``poles`` unchanged when refinement would merge poles, break
+        conjugate symmetry, or the root counts do not match.
     """
     zeros = np.concatenate([plant.zeros, controller.zeros])
     open_poles = np.concatenate([plant.poles, controller.poles])
@@ -155,6 +229,28 @@ def close_loop(plant: ct.LTI, controller: ct.LTI, Ts: float) -> ClosedLoop:
     """Discretise and validate plant and controller, check stability, and build the loop filters.
 
     Raises ValueError (``UnstableLoopError`` for an unstable loop) naming what is wrong.
+
+    Parameters
+    ----------
+    plant : control.LTI
+        SISO plant, force (N) to position (m), continuous or discrete at Ts.
+    controller : control.LTI
+        SISO feedback controller (N/m), continuous or discrete at Ts.
+    Ts : float
+        Sample time (s).
+
+    Returns
+    -------
+    ClosedLoop
+        The validated loop with its S and SP filters.
+
+    Raises
+    ------
+    UnstableLoopError
+        If a closed-loop pole has magnitude >= ``STABILITY_RADIUS``.
+    ValueError
+        For invalid systems or Ts (see :func:`ratff_gym.lti.discretize`), a static plant, an overflowing
+        loop gain, or filters that do not reproduce the loop's response.
     """
     Pd, p_poles = discretize(plant, Ts, "plant")
     Cd, c_poles = discretize(controller, Ts, "controller")

@@ -70,6 +70,21 @@ def polynomial_roots(coeffs: np.ndarray) -> np.ndarray:
     polynomial in x / sigma, sigma the geometric mean of their magnitudes (|c_n / c_0|^(1/n)), whose
     coefficients are of comparable size: a continuous motion plant's denominator has coefficients
     from 1 to (2 pi 1000 Hz)^6 and more, which an unscaled companion matrix handles poorly.
+
+    Parameters
+    ----------
+    coeffs : numpy.ndarray
+        Real coefficients in descending powers (leading zeros are ignored).
+
+    Returns
+    -------
+    numpy.ndarray
+        Complex roots (the roots at 0 last), one per degree.
+
+    Raises
+    ------
+    ValueError
+        For the zero polynomial, or coefficients too far apart in magnitude to scale (degree <= 2).
     """
     c = np.trim_zeros(np.asarray(coeffs, dtype=float), "f")
     if c.size == 0:
@@ -124,6 +139,27 @@ def tf_realization(num: np.ndarray, den: np.ndarray, dt, name: str = "system") -
     poles clustered near z = 1. Here the roots of numerator and denominator are computed (on a
     rescaled variable, :func:`polynomial_roots`) and realised as first- and second-order sections in
     series (:func:`ss_from_roots`); the gain is the ratio of the leading coefficients.
+
+    Parameters
+    ----------
+    num : numpy.ndarray
+        Numerator coefficients, descending powers.
+    den : numpy.ndarray
+        Denominator coefficients, descending powers (degree >= that of ``num``).
+    dt : float, bool or None
+        Sample time (s) of the result, as python-control takes it (None or 0 for continuous time).
+    name : str, optional
+        Name used in error messages.
+
+    Returns
+    -------
+    control.StateSpace
+        Balanced realisation of num/den with sample time ``dt``.
+
+    Raises
+    ------
+    ValueError
+        If the roots of num or den cannot be computed in floating point.
     """
     num = np.trim_zeros(np.asarray(num, dtype=float), "f")
     den = np.trim_zeros(np.asarray(den, dtype=float), "f")
@@ -148,6 +184,25 @@ def modal_realization(zeros: np.ndarray, poles: np.ndarray, gain: float, relativ
 
     Returns None when two poles other than those at 0 are closer than ``cluster_rtol`` (relative):
     their residues would be huge and cancel.
+
+    Parameters
+    ----------
+    zeros : numpy.ndarray
+        Complex zeros z_i (conjugate pairs complete).
+    poles : numpy.ndarray
+        Complex poles p_i (conjugate pairs complete).
+    gain : float
+        Leading gain.
+    relative_degree : int
+        len(poles) - len(zeros); D = gain when it is 0, else D = 0.
+    cluster_rtol : float, optional
+        Relative distance under which two poles count as clustered.
+
+    Returns
+    -------
+    Realization or None
+        The modal realisation, or None when it would be ill-conditioned (clustered poles, poles near 0
+        other than exact ones, a pole and a zero both at 0).
     """
     zeros = np.asarray(zeros, dtype=complex)
     poles = np.asarray(poles, dtype=complex)
@@ -222,6 +277,20 @@ def balance_realization(A: np.ndarray, B: np.ndarray, C: np.ndarray
     gives A's balancing nothing to do while B and C span thirty decades, and then the pencil of
     :func:`transmission_zeros` loses finite zeros. B and C enter it normalised, and are scaled to equal
     norms by one more scalar factor afterwards.
+
+    Parameters
+    ----------
+    A : numpy.ndarray
+        State matrix, shape (n, n).
+    B : numpy.ndarray
+        Input matrix, n rows.
+    C : numpy.ndarray
+        Output matrix, n columns.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        The balanced (A, B, C); input and output units are unchanged.
     """
     A = np.asarray(A, dtype=float)
     if A.size == 0:
@@ -259,12 +328,34 @@ def _check_finite(sys: ct.StateSpace, name: str) -> None:
 
 
 def is_discrete(sys: ct.LTI) -> bool:
-    """True for a discrete-time system (dt > 0 or dt = True)."""
+    """True for a discrete-time system (dt > 0 or dt = True).
+
+    Parameters
+    ----------
+    sys : control.LTI
+        A python-control system.
+
+    Returns
+    -------
+    bool
+        Whether ``sys`` is a discrete-time system.
+    """
     return sys.dt is not None and sys.dt is not False and sys.dt != 0
 
 
 def sample_time_of(sys: ct.LTI) -> float | None:
-    """The sample time (s) of a discrete system with a numeric dt, else None."""
+    """The sample time (s) of a discrete system with a numeric dt, else None.
+
+    Parameters
+    ----------
+    sys : control.LTI
+        A python-control system.
+
+    Returns
+    -------
+    float or None
+        Its sample time (s), or None for a continuous system or dt = True.
+    """
     if is_discrete(sys) and sys.dt is not True:
         return float(sys.dt)
     return None
@@ -277,6 +368,28 @@ def discretize(sys: ct.LTI, Ts: float, name: str) -> tuple[ct.StateSpace, np.nda
     continuous poles (accurate for rigid-body double poles). A discrete system must have the same Ts
     (or an unspecified dt=True). Raises ValueError naming ``name`` when the system is not SISO, is
     improper, has non-finite entries, or its sample time does not match.
+
+    Parameters
+    ----------
+    sys : control.LTI
+        SISO continuous or discrete system (StateSpace or TransferFunction).
+    Ts : float
+        Sample time (s), positive and finite.
+    name : str
+        Name used in error messages (e.g. "plant").
+
+    Returns
+    -------
+    control.StateSpace
+        The balanced discrete system at ``Ts``.
+    numpy.ndarray
+        Its complex poles in z.
+
+    Raises
+    ------
+    ValueError
+        For a bad ``Ts``, a non-SISO, improper or non-finite system, a sample-time mismatch, or ZOH
+        sampling that overflows.
     """
     _require_siso(sys, name)
     if isinstance(Ts, bool) or not isinstance(Ts, int | float | np.integer | np.floating) \
@@ -330,6 +443,16 @@ def continuous_poles(sys: ct.StateSpace) -> np.ndarray:
     (about 1e-5 rad/s for the wafer stage), which would put one discrete pole outside the unit circle.
     Eigenvalues within 4 sqrt(eps ||A||) of 0 are therefore set to 0; a physical pole that slow
     (periods of days) is indistinguishable from an integrator in any trial.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Continuous-time system.
+
+    Returns
+    -------
+    numpy.ndarray
+        Complex eigenvalues of A (rad/s), the near-zero ones set to 0.
     """
     A = np.asarray(sys.A, dtype=float)
     lam = np.linalg.eigvals(A).astype(complex)
@@ -339,7 +462,20 @@ def continuous_poles(sys: ct.StateSpace) -> np.ndarray:
 
 
 def evalfr(sys: ct.StateSpace, z: complex) -> complex:
-    """Frequency response C (zI - A)^-1 B + D at one complex point, by a linear solve."""
+    """Frequency response C (zI - A)^-1 B + D at one complex point, by a linear solve.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        SISO system.
+    z : complex
+        Point of evaluation (z for discrete, s for continuous systems).
+
+    Returns
+    -------
+    complex
+        The response at ``z`` (output units per input unit).
+    """
     D = complex(np.asarray(sys.D).item())
     if sys.nstates == 0:
         return D
@@ -352,6 +488,16 @@ def transmission_zeros(sys) -> np.ndarray:
 
     The realisation is balanced and its input and output are normalised first; zeros are invariant
     under both, and the pencil becomes far better conditioned for stiff motion systems.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        SISO system (anything with A, B, C, D matrices).
+
+    Returns
+    -------
+    numpy.ndarray
+        Complex finite zeros; empty for a system without states.
     """
     n = np.asarray(sys.A).shape[0]
     if n == 0:
@@ -375,7 +521,20 @@ def transmission_zeros(sys) -> np.ndarray:
 def discrete_zeros(sys: ct.LTI, sampled: ct.StateSpace) -> np.ndarray:
     """Zeros of a system after :func:`discretize`: of a discrete transfer function its numerator roots
     (found precisely from the coefficients given), else the transmission zeros of the sampled
-    realisation ``sampled``."""
+    realisation ``sampled``.
+
+    Parameters
+    ----------
+    sys : control.LTI
+        The system as given (before discretisation).
+    sampled : control.StateSpace
+        Its discretised realisation, as :func:`discretize` returns it.
+
+    Returns
+    -------
+    numpy.ndarray
+        Complex zeros in z.
+    """
     if isinstance(sys, ct.TransferFunction) and is_discrete(sys):
         roots = polynomial_roots(_tf_coefficients(sys)[0].astype(float))
         if roots.size <= sampled.nstates:
@@ -384,7 +543,26 @@ def discrete_zeros(sys: ct.LTI, sampled: ct.StateSpace) -> np.ndarray:
 
 
 def check_zpk(filt: ZpkFilter, response, Ts: float, name: str, rtol: float = 1e-7) -> None:
-    """Raise if a zpk filter departs from a reference frequency response at test frequencies."""
+    """Raise if a zpk filter departs from a reference frequency response at test frequencies.
+
+    Parameters
+    ----------
+    filt : ZpkFilter
+        Filter to check.
+    response : callable
+        Reference response, complex z -> complex.
+    Ts : float
+        Sample time (s), used to report the failing frequency in Hz.
+    name : str
+        Name used in the error message.
+    rtol : float, optional
+        Relative tolerance on the response.
+
+    Raises
+    ------
+    ValueError
+        If the filter's response departs by more than ``rtol`` at one of three test frequencies.
+    """
     for frac in (0.013, 0.07, 0.21):
         z = np.exp(1j * np.pi * frac)
         ref = response(z)
@@ -395,7 +573,27 @@ def check_zpk(filt: ZpkFilter, response, Ts: float, name: str, rtol: float = 1e-
 
 
 def zpk_of(sys: ct.StateSpace, poles: np.ndarray | None = None, name: str = "system") -> ZpkFilter:
-    """The accurate pole/zero/gain filter of a discrete SISO state-space system, checked against it."""
+    """The accurate pole/zero/gain filter of a discrete SISO state-space system, checked against it.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Discrete SISO system.
+    poles : numpy.ndarray or None, optional
+        Its poles in z when known accurately (e.g. from :func:`discretize`); else the eigenvalues of A.
+    name : str, optional
+        Name used in error messages.
+
+    Returns
+    -------
+    ZpkFilter
+        The filter, with its gain fitted to the state-space response.
+
+    Raises
+    ------
+    ValueError
+        If the filter does not match the state-space response (see :func:`check_zpk`).
+    """
     Ts = sample_time_of(sys) or 1.0
     p = np.linalg.eigvals(sys.A).astype(complex) if poles is None else np.asarray(poles, dtype=complex)
     z = transmission_zeros(sys)
@@ -407,7 +605,18 @@ def zpk_of(sys: ct.StateSpace, poles: np.ndarray | None = None, name: str = "sys
 
 def standard_form(filt: ZpkFilter) -> tuple[np.ndarray, np.ndarray, float]:
     """(zeros, poles, gain) of H(z) = gain prod(z - z_i) / prod(z - p_i): the filter's roots with its
-    delay and relative degree made explicit as roots at the origin."""
+    delay and relative degree made explicit as roots at the origin.
+
+    Parameters
+    ----------
+    filt : ZpkFilter
+        Filter with zeros, poles, gain and delay.
+
+    Returns
+    -------
+    tuple
+        Complex zeros, complex poles (numpy.ndarray) and the float gain.
+    """
     m = filt.delay + filt.zeros.size - filt.poles.size
     zeros = np.concatenate([filt.zeros, np.zeros(max(-m, 0))])
     poles = np.concatenate([filt.poles, np.zeros(max(m, 0))])
@@ -434,14 +643,36 @@ class Realization:
         return self.A.shape[0]
 
     def series(self, other: Realization) -> Realization:
-        """other after self."""
+        """other after self.
+
+        Parameters
+        ----------
+        other : Realization
+            The system that follows this one.
+
+        Returns
+        -------
+        Realization
+            The series connection (this system's output drives ``other``).
+        """
         n1, n2 = self.nstates, other.nstates
         A = np.block([[self.A, np.zeros((n1, n2))], [other.B @ self.C, other.A]])
         return Realization(A, np.vstack([self.B, other.B @ self.D]), np.hstack([other.D @ self.C, other.C]),
                            other.D @ self.D)
 
     def parallel(self, other: Realization) -> Realization:
-        """self + other."""
+        """self + other.
+
+        Parameters
+        ----------
+        other : Realization
+            The system added to this one.
+
+        Returns
+        -------
+        Realization
+            The parallel connection (common input, summed outputs).
+        """
         n1, n2 = self.nstates, other.nstates
         A = np.block([[self.A, np.zeros((n1, n2))], [np.zeros((n2, n1)), other.A]])
         return Realization(A, np.vstack([self.B, other.B]), np.hstack([self.C, other.C]), self.D + other.D)
@@ -461,7 +692,27 @@ def _block(num: np.ndarray, den: np.ndarray) -> Realization:
 def ss_from_roots(zeros: np.ndarray, poles: np.ndarray, gain: float) -> Realization:
     """A minimal, well-conditioned realisation of gain prod(z - z_i)/prod(z - p_i) (len(zeros) <=
     len(poles)): first- and second-order blocks in series, one per real pole or complex pole pair, so
-    the realisation has exactly these poles (no padding)."""
+    the realisation has exactly these poles (no padding).
+
+    Parameters
+    ----------
+    zeros : numpy.ndarray
+        Complex zeros (conjugate pairs complete).
+    poles : numpy.ndarray
+        Complex poles (conjugate pairs complete), at least as many as zeros.
+    gain : float
+        Leading gain.
+
+    Returns
+    -------
+    Realization
+        The series realisation.
+
+    Raises
+    ------
+    ValueError
+        If there are more zeros than poles (improper).
+    """
     rz, cz = _split_roots(np.asarray(zeros, complex))
     rp, cp = _split_roots(np.asarray(poles, complex))
     if len(rz) + 2 * len(cz) > len(rp) + 2 * len(cp):
@@ -486,7 +737,27 @@ def ss_from_roots(zeros: np.ndarray, poles: np.ndarray, gain: float) -> Realizat
 def add_filters(f1: ZpkFilter, f2: ZpkFilter, Ts: float = 1.0) -> ZpkFilter:
     """The parallel connection f1 + f2 as an accurate zpk filter (causal filters): poles are those of
     both in standard form, zeros the transmission zeros of the summed minimal realisation; checked
-    against f1 + f2 at test frequencies."""
+    against f1 + f2 at test frequencies.
+
+    Parameters
+    ----------
+    f1 : ZpkFilter
+        First causal filter.
+    f2 : ZpkFilter
+        Second causal filter.
+    Ts : float, optional
+        Sample time (s), used only in the error message of the check.
+
+    Returns
+    -------
+    ZpkFilter
+        f1 + f2 (one of them unchanged when the other has zero gain).
+
+    Raises
+    ------
+    ValueError
+        If the sum's roots do not reproduce f1 + f2 (see :func:`check_zpk`).
+    """
     if f1.gain == 0.0:
         return f2
     if f2.gain == 0.0:

@@ -60,7 +60,31 @@ class TwoMass:
     def from_frequencies(cls, m1: float, f_anti: float, f_res: float, zeta: float,
                          sensor: float = 0.0) -> TwoMass:
         """From body-1 mass (kg), anti-resonance and resonance of the collocated FRF (Hz), and the
-        damping ratio of the anti-resonance."""
+        damping ratio of the anti-resonance.
+
+        Parameters
+        ----------
+        m1 : float
+            Mass of body 1 (kg).
+        f_anti : float
+            Anti-resonance of the collocated FRF (Hz), 0 < f_anti < f_res.
+        f_res : float
+            Resonance of the flexible mode (Hz).
+        zeta : float
+            Damping ratio of the anti-resonance (>= 0).
+        sensor : float, optional
+            Sensor position, y = x1 + sensor (x2 - x1).
+
+        Returns
+        -------
+        TwoMass
+            The stage with m2 = m1 ((f_res / f_anti)^2 - 1), k = m2 (2 pi f_anti)^2 and c = 2 zeta m2 (2 pi f_anti).
+
+        Raises
+        ------
+        ValueError
+            Unless 0 < f_anti < f_res (and as the constructor for non-physical values).
+        """
         if not 0 < f_anti < f_res:
             raise ValueError(f"need 0 < f_anti < f_res, got f_anti={f_anti}, f_res={f_res}")
         m2 = m1 * ((f_res / f_anti) ** 2 - 1.0)
@@ -84,7 +108,22 @@ class TwoMass:
         return float(np.sqrt(self.k * self.mass / (self.m1 * self.m2)) / (2 * np.pi))
 
     def perturbed(self, mass: float = 1.0, stiffness: float = 1.0, damping: float = 1.0) -> TwoMass:
-        """The same stage with masses, stiffness and damping scaled by the given factors."""
+        """The same stage with masses, stiffness and damping scaled by the given factors.
+
+        Parameters
+        ----------
+        mass : float, optional
+            Factor on m1 and m2.
+        stiffness : float, optional
+            Factor on k.
+        damping : float, optional
+            Factor on c.
+
+        Returns
+        -------
+        TwoMass
+            The scaled stage (same sensor position).
+        """
         return replace(self, m1=self.m1 * mass, m2=self.m2 * mass, k=self.k * stiffness,
                        c=self.c * damping)
 
@@ -106,6 +145,31 @@ def pid_lead_lowpass(crossover_hz: float, mass: float, Ts: float, integrator: fl
 
     C(s) = kp (1 + wi/s) (s/wz + 1)/(s/wp + 1) / (s/wl + 1) with wc = 2 pi crossover_hz, wi = integrator
     * wc, wz = wc/lead, wp = lead * wc, wl = lowpass * wc, and kp such that |C(j wc)| / (mass wc^2) = 1.
+
+    Parameters
+    ----------
+    crossover_hz : float
+        Crossover frequency (Hz), > 0.
+    mass : float
+        Rigid-body mass the design assumes (kg), > 0.
+    Ts : float
+        Sample time (s), > 0.
+    integrator : float, optional
+        Integrator corner as a fraction of the crossover.
+    lead : float, optional
+        Ratio of the crossover to the lead zero, and of the lead pole to the crossover.
+    lowpass : float, optional
+        Low-pass corner as a multiple of the crossover.
+
+    Returns
+    -------
+    control.StateSpace
+        The discrete controller (N/m) at ``Ts``.
+
+    Raises
+    ------
+    ValueError
+        If crossover_hz, mass or Ts is not positive.
     """
     if not (crossover_hz > 0 and mass > 0 and Ts > 0):
         raise ValueError("crossover_hz, mass and Ts must be positive")
@@ -124,39 +188,130 @@ BOLDER = TwoMass.from_frequencies(m1=1.0, f_anti=3.0, f_res=10.0, zeta=0.05)
 
 def wafer_stage_plant(m1: float = WAFER.m1, m2: float = WAFER.m2, k: float = WAFER.k, c: float = WAFER.c,
                       sensor: float = 0.0) -> ct.StateSpace:
-    """The default wafer-stage plant (continuous), physical parameters as keywords."""
+    """The default wafer-stage plant (continuous), physical parameters as keywords.
+
+    Parameters
+    ----------
+    m1 : float, optional
+        Mass of body 1 (kg).
+    m2 : float, optional
+        Mass of body 2 (kg).
+    k : float, optional
+        Stiffness (N/m).
+    c : float, optional
+        Damping (N s/m).
+    sensor : float, optional
+        Sensor position, y = x1 + sensor (x2 - x1).
+
+    Returns
+    -------
+    control.StateSpace
+        Continuous plant, force (N) to position (m).
+    """
     return TwoMass(m1, m2, k, c, sensor).plant()
 
 
 def wafer_stage_controller(Ts: float = WAFER_TS) -> ct.StateSpace:
-    """The wafer stage's PID + lead + low-pass controller (20 Hz design, discrete at Ts)."""
+    """The wafer stage's PID + lead + low-pass controller (20 Hz design, discrete at Ts).
+
+    Parameters
+    ----------
+    Ts : float, optional
+        Sample time (s).
+
+    Returns
+    -------
+    control.StateSpace
+        The discrete controller (N/m).
+    """
     return pid_lead_lowpass(20.0, WAFER.mass, Ts)
 
 
 def wafer_stage(**params: float) -> tuple[ct.StateSpace, ct.StateSpace, float]:
-    """(plant, controller, Ts) of the default stage; keywords go to :func:`wafer_stage_plant`."""
+    """(plant, controller, Ts) of the default stage; keywords go to :func:`wafer_stage_plant`.
+
+    Parameters
+    ----------
+    **params : float
+        Physical parameters m1, m2 (kg), k (N/m), c (N s/m), sensor.
+
+    Returns
+    -------
+    tuple
+        Continuous plant (control.StateSpace), discrete controller (control.StateSpace) and Ts (s).
+    """
     return wafer_stage_plant(**params), wafer_stage_controller(), WAFER_TS
 
 
 def bolder_motion_plant(m1: float = BOLDER.m1, m2: float = BOLDER.m2, k: float = BOLDER.k,
                         c: float = BOLDER.c) -> ct.StateSpace:
-    """The rebuilt Bolder et al. section V plant (continuous)."""
+    """The rebuilt Bolder et al. section V plant (continuous).
+
+    Parameters
+    ----------
+    m1 : float, optional
+        Mass of body 1 (kg).
+    m2 : float, optional
+        Mass of body 2 (kg).
+    k : float, optional
+        Stiffness (N/m).
+    c : float, optional
+        Damping (N s/m).
+
+    Returns
+    -------
+    control.StateSpace
+        Continuous plant, force (N) to position (m).
+    """
     return TwoMass(m1, m2, k, c).plant()
 
 
 def bolder_motion_controller(Ts: float = BOLDER_TS) -> ct.StateSpace:
-    """PID + lead + low-pass for the Bolder system (1 Hz design, discrete at Ts)."""
+    """PID + lead + low-pass for the Bolder system (1 Hz design, discrete at Ts).
+
+    Parameters
+    ----------
+    Ts : float, optional
+        Sample time (s).
+
+    Returns
+    -------
+    control.StateSpace
+        The discrete controller (N/m).
+    """
     return pid_lead_lowpass(1.0, BOLDER.mass, Ts, integrator=0.1, lead=3.0, lowpass=6.0)
 
 
 def bolder_motion(**params: float) -> tuple[ct.StateSpace, ct.StateSpace, float]:
-    """(plant, controller, Ts) of the Bolder et al. section V system; keywords as in the plant."""
+    """(plant, controller, Ts) of the Bolder et al. section V system; keywords as in the plant.
+
+    Parameters
+    ----------
+    **params : float
+        Physical parameters m1, m2 (kg), k (N/m), c (N s/m).
+
+    Returns
+    -------
+    tuple
+        Continuous plant (control.StateSpace), discrete controller (control.StateSpace) and Ts (s).
+    """
     return bolder_motion_plant(**params), bolder_motion_controller(), BOLDER_TS
 
 
 def noncollocated_stage(sensor: float = 1.3) -> tuple[ct.StateSpace, ct.StateSpace, float]:
     """The wafer stage measured beyond body 2 (y = x1 + sensor (x2 - x1)), which moves a flexible-mode
-    zero pair onto the real axis with one zero in the right half plane; controller at 10 Hz."""
+    zero pair onto the real axis with one zero in the right half plane; controller at 10 Hz.
+
+    Parameters
+    ----------
+    sensor : float, optional
+        Sensor position, y = x1 + sensor (x2 - x1); > 1 lies beyond body 2.
+
+    Returns
+    -------
+    tuple
+        Continuous plant (control.StateSpace), discrete controller (control.StateSpace) and Ts (s).
+    """
     return (TwoMass(WAFER.m1, WAFER.m2, WAFER.k, WAFER.c, sensor).plant(),
             pid_lead_lowpass(10.0, WAFER.mass, WAFER_TS), WAFER_TS)
 
@@ -207,7 +362,22 @@ class ModalPlant:
     def perturbed(self, mass: float = 1.0, stiffness: float = 1.0, damping: float = 1.0) -> ModalPlant:
         """The plant with masses scaled by ``mass``, stiffnesses by ``stiffness`` (mode frequencies by
         sqrt(stiffness / mass)) and damping coefficients by ``damping`` (zeta by damping /
-        sqrt(stiffness mass))."""
+        sqrt(stiffness mass)).
+
+        Parameters
+        ----------
+        mass : float, optional
+            Factor on the masses.
+        stiffness : float, optional
+            Factor on the stiffnesses.
+        damping : float, optional
+            Factor on the damping coefficients.
+
+        Returns
+        -------
+        ModalPlant
+            The scaled plant (modal gains unchanged).
+        """
         scale_w = np.sqrt(stiffness / mass)
         scale_z = damping / np.sqrt(stiffness * mass)
         return ModalPlant(self.mass * mass, tuple(Mode(m.hz * scale_w, m.zeta * scale_z, m.gamma)
@@ -353,6 +523,25 @@ def random_stage(seed: int, max_sensitivity: float = MAX_SENSITIVITY, max_draws:
     ``max_sensitivity``, otherwise the next fraction is tried and, after the last, the plant is redrawn.
     Task: ``_random_tasks``. Raises ValueError if ``max_draws`` plants all fail (not seen with the
     defaults).
+
+    Parameters
+    ----------
+    seed : int
+        Non-negative integer that determines the stage.
+    max_sensitivity : float, optional
+        Largest max|S| a kept design may have (absolute, not dB).
+    max_draws : int, optional
+        Plants drawn before giving up.
+
+    Returns
+    -------
+    RandomStage
+        The drawn stage with its tasks and checks.
+
+    Raises
+    ------
+    ValueError
+        For a seed that is not a non-negative integer, or when ``max_draws`` plants all fail.
     """
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"plant_seed must be a non-negative integer, got {seed!r}")

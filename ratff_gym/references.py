@@ -111,6 +111,22 @@ def validate_reference(r: np.ndarray) -> np.ndarray:
 
     Raises ValueError if `r` is not numeric, not 1-D (shape), has fewer than 2 samples (length) or contains
     NaN/inf (the message gives the first non-finite index).
+
+    Parameters
+    ----------
+    r : array_like
+        Position reference (m), 1-D, at least 2 samples, real and finite.
+
+    Returns
+    -------
+    numpy.ndarray
+        A float64 copy of ``r`` (m), shape (N,).
+
+    Raises
+    ------
+    ValueError
+        For complex or non-numeric values, a wrong shape, fewer than 2 samples, a non-finite value, or
+        |r| above ``MAX_REFERENCE`` (m).
     """
     if np.iscomplexobj(r) or (isinstance(r, list | tuple) and any(isinstance(x, complex) for x in r)):
         raise ValueError("reference r must be real (m); got complex values (their imaginary part would be "
@@ -244,6 +260,33 @@ def make4(
     duration within 1e-9 sample of a whole number is not rounded up by one more sample (its round-off
     bug). For the default wafer move at Ts = 0.4 ms this gives t/Ts = [5, 8, 57, 357] (543 intervals);
     :func:`make4_rounded_together`, the rule of the built-in stages' tasks, gives 546.
+
+    Parameters
+    ----------
+    p : float
+        Distance (m), nonzero.
+    v : float
+        Velocity bound (m/s), > 0.
+    a : float
+        Acceleration bound (m/s^2), > 0.
+    j : float
+        Jerk bound (m/s^3), > 0.
+    d : float
+        Snap bound (m/s^4), > 0.
+    Ts : float or None, optional
+        Sample time (s); None for continuous time.
+
+    Returns
+    -------
+    numpy.ndarray
+        Durations [t1, t2, t3, t4] (s), shape (4,).
+    float
+        d_used, the snap of the move (m/s^4), <= d.
+
+    Raises
+    ------
+    ValueError
+        For a zero or non-finite p, or a bound or Ts that is not positive and finite.
     """
     p_abs, v, a, j, d, Ts = _check_bounds(p, v, a, j, d, Ts)
     if Ts is None:
@@ -274,6 +317,33 @@ def make4_rounded_together(
     is lowered once so that |p| is met exactly. Because each rounded duration is >= the continuous one,
     every bound holds; the move is a few samples longer than :func:`make4`'s (546 vs 543 intervals for
     the default wafer move). Arguments and returns as :func:`make4`; Ts=None gives the same as make4.
+
+    Parameters
+    ----------
+    p : float
+        Distance (m), nonzero.
+    v : float
+        Velocity bound (m/s), > 0.
+    a : float
+        Acceleration bound (m/s^2), > 0.
+    j : float
+        Jerk bound (m/s^3), > 0.
+    d : float
+        Snap bound (m/s^4), > 0.
+    Ts : float or None, optional
+        Sample time (s); None for continuous time.
+
+    Returns
+    -------
+    numpy.ndarray
+        Durations [t1, t2, t3, t4] (s), shape (4,).
+    float
+        d_used, the snap of the move (m/s^4), <= d.
+
+    Raises
+    ------
+    ValueError
+        For a zero or non-finite p, or a bound or Ts that is not positive and finite.
     """
     p_abs, v, a, j, d, Ts = _check_bounds(p, v, a, j, d, Ts)
     t = _continuous_durations(p_abs, v, a, j, d)
@@ -332,6 +402,27 @@ def profile(t: np.ndarray, d: float, Ts: float, n_samples: int | None = None) ->
     and the local quartic is evaluated with Horner's scheme.
 
     Returns a dict with keys 'x' (m), 'v' (m/s), 'a' (m/s^2), 'j' (m/s^3) and 's' (m/s^4), each of shape (n,).
+
+    Parameters
+    ----------
+    t : numpy.ndarray
+        Durations [t1, t2, t3, t4] (s), t1 > 0, the others >= 0.
+    d : float
+        Snap (m/s^4), nonzero; negative for a backward move.
+    Ts : float
+        Sample time (s), > 0.
+    n_samples : int or None, optional
+        Number of samples; None for round(T/Ts) + 1.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        'x' (m), 'v' (m/s), 'a' (m/s^2), 'j' (m/s^3), 's' (m/s^4), each of shape (n,).
+
+    Raises
+    ------
+    ValueError
+        For invalid durations, a zero snap, a non-positive Ts or a bad sample count.
     """
     t = _check_durations(t)
     d = _check_nonzero("d", d)
@@ -388,7 +479,25 @@ class Move:
 
 
 def padding_for(Ts: float, seconds: float) -> int:
-    """Number of samples (rounded up) covering `seconds` (s) at sample time `Ts` (s)."""
+    """Number of samples (rounded up) covering `seconds` (s) at sample time `Ts` (s).
+
+    Parameters
+    ----------
+    Ts : float
+        Sample time (s), > 0.
+    seconds : float
+        Duration to cover (s), finite and >= 0.
+
+    Returns
+    -------
+    int
+        Samples, ceil(seconds / Ts) (a residue below 1e-9 sample is not rounded up).
+
+    Raises
+    ------
+    ValueError
+        For a non-positive Ts or a negative, non-finite or non-numeric ``seconds``.
+    """
     Ts = _check_positive("Ts", Ts)
     try:
         sec = float(seconds)
@@ -408,6 +517,31 @@ def fourth_order_reference(move: Move, Ts: float, pre: int = 0, post: int = 0, d
     `dwell + post` samples. Returns shape (pre + n_move + dwell + post,). ``rule``: how durations are
     rounded to samples, "rounded_together" (:func:`make4_rounded_together`, the default: the built-in
     stages' tasks) or "make4" (:func:`make4`, the rule of make4.m).
+
+    Parameters
+    ----------
+    move : Move
+        Bounds of the move.
+    Ts : float
+        Sample time (s), > 0.
+    pre : int, optional
+        Samples at rest at 0 before the move.
+    post : int, optional
+        Samples at rest at move.p after the dwell.
+    dwell : int, optional
+        Samples at rest at move.p right after the move.
+    rule : str, optional
+        Duration rule, a key of ``DURATION_RULES``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Position reference (m), shape (pre + n_move + dwell + post,).
+
+    Raises
+    ------
+    ValueError
+        For an unknown rule, a ``move`` that is not a Move, bad sample counts or a non-positive Ts.
     """
     if rule not in DURATION_RULES:
         raise ValueError(f"rule must be one of {sorted(DURATION_RULES)}, got {rule!r}")
@@ -450,6 +584,25 @@ def random_move(rng: np.random.Generator, base: Move | None = None, spread: floa
 
     Each of |p|, v, a, j, d is drawn log-uniformly within [x (1 - spread), x (1 + spread)] of `base`
     (default_move() if None); the sign of p is kept. 0 <= spread < 1. Uses only `rng`.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of randomness (the only one used).
+    base : Move or None, optional
+        Centre of the draw; None for :func:`default_move`.
+    spread : float, optional
+        Relative half-width of the log-uniform draw, 0 <= spread < 1.
+
+    Returns
+    -------
+    Move
+        The drawn move (p with the sign of base.p).
+
+    Raises
+    ------
+    ValueError
+        If ``rng`` is not a Generator, ``base`` not a Move or None, or ``spread`` outside [0, 1).
     """
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")

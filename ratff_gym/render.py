@@ -7,7 +7,26 @@ import numpy as np
 
 def draw_trial(fig, last: dict | None, r: np.ndarray, Ts: float, mode: str):
     """Draw r and y, e, and f of the last trial (or only r before any trial) into ``fig`` (created
-    when None; an off-screen Agg figure for 'rgb_array'). Returns the figure."""
+    when None; an off-screen Agg figure for 'rgb_array'). Returns the figure.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure or None
+        Figure to draw into; None creates one.
+    last : dict or None
+        The last trial's "e", "y" (m) and "f" (N) arrays; None before any trial.
+    r : numpy.ndarray
+        Reference (m), shape (N,).
+    Ts : float
+        Sample time (s), for the time axis.
+    mode : str
+        Render mode, "human" or "rgb_array".
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure drawn into.
+    """
     if fig is None:
         if mode == "rgb_array":
             from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -41,6 +60,17 @@ def draw_trial(fig, last: dict | None, r: np.ndarray, Ts: float, mode: str):
 
 
 def figure_to_array(fig) -> np.ndarray:
-    """RGB uint8 image (H, W, 3) of a figure."""
+    """RGB uint8 image (H, W, 3) of a figure.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        Figure with a canvas.
+
+    Returns
+    -------
+    numpy.ndarray
+        The image, uint8, shape (H, W, 3).
+    """
     fig.canvas.draw()
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()

@@ -34,28 +34,87 @@ class TaskSet:
         return int(round(float(np.dot([8, 4, 2, 1], t)) / Ts)) + 1
 
     def move_samples(self, Ts: float) -> int:
-        """Samples that every task's move fits in: the slowest corner of the random family."""
+        """Samples that every task's move fits in: the slowest corner of the random family.
+
+        Parameters
+        ----------
+        Ts : float
+            Sample time (s).
+
+        Returns
+        -------
+        int
+            Samples of the longest move (both moves and their slowest random corners).
+        """
         s = self.spread
         slowest = [Move(abs(m.p) * (1 + s), m.v * (1 - s), m.a * (1 - s), m.j * (1 - s), m.d * (1 - s))
                    for m in (self.first, self.second)]
         return max(self._duration(m, Ts) for m in (self.first, self.second, *slowest))
 
     def length(self, Ts: float) -> int:
-        """Trial length N (samples) shared by all tasks of this set."""
+        """Trial length N (samples) shared by all tasks of this set.
+
+        Parameters
+        ----------
+        Ts : float
+            Sample time (s).
+
+        Returns
+        -------
+        int
+            N, pre-padding plus move plus post-padding (samples).
+        """
         return padding_for(Ts, self.pre_s) + self.move_samples(Ts) + padding_for(Ts, self.post_s)
 
     def reference(self, move: Move, Ts: float) -> np.ndarray:
-        """``move`` sampled at Ts, padded to the set's common length."""
+        """``move`` sampled at Ts, padded to the set's common length.
+
+        Parameters
+        ----------
+        move : Move
+            The move to sample.
+        Ts : float
+            Sample time (s).
+
+        Returns
+        -------
+        numpy.ndarray
+            Position reference (m), shape (N,) with N = ``length(Ts)``.
+        """
         pre = padding_for(Ts, self.pre_s)
         x = fourth_order_reference(move, Ts, pre=pre)
         return np.concatenate([x, np.full(self.length(Ts) - x.size, float(move.p))])
 
     def pair(self, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-        """(r1, r2) for extrapolation: the default task and the second move, same length."""
+        """(r1, r2) for extrapolation: the default task and the second move, same length.
+
+        Parameters
+        ----------
+        Ts : float
+            Sample time (s).
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            r1 and r2 (m), each of shape (N,).
+        """
         return self.reference(self.first, Ts), self.reference(self.second, Ts)
 
     def random(self, rng: np.random.Generator, Ts: float) -> np.ndarray:
-        """A random task around the default move, drawn from ``rng``."""
+        """A random task around the default move, drawn from ``rng``.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            Source of the random move.
+        Ts : float
+            Sample time (s).
+
+        Returns
+        -------
+        numpy.ndarray
+            Position reference (m), shape (N,).
+        """
         return self.reference(random_move(rng, self.first, self.spread), Ts)
 
 

@@ -25,14 +25,39 @@ DIVERGED_VALUE = 1e30
 
 
 def weighted_cost(e: np.ndarray, weight: float | np.ndarray) -> np.ndarray:
-    """||e||_W^2 = sum_t w_t e_t^2 along the last axis (W diagonal: a scalar or a per-sample vector)."""
+    """||e||_W^2 = sum_t w_t e_t^2 along the last axis (W diagonal: a scalar or a per-sample vector).
+
+    Parameters
+    ----------
+    e : numpy.ndarray
+        Error (m), samples along the last axis.
+    weight : float or numpy.ndarray
+        Diagonal of W: a scalar or one weight per sample, shape (N,).
+
+    Returns
+    -------
+    numpy.ndarray
+        The cost (m^2 times the weight's unit), shape e.shape[:-1].
+    """
     with np.errstate(over="ignore", invalid="ignore"):
         return np.sum(np.asarray(weight) * np.square(e), axis=-1)
 
 
 def motion_window(r: np.ndarray) -> tuple[int, int]:
     """(first, last) sample index where the reference moves (first index where r leaves r[0], last
-    index before r settles at r[-1]); (0, N-1) for a reference that never rests."""
+    index before r settles at r[-1]); (0, N-1) for a reference that never rests.
+
+    Parameters
+    ----------
+    r : numpy.ndarray
+        Reference (m), shape (N,).
+
+    Returns
+    -------
+    tuple of int
+        The last sample at r[0] before the motion (0 if r moves at once) and the first sample at r[-1]
+        after it; (0, N-1) for a constant reference.
+    """
     moving_start = np.flatnonzero(r != r[0])
     moving_end = np.flatnonzero(r != r[-1])
     if moving_start.size == 0:
@@ -56,7 +81,18 @@ class Task:
     window: np.ndarray | None = None
 
     def row(self, i: int) -> Task:
-        """Row i of a batched task as a single task."""
+        """Row i of a batched task as a single task.
+
+        Parameters
+        ----------
+        i : int
+            Row index along the leading batch axis.
+
+        Returns
+        -------
+        Task
+            The task of row i (arrays without the batch axis).
+        """
         def pick(a):
             return None if a is None else a[i]
         return Task(self.r[i], self.Sr[i], self.feedback_cost[i], pick(self.Psi_r), pick(self.SP_Psi_r),
@@ -108,7 +144,23 @@ class TrialRunner:
     stable_inversion: bool = True
 
     def prepare(self, r: np.ndarray) -> Task:
-        """Filter a reference (shape (..., N)) once for all trials on it."""
+        """Filter a reference (shape (..., N)) once for all trials on it.
+
+        Parameters
+        ----------
+        r : numpy.ndarray
+            Reference (m), shape (..., N).
+
+        Returns
+        -------
+        Task
+            The reference with S r, its cost, the regressors the basis needs and the motion windows.
+
+        Raises
+        ------
+        ValueError
+            If a row of ``r`` gives zero (or non-finite) feedback-only cost, i.e. does not move.
+        """
         r = np.asarray(r, dtype=float)
         Sr = self.loop.S.apply(r)
         cost = weighted_cost(Sr, self.weight)
@@ -127,7 +179,23 @@ class TrialRunner:
     # ------------------------------------------------------------------ the compiled path
     def run(self, theta: np.ndarray, task: Task, rng: np.random.Generator
             ) -> tuple[np.ndarray, np.ndarray, float, float, dict]:
-        """One trial: returns (e, y, cost, reward, info)."""
+        """One trial: returns (e, y, cost, reward, info).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,), in the basis' units.
+        task : Task
+            Prepared reference (:meth:`prepare`), a single row.
+        rng : numpy.random.Generator
+            Source of the trial's disturbance and noise.
+
+        Returns
+        -------
+        tuple
+            e and y (m) as numpy.ndarray of shape (N,), cost (m^2, float), reward (-cost / feedback cost,
+            float) and the info dict (keys ``INFO_KEYS``).
+        """
         if not kernels.enabled():
             return self.run_reference(theta, task, rng)
         thetas = np.asarray(theta, dtype=float)[None, :]
@@ -144,7 +212,29 @@ class TrialRunner:
         """Trials of every row of ``thetas`` (rows, n_params) on ``task`` (one task shared by all rows, or
         one per row), row i with noise and disturbance drawn from ``rngs[i]`` in the order of the single
         env (disturbance, then noise). Rows are filtered in the compiled kernel in blocks. ``out``: three
-        (rows, N) float64 arrays to write e, y and f into (else they are allocated)."""
+        (rows, N) float64 arrays to write e, y and f into (else they are allocated).
+
+        Parameters
+        ----------
+        thetas : numpy.ndarray
+            Feedforward parameters, shape (rows, n_params).
+        task : Task
+            Prepared reference, shared by all rows or with one row per row of ``thetas``.
+        rngs : iterable of numpy.random.Generator
+            One generator per row.
+        out : tuple of numpy.ndarray or None, optional
+            Buffers for e, y, f; used only when each is C-contiguous float64 of shape (rows, N).
+
+        Returns
+        -------
+        BatchResult
+            e, y (m), rewards and per-row info (f in N).
+
+        Raises
+        ------
+        ValueError
+            If the number of generators differs from the number of rows.
+        """
         thetas = np.asarray(thetas, dtype=float)
         rows = thetas.shape[0]
         rngs = list(rngs)
@@ -285,7 +375,23 @@ class TrialRunner:
 
     def feedforward(self, theta: np.ndarray, task: Task) -> tuple[np.ndarray, dict]:
         """f = C_ff(theta) r (N) for a single task and what it took (pre-/post-actuation), on the scipy
-        reference path."""
+        reference path.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,).
+        task : Task
+            Prepared reference, a single row.
+
+        Returns
+        -------
+        numpy.ndarray
+            f (N), shape (N,).
+        dict
+            Stable-inversion entries of the trial's info (needs/used, pre-/post-actuation samples needed and
+            available, truncation, inversion tail).
+        """
         r = task.r
         roots = self.basis.denominator_info(theta)
         tail = 0.0
@@ -312,14 +418,42 @@ class TrialRunner:
         info["inversion_tail"] = tail
         return f, info
     def loop_response(self, theta: np.ndarray, f: np.ndarray, task: Task) -> np.ndarray:
-        """SP f: from the cached SP Psi r for a linear basis, else by filtering f."""
+        """SP f: from the cached SP Psi r for a linear basis, else by filtering f.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,).
+        f : numpy.ndarray
+            Feedforward force (N), shape (..., N).
+        task : Task
+            Prepared reference (its SP Psi r is used when present).
+
+        Returns
+        -------
+        numpy.ndarray
+            SP f (m), shape of ``f``.
+        """
         if task.SP_Psi_r is not None:
             return task.SP_Psi_r @ theta
         return self.loop.SP.apply(f)
 
     def disturbance_error(self, r: np.ndarray, rngs) -> np.ndarray | None:
         """Error contribution -SP d - S v of this trial's disturbance and noise (None when both are off).
-        ``rngs`` is one generator, or a list of one per leading row of r."""
+        ``rngs`` is one generator, or a list of one per leading row of r.
+
+        Parameters
+        ----------
+        r : numpy.ndarray
+            Reference (m), shape (N,) or (rows, N); the disturbance may depend on it.
+        rngs : numpy.random.Generator or list of numpy.random.Generator
+            Source of the disturbance (drawn first) and the noise, one per row.
+
+        Returns
+        -------
+        numpy.ndarray or None
+            The error contribution (m), shape of ``r``, or None without disturbance and noise.
+        """
         if self.disturbance is None and self.noise_std == 0:
             return None
         rows = [rngs] if isinstance(rngs, np.random.Generator) else list(rngs)
@@ -337,7 +471,22 @@ class TrialRunner:
     def run_reference(self, theta: np.ndarray, task: Task, rng: np.random.Generator
                       ) -> tuple[np.ndarray, np.ndarray, float, float, dict]:
         """One trial on the scipy reference path: returns (e, y, cost, reward, info). Its regressor
-        product is a BLAS call, limited to one thread here."""
+        product is a BLAS call, limited to one thread here.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,).
+        task : Task
+            Prepared reference, a single row.
+        rng : numpy.random.Generator
+            Source of the trial's disturbance and noise.
+
+        Returns
+        -------
+        tuple
+            e and y (m) as numpy.ndarray of shape (N,), cost (m^2, float), reward (float) and the info dict.
+        """
         with kernels.single_threaded_blas():
             f, info = self.feedforward(theta, task)
         with np.errstate(over="ignore", invalid="ignore"):

@@ -148,7 +148,31 @@ class FlexibleStageVectorEnv(VectorEnv):
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         """Reset the rows (all, or those of ``options["reset_mask"]``): seed them (see the module doc) and,
-        for ``reference="random"`` or the ``reference`` option, give them new tasks."""
+        for ``reference="random"`` or the ``reference`` option, give them new tasks.
+
+        Parameters
+        ----------
+        seed : int, list of int or None, optional
+            None keeps each row's generator; an int s seeds row i with s + i; a list gives one seed (or None)
+            per row.
+        options : dict or None, optional
+            ``"reference"``: one reference (m) of N samples for all rows or one per row, shape (num_envs, N);
+            ``"reset_mask"``: bool array of shape (num_envs,) selecting the rows to reset. Other keys are refused.
+
+        Returns
+        -------
+        dict
+            Observation: "r" (m, read-only), "e" and "y" (m; zero in the reset rows), each of shape (num_envs, N).
+        dict
+            Info with "feedback_cost" per row (0 in rows not reset) and its mask "_feedback_cost".
+
+        Raises
+        ------
+        ValueError
+            For an unknown option, a bad seed list, a reset mask of the wrong shape or invalid references.
+        TypeError
+            For a reset mask that is not a bool numpy array.
+        """
         options = dict(options or {})
         unknown = set(options) - set(RESET_OPTIONS)
         if unknown:
@@ -178,7 +202,31 @@ class FlexibleStageVectorEnv(VectorEnv):
         return obs, {"feedback_cost": feedback, "_feedback_cost": mask.copy()}
 
     def step(self, actions):
-        """One trial per row; returns batched (obs, reward, terminated, truncated, info)."""
+        """One trial per row; returns batched (obs, reward, terminated, truncated, info).
+
+        Parameters
+        ----------
+        actions : numpy.ndarray
+            Feedforward parameters, shape (num_envs, n_params), in the basis' units.
+
+        Returns
+        -------
+        dict
+            Observation: "r", "e" and "y" (m), each of shape (num_envs, N).
+        numpy.ndarray
+            Rewards -J/J_fb, shape (num_envs,).
+        numpy.ndarray
+            terminated, all True.
+        numpy.ndarray
+            truncated, all False.
+        dict
+            The single env's info keys as arrays of one entry per row, each with its "_key" mask.
+
+        Raises
+        ------
+        ValueError
+            For complex actions, a wrong shape or non-finite entries (naming the row).
+        """
         thetas = np.asarray(actions)
         if np.iscomplexobj(thetas):
             raise ValueError("actions must be real, got a complex array")
