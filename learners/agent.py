@@ -164,7 +164,24 @@ class Learner(abc.ABC):
     def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
         """stable-baselines3 policy interface: (theta, state), one row of theta per environment for a
         batched observation; see :func:`predict_with`. ``episode_start`` and ``deterministic`` are
-        accepted for SB3's signature (every learner acts deterministically)."""
+        accepted for SB3's signature (every learner acts deterministically).
+
+        Parameters
+        ----------
+        observation : dict
+            Raw observation, single or batched (``'r'`` of shape (n_envs, N)).
+        state : object
+            Recurrent state, returned unchanged.
+        episode_start : object
+            Unused.
+        deterministic : bool
+            Unused.
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, object)
+            theta, shape (n_params,) or (n_envs, n_params), and ``state``.
+        """
         return predict_with(self.act, observation, state)
 
 
@@ -256,13 +273,36 @@ class Agent(Learner):
         self._on_reset()
 
     def act(self, obs: dict) -> np.ndarray:
-        """theta for the next trial (obs is the reset observation; only r is read)."""
+        """theta for the next trial (obs is the reset observation; only r is read).
+
+        Parameters
+        ----------
+        obs : dict
+            The reset observation (``r``, ``e``, ``y`` in m).
+
+        Returns
+        -------
+        numpy.ndarray
+            theta, shape (n_params,), in the basis' physical units (a copy).
+        """
         check_observation(obs)
         return self.theta.copy()
 
     def observe(self, obs: dict, reward: float, terminated: bool, truncated: bool, info: dict) -> None:
         """Learn from a finished trial: obs holds the measured r, e, y; info['theta'] (if present) the
-        theta that was applied, info['cost'] the measured cost."""
+        theta that was applied, info['cost'] the measured cost.
+
+        Parameters
+        ----------
+        obs : dict
+            The trial's observation (``r``, ``e``, ``y`` in m).
+        reward : float
+            The env's reward (unused).
+        terminated, truncated : bool
+            Episode flags (unused).
+        info : dict
+            The trial's info (``theta`` applied, ``cost`` in m^2).
+        """
         r, e, y = check_observation(obs)
         self._check_trial_length(r.size)
         applied = np.asarray(info.get("theta", self.theta), dtype=float)

@@ -148,7 +148,37 @@ class BlackBoxAgent(Learner):
         :meth:`learners.coordinates.SearchCoordinates.for_env`: built from env's public basis, Ts, controller
         and current reference) or ``"action"`` (the action map of ``learners.rl.wrap_for_sb3``). Both use
         the priors ``mass_range`` (kg) and ``resonance_range_hz`` (Hz); ``positive_mass`` only applies to
-        ``"action"`` (the physical coordinates always take the log of a positive mass)."""
+        ``"action"`` (the physical coordinates always take the log of a positive mass).
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            The env (possibly wrapped); only public attributes are read.
+        method : str
+            The optimiser (``"cmaes"`` or ``"optuna"``).
+        seed : int
+            Seed of the optimiser.
+        coordinates : str
+            ``"physical"`` or ``"action"``.
+        mass_range : sequence of float
+            Prior range of the moving mass, kg.
+        resonance_range_hz : sequence of float
+            Prior range of the flexible dynamics, Hz.
+        positive_mass : bool
+            Log-map the mass onto its positive range (``"action"`` only).
+        **options
+            Further keyword arguments of :class:`BlackBoxAgent`.
+
+        Returns
+        -------
+        BlackBoxAgent
+            The agent.
+
+        Raises
+        ------
+        ValueError
+            If ``coordinates`` is not one of ``COORDINATES``.
+        """
         if coordinates == "physical":
             theta_map = SearchCoordinates.for_env(env, mass_range, resonance_range_hz)
         elif coordinates == "action":
@@ -179,12 +209,40 @@ class BlackBoxAgent(Learner):
             self._study = self._new_study()
 
     def act(self, obs: dict) -> np.ndarray:
-        """theta of the next candidate (obs is only checked: a black-box optimiser ignores the task)."""
+        """theta of the next candidate (obs is only checked: a black-box optimiser ignores the task).
+
+        Parameters
+        ----------
+        obs : dict
+            The reset observation (checked only).
+
+        Returns
+        -------
+        numpy.ndarray
+            theta, shape (n_params,), in the basis' physical units.
+        """
         check_observation(obs)
         return self.theta_map.to_theta(self._candidate())
 
     def observe(self, obs: dict, reward: float, terminated: bool, truncated: bool, info: dict) -> None:
-        """Record the cost of the candidate just run; tell the optimiser when its batch is complete."""
+        """Record the cost of the candidate just run; tell the optimiser when its batch is complete.
+
+        Parameters
+        ----------
+        obs : dict
+            The trial's observation (``e`` in m).
+        reward : float
+            The env's reward (unused).
+        terminated, truncated : bool
+            Episode flags (unused).
+        info : dict
+            The trial's info (``theta`` applied, ``cost`` in m^2, ``normalized_cost``).
+
+        Raises
+        ------
+        ValueError
+            If ``info["theta"]`` has the wrong size or non-finite entries, or the trial's cost is NaN.
+        """
         _, e, _ = check_observation(obs)
         a = self._candidate()
         applied = None

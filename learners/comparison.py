@@ -20,7 +20,20 @@ def _basis_signature(basis) -> tuple:
 def check_agent_matches_env(agent, env) -> None:
     """Raise ValueError when ``agent`` was built for another env than ``env``: a different number of
     parameters, sample time Ts, basis (powers, tau) or trial length N. Attributes the agent does not
-    have are not checked (a learner without a model of the env, e.g. a random search, matches any)."""
+    have are not checked (a learner without a model of the env, e.g. a random search, matches any).
+
+    Parameters
+    ----------
+    agent : object
+        The learner.
+    env : gymnasium.Env
+        The env it is to run on (possibly wrapped).
+
+    Raises
+    ------
+    ValueError
+        On a mismatch, naming both values and the remedy.
+    """
     u = getattr(env, "unwrapped", env)
     name = getattr(agent, "name", type(agent).__name__)
     remedy = "build the learner for this env (e.g. Learner.for_env(env))"
@@ -55,6 +68,31 @@ def run(env, agent, trials: int, seed: int | None = None, references: Sequence[n
     Each record has ``trial``, ``cost`` (||e||_W^2 of that trial, m^2), ``normalized_cost``,
     ``reward``, ``theta`` (applied), ``update_s`` (wall time of the agent's update, s) and what the
     agent reported about its update.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The env.
+    agent : object
+        The learner (``reset``, ``act``, ``observe``).
+    trials : int
+        Number of trials, >= 1.
+    seed : int or None
+        Seed of the env's first reset.
+    references : sequence of numpy.ndarray or None
+        One reference (m) per trial, at least ``trials`` of them.
+    progress : bool
+        Show a tqdm progress bar.
+
+    Returns
+    -------
+    list of dict
+        One record per trial (see above).
+
+    Raises
+    ------
+    ValueError
+        If ``trials`` is not a positive integer, the agent does not match the env, or ``references`` is short.
     """
     if isinstance(trials, bool) or not isinstance(trials, numbers.Integral) or trials < 1:
         raise ValueError(f"trials must be a positive integer (number of trials), got {trials!r}")

@@ -196,7 +196,24 @@ class PhysicalCoordinates:
 
     # ------------------------------------------------------------------ maps
     def to_theta(self, phi) -> np.ndarray:
-        """theta (physical units of the basis) of physical coordinates phi."""
+        """theta (physical units of the basis) of physical coordinates phi.
+
+        Parameters
+        ----------
+        phi : array_like
+            Physical coordinates, n_params entries (log mass in ln kg, log frequency ratios or dimensionless
+            coefficient ratios, per ``numerator_kinds``/``denominator_kinds``).
+
+        Returns
+        -------
+        numpy.ndarray
+            theta, shape (n_params,), in the basis' physical units.
+
+        Raises
+        ------
+        ValueError
+            If phi does not have n_params entries or has non-finite entries.
+        """
         b, w = self.basis, self._w
         phi = np.asarray(phi, dtype=float).reshape(-1)
         if phi.shape != (self.n_params,):
@@ -228,7 +245,23 @@ class PhysicalCoordinates:
         return theta
 
     def to_physical(self, theta) -> np.ndarray:
-        """phi of theta; ValueError outside the map's domain (a non-positive mass, B without the factor form)."""
+        """phi of theta; ValueError outside the map's domain (a non-positive mass, B without the factor form).
+
+        Parameters
+        ----------
+        theta : array_like
+            Feedforward parameters, n_params entries, in the basis' physical units.
+
+        Returns
+        -------
+        numpy.ndarray
+            phi, shape (n_params,).
+
+        Raises
+        ------
+        ValueError
+            If the mass (or another log-mapped coefficient) is not positive, or B has no factor form.
+        """
         b, w = self.basis, self._w
         theta = b.check_theta(theta)
         phi = np.empty(self.n_params)
@@ -416,7 +449,24 @@ class SearchCoordinates:
     def for_env(cls, env, mass_range: Sequence[float] = DEFAULT_MASS_RANGE,
                 resonance_range_hz: Sequence[float] = DEFAULT_RESONANCE_RANGE_HZ,
                 form: str = "coefficients") -> SearchCoordinates:
-        """The coordinates for env's basis, controller, Ts and current reference (all public)."""
+        """The coordinates for env's basis, controller, Ts and current reference (all public).
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            The env (possibly wrapped); only its basis, controller, Ts and reference are read.
+        mass_range : sequence of float
+            Prior range of the moving mass, kg.
+        resonance_range_hz : sequence of float
+            Prior range of the flexible dynamics, Hz.
+        form : str
+            The denominator form of the physical coordinates (see :class:`PhysicalCoordinates`).
+
+        Returns
+        -------
+        SearchCoordinates
+            The coordinates (see :meth:`from_priors`).
+        """
         u = env.unwrapped
         return cls.from_priors(u.basis, u.controller, u.Ts, np.asarray(u.reference), mass_range, resonance_range_hz,
                                form)
@@ -437,18 +487,56 @@ class SearchCoordinates:
         return self.lower.copy(), self.upper.copy()
 
     def to_physical(self, u) -> np.ndarray:
-        """phi of u."""
+        """phi of u.
+
+        Parameters
+        ----------
+        u : array_like
+            Search coordinates, n_params entries (dimensionless).
+
+        Returns
+        -------
+        numpy.ndarray
+            phi = center + scale u, shape (n_params,).
+
+        Raises
+        ------
+        ValueError
+            If u does not have n_params entries.
+        """
         u = np.asarray(u, dtype=float).reshape(-1)
         if u.shape != (self.n_params,):
             raise ValueError(f"u must have {self.n_params} entries ({self.names}), got {u.size}")
         return self.center + self.scale * u
 
     def to_theta(self, u) -> np.ndarray:
-        """theta of coordinates u."""
+        """theta of coordinates u.
+
+        Parameters
+        ----------
+        u : array_like
+            Search coordinates, n_params entries (dimensionless).
+
+        Returns
+        -------
+        numpy.ndarray
+            theta, shape (n_params,), in the basis' physical units.
+        """
         return self.physical.to_theta(self.to_physical(u))
 
     def to_coordinates(self, theta) -> np.ndarray:
-        """u of theta (ValueError outside the physical map's domain)."""
+        """u of theta (ValueError outside the physical map's domain).
+
+        Parameters
+        ----------
+        theta : array_like
+            Feedforward parameters, n_params entries, in the basis' physical units.
+
+        Returns
+        -------
+        numpy.ndarray
+            u, shape (n_params,) (dimensionless).
+        """
         return (self.physical.to_physical(theta) - self.center) / self.scale
 
     def restart_point(self, rng: np.random.Generator, u_best) -> np.ndarray:

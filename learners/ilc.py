@@ -316,7 +316,22 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
 
     @classmethod
     def for_env(cls, env, model, **options) -> BasisILC:
-        """An ILC learner for env with an explicit plant ``model`` (never the env's own plant)."""
+        """An ILC learner for env with an explicit plant ``model`` (never the env's own plant).
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            The env (possibly wrapped); only its basis, controller, Ts and weight are read.
+        model : object
+            The plant model the learner uses (not the env's plant).
+        **options
+            Keyword arguments of :class:`BasisILC` (``weight`` defaults to the env's unless ``we`` is given).
+
+        Returns
+        -------
+        BasisILC
+            The learner.
+        """
         u = env.unwrapped
         if "we" not in options:
             options.setdefault("weight", u.weight)
@@ -453,7 +468,27 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
 
     @classmethod
     def for_env(cls, env, model, **options) -> LiftedILC:
-        """A lifted ILC for an env built with ``basis=FreeSignal()``."""
+        """A lifted ILC for an env built with ``basis=FreeSignal()``.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            An env with ``basis=FreeSignal()`` (possibly wrapped).
+        model : object
+            The plant model the learner uses (not the env's plant).
+        **options
+            Keyword arguments of :class:`LiftedILC` (``weight`` defaults to the env's unless ``we`` is given).
+
+        Returns
+        -------
+        LiftedILC
+            The learner.
+
+        Raises
+        ------
+        ValueError
+            If the env's basis is not a FreeSignal.
+        """
         u = env.unwrapped
         if not isinstance(u.basis, FreeSignal):
             raise ValueError("LiftedILC needs an env with basis=ratff_gym.FreeSignal() (theta is f itself)")
@@ -474,7 +509,22 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
         return e_base - self.model_loop.SP.apply(f - f_base)
 
     def solve(self, e_tilde: np.ndarray, f_prev: np.ndarray, wdf: float) -> tuple[np.ndarray, dict]:
-        """argmin_f weight ||e_tilde - SP_hat f||^2 + wf ||f||^2 + wdf ||f - f_prev||^2 by LSQR (filtering only)."""
+        """argmin_f weight ||e_tilde - SP_hat f||^2 + wf ||f||^2 + wdf ||f - f_prev||^2 by LSQR (filtering only).
+
+        Parameters
+        ----------
+        e_tilde : numpy.ndarray
+            e_j + SP_hat f_j, shape (N,), m.
+        f_prev : numpy.ndarray
+            Feedforward of trial j, shape (N,), N.
+        wdf : float
+            Weight on the change of f, m^2/N^2.
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, dict)
+            The new f, shape (N,), N, and a record with ``iterations`` and ``status`` of LSQR.
+        """
         SP = self.model_loop.SP
         n = f_prev.size
         g = self._scale

@@ -42,6 +42,21 @@ class PlantSequence(gym.Wrapper):
         self._next = 0
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Reset the env on the next plant seed of ``plant_seeds`` (cycling) unless ``options`` names one.
+
+
+        Parameters
+        ----------
+        seed : int or None
+            Seed passed to the env's reset.
+        options : dict or None
+            Reset options; a ``plant_seed`` given here is used as is.
+
+        Returns
+        -------
+        tuple of (dict, dict)
+            The env's (observation, info).
+        """
         options = dict(options or {})
         if "plant_seed" not in options:
             options["plant_seed"] = self.plant_seeds[self._next % len(self.plant_seeds)]

@@ -163,7 +163,20 @@ class IVFeedforward(Agent):
 
     @classmethod
     def for_env(cls, env, **options) -> IVFeedforward:
-        """An IV learner reading only what an engineer knows: the controller, Ts, basis, weight."""
+        """An IV learner reading only what an engineer knows: the controller, Ts, basis, weight.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            The env (possibly wrapped); only its basis, controller, Ts and weight are read.
+        **options
+            Keyword arguments of :class:`IVFeedforward` (e.g. ``method``, ``max_iter``, ``tol``).
+
+        Returns
+        -------
+        IVFeedforward
+            The learner.
+        """
         u = env.unwrapped
         return cls(u.basis, u.controller, u.Ts, weight=u.weight, **options)
 
@@ -179,7 +192,19 @@ class IVFeedforward(Agent):
         its e is the blow-up of the feedforward, not data. Its data are dropped, and the next theta is
         the best theta of a trial that did not diverge (feedback only if there is none). When the env
         applies B^-1 forward (``stable_inversion_used`` False while ``needs_stable_inversion``), later
-        steps are shortened until B(theta)^-1 is stable (``_causal_step``)."""
+        steps are shortened until B(theta)^-1 is stable (``_causal_step``).
+
+        Parameters
+        ----------
+        obs : dict
+            The trial's observation (``r``, ``e``, ``y`` in m).
+        reward : float
+            The env's reward.
+        terminated, truncated : bool
+            Episode flags.
+        info : dict
+            The trial's info (``cost`` in m^2, ``normalized_cost``, ``diverged``, ``theta``, inversion flags).
+        """
         if info.get("needs_stable_inversion") and not info.get("stable_inversion_used", True):
             self._causal_only = True
         if not _diverged(info):
@@ -212,14 +237,36 @@ class IVFeedforward(Agent):
         return cache[key]
 
     def controller_sum(self, theta: np.ndarray) -> ZpkFilter:
-        """C = C_fb + C_ff(theta) as an accurate zpk filter (built once per theta)."""
+        """C = C_fb + C_ff(theta) as an accurate zpk filter (built once per theta).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,), in the basis' physical units.
+
+        Returns
+        -------
+        ZpkFilter
+            C_fb + C_ff(theta), from error (m) to force (N).
+        """
         filters = self._filters_at(theta)
         if "C" not in filters:
             filters["C"] = add_filters(self.controller_filter, self.basis.zpk(theta), self.Ts)
         return filters["C"]
 
     def controller_inverse(self, theta: np.ndarray) -> NoncausalFilter:
-        """(C_fb + C_ff(theta))^-1 as a two-sided filter (built once per theta)."""
+        """(C_fb + C_ff(theta))^-1 as a two-sided filter (built once per theta).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,), in the basis' physical units.
+
+        Returns
+        -------
+        NoncausalFilter
+            (C_fb + C_ff(theta))^-1, from force (N) to m.
+        """
         filters = self._filters_at(theta)
         if "C_inv" not in filters:
             filters["C_inv"] = inverse(self.controller_sum(theta))
@@ -231,7 +278,20 @@ class IVFeedforward(Agent):
         The inverse of a strictly proper C (C_fb alone, in the feedback-only trial) needs y one or more
         samples beyond the window: they are extrapolated by a quadratic through the last three samples
         instead of held (held, the error of the last sample, amplified by xi^5, dominated the first
-        update's prediction on a slow loop whose y has not settled at the end of the window)."""
+        update's prediction on a slow loop whose y has not settled at the end of the window).
+
+        Parameters
+        ----------
+        theta_j : numpy.ndarray
+            The parameters applied in trial j, shape (n_params,).
+        y : numpy.ndarray
+            Measured output of trial j, shape (N,), m.
+
+        Returns
+        -------
+        numpy.ndarray
+            w, shape (N,), m^2/N (S P r: P in m/N times r in m).
+        """
         C_inv = self.controller_inverse(theta_j)  # a filter on any length (the window plus pad)
         pad = max(-C_inv.delay, 0)
         if pad == 0 or y.size < 3:
@@ -242,7 +302,18 @@ class IVFeedforward(Agent):
         return C_inv.apply(np.concatenate([y, tail]))[: y.size]
 
     def prefilter(self, theta: np.ndarray) -> NoncausalFilter:
-        """B(theta)^-1 C_fb C(theta)^-1 (``_prefilter``), built once per theta."""
+        """B(theta)^-1 C_fb C(theta)^-1 (``_prefilter``), built once per theta.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,), in the basis' physical units.
+
+        Returns
+        -------
+        NoncausalFilter
+            The prefilter (dimensionless).
+        """
         filters = self._filters_at(theta)
         if "prefilter" not in filters:
             filters["prefilter"] = self._prefilter(self.controller_sum(theta), theta)
@@ -302,7 +373,25 @@ class IVFeedforward(Agent):
         denominator instruments vanish: that iteration is a least-squares step (``ls_start``).
         Safeguards: Anderson acceleration once the plain iteration has slowed down (reset if it leaves
         the invertible set), a stop when an iterate cannot be formed, and a fall back to the last
-        iterate at which C_fb + C_ff could be formed."""
+        iterate at which C_fb + C_ff could be formed.
+
+        Parameters
+        ----------
+        r : numpy.ndarray
+            Reference of the task, shape (N,), m.
+        theta_j : numpy.ndarray
+            Parameters of trial j, shape (n_params,); the first iterate.
+        w : numpy.ndarray
+            Data-based S P r of trial j (:meth:`measured_sp_r`), shape (N,), m^2/N.
+        e_tilde : numpy.ndarray
+            e_j + C_ff(theta_j) w, shape (N,), m.
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, dict)
+            The new theta and a record with ``iterations``, ``status``, ``predicted_cost`` (m^2), ``ls_start`` and
+            ``instruments``.
+        """
         b = self.basis
         X = np.concatenate([b.numerator_regressors(w).T, -b.denominator_regressors(e_tilde).T, e_tilde[None]])
         theta_k = theta_j.copy()  # theta_<0>^{j+1} = theta^j
@@ -476,7 +565,24 @@ class IVFeedforward(Agent):
     def whitened_cost(self, theta, C_j: ZpkFilter, w_j, e_tilde_j) -> float:
         """||(C_j / C(theta)) (e_tilde_j - C_ff(theta) w_j)||_W^2 for the data of one trial taken with
         C_j = C_fb + C_ff(theta_j): the predicted error with the trial's noise made independent of theta
-        (inf if C(theta) cannot be formed or inverted)."""
+        (inf if C(theta) cannot be formed or inverted).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Candidate parameters, shape (n_params,).
+        C_j : ZpkFilter
+            C_fb + C_ff(theta_j) of the trial the data come from.
+        w_j : numpy.ndarray
+            Data-based S P r of that trial, shape (N,), m^2/N.
+        e_tilde_j : numpy.ndarray
+            Its e_tilde, shape (N,), m.
+
+        Returns
+        -------
+        float
+            The whitened predicted cost, m^2 (weighted).
+        """
         C = _formed(lambda: self.controller_sum(theta))
         if C is None or not _invertible(self.basis, theta):
             return np.inf
@@ -564,7 +670,22 @@ class IVFeedforward(Agent):
         return np.concatenate(rows, axis=0)
 
     def predicted_cost(self, theta, w, e_tilde) -> float:
-        """||e_tilde - C_ff(theta) w||_W^2 from data (inf if B(theta) is not invertible)."""
+        """||e_tilde - C_ff(theta) w||_W^2 from data (inf if B(theta) is not invertible).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Candidate parameters, shape (n_params,).
+        w : numpy.ndarray
+            Data-based S P r, shape (N,), m^2/N.
+        e_tilde : numpy.ndarray
+            Shape (N,), m.
+
+        Returns
+        -------
+        float
+            The predicted cost, m^2 (weighted).
+        """
         if not _invertible(self.basis, theta):
             return np.inf
         with np.errstate(over="ignore", invalid="ignore"):

@@ -16,7 +16,20 @@ def _scales(X: np.ndarray) -> np.ndarray:
 
 
 def scaled_lstsq(X: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """argmin ||y - X theta||_2 with columns of X normalised first (solved by SVD-based lstsq)."""
+    """argmin ||y - X theta||_2 with columns of X normalised first (solved by SVD-based lstsq).
+
+    Parameters
+    ----------
+    X : numpy.ndarray
+        Regressors, shape (n_rows, n_params).
+    y : numpy.ndarray
+        Target, shape (n_rows,).
+
+    Returns
+    -------
+    numpy.ndarray
+        theta, shape (n_params,).
+    """
     s = _scales(X)
     sol, *_ = np.linalg.lstsq(X / s, y, rcond=None)
     return sol / s
@@ -26,6 +39,27 @@ def scaled_iv(Z: np.ndarray, X: np.ndarray, y: np.ndarray, max_condition: float 
     """Solve the instrumental-variable equations Z^T (y - X theta) = 0 with both Z and X column-scaled.
 
     Raises SingularSystemError when the scaled system's condition number exceeds ``max_condition``.
+
+    Parameters
+    ----------
+    Z : numpy.ndarray
+        Instruments, shape (n_rows, n_params).
+    X : numpy.ndarray
+        Regressors, shape (n_rows, n_params).
+    y : numpy.ndarray
+        Target, shape (n_rows,).
+    max_condition : float
+        Largest condition number of the scaled system accepted.
+
+    Returns
+    -------
+    numpy.ndarray
+        theta, shape (n_params,).
+
+    Raises
+    ------
+    SingularSystemError
+        (a ValueError) If the scaled system is singular or worse conditioned than ``max_condition``.
     """
     sx, sz = _scales(X), _scales(Z)
     M = (Z / sz).T @ (X / sx)
@@ -51,7 +85,20 @@ class Anderson:
         self._g.clear()
 
     def step(self, x: np.ndarray, gx: np.ndarray) -> np.ndarray:
-        """Next iterate from the current x and g(x)."""
+        """Next iterate from the current x and g(x).
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Current iterate.
+        gx : numpy.ndarray
+            g(x), same shape.
+
+        Returns
+        -------
+        numpy.ndarray
+            The next iterate (g(x) itself until two iterates are stored).
+        """
         xs, gs = x / self.scale, gx / self.scale
         self._x.append(xs)
         self._g.append(gs)

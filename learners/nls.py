@@ -51,12 +51,34 @@ class Prediction:
             self.g_psi_a_r = self.G.apply(self.psi_a_r.T).T
 
     def feedforward(self, theta: np.ndarray) -> np.ndarray:
-        """f(theta) = B^-1 A r (two-sided)."""
+        """f(theta) = B^-1 A r (two-sided).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,), in the basis' physical units.
+
+        Returns
+        -------
+        numpy.ndarray
+            Feedforward force f, shape (N,), N.
+        """
         ta, _ = self.basis.split(theta)
         return self.basis.inverse_denominator_apply(theta, self.psi_a_r @ ta)
 
     def residuals(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """(e_hat, f, J) at theta; J is inf when something is not finite."""
+        """(e_hat, f, J) at theta; J is inf when something is not finite.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,), in the basis' physical units.
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, numpy.ndarray, float)
+            Predicted error e_hat (N,) in m, feedforward f (N,) in N, and the criterion J (m^2).
+        """
         with np.errstate(over="ignore", invalid="ignore"):
             f = self.feedforward(theta)
             e_hat = self.e_tilde - self.G.apply(f)
@@ -65,7 +87,18 @@ class Prediction:
         return e_hat, f, (J if np.isfinite(J) else np.inf)
 
     def cost(self, theta: np.ndarray) -> float:
-        """J(theta), inf where B(theta) cannot be inverted."""
+        """J(theta), inf where B(theta) cannot be inverted.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,), in the basis' physical units.
+
+        Returns
+        -------
+        float
+            The criterion J (m^2); inf where it is not finite or B(theta) has a root on the unit circle.
+        """
         try:
             return self.residuals(theta)[2]
         except UnitCircleRootError:
@@ -97,7 +130,20 @@ class Prediction:
         theta_A and, for the change of f in the same equation-error form, f - f_j ~ B_k^-1 [Psi_A r
         theta_A - f_j - (Psi_B f_j) theta_B]; all three are exact at a fixed point theta = theta_k.
         ``prefilter=False`` drops B_k^-1 (extended FIR, Bolder IV-B). Only the terms with a positive
-        weight are formed, and B_k^-1 filters all their columns in one pass."""
+        weight are formed, and B_k^-1 filters all their columns in one pass.
+
+        Parameters
+        ----------
+        theta_k : numpy.ndarray
+            The previous iterate, shape (n_params,), whose B(theta_k)^-1 is frozen.
+        prefilter : bool
+            Filter the columns by B(theta_k)^-1; False gives the extended-FIR step.
+
+        Returns
+        -------
+        numpy.ndarray
+            The new iterate, shape (n_params,), in the basis' physical units.
+        """
         b = self.basis
         n_rows, n_p = self.r.size, b.n_params
         psi_b_e, psi_b_f = self._denominator_columns()
@@ -119,7 +165,20 @@ class Prediction:
         return scaled_lstsq(A[:, :n_p], A[:, n_p])
 
     def jacobian(self, theta: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(d e_hat / d theta, d f / d theta) at theta, by filtering (columns)."""
+        """(d e_hat / d theta, d f / d theta) at theta, by filtering (columns).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,).
+        f : numpy.ndarray
+            The feedforward f(theta), shape (N,), N (used by the denominator columns).
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, numpy.ndarray)
+            d e_hat / d theta and d f / d theta, each shape (N, n_params) (m and N per unit of each parameter).
+        """
         b = self.basis
         inv = b.inverse_denominator(theta) if b.is_rational else None
         df_a = self.psi_a_r if inv is None else inv.apply(self.psi_a_r.T).T
@@ -135,7 +194,28 @@ def sm_iterations(pred: Prediction, theta_start: np.ndarray, max_iter: int = 30,
                   prefilter: bool = True, rise_factor: float = 1.1) -> tuple[np.ndarray, dict]:
     """Procedure 5 with safeguards: stop on a relative cost change below ``tol``, after ``max_iter``
     steps, when B(theta) can no longer be inverted, or when the cost rises above ``rise_factor`` times
-    the best; returns the best iterate and a record of what happened."""
+    the best; returns the best iterate and a record of what happened.
+
+    Parameters
+    ----------
+    pred : Prediction
+        The fixed data of this update.
+    theta_start : numpy.ndarray
+        First iterate, shape (n_params,).
+    max_iter : int
+        Largest number of steps (1 for a polynomial basis or ``prefilter=False``).
+    tol : float
+        Relative change of the predicted cost below which the iteration has converged.
+    prefilter : bool
+        Passed to :meth:`Prediction.sm_step`.
+    rise_factor : float
+        Stop when a step's predicted cost exceeds this multiple of the best.
+
+    Returns
+    -------
+    tuple of (numpy.ndarray, dict)
+        The best iterate and a record with ``iterations``, ``status`` and ``predicted_cost`` (m^2).
+    """
     theta = np.array(theta_start, dtype=float)
     best_theta, best_J = theta.copy(), pred.cost(theta)
     status, k = "max_iter", 0
@@ -201,7 +281,29 @@ def _damped_descent(theta: np.ndarray, J: float, state, linearise, evaluate, max
 def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int = 50,
                         tol: float = 1e-12) -> tuple[np.ndarray, dict]:
     """Minimise J by Levenberg-Marquardt with the analytic Jacobian and scaled columns; only steps
-    that lower J are taken."""
+    that lower J are taken.
+
+    Parameters
+    ----------
+    pred : Prediction
+        The fixed data of this update.
+    theta_start : numpy.ndarray
+        First iterate, shape (n_params,).
+    max_iter : int
+        Largest number of Jacobian evaluations.
+    tol : float
+        Relative decrease of J below which the iteration has converged.
+
+    Returns
+    -------
+    tuple of (numpy.ndarray, dict)
+        The final theta and a record with ``lm_iterations``, ``lm_status`` and ``predicted_cost`` (m^2).
+
+    Raises
+    ------
+    UnitCircleRootError
+        If B(theta_start) cannot be inverted.
+    """
 
     def evaluate(theta):
         try:
@@ -231,7 +333,20 @@ def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int
 
 def cross_cost(pred_a: Prediction, pred_b: Prediction, theta: np.ndarray) -> float:
     """<e_hat_a, e_hat_b>_we at theta for two predictions from data with independent noise: an unbiased
-    estimate of the noise-free ||e||^2_we (inf where B(theta) cannot be inverted)."""
+    estimate of the noise-free ||e||^2_we (inf where B(theta) cannot be inverted).
+
+    Parameters
+    ----------
+    pred_a, pred_b : Prediction
+        Predictions built from two data sets with independent noise.
+    theta : numpy.ndarray
+        Feedforward parameters, shape (n_params,).
+
+    Returns
+    -------
+    float
+        The cross cost (m^2); inf where it is not finite or B(theta) cannot be inverted.
+    """
     return _cross_residuals(pred_a, pred_b, theta)[0]
 
 
@@ -254,7 +369,24 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
     g = D_a^T b + D_b^T a and H = (D_a^T D_b + D_b^T D_a) / 2; each step solves (H + lam I) d = -g / 2 in
     scaled columns and is taken only if it lowers the cross cost. Squares of one data set would carry
     the noise energy ||C_ff(theta) n_w||^2, which depends on theta and biases the minimiser; the cross
-    product of independent data sets has no such term. Only weight is used (wf = wdf = 0)."""
+    product of independent data sets has no such term. Only weight is used (wf = wdf = 0).
+
+    Parameters
+    ----------
+    pred_a, pred_b : Prediction
+        Predictions built from two data sets with independent noise.
+    theta_start : numpy.ndarray
+        First iterate, shape (n_params,).
+    max_iter : int
+        Largest number of linearisations.
+    tol : float
+        Relative decrease of the cross cost below which the iteration has converged.
+
+    Returns
+    -------
+    tuple of (numpy.ndarray, dict)
+        The final theta and a record with ``lm_iterations``, ``lm_status`` and ``predicted_cost`` (m^2).
+    """
     weight = np.asarray(pred_a.weight, dtype=float)
 
     def evaluate(theta):
@@ -346,7 +478,28 @@ class TrialTrustRegion:
         ``eps2`` is the squared relative model error measured along the step just tried, of energy
         ``step_energy`` = ||f - f_base||^2 / max(weight) (N^2; nan: not measured, e.g. a step within the
         noise). A step that agreed is remembered with its energy (``model_error``); the error of a step
-        that failed is kept for every later step of the task (``failed``)."""
+        that failed is kept for every later step of the task (``failed``).
+
+        Parameters
+        ----------
+        J_base : float
+            Measured cost of the base trial, m^2.
+        J_pred : float
+            Cost the model predicted for the theta just applied, m^2.
+        J_meas : float
+            Cost the trial measured, m^2.
+        tol : float
+            Allowance for the measurement noise of two trials, m^2.
+        eps2 : float
+            Squared relative model error along the step (dimensionless); nan if not measured.
+        step_energy : float
+            ||f - f_base||^2 / max(weight), N^2; nan if not measured.
+
+        Returns
+        -------
+        str
+            One of "fixed", "step back", "widen (stalled)", "loosen", "tighten", "keep".
+        """
         verdict = self._judge(J_base, J_pred, J_meas, tol)
         if self.adaptive and np.isfinite(eps2):
             if verdict == "step back":
@@ -361,7 +514,13 @@ class TrialTrustRegion:
 
     def failed(self, eps2: float) -> None:
         """A step with squared relative model error ``eps2`` raised the cost: from now on no step of the
-        task is judged with a smaller model error."""
+        task is judged with a smaller model error.
+
+        Parameters
+        ----------
+        eps2 : float
+            Squared relative model error of the failed step (dimensionless); nan is ignored.
+        """
         if np.isfinite(eps2):
             self.eps2_failed = max(self.eps2_failed, float(eps2))
             self.eps2 = max(self.eps2, self.eps2_failed)
@@ -372,19 +531,54 @@ class TrialTrustRegion:
         ``eps2`` (which includes the errors of failed steps). Model errors grow with the size of the
         step (a large step reaches the frequencies and modes where the model is least accurate), so a
         step as large as an early one gets the early, larger error and a small late step the error
-        measured at its own size."""
+        measured at its own size.
+
+        Parameters
+        ----------
+        step_energy : float
+            ||f - f_base||^2 / max(weight) of the step, N^2.
+
+        Returns
+        -------
+        float
+            Squared relative model error (dimensionless).
+        """
         same_size = [e for E, e in self._measured if E <= step_energy]
         return max([self.eps2, *same_size])
 
     def robust_cost(self, J_pred: float, step_energy: float) -> float:
         """(sqrt(J_pred) + eps sqrt(scale ||f - f_base||^2))^2: the predicted cost plus the largest effect a
         relative model error eps (``model_error(step_energy)``) can have on the step (triangle
-        inequality); ``step_energy`` is ||f - f_base||^2 / max(weight) (N^2)."""
+        inequality); ``step_energy`` is ||f - f_base||^2 / max(weight) (N^2).
+
+        Parameters
+        ----------
+        J_pred : float
+            Predicted cost of the step, m^2.
+        step_energy : float
+            ||f - f_base||^2 / max(weight), N^2.
+
+        Returns
+        -------
+        float
+            The bounded cost, m^2.
+        """
         eps2 = self.model_error(step_energy)
         return float((np.sqrt(J_pred) + np.sqrt(eps2 * self.scale * step_energy)) ** 2)
 
     def can_narrow(self, step_energy: float = 0.0) -> bool:
-        """Whether mu is still below the model-error floor ``model_floor * model_error(step_energy)``."""
+        """Whether mu is still below the model-error floor ``model_floor * model_error(step_energy)``.
+
+        Parameters
+        ----------
+        step_energy : float
+            ||f - f_base||^2 / max(weight) of the step, N^2.
+
+        Returns
+        -------
+        bool
+            True if the rule is adaptive and mu may still be raised to the floor.
+        """
         return self.adaptive and self.mu < self.model_floor * self.model_error(step_energy)
 
     def _judge(self, J_base: float, J_pred: float, J_meas: float, tol: float) -> str:
@@ -415,6 +609,23 @@ def noise_tolerance(J: float, per_sample: float, n: int, sigmas: float = 5.0) ->
     """Tolerance (m^2) for comparing the costs of two trials with independent measurement noise:
     ``sigmas`` standard deviations of the difference of their noise terms, for a noise-free cost J and
     a weighted noise variance per sample ``per_sample`` (m^2) over n samples (white-noise estimate:
-    var ||n_1||^2 - ||n_2||^2 = 4 n q^2, the cross terms 2 <e, n_1 - n_2> add 8 q J)."""
+    var ||n_1||^2 - ||n_2||^2 = 4 n q^2, the cross terms 2 <e, n_1 - n_2> add 8 q J).
+
+    Parameters
+    ----------
+    J : float
+        Noise-free (or estimated) cost, m^2.
+    per_sample : float
+        Weighted noise variance per sample q, m^2 (negative values count as 0).
+    n : int
+        Number of samples.
+    sigmas : float
+        Number of standard deviations.
+
+    Returns
+    -------
+    float
+        The tolerance, m^2.
+    """
     q = max(float(per_sample), 0.0)
     return sigmas * float(np.sqrt(4 * n * q * q + 8 * q * max(J, 0.0)))

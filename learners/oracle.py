@@ -143,7 +143,20 @@ def _polynomial_start(pred: Prediction) -> np.ndarray:
 def denominator_grid(basis: Rational, points: int = GRID_POINTS) -> list[np.ndarray]:
     """theta_B of denominators B(xi) = prod of factors (1 + xi/w) and (1 + 2 zeta xi/w + xi^2/w^2), with
     w on a log grid from GRID_LOW_HZ to Nyquist, of the degree of the basis' denominator; coefficients
-    of powers the basis lacks are dropped."""
+    of powers the basis lacks are dropped.
+
+    Parameters
+    ----------
+    basis : Rational
+        The bound basis (its denominator powers, Ts and time scale are read).
+    points : int
+        Number of frequencies on the log grid.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        One theta_B per denominator (empty for a basis without denominator).
+    """
     if not basis.n_b:
         return []
     tau = basis.time_scale

@@ -92,7 +92,29 @@ class ThetaMap:
                   resonance_range_hz: Sequence[float] = DEFAULT_RESONANCE_RANGE_HZ,
                   positive_mass: bool = True) -> ThetaMap:
         """The map for a bound ``Rational``/``Polynomial`` basis from a mass range (kg) and a frequency
-        range (Hz) of the plant's dynamics."""
+        range (Hz) of the plant's dynamics.
+
+        Parameters
+        ----------
+        basis : Rational or Polynomial
+            The env's bound basis (it has ``numerator``, ``n_b``, ``names`` and ``parameter_scale``).
+        mass_range : sequence of float
+            (lowest, highest) plausible moving mass, kg.
+        resonance_range_hz : sequence of float
+            (lowest, highest) frequency of the dynamics feedforward should handle, Hz.
+        positive_mass : bool
+            Map the mass-like coefficient (numerator power 2) log-uniformly onto its positive range.
+
+        Returns
+        -------
+        ThetaMap
+            The map with ``low``/``high`` magnitudes per parameter (each in that parameter's physical units).
+
+        Raises
+        ------
+        ValueError
+            If ``basis`` is not a Rational or Polynomial basis (e.g. a FreeSignal).
+        """
         (m_lo, m_hi), (f_lo, f_hi) = prior_ranges(mass_range, resonance_range_hz)
         if not hasattr(basis, "numerator"):
             raise ValueError(f"the RL/black-box action map needs a Rational or Polynomial basis, got "
@@ -113,7 +135,23 @@ class ThetaMap:
         return np.log1p(self.high / self.low)
 
     def to_theta(self, action) -> np.ndarray:
-        """theta (float64, physical units) of an action; the action is clipped to [-1, 1] first."""
+        """theta (float64, physical units) of an action; the action is clipped to [-1, 1] first.
+
+        Parameters
+        ----------
+        action : array_like
+            Normalised action, ``n_params`` entries (values outside [-1, 1] are clipped).
+
+        Returns
+        -------
+        numpy.ndarray
+            theta, shape (n_params,), float64, each entry in its parameter's physical units.
+
+        Raises
+        ------
+        ValueError
+            If the action does not have ``n_params`` entries.
+        """
         a = np.clip(np.asarray(action, dtype=float).reshape(-1), -1.0, 1.0)
         if a.shape != (self.n_params,):
             raise ValueError(f"action must have {self.n_params} entries ({list(self.names)}), got {a.size}")
@@ -124,7 +162,23 @@ class ThetaMap:
 
     def to_action(self, theta) -> np.ndarray:
         """The action (float64) whose theta is ``theta``, clipped to [-1, 1] where theta lies outside the
-        priors (a non-positive mass maps to -1)."""
+        priors (a non-positive mass maps to -1).
+
+        Parameters
+        ----------
+        theta : array_like
+            Feedforward parameters, ``n_params`` entries, in physical units.
+
+        Returns
+        -------
+        numpy.ndarray
+            The action, shape (n_params,), float64, in [-1, 1].
+
+        Raises
+        ------
+        ValueError
+            If theta does not have ``n_params`` entries.
+        """
         th = np.asarray(theta, dtype=float).reshape(-1)
         if th.shape != (self.n_params,):
             raise ValueError(f"theta must have {self.n_params} entries, got {th.size}")
@@ -196,6 +250,19 @@ class NormalizedThetaAction(gym.ActionWrapper):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(theta_map.n_params,), dtype=np.float32)
 
     def action(self, action):
+        """theta (float64, physical units) of a normalised action, via ``theta_map.to_theta``.
+
+
+        Parameters
+        ----------
+        action : array_like
+            Normalised action in [-1, 1]^n (clipped).
+
+        Returns
+        -------
+        numpy.ndarray
+            theta, shape (n_params,), in physical units.
+        """
         return self.theta_map.to_theta(action)
 
 
@@ -208,6 +275,19 @@ class TrialFeatures(gym.ObservationWrapper):
         self.observation_space = self.features.space()
 
     def observation(self, observation):
+        """The float32 feature vector of a raw observation.
+
+
+        Parameters
+        ----------
+        observation : dict
+            The env's observation (the trial's signals r, e, u).
+
+        Returns
+        -------
+        numpy.ndarray
+            Features, float32, each clipped to [-FEATURE_BOUND, FEATURE_BOUND] (dimensionless).
+        """
         return self.features(observation)
 
 
@@ -229,13 +309,38 @@ class LogCostReward(gym.Wrapper):
         self.ratio_range = (lo, hi)
 
     def transform(self, info: dict) -> float:
-        """The learning reward of a trial's info."""
+        """The learning reward of a trial's info.
+
+        Parameters
+        ----------
+        info : dict
+            The env's step info; ``normalized_cost`` (J / J_feedback, dimensionless) and ``diverged`` are read.
+
+        Returns
+        -------
+        float
+            -log10 of the clipped cost ratio (dimensionless); a missing, non-finite or diverged cost
+            gets the worst value.
+        """
         ratio = float(info.get("normalized_cost", np.inf))
         if not np.isfinite(ratio) or info.get("diverged", False):
             ratio = self.ratio_range[1]
         return float(-np.log10(np.clip(ratio, *self.ratio_range)))
 
     def step(self, action):
+        """Step the env and replace its reward by the learning reward of :meth:`transform`.
+
+
+        Parameters
+        ----------
+        action : array_like
+            The action passed on to the wrapped env.
+
+        Returns
+        -------
+        tuple
+            (obs, learning reward, terminated, truncated, info); ``info["raw_reward"]`` holds the env's reward.
+        """
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
         info["raw_reward"] = float(reward)
@@ -254,7 +359,23 @@ class WrapperOptions:
 
     @classmethod
     def from_dict(cls, options: dict | None) -> WrapperOptions:
-        """From keyword options; unknown keys raise TypeError."""
+        """From keyword options; unknown keys raise TypeError.
+
+        Parameters
+        ----------
+        options : dict or None
+            Keyword options (field names of this class); None means all defaults.
+
+        Returns
+        -------
+        WrapperOptions
+            The options, range entries converted to tuples of float.
+
+        Raises
+        ------
+        TypeError
+            If a key is not a field of this class.
+        """
         options = dict(options or {})
         known = set(cls.__dataclass_fields__)
         unknown = set(options) - known
@@ -270,12 +391,36 @@ class WrapperOptions:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     def theta_map(self, env) -> ThetaMap:
-        """The action map of these options for env's basis."""
+        """The action map of these options for env's basis.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            The env (possibly wrapped); its ``unwrapped.basis`` is mapped.
+
+        Returns
+        -------
+        ThetaMap
+            The action map from ``mass_range`` (kg), ``resonance_range_hz`` (Hz) and ``positive_mass``.
+        """
         return ThetaMap.for_basis(env.unwrapped.basis, self.mass_range, self.resonance_range_hz, self.positive_mass)
 
 
 def theta_map_for(env, **options) -> ThetaMap:
-    """The :class:`ThetaMap` that ``wrap_for_sb3(env, **options)`` uses (also used by ``BlackBoxAgent``)."""
+    """The :class:`ThetaMap` that ``wrap_for_sb3(env, **options)`` uses (also used by ``BlackBoxAgent``).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The env whose ``unwrapped.basis`` is mapped.
+    **options
+        Options of :class:`WrapperOptions` (``mass_range`` in kg, ``resonance_range_hz`` in Hz, ...).
+
+    Returns
+    -------
+    ThetaMap
+        The action map.
+    """
     return WrapperOptions.from_dict(options).theta_map(env)
 
 
@@ -289,6 +434,18 @@ def wrap_for_sb3(env: gym.Env, **options) -> gym.Env:
     float32 [-1, 1]^n; the observation a float32 Box of 5 + n_windows + 1 features; the reward
     -log10(normalized cost) in [-3, 12]. ``info`` keeps the env's raw ``cost``, ``normalized_cost`` and,
     as ``raw_reward``, its raw reward.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The raw ratff env (not changed).
+    **options
+        Options of :class:`WrapperOptions` (listed above); unknown keys raise TypeError.
+
+    Returns
+    -------
+    gymnasium.Env
+        The wrapped env.
     """
     opts = WrapperOptions.from_dict(options)
     wrapped = NormalizedThetaAction(env, opts.theta_map(env))
@@ -299,7 +456,23 @@ def wrap_for_sb3(env: gym.Env, **options) -> gym.Env:
 # ---------------------------------------------------------------------------------------------- agent
 def detect_algo(path: str | Path) -> str:
     """The SB3 algorithm ('sac', 'td3', ...) of a saved model zip: the name ``ratff train-rl`` stores with the
-    model, else the module of its policy class (which does not tell PPO from A2C)."""
+    model, else the module of its policy class (which does not tell PPO from A2C).
+
+    Parameters
+    ----------
+    path : str or Path
+        The saved model zip.
+
+    Returns
+    -------
+    str
+        The algorithm's lower-case name, a key of ``ALGORITHMS``.
+
+    Raises
+    ------
+    ValueError
+        If the policy is a shared on-policy one (PPO or A2C) or not a stable-baselines3 policy at all.
+    """
     with zipfile.ZipFile(path) as zf:
         data = json.loads(zf.read("data").decode())
     if str(data.get("ratff_algo", "")).lower() in ALGORITHMS:
@@ -343,7 +516,26 @@ class RLAgent(Learner):
     def load(cls, path: str | Path, env, algo: str | None = None, deterministic: bool = True, **options) -> RLAgent:
         """Restore a model saved by ``ratff train-rl`` (or ``model.save``) for the raw ``env``; the wrapper
         options saved with the model are used unless overridden. Security: the zip is loaded with
-        (cloud)pickle, which runs code of whoever wrote it; load only models you trust."""
+        (cloud)pickle, which runs code of whoever wrote it; load only models you trust.
+
+        Parameters
+        ----------
+        path : str or Path
+            The model zip (the ``.zip`` suffix may be left off).
+        env : gymnasium.Env
+            The raw env the agent acts in.
+        algo : str or None
+            The SB3 algorithm; None detects it with :func:`detect_algo`.
+        deterministic : bool
+            Act with the policy's mean (no exploration noise).
+        **options
+            :class:`WrapperOptions` fields that override the saved ones.
+
+        Returns
+        -------
+        RLAgent
+            The agent around the loaded (CPU) model.
+        """
         path = Path(path)
         if not path.exists() and path.with_suffix(".zip").exists():
             path = path.with_suffix(".zip")
@@ -356,16 +548,50 @@ class RLAgent(Learner):
         self.last_update: dict[str, Any] = {}
 
     def action(self, obs: dict) -> np.ndarray:
-        """The policy's normalised action in [-1, 1]^n for a raw observation."""
+        """The policy's normalised action in [-1, 1]^n for a raw observation.
+
+        Parameters
+        ----------
+        obs : dict
+            The raw env observation.
+
+        Returns
+        -------
+        numpy.ndarray
+            The action, shape (n_params,), float64, dimensionless.
+        """
         a, _ = self.model.predict(self.features(obs), deterministic=self.deterministic)
         return np.asarray(a, dtype=float).reshape(-1)
 
     def act(self, obs: dict) -> np.ndarray:
-        """theta (physical units) for the next trial."""
+        """theta (physical units) for the next trial.
+
+        Parameters
+        ----------
+        obs : dict
+            The raw env observation.
+
+        Returns
+        -------
+        numpy.ndarray
+            theta, shape (n_params,), float64, in physical units.
+        """
         return self.theta_map.to_theta(self.action(obs))
 
     def observe(self, obs: dict, reward: float, terminated: bool, truncated: bool, info: dict) -> None:
-        """Record the trial (no learning: the policy is frozen)."""
+        """Record the trial (no learning: the policy is frozen).
+
+        Parameters
+        ----------
+        obs : dict
+            The observation after the trial.
+        reward : float
+            The env's raw reward (unused).
+        terminated, truncated : bool
+            Episode flags (unused).
+        info : dict
+            The trial's info (unused).
+        """
         check_observation(obs)
         self.last_update = {"learning": False}
 

@@ -17,7 +17,23 @@ OFF_POLICY = frozenset({"sac", "td3", "ddpg"})
 
 
 def algorithm_class(algo: str):
-    """The SB3 class of ``algo`` (case-insensitive), or ValueError naming the supported ones."""
+    """The SB3 class of ``algo`` (case-insensitive), or ValueError naming the supported ones.
+
+    Parameters
+    ----------
+    algo : str
+        Algorithm name, a key of ``ALGORITHMS``.
+
+    Returns
+    -------
+    type
+        The stable-baselines3 algorithm class.
+
+    Raises
+    ------
+    ValueError
+        If ``algo`` is not supported.
+    """
     import stable_baselines3 as sb3
 
     name = str(algo).lower()

@@ -32,7 +32,13 @@ def _override(text: str) -> tuple[str, Any]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``ratff train-rl``."""
+    """The options of ``ratff train-rl``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The parser that receives the options.
+    """
     parser.add_argument("--algo", choices=TRAINABLE, default="sac", help="SB3 algorithm (default: sac)")
     parser.add_argument("--trials", type=positive_int, default=None,
                         help="total training trials (env steps), counting those before a --resume "
@@ -67,7 +73,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def default_args(**overrides) -> argparse.Namespace:
     """The ``train-rl`` options with their defaults, updated with ``overrides`` (option names with
     underscores, e.g. ``default_args(algo="sac", trials=3000, seed=1, out="runs/sac", resume=True)``), for
-    calling :func:`run` from code. ``out`` is required."""
+    calling :func:`run` from code. ``out`` is required.
+
+    Parameters
+    ----------
+    **overrides
+        Option values by name (underscores); ``out`` is required.
+
+    Returns
+    -------
+    argparse.Namespace
+        The options.
+
+    Raises
+    ------
+    TypeError
+        If an override is not a ``train-rl`` option.
+    ValueError
+        If ``out`` is missing.
+    """
     parser = argparse.ArgumentParser(add_help=False)
     add_arguments(parser)
     args = parser.parse_args(["--out", "-"])  # --out is required on the command line; here it comes below
@@ -82,7 +106,18 @@ def default_args(**overrides) -> argparse.Namespace:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``ratff train-rl``; returns the exit status (0 done, 1 error, 130 interrupted)."""
+    """Run ``ratff train-rl``; returns the exit status (0 done, 1 error, 130 interrupted).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options (see :func:`add_arguments`).
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     env_kwargs: dict[str, Any] = {}
     if args.noise_std is not None:
         env_kwargs["noise_std"] = args.noise_std

@@ -35,7 +35,18 @@ RESERVED = frozenset({"env", "seed", "device", "tensorboard_log", "verbose"})
 
 
 def resolve_env_id(env: str) -> str:
-    """The Gymnasium id of ``--env``: an alias of :data:`ENV_ALIASES` or an env id, returned as given."""
+    """The Gymnasium id of ``--env``: an alias of :data:`ENV_ALIASES` or an env id, returned as given.
+
+    Parameters
+    ----------
+    env : str
+        The ``--env`` value.
+
+    Returns
+    -------
+    str
+        The Gymnasium id.
+    """
     return ENV_ALIASES.get(str(env), str(env))
 
 
@@ -47,6 +58,20 @@ def default_config_path() -> Path:
 def load_hyperparams(algo: str, env_id: str = DEFAULT_ENV_ID, path: str | os.PathLike | None = None) -> dict:
     """The hyperparameters of ``algo`` for ``env_id``: the algorithm's ``default`` entry updated with the
     env id's entry (mappings merged one level deep).
+
+    Parameters
+    ----------
+    algo : str
+        SB3 algorithm name (a top-level key of the YAML).
+    env_id : str
+        Gymnasium id whose entry overrides ``default``.
+    path : str or os.PathLike or None
+        The YAML file; None: the packaged default config.
+
+    Returns
+    -------
+    dict
+        The merged hyperparameters.
 
     Raises
     ------
@@ -86,7 +111,23 @@ def load_hyperparams(algo: str, env_id: str = DEFAULT_ENV_ID, path: str | os.Pat
 
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """``"KEY=VALUE"`` (VALUE in YAML) -> (key, value); ValueError naming the text otherwise."""
+    """``"KEY=VALUE"`` (VALUE in YAML) -> (key, value); ValueError naming the text otherwise.
+
+    Parameters
+    ----------
+    text : str
+        The ``-p`` argument.
+
+    Returns
+    -------
+    tuple of (str, object)
+        The key and the YAML-parsed value.
+
+    Raises
+    ------
+    ValueError
+        If there is no ``=``, no key, or the value is not YAML.
+    """
     import yaml
 
     if "=" not in text:
@@ -134,6 +175,20 @@ def _schedule(key: str, value):
 def algorithm_kwargs(algo: str, hyperparams: dict, n_actions: int) -> dict:
     """Keyword arguments of the SB3 algorithm from a YAML entry (special keys removed, action noise and
     learning-rate schedules built).
+
+    Parameters
+    ----------
+    algo : str
+        SB3 algorithm name.
+    hyperparams : dict
+        The merged YAML entry (:func:`load_hyperparams` plus overrides).
+    n_actions : int
+        Size of the action space (for the action noise).
+
+    Returns
+    -------
+    dict
+        Keyword arguments of the algorithm's constructor.
 
     Raises
     ------

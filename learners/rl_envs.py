@@ -19,7 +19,18 @@ __all__ = ["CostMemory", "EnvFactory", "check_env_id", "is_iterative_id", "make_
 
 
 def is_iterative_id(env_id: str) -> bool:
-    """True when ``env_id`` names an iterative-tuning env (its entry point is ``IterativeTuningEnv``)."""
+    """True when ``env_id`` names an iterative-tuning env (its entry point is ``IterativeTuningEnv``).
+
+    Parameters
+    ----------
+    env_id : str
+        A Gymnasium id, optionally ``module:name``.
+
+    Returns
+    -------
+    bool
+        Whether the id's entry point is ``IterativeTuningEnv``.
+    """
     import ratff_gym  # noqa: F401  (registers the envs)
 
     entry = gym.spec(env_id.rpartition(":")[2]).entry_point
@@ -29,7 +40,27 @@ def is_iterative_id(env_id: str) -> bool:
 
 def wrapper_options(env_id: str, options: dict | None) -> dict:
     """The checked, JSON-friendly SB3 wrapper options for ``env_id``: those of :class:`learners.rl.WrapperOptions`
-    for the one-trial env, of :class:`learners.rl_features.FeatureOptions` for the iterative-tuning env."""
+    for the one-trial env, of :class:`learners.rl_features.FeatureOptions` for the iterative-tuning env.
+
+    Parameters
+    ----------
+    env_id : str
+        The Gymnasium id.
+    options : dict or None
+        Wrapper options; None: defaults.
+
+    Returns
+    -------
+    dict
+        All options of that wrapper, JSON-friendly.
+
+    Raises
+    ------
+    TypeError
+        For an unknown option of the one-trial env's wrapper.
+    ValueError
+        For an unknown option of the iterative-tuning env's features.
+    """
     from .rl_features import FeatureOptions
 
     if is_iterative_id(env_id):
@@ -39,7 +70,23 @@ def wrapper_options(env_id: str, options: dict | None) -> dict:
 
 def make_kwargs(env_kwargs: dict) -> dict:
     """The ``gym.make`` keyword arguments of YAML/JSON env_kwargs: ``plant_seeds`` given as a mapping
-    ``{start: a, stop: b}`` becomes ``range(a, b)`` (a list of 100,000 seeds would not be readable)."""
+    ``{start: a, stop: b}`` becomes ``range(a, b)`` (a list of 100,000 seeds would not be readable).
+
+    Parameters
+    ----------
+    env_kwargs : dict
+        Env keyword arguments as read from YAML/JSON.
+
+    Returns
+    -------
+    dict
+        A copy for ``gym.make``.
+
+    Raises
+    ------
+    ValueError
+        If ``plant_seeds`` is a mapping whose keys are not exactly ``start`` and ``stop``.
+    """
     kwargs = dict(env_kwargs)
     seeds = kwargs.get("plant_seeds")
     if isinstance(seeds, dict):
@@ -50,7 +97,18 @@ def make_kwargs(env_kwargs: dict) -> dict:
 
 
 def check_env_id(env_id: str) -> None:
-    """ValueError (naming the id and the registered ratff ids) unless Gymnasium can make ``env_id``."""
+    """ValueError (naming the id and the registered ratff ids) unless Gymnasium can make ``env_id``.
+
+    Parameters
+    ----------
+    env_id : str
+        A Gymnasium id, optionally ``module:name`` (the module is imported).
+
+    Raises
+    ------
+    ValueError
+        If Gymnasium cannot find the env.
+    """
     import importlib
 
     import ratff_gym  # noqa: F401  (registers the envs)
@@ -87,6 +145,19 @@ class CostMemory(gym.Wrapper):
         self.costs: list[tuple[float, float, float]] = []
 
     def step(self, action):
+        """Step the env and remember the trial's (cost m^2, normalised cost, reward).
+
+
+        Parameters
+        ----------
+        action : array_like
+            The action passed on to the wrapped env.
+
+        Returns
+        -------
+        tuple
+            The wrapped env's (obs, reward, terminated, truncated, info), unchanged.
+        """
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.costs.append((float(info["cost"]), float(info["normalized_cost"]), float(reward)))
         return obs, reward, terminated, truncated, info
@@ -119,7 +190,35 @@ def make_vec(env_id: str, env_kwargs: dict, wrapper_kwargs: dict, n_envs: int, s
              vec_env: str = "dummy", memory: bool = False):
     """SB3's own vectorised env: ``make_vec_env`` of the raw env, each copy in a ``Monitor`` (which sees
     the raw reward; the iterative env's reward is already the learning reward) and then the SB3 wrappers
-    (:class:`SB3Wrap`); copy i is seeded with seed + i."""
+    (:class:`SB3Wrap`); copy i is seeded with seed + i.
+
+    Parameters
+    ----------
+    env_id : str
+        Gymnasium id of the raw env.
+    env_kwargs : dict
+        Its keyword arguments (as for :func:`make_kwargs`).
+    wrapper_kwargs : dict
+        Options of the SB3 wrappers.
+    n_envs : int
+        Number of env copies.
+    seed : int or None
+        Seed of copy 0 (None: unseeded).
+    vec_env : str
+        ``"dummy"`` (one process) or ``"subproc"``.
+    memory : bool
+        Wrap each copy in a :class:`CostMemory`.
+
+    Returns
+    -------
+    stable_baselines3.common.vec_env.VecEnv
+        The vectorised env.
+
+    Raises
+    ------
+    ValueError
+        If ``vec_env`` is not ``"dummy"`` or ``"subproc"``.
+    """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 

@@ -144,7 +144,23 @@ class FeatureOptions:
 
     @classmethod
     def from_dict(cls, options: dict | None) -> FeatureOptions:
-        """From keyword options; unknown keys raise ValueError naming the known ones."""
+        """From keyword options; unknown keys raise ValueError naming the known ones.
+
+        Parameters
+        ----------
+        options : dict or None
+            Keyword options (field names of this class); None means all defaults.
+
+        Returns
+        -------
+        FeatureOptions
+            The options.
+
+        Raises
+        ------
+        ValueError
+            If a key is not a field of this class.
+        """
         options = dict(options or {})
         known = set(cls.__dataclass_fields__)
         unknown = set(options) - known
@@ -157,16 +173,51 @@ class FeatureOptions:
         return asdict(self)
 
     def size(self, n_params: int) -> int:
-        """Number of features for a basis of ``n_params`` parameters."""
+        """Number of features for a basis of ``n_params`` parameters.
+
+        Parameters
+        ----------
+        n_params : int
+            Number of basis parameters.
+
+        Returns
+        -------
+        int
+            1 + 3 n_params + n_windows + n_bands + 1.
+        """
         return 1 + 3 * n_params + self.n_windows + self.n_bands + 1
 
     def space(self, n_params: int) -> spaces.Box:
-        """The observation Box."""
+        """The observation Box.
+
+        Parameters
+        ----------
+        n_params : int
+            Number of basis parameters.
+
+        Returns
+        -------
+        gymnasium.spaces.Box
+            float32 Box [-FEATURE_BOUND, FEATURE_BOUND]^size(n_params).
+        """
         return spaces.Box(-FEATURE_BOUND, FEATURE_BOUND, shape=(self.size(n_params),), dtype=np.float32)
 
 
 def feature_names(n_params: int, options: FeatureOptions | None = None) -> list[str]:
-    """Names of the features, in order (see the module docstring)."""
+    """Names of the features, in order (see the module docstring).
+
+    Parameters
+    ----------
+    n_params : int
+        Number of basis parameters.
+    options : FeatureOptions or None
+        Feature options; None: defaults.
+
+    Returns
+    -------
+    list of str
+        One name per feature.
+    """
     o = options or FeatureOptions()
     return (["level"] + [f"cos_{i}" for i in range(n_params)] + [f"gn_{i}" for i in range(n_params)]
             + [f"window_{k}" for k in range(o.n_windows)] + [f"band_{k}" for k in range(o.n_bands)]
@@ -211,7 +262,20 @@ class TaskFeatures:
     @classmethod
     def for_env(cls, env, options: FeatureOptions | None = None) -> TaskFeatures:
         """The features for an iterative-tuning env's stage (its public basis, controller, Ts, weight and
-        trials per task only)."""
+        trials per task only).
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A ``ratff_gym/IterativeTuning-v0`` env (possibly wrapped).
+        options : FeatureOptions or None
+            Feature options; None: defaults.
+
+        Returns
+        -------
+        TaskFeatures
+            The features of a new task (call :meth:`start` with its feedback-only trial).
+        """
         u = env.unwrapped
         return cls(u.basis, u.controller, u.Ts, u.weight, u.trials, options)
 
@@ -258,7 +322,13 @@ class TaskFeatures:
         self._set_error(e - self._G0.apply(self._feedforward(self.u)))
 
     def observe(self, e: np.ndarray) -> None:
-        """The measured error of the trial that applied the last :meth:`theta_of`."""
+        """The measured error of the trial that applied the last :meth:`theta_of`.
+
+        Parameters
+        ----------
+        e : numpy.ndarray
+            Measured error of that trial, shape (N,), m.
+        """
         self.trial += 1
         self._set_error(np.asarray(e, dtype=float))
 
@@ -339,7 +409,25 @@ class TaskFeatures:
         return np.clip(self.gauss_newton() / self.step_size, -1.0, 1.0)
 
     def theta_of(self, action: Sequence[float]) -> np.ndarray:
-        """theta of the step ``action`` (clipped to [-1, 1]) from the current u; the new u becomes current."""
+        """theta of the step ``action`` (clipped to [-1, 1]) from the current u; the new u becomes current.
+
+        Parameters
+        ----------
+        action : sequence of float
+            Step in the search coordinates, n_params entries in [-1, 1] (dimensionless; clipped).
+
+        Returns
+        -------
+        numpy.ndarray
+            theta, shape (n_params,), in the basis' physical units.
+
+        Raises
+        ------
+        RuntimeError
+            If :meth:`start` has not been called.
+        ValueError
+            If the action does not have n_params entries.
+        """
         if self.coordinates is None:
             raise RuntimeError("call start() with the feedback-only trial first")
         a = np.clip(np.asarray(action, dtype=float).reshape(-1), -1.0, 1.0)

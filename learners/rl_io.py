@@ -86,7 +86,20 @@ def read_csv(path: str | os.PathLike, columns: Sequence[str] | None = None) -> l
     """The complete rows of a trials/eval CSV as floats (empty list when the file does not exist).
 
     Damaged rows (torn, short, not numbers) are skipped; a file without its header is read with
-    ``columns`` (by default the trials or eval columns, whichever has the width of its rows)."""
+    ``columns`` (by default the trials or eval columns, whichever has the width of its rows).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The CSV file.
+    columns : sequence of str or None
+        Column names for a file without a header; None picks ``TRIAL_COLUMNS`` or ``EVAL_COLUMNS``.
+
+    Returns
+    -------
+    list of dict
+        One dict column -> float per complete row (costs in m^2, ``wall_s`` in s).
+    """
     return _parse(Path(path), columns)[0]
 
 
@@ -104,6 +117,24 @@ def prepare_log(path: str | os.PathLike, columns: Sequence[str], key: str, limit
     damaged rows, a missing header, and, for the trials log (``key == "trial"``), trials before the
     checkpoint that the log no longer has (``quiet``: no warnings). A missing and an empty log are treated
     alike.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The log (trials or eval CSV).
+    columns : sequence of str
+        Its columns, in order (the header written back).
+    key : str
+        The counting column (``"trial"`` or ``"trials"``).
+    limit : int
+        Trials of the checkpoint; rows with ``row[key] >= limit`` are dropped.
+    quiet : bool
+        Suppress the warnings.
+
+    Returns
+    -------
+    float
+        ``wall_s`` of the last row kept, s (0.0 when none is kept).
     """
     path = Path(path)
     rows, damaged, missing_header, _ = _parse(path, columns)
@@ -135,7 +166,23 @@ def prepare_log(path: str | os.PathLike, columns: Sequence[str], key: str, limit
 
 
 def append_eval_row(path: Path, trials: int, cost: float, nc: float, reward: float, wall: float) -> None:
-    """Append one evaluation row, fsynced (header when the file is new or empty)."""
+    """Append one evaluation row, fsynced (header when the file is new or empty).
+
+    Parameters
+    ----------
+    path : Path
+        The eval CSV.
+    trials : int
+        Training trials done at this evaluation.
+    cost : float
+        Mean evaluation cost, m^2.
+    nc : float
+        Mean normalized cost (J / J_feedback, dimensionless).
+    reward : float
+        Mean raw reward.
+    wall : float
+        Wall time since the start of training, s.
+    """
     new = not path.exists() or path.stat().st_size == 0
     with open(path, "a", newline="") as fh:
         writer = csv.writer(fh)
@@ -163,7 +210,18 @@ def _complete_zip(path: Path) -> bool:
 def latest_checkpoint(directory: str | os.PathLike) -> tuple[int, Path, Path | None] | None:
     """(trials, model zip, replay buffer or None) of the newest complete checkpoint in ``directory``.
 
-    A damaged zip is skipped (with a :class:`DamagedLogWarning`) and the next older one is used."""
+    A damaged zip is skipped (with a :class:`DamagedLogWarning`) and the next older one is used.
+
+    Parameters
+    ----------
+    directory : str or os.PathLike
+        The run's checkpoint folder.
+
+    Returns
+    -------
+    tuple of (int, Path, Path or None) or None
+        (trials, model zip, replay buffer) of the newest complete checkpoint; None if there is none.
+    """
     directory = Path(directory)
     if not directory.is_dir():
         return None
@@ -179,14 +237,34 @@ def latest_checkpoint(directory: str | os.PathLike) -> tuple[int, Path, Path | N
 
 
 def save_model(model, path: Path) -> None:
-    """``model.save`` to ``path`` atomically."""
+    """``model.save`` to ``path`` atomically.
+
+    Parameters
+    ----------
+    model : stable_baselines3.common.base_class.BaseAlgorithm
+        The model to save.
+    path : Path
+        The zip written.
+    """
     with atomic_file(path, "wb") as fh:
         model.save(fh)
 
 
 def save_checkpoint(model, directory: Path, steps: int, buffer: bool) -> None:
     """Checkpoint ``model`` at ``steps`` trials: replay buffer (if ``buffer``), then the zip, each atomically;
-    older replay buffers are then removed (only the newest is kept)."""
+    older replay buffers are then removed (only the newest is kept).
+
+    Parameters
+    ----------
+    model : stable_baselines3.common.base_class.BaseAlgorithm
+        The model to checkpoint.
+    directory : Path
+        The checkpoint folder.
+    steps : int
+        Training trials done (the number in the file names).
+    buffer : bool
+        Also save the replay buffer (off-policy algorithms).
+    """
     if buffer:
         with atomic_file(_buffer_path(directory, steps), "wb") as fh:
             model.save_replay_buffer(fh)
@@ -196,7 +274,15 @@ def save_checkpoint(model, directory: Path, steps: int, buffer: bool) -> None:
 
 
 def load_replay_buffer(model, path: Path) -> None:
-    """Load a replay buffer; a damaged one is reported and training goes on with an empty buffer."""
+    """Load a replay buffer; a damaged one is reported and training goes on with an empty buffer.
+
+    Parameters
+    ----------
+    model : stable_baselines3.common.off_policy_algorithm.OffPolicyAlgorithm
+        The model that receives the buffer.
+    path : Path
+        The replay buffer pickle.
+    """
     try:
         model.load_replay_buffer(str(path))
     except Exception as exc:  # noqa: BLE001 - any unpickling failure means the file is damaged
@@ -205,7 +291,13 @@ def load_replay_buffer(model, path: Path) -> None:
 
 
 def prune_buffers(directory: Path) -> None:
-    """Remove the replay buffers older than the newest complete checkpoint (only its buffer is kept)."""
+    """Remove the replay buffers older than the newest complete checkpoint (only its buffer is kept).
+
+    Parameters
+    ----------
+    directory : Path
+        The checkpoint folder.
+    """
     latest = latest_checkpoint(directory)
     if latest is None:
         return
@@ -216,21 +308,62 @@ def prune_buffers(directory: Path) -> None:
 
 
 def remove_temporaries(directory: Path) -> None:
-    """Remove the temporary files of atomic writes that a killed run left behind (under the run's lock)."""
+    """Remove the temporary files of atomic writes that a killed run left behind (under the run's lock).
+
+    Parameters
+    ----------
+    directory : Path
+        The run folder (nothing happens if it does not exist).
+    """
     if directory.is_dir():
         for p in directory.glob(".*.tmp"):
             p.unlink(missing_ok=True)
 
 
 def saved_attribute(path: Path, name: str):
-    """A JSON attribute saved with an SB3 model zip (None if absent)."""
+    """A JSON attribute saved with an SB3 model zip (None if absent).
+
+    Parameters
+    ----------
+    path : Path
+        The model zip.
+    name : str
+        The attribute's key in the zip's ``data`` JSON.
+
+    Returns
+    -------
+    object
+        The decoded JSON value, or None.
+    """
     with zipfile.ZipFile(path) as zf:
         return json.loads(zf.read("data").decode()).get(name)
 
 
 def write_run_json(out: Path, algo: str, trials: int, seed: int, n_envs: int, env_id: str, env_kwargs: dict,
                    hyperparams: dict, done: int) -> None:
-    """``run.json``: what was run, resumed from which trial, with which versions."""
+    """``run.json``: what was run, resumed from which trial, with which versions.
+
+    Parameters
+    ----------
+    out : Path
+        The run folder.
+    algo : str
+        SB3 algorithm name.
+    trials : int
+        Training trials asked for.
+    seed : int
+        Training seed.
+    n_envs : int
+        Number of parallel envs.
+    env_id : str
+        Gymnasium env id.
+    env_kwargs : dict
+        Keyword arguments of the env.
+    hyperparams : dict
+        Algorithm hyperparameters (values not plain JSON are stored as strings).
+    done : int
+        Trials already done (the checkpoint resumed from; 0 for a fresh run).
+    """
     import stable_baselines3
     import torch
 

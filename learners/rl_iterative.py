@@ -23,7 +23,18 @@ __all__ = ["FeaturePolicyAgent", "IterativeFeatures", "is_iterative_env"]
 
 
 def is_iterative_env(env) -> bool:
-    """True when ``env`` (any wrapper of it) is a ``ratff_gym/IterativeTuning-v0`` env."""
+    """True when ``env`` (any wrapper of it) is a ``ratff_gym/IterativeTuning-v0`` env.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The env, possibly wrapped.
+
+    Returns
+    -------
+    bool
+        Whether ``env.unwrapped`` is an ``IterativeTuningEnv``.
+    """
     from ratff_gym.iterative_env import IterativeTuningEnv
 
     return isinstance(getattr(env, "unwrapped", env), IterativeTuningEnv)
@@ -66,6 +77,21 @@ class IterativeFeatures(gym.Wrapper):
         self.task: TaskFeatures | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start a task: reset the env, run its feedback-only first trial and set up the task's coordinates.
+
+
+        Parameters
+        ----------
+        seed : int or None
+            Seed passed to the env's reset.
+        options : dict or None
+            Reset options passed to the env.
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, dict)
+            The float32 features after the first trial and the reset info plus ``feedback_trial`` (that trial's info).
+        """
         _, info = self.env.reset(seed=seed, options=options)
         self.task = TaskFeatures.for_env(self.env, self.options)
         obs, _, _, _, first = self.env.step(np.zeros(self.n_params))
@@ -73,6 +99,24 @@ class IterativeFeatures(gym.Wrapper):
         return self.task.features(), {**info, "feedback_trial": first}
 
     def step(self, action):
+        """Run one trial with the theta of a step ``action`` in the task's search coordinates.
+
+
+        Parameters
+        ----------
+        action : array_like
+            Step in [-1, 1]^n_params (dimensionless).
+
+        Returns
+        -------
+        tuple
+            (features, reward, terminated, truncated, info); the reward is the env's -log10(J/J_fb).
+
+        Raises
+        ------
+        RuntimeError
+            If called before :meth:`reset`.
+        """
         if self.task is None:
             raise RuntimeError("call reset() before step()")
         theta = self.task.theta_of(action)
@@ -112,7 +156,29 @@ class FeaturePolicyAgent:
 
     @classmethod
     def for_env(cls, env, policy, options: FeatureOptions | None = None, name: str = "feature policy"):
-        """The agent for env's current stage (its public basis, controller, Ts, weight and trials only)."""
+        """The agent for env's current stage (its public basis, controller, Ts, weight and trials only).
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A ``ratff_gym/IterativeTuning-v0`` env (possibly wrapped).
+        policy : callable
+            ``policy(features, task) -> action`` in [-1, 1]^n_params.
+        options : FeatureOptions or None
+            Feature options; None: defaults.
+        name : str
+            Name of the agent in comparisons.
+
+        Returns
+        -------
+        FeaturePolicyAgent
+            The agent.
+
+        Raises
+        ------
+        ValueError
+            If ``env`` is not an iterative-tuning env.
+        """
         if not is_iterative_env(env):
             raise ValueError(f"FeaturePolicyAgent acts on the raw ratff_gym/IterativeTuning-v0 env, got "
                              f"{type(getattr(env, 'unwrapped', env)).__name__}")
@@ -122,18 +188,66 @@ class FeaturePolicyAgent:
     @classmethod
     def gauss_newton(cls, env, **options) -> FeaturePolicyAgent:
         """The deterministic rule the features suggest: the prior model's Gauss-Newton step (the ``gn``
-        features, clipped to the action box). No learning: the baseline an RL policy has to beat."""
+        features, clipped to the action box). No learning: the baseline an RL policy has to beat.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A ``ratff_gym/IterativeTuning-v0`` env.
+        **options
+            :class:`learners.rl_features.FeatureOptions` fields.
+
+        Returns
+        -------
+        FeaturePolicyAgent
+            The agent.
+        """
         return cls.for_env(env, _gauss_newton, FeatureOptions.from_dict(options), "prior-model Gauss-Newton")
 
     @classmethod
     def rigid_body(cls, env, **options) -> FeaturePolicyAgent:
         """The rigid-body feedforward of the fitted mass in every trial after the first (u = 0: action 0, no
-        step): what the coordinates give before any policy acts."""
+        step): what the coordinates give before any policy acts.
+
+        Parameters
+        ----------
+        env : gymnasium.Env
+            A ``ratff_gym/IterativeTuning-v0`` env.
+        **options
+            :class:`learners.rl_features.FeatureOptions` fields.
+
+        Returns
+        -------
+        FeaturePolicyAgent
+            The agent.
+        """
         return cls.for_env(env, _no_step, FeatureOptions.from_dict(options), "fitted rigid body")
 
     @classmethod
     def from_model(cls, model, env, deterministic: bool = True, name: str | None = None) -> FeaturePolicyAgent:
-        """An SB3 model trained on :class:`IterativeFeatures` (its saved feature options are used)."""
+        """An SB3 model trained on :class:`IterativeFeatures` (its saved feature options are used).
+
+        Parameters
+        ----------
+        model : stable_baselines3.common.base_class.BaseAlgorithm
+            The trained model.
+        env : gymnasium.Env
+            A ``ratff_gym/IterativeTuning-v0`` env.
+        deterministic : bool
+            Act with the policy's mean (no exploration noise).
+        name : str or None
+            Name of the agent; None: the model's class name.
+
+        Returns
+        -------
+        FeaturePolicyAgent
+            The agent.
+
+        Raises
+        ------
+        ValueError
+            If the model's observation space does not match the iterative features of env's basis.
+        """
         options = FeatureOptions.from_dict(getattr(model, "ratff_wrapper", None))
         space = getattr(model, "observation_space", None)
         n = int(env.unwrapped.basis.n_params)
@@ -146,7 +260,26 @@ class FeaturePolicyAgent:
     def load(cls, path: str | Path, env, algo: str | None = None, deterministic: bool = True,
              name: str | None = None) -> FeaturePolicyAgent:
         """Restore a model saved by ``ratff train-rl --env iterative``. Security: the zip is loaded with
-        (cloud)pickle, which runs code of whoever wrote it; load only models you trust."""
+        (cloud)pickle, which runs code of whoever wrote it; load only models you trust.
+
+        Parameters
+        ----------
+        path : str or Path
+            The model zip (the ``.zip`` suffix may be left off).
+        env : gymnasium.Env
+            A ``ratff_gym/IterativeTuning-v0`` env.
+        algo : str or None
+            The SB3 algorithm; None detects it with :func:`learners.rl.detect_algo`.
+        deterministic : bool
+            Act with the policy's mean (no exploration noise).
+        name : str or None
+            Name of the agent; None: the model's class name.
+
+        Returns
+        -------
+        FeaturePolicyAgent
+            The agent around the loaded (CPU) model.
+        """
         from .rl import detect_algo
 
         path = Path(path)
@@ -161,7 +294,25 @@ class FeaturePolicyAgent:
         self.last_update: dict[str, Any] = {}
 
     def act(self, obs: dict, row: int = 0) -> np.ndarray:
-        """theta of the next trial for one raw observation (of VecEnv row ``row``)."""
+        """theta of the next trial for one raw observation (of VecEnv row ``row``).
+
+        Parameters
+        ----------
+        obs : dict
+            Raw observation with ``r``, ``e``, ``y`` (m) and ``trial``.
+        row : int
+            VecEnv row (each row has its own task).
+
+        Returns
+        -------
+        numpy.ndarray
+            theta, shape (n_params,), in the basis' physical units (zeros in a task's first trial).
+
+        Raises
+        ------
+        ValueError
+            If the observation lacks ``trial`` or a trial arrives without its task's first trial.
+        """
         r, e, y = check_observation(obs)
         if "trial" not in obs:
             raise ValueError("observation lacks 'trial': FeaturePolicyAgent acts on ratff_gym/IterativeTuning-v0")
@@ -181,13 +332,42 @@ class FeaturePolicyAgent:
         return task.theta_of(self.policy(task.features(), task))
 
     def observe(self, obs: dict, reward: float, terminated: bool, truncated: bool, info: dict) -> None:
-        """Record the trial (no learning: the policy is frozen)."""
+        """Record the trial (no learning: the policy is frozen).
+
+        Parameters
+        ----------
+        obs : dict
+            The observation after the trial.
+        reward : float
+            The trial's reward (unused).
+        terminated, truncated : bool
+            Episode flags (unused).
+        info : dict
+            The trial's info (unused).
+        """
         check_observation(obs)
         self.last_update = {"learning": False}
 
     def predict(self, observation: dict, state=None, episode_start=None, deterministic: bool = True):
         """stable-baselines3 policy interface on the raw env: (theta, state); a batched observation (a
-        VecEnv's, ``'r'`` of shape (n_envs, N)) gets one row of theta per env, each row its own task."""
+        VecEnv's, ``'r'`` of shape (n_envs, N)) gets one row of theta per env, each row its own task.
+
+        Parameters
+        ----------
+        observation : dict
+            Raw observation, single or batched.
+        state : object
+            Recurrent state, returned unchanged.
+        episode_start : object
+            Unused (tasks start at ``trial == 0``).
+        deterministic : bool
+            Unused (set when the agent is built).
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, object)
+            theta, shape (n_params,) or (n_envs, n_params), and ``state``.
+        """
         r = np.asarray(observation["r"])
         if r.ndim == 2:
             rows = [{k: np.asarray(v)[i] for k, v in observation.items()} for i in range(r.shape[0])]

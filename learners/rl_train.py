@@ -108,6 +108,50 @@ def train(algo: str, trials: int | None, out: str | os.PathLike, seed: int = 0, 
     default: the networks are small, and on a busy machine two threads make a SAC update several times
     slower, because they wait for each other.
 
+    Parameters
+    ----------
+    algo : str
+        Trainable SB3 algorithm name (case-insensitive).
+    trials : int or None
+        Total training trials, counting those before a resume; None: ``n_timesteps`` of the YAML (else 20000).
+    out : str or os.PathLike
+        The run folder.
+    seed : int
+        Random seed, >= 0.
+    n_envs : int or None
+        Parallel envs; None: ``n_envs`` of the YAML (else 1).
+    resume : bool
+        Continue from the newest complete checkpoint in ``out``.
+    env_id : str
+        Gymnasium env id or an alias of ``ENV_ALIASES``.
+    env_kwargs : dict or None
+        Env keyword arguments, over those of the YAML.
+    config : str or os.PathLike or None
+        Hyperparameter YAML; None: the packaged one.
+    overrides : dict or None
+        Hyperparameters over those of the YAML.
+    checkpoint_every : int
+        Trials between checkpoints.
+    eval_every : int
+        Trials between evaluations.
+    eval_episodes : int
+        Trials per evaluation.
+    progress : bool
+        Show a progress bar.
+    vec_env : str
+        ``"dummy"`` or ``"subproc"``.
+    tensorboard : bool
+        Write TensorBoard logs.
+    verbose : int
+        SB3 verbosity.
+    torch_threads : int or None
+        See above.
+
+    Returns
+    -------
+    TrainResult
+        The model, the run folder, the trials done, the wall time (s) and whether it was interrupted.
+
     Raises
     ------
     ValueError
