@@ -31,11 +31,11 @@ import gymnasium as gym
 import numpy as np
 
 import learners
-import ratff_gym  # noqa: F401  (registers the envs)
+import ratff_gym
 from learners.blackbox import COORDINATES, BlackBoxAgent
 
-IDS = {"wafer": "ratff_gym/FlexibleStage-v0", "noncollocated": "ratff_gym/NoncollocatedStage-v0",
-       "bolder": "ratff_gym/BolderMotion-v0", "random": "ratff_gym/FlexibleStage-v0"}
+IDS = {"wafer": ratff_gym.ENV_ID, "noncollocated": "ratff_gym/NoncollocatedStage-v0",
+       "bolder": "ratff_gym/BolderMotion-v0", "random": ratff_gym.ENV_ID}
 CHECKPOINTS = (400,)
 
 

@@ -21,14 +21,13 @@ import gymnasium as gym
 import numpy as np
 
 import learners
-import ratff_gym  # noqa: F401  (registers the envs)
-from ratff_gym import FreeSignal, Polynomial, Rational, plants
+from ratff_gym import ENV_ID, FreeSignal, Polynomial, Rational, plants
+from ratff_gym.conditions import NOISE_STD
 
 from .output import format_table, out_dir, save_figure, write_csv
 
 #: Model errors of the sweep (relative: 0.1 is 10 %).
 ERRORS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2)
-NOISE = 1e-8
 TRIALS = 11  # trial 0 (feedback only) ... trial 10
 
 
@@ -49,7 +48,7 @@ class Stage:
 
 W = plants.WAFER
 STAGES = {
-    "wafer": Stage("ratff_gym/FlexibleStage-v0", W),
+    "wafer": Stage(ENV_ID, W),
     "bolder": Stage("ratff_gym/BolderMotion-v0", plants.BOLDER),
     "noncollocated": Stage("ratff_gym/NoncollocatedStage-v0", plants.TwoMass(W.m1, W.m2, W.k, W.c, sensor=1.3)),
 }
@@ -71,7 +70,7 @@ DATA_ONLY = ("IV rational", "IV polynomial")
 
 
 def clean_costs(make_env: Callable[[float], gym.Env], make_agent: Callable[[gym.Env], learners.Agent],
-                trials: int = TRIALS, seed: int = 0, noise_std: float = NOISE) -> np.ndarray:
+                trials: int = TRIALS, seed: int = 0, noise_std: float = NOISE_STD) -> np.ndarray:
     """Noise-free cost (m^2) of the theta applied in each trial of a run with measurement noise.
 
     ``make_env(noise_std)`` builds the env (any stage, any task); the run uses ``make_env(noise_std)``
@@ -111,7 +110,7 @@ def targets_met(ratio: np.ndarray, error: float) -> dict[str, bool]:
 
 
 def sweep(stage: Stage, errors: Sequence[float] = ERRORS, names: Sequence[str] = tuple(LEARNERS),
-          trials: int = TRIALS, seed: int = 0, noise_std: float = NOISE, **agent_options) -> list[dict]:
+          trials: int = TRIALS, seed: int = 0, noise_std: float = NOISE_STD, **agent_options) -> list[dict]:
     """One row per (learner, model error): the noise-free cost curve over the oracle of its basis."""
     oracles = {kind: oracle_cost(lambda s, b=basis: stage.make_env(b(), s))
                for kind, basis in (("rational", Rational), ("polynomial", Polynomial))}
@@ -188,7 +187,7 @@ def _plot(rows: list[dict], cross: dict, last: int, path, stage: str) -> None:
     ax.axhline(1.0, color="grey", ls="--", lw=1, label="rational oracle")
     ax.set_xlabel("model error e [%] (mass x (1+e), stiffness x (1-e), damping x (1+e))")
     ax.set_ylabel(f"cost after trial {last} / rational oracle")
-    ax.set_title(f"Model-based ILC against IV as the model error grows ({stage} stage, noise {NOISE:g} m)")
+    ax.set_title(f"Model-based ILC against IV as the model error grows ({stage} stage, noise {NOISE_STD:g} m)")
     ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
     save_figure(fig, path)

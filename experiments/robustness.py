@@ -25,18 +25,20 @@ import numpy as np
 
 import learners
 import ratff_gym
-from ratff_gym import plants
+from ratff_gym import ENV_ID, plants
+from ratff_gym.conditions import MODEL_ERROR_10_PERCENT
 
 from .output import format_table, out_dir, save_figure, write_csv
 from .sweep import run_sweep
 
-ENV_ID = "ratff_gym/FlexibleStage-v0"
 #: Relative noise floors N sigma^2 / feedback-only cost.
 NOISE_LEVELS = (0.0, 1e-12, 1e-10, 1e-8)
 TRIALS = 10
 #: Trial by which the data-driven learners are judged (the model-based ones at the last trial).
 JUDGE_TRIAL = 5
-MODEL_ERROR = 0.1
+#: Relative size of each model error: that of ``MODEL_ERROR_10_PERCENT`` (rounded, as 1.1 - 1 is not
+#: exactly 0.1 in floating point); the signs are drawn per cell.
+MODEL_ERROR = round(abs(MODEL_ERROR_10_PERCENT["mass"] - 1.0), 12)
 BASES = {"polynomial": ratff_gym.Polynomial, "rational": ratff_gym.Rational, "lifted": ratff_gym.FreeSignal}
 LEARNERS = {  # name: (basis kind, model-based, factory(env, model))
     "IV polynomial": ("polynomial", False, lambda env, m: learners.IVFeedforward.for_env(env)),
