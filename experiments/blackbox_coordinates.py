@@ -40,19 +40,60 @@ CHECKPOINTS = (400,)
 
 
 def noise_free_cost(clean_env, theta: np.ndarray) -> float:
-    """||e||^2 (m^2) of theta on the noise-free twin of the env."""
+    """||e||^2 (m^2) of theta on the noise-free twin of the env.
+
+    Parameters
+    ----------
+    clean_env : gymnasium.Env
+        The noise-free env (``noise_std = 0``); reset with seed 0 before the trial.
+    theta : numpy.ndarray
+        Feedforward parameters, shape (n_params,), in the env's basis.
+
+    Returns
+    -------
+    float
+        The trial cost ||e||^2 (m^2).
+    """
     clean_env.reset(seed=0)
     return float(clean_env.step(theta)[4]["cost"])
 
 
 def best_theta(records: list[dict], upto: int) -> np.ndarray:
-    """theta of the trial with the lowest measured cost among the first ``upto`` trials."""
+    """theta of the trial with the lowest measured cost among the first ``upto`` trials.
+
+    Parameters
+    ----------
+    records : list of dict
+        Trial records of ``learners.run`` (keys ``cost``, m^2, and ``theta``).
+    upto : int
+        How many of the first trials to consider.
+
+    Returns
+    -------
+    numpy.ndarray
+        The theta of the trial with the lowest measured cost, shape (n_params,).
+    """
     recs = records[:upto]
     return recs[int(np.argmin([r["cost"] for r in recs]))]["theta"]
 
 
 def gauss_newton_hessian(clean_env, to_theta, x: np.ndarray) -> np.ndarray:
-    """(J^T J) / J_fb of the noise-free trial error at search coordinates x (central differences)."""
+    """(J^T J) / J_fb of the noise-free trial error at search coordinates x (central differences).
+
+    Parameters
+    ----------
+    clean_env : gymnasium.Env
+        The noise-free env; J_fb is its feedback-only cost (m^2).
+    to_theta : callable
+        Maps search coordinates to the basis' theta (``theta_map.to_theta`` of the agent).
+    x : numpy.ndarray
+        Search coordinates at which to linearise, shape (n,); step 1e-7 max(1, |x_i|) per coordinate.
+
+    Returns
+    -------
+    numpy.ndarray
+        The normalised Gauss-Newton Hessian, shape (n, n), dimensionless (cost / feedback-only cost).
+    """
     def error(v):
         clean_env.reset(seed=0)
         return clean_env.step(to_theta(v))[0]["e"]
@@ -70,7 +111,28 @@ def gauss_newton_hessian(clean_env, to_theta, x: np.ndarray) -> np.ndarray:
 def quadratic_model_run(agent: BlackBoxAgent, H: np.ndarray, x_star: np.ndarray, j_star: float, trials: int,
                         seed: int) -> list[float]:
     """Best-so-far normalised cost / j_star of CMA-ES (the agent's start and step sizes, no bounds) on the
-    quadratic model j_star + (x - x*)^T H (x - x*), after each evaluation."""
+    quadratic model j_star + (x - x*)^T H (x - x*), after each evaluation.
+
+    Parameters
+    ----------
+    agent : learners.BlackBoxAgent
+        Supplies the start ``x0``, step size ``sigma0`` and bounds (used only to scale the step per coordinate).
+    H : numpy.ndarray
+        Normalised Gauss-Newton Hessian in the search coordinates, shape (n, n).
+    x_star : numpy.ndarray
+        The oracle's point in the search coordinates, shape (n,).
+    j_star : float
+        The oracle cost over the feedback-only cost (dimensionless).
+    trials : int
+        Number of evaluations.
+    seed : int
+        Seed of CMA-ES (``seed + 1``, as the agent uses).
+
+    Returns
+    -------
+    list of float
+        Best-so-far model cost / j_star after each of the ``trials`` evaluations (1 is the optimum).
+    """
     import cma
 
     stds = np.minimum(1.0, (agent.upper - agent.lower) / (4.0 * agent.sigma0))
@@ -94,7 +156,21 @@ RANDOM_LOWEST_HZ, RANDOM_HIGHEST_TS = 20.0, 0.45
 
 
 def priors(stage: str, env) -> dict:
-    """mass_range and resonance_range_hz of the agents for ``stage`` (the defaults for the built-in stages)."""
+    """mass_range and resonance_range_hz of the agents for ``stage`` (the defaults for the built-in stages).
+
+    Parameters
+    ----------
+    stage : str
+        A key of ``IDS``; only ``"random"`` gets priors of its own.
+    env : gymnasium.Env
+        The env of the stage (its sample time Ts, s, sets the highest resonance).
+
+    Returns
+    -------
+    dict
+        Keyword arguments for ``BlackBoxAgent.for_env``: ``mass_range`` (kg) and ``resonance_range_hz`` (Hz);
+        empty for the built-in stages.
+    """
     if stage != "random":
         return {}
     return {"mass_range": RANDOM_MASS_RANGE,
@@ -102,7 +178,19 @@ def priors(stage: str, env) -> dict:
 
 
 def stages(args) -> list[tuple[str, dict]]:
-    """(label, gym.make keyword arguments) of every stage of the run."""
+    """(label, gym.make keyword arguments) of every stage of the run.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line (``stage`` and ``plant_seeds``).
+
+    Returns
+    -------
+    list of tuple
+        (label, keyword arguments with the env id under ``"id"``), one per stage; one per plant seed for
+        ``random``.
+    """
     out = []
     for stage in args.stage:
         if stage == "random":
@@ -113,6 +201,18 @@ def stages(args) -> list[tuple[str, dict]]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the comparison from the command line and print its results (see the module doc).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command-line arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=2000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])

@@ -25,7 +25,20 @@ COST_LABEL = r"$\|e\|^2$ [m$^2$]"
 
 
 def cumulative_power_spectrum(e: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """(f in Hz, cumulative energy in m^2): by Parseval the last value equals ||e||^2."""
+    """(f in Hz, cumulative energy in m^2): by Parseval the last value equals ||e||^2.
+
+    Parameters
+    ----------
+    e : numpy.ndarray
+        Tracking error of one trial (m), shape (N,).
+    Ts : float
+        Sample time (s).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        The frequencies (Hz) of the one-sided spectrum and the cumulative energy up to each (m^2).
+    """
     E = np.fft.rfft(e)
     power = np.abs(E) ** 2 / e.size
     power[1:] *= 2.0
@@ -35,7 +48,22 @@ def cumulative_power_spectrum(e: np.ndarray, Ts: float) -> tuple[np.ndarray, np.
 
 
 def actuation_outside_motion(f: np.ndarray, r: np.ndarray, rel: float = 1e-3) -> tuple[int, int]:
-    """Samples before the motion starts and after it ends where |f| exceeds rel * max|f|."""
+    """Samples before the motion starts and after it ends where |f| exceeds rel * max|f|.
+
+    Parameters
+    ----------
+    f : numpy.ndarray
+        Feedforward force of one trial (N), shape (N,).
+    r : numpy.ndarray
+        Position reference (m), shape (N,); its motion window sets start and end.
+    rel : float
+        Threshold relative to the peak |f| (default 1e-3, i.e. 0.1 %).
+
+    Returns
+    -------
+    tuple of int
+        (samples of pre-actuation, samples of post-actuation); 0 where there is none.
+    """
     start, end = motion_window(r)
     big = np.abs(f) > rel * np.max(np.abs(f))
     pre = int(start - np.flatnonzero(big)[0]) if big[:start].any() else 0
@@ -44,6 +72,25 @@ def actuation_outside_motion(f: np.ndarray, r: np.ndarray, rel: float = 1e-3) ->
 
 
 def main(out: str = "results/blanken", quick: bool = False, progress: bool = True, **_) -> str:
+    """Run the section VII reproduction: IV with both bases, IV-optimal rational and rational ILC with 10 %
+    model errors; write headline.csv, cost.csv and the figures 5-10.
+
+    Parameters
+    ----------
+    out : str
+        Output folder.
+    quick : bool
+        6 trials instead of 11.
+    progress : bool
+        Show progress bars.
+    **_
+        Other options of the command line, ignored.
+
+    Returns
+    -------
+    str
+        The printed table of the headline claims and their measured values.
+    """
     folder = out_dir(out)
     trials = 6 if quick else 11
     runs = {}
@@ -123,7 +170,18 @@ def _figures(folder, runs, ilc_costs, r, Ts, f_cps, cps_poly, cps_rat, f_optimal
 
 
 def reference_figure(Ts: float):
-    """Fig. 5: position, velocity, acceleration, jerk and snap of the default move at Ts (s)."""
+    """Fig. 5: position, velocity, acceleration, jerk and snap of the default move at Ts (s).
+
+    Parameters
+    ----------
+    Ts : float
+        Sample time (s).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Five panels against time (s), in m, m/s, m/s^2, m/s^3 and m/s^4.
+    """
     import matplotlib.pyplot as plt
 
     move = default_move()
@@ -139,7 +197,18 @@ def reference_figure(Ts: float):
 
 
 def cost_figure(runs: dict):
-    """Fig. 6: ||e||^2 per trial of IV with each basis."""
+    """Fig. 6: ||e||^2 per trial of IV with each basis.
+
+    Parameters
+    ----------
+    runs : dict
+        Basis name -> (costs per trial in m^2, observation and info of the last trial).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The cost (m^2, log scale) against trial.
+    """
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -150,7 +219,20 @@ def cost_figure(runs: dict):
 
 
 def error_figure(runs: dict, Ts: float):
-    """Fig. 7: the error e (m) of the last trial with each basis."""
+    """Fig. 7: the error e (m) of the last trial with each basis.
+
+    Parameters
+    ----------
+    runs : dict
+        Basis name -> (costs per trial in m^2, observation and info of the last trial).
+    Ts : float
+        Sample time (s).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        e (m) against time (s).
+    """
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -162,7 +244,22 @@ def error_figure(runs: dict, Ts: float):
 
 
 def power_spectrum_figure(f_cps: np.ndarray, cps_poly: np.ndarray, cps_rat: np.ndarray):
-    """Fig. 8: the cumulative power spectrum of e (m^2) over frequency (Hz), both bases."""
+    """Fig. 8: the cumulative power spectrum of e (m^2) over frequency (Hz), both bases.
+
+    Parameters
+    ----------
+    f_cps : numpy.ndarray
+        Frequencies (Hz) of :func:`cumulative_power_spectrum`.
+    cps_poly : numpy.ndarray
+        Cumulative energy of the polynomial basis' error (m^2), one per frequency.
+    cps_rat : numpy.ndarray
+        Cumulative energy of the rational basis' error (m^2), one per frequency.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Both curves on a logarithmic frequency axis, 180-220 Hz shaded.
+    """
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -174,7 +271,24 @@ def power_spectrum_figure(f_cps: np.ndarray, cps_poly: np.ndarray, cps_rat: np.n
 
 
 def feedforward_figure(runs: dict, f_optimal: np.ndarray, r: np.ndarray, Ts: float):
-    """Fig. 9: the feedforward f (N) of each basis and of IV-optimal, with zooms on pre- and post-actuation."""
+    """Fig. 9: the feedforward f (N) of each basis and of IV-optimal, with zooms on pre- and post-actuation.
+
+    Parameters
+    ----------
+    runs : dict
+        Basis name -> (costs per trial in m^2, observation and info of the last trial; the info holds ``f``, N).
+    f_optimal : numpy.ndarray
+        Feedforward of IV-optimal rational (N), shape (N,).
+    r : numpy.ndarray
+        Position reference (m), shape (N,); its motion window is marked.
+    Ts : float
+        Sample time (s).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Three panels: the whole motion, before its start and after its end.
+    """
     import matplotlib.pyplot as plt
 
     t = np.arange(r.size) * Ts
@@ -203,7 +317,20 @@ def feedforward_figure(runs: dict, f_optimal: np.ndarray, r: np.ndarray, Ts: flo
 
 
 def ilc_vs_iv_figure(iv_costs: np.ndarray, ilc_costs: np.ndarray):
-    """Fig. 10: ||e||^2 per trial of rational IV (data only) and rational ILC (10 % model error)."""
+    """Fig. 10: ||e||^2 per trial of rational IV (data only) and rational ILC (10 % model error).
+
+    Parameters
+    ----------
+    iv_costs : numpy.ndarray
+        Cost per trial of rational IV (m^2).
+    ilc_costs : numpy.ndarray
+        Cost per trial of rational ILC (m^2).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Both costs (m^2, log scale) against trial.
+    """
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))

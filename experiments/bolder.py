@@ -33,6 +33,26 @@ def lineup():
 
 
 def main(out: str = "results/bolder", quick: bool = False, progress: bool = True, **_) -> str:
+    """Run Bolder's comparison on the rebuilt motion system (r1 for trials 0-48, r2 after); write
+    summary.csv, one cost_*.csv per learner and the figures 3-5.
+
+    Parameters
+    ----------
+    out : str
+        Output folder.
+    quick : bool
+        6 trials on r2 instead of 31.
+    progress : bool
+        Show progress bars.
+    **_
+        Other options of the command line, ignored.
+
+    Returns
+    -------
+    str
+        The printed table of normalised costs (cost / feedback-only cost of the same reference) and the
+        order of the learners after convergence on r1.
+    """
     folder = out_dir(out)
     P0, _, Ts = plants.bolder_motion()
     r1, r2 = TASKS["bolder"].pair(Ts)
@@ -80,7 +100,18 @@ def _figures(results, P0, Ts, r, folder) -> None:
 
 
 def cost_figure(results: dict):
-    """Fig. 3: the normalised cost per trial of each learner, with the switch from r1 to r2."""
+    """Fig. 3: the normalised cost per trial of each learner, with the switch from r1 to r2.
+
+    Parameters
+    ----------
+    results : dict
+        Learner name -> (normalised cost per trial, theta of trial 48, basis, errors of trials 48 and 49 in m).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Cost / feedback-only cost (log scale) against trial.
+    """
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -92,7 +123,22 @@ def cost_figure(results: dict):
 
 
 def bode_figure(results: dict, P0, Ts: float):
-    """Fig. 4: |P0| (m/N) against the inverse of each learned feedforward, over frequency (Hz)."""
+    """Fig. 4: |P0| (m/N) against the inverse of each learned feedforward, over frequency (Hz).
+
+    Parameters
+    ----------
+    results : dict
+        Learner name -> (normalised cost per trial, theta of trial 48, basis, errors of trials 48 and 49 in m).
+    P0 : control.TransferFunction or control.StateSpace
+        The continuous plant (N to m).
+    Ts : float
+        Sample time (s); the plot runs from 0.1 Hz to 0.49 / Ts.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Magnitudes (m/N) against frequency (Hz), log-log.
+    """
     import matplotlib.pyplot as plt
 
     Pd, _ = discretize(P0, Ts, "plant")
@@ -107,7 +153,22 @@ def bode_figure(results: dict, P0, Ts: float):
 
 
 def errors_figure(results: dict, r: np.ndarray, Ts: float):
-    """Fig. 5: the errors e (m) of trials 48 (last on r1) and 49 (first on r2)."""
+    """Fig. 5: the errors e (m) of trials 48 (last on r1) and 49 (first on r2).
+
+    Parameters
+    ----------
+    results : dict
+        Learner name -> (normalised cost per trial, theta of trial 48, basis, errors of trials 48 and 49 in m).
+    r : numpy.ndarray
+        Reference r1 (m), shape (N,); sets the time axis.
+    Ts : float
+        Sample time (s).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two panels, e_48 and e_49 (m) against time (s).
+    """
     import matplotlib.pyplot as plt
 
     t = np.arange(r.size) * Ts

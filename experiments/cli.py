@@ -75,7 +75,18 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit code."""
+    """Entry point of the ``ratff`` command line; returns the exit code.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command-line arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 on success, 2 when a command fails with ValueError or OSError (the message goes to stderr).
+    """
     parser = _parser()
     args = parser.parse_args(argv)
     previous, warnings.formatwarning = warnings.formatwarning, _one_line_warning

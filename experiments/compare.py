@@ -199,6 +199,17 @@ COLUMNS = ["learner", "cost_trial1", "final_cost", "final_over_oracle", "converg
 
 
 def summary_table(rows: list[dict]) -> str:
-    """The printed table."""
+    """The printed table.
+
+    Parameters
+    ----------
+    rows : list of dict
+        One row per learner, as :func:`run_compare` returns them (costs in m^2).
+
+    Returns
+    -------
+    str
+        The table of ``COLUMNS``, formatted.
+    """
     return format_table(rows, COLUMNS, {"cost_trial1": ".3g", "final_cost": ".3g", "final_over_oracle": ".3g",
                                         "unseen_normalized_cost": ".2e", "update_ms": ".0f"})

@@ -50,7 +50,21 @@ def _rl_agent(env, seed: int, quick: bool, folder: Path):
 
 
 def cell(c: dict) -> dict:
-    """Run one learner with one seed; returns its summary row and its cost curve."""
+    """Run one learner with one seed; returns its summary row and its cost curve.
+
+    Parameters
+    ----------
+    c : dict
+        The sweep cell: ``learner`` (a lineup name, ``"CMA-ES"`` or ``"SAC"``), ``basis`` (a key of
+        ``ratff_gym.conditions.BASES``, else the free signal), ``seed``, ``trials``, ``quick`` and ``folder``
+        (where SAC trains).
+
+    Returns
+    -------
+    dict
+        The row: final cost (m^2; best so far for CMA-ES and SAC), trial of convergence, normalised cost on
+        the unseen task, mean update time (ms), wall time per trial (ms) and the best-so-far cost curve (m^2).
+    """
     basis = BASES[c["basis"]]() if c["basis"] in BASES else ratff_gym.FreeSignal()
     env = gym.make(ENV_ID, basis=basis, noise_std=NOISE_STD)
     if c["learner"] == "CMA-ES":
@@ -76,6 +90,29 @@ def cell(c: dict) -> dict:
 
 def main(out: str = "results/head-to-head", quick: bool = False, resume: bool = False, backend: str = "loky",
          jobs: int = 2, progress: bool = True) -> str:
+    """Run the grid (learner x seed) through the sweep; write summary.csv and head_to_head.png.
+
+    Parameters
+    ----------
+    out : str
+        Output folder (the cells go to its ``cells`` subfolder).
+    quick : bool
+        One seed and fewer CMA-ES and SAC trials (100 and 50 instead of 1000 and 200).
+    resume : bool
+        Continue an interrupted sweep in ``out``.
+    backend : str
+        Sweep backend (see ``experiments.sweep``).
+    jobs : int
+        Cells run at once.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    str
+        The printed table: per learner the medians over seeds of convergence, final cost (m^2), final over
+        the oracle of its basis, normalised cost on the unseen task and update time (ms).
+    """
     folder = out_dir(out)
     seeds = [0] if quick else [0, 1, 2]
     specs = [(s.name, s.kind, 10) for s in deterministic_lineup()]

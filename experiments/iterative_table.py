@@ -36,6 +36,18 @@ def ilc_model():
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run every learner through ``learners.iterative.compare`` and print the per-trial table (see the module doc).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command-line arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--trials", type=int, default=10)

@@ -27,13 +27,37 @@ SHOWN = (0, 1, 2, 3, 4, 5, 10)
 
 
 def long_reference(N: int) -> np.ndarray:
-    """The default move padded with its final value to N samples."""
+    """The default move padded with its final value to N samples.
+
+    Parameters
+    ----------
+    N : int
+        Number of samples; the reference is cut to N if the move (with 500 samples before it) is longer.
+
+    Returns
+    -------
+    numpy.ndarray
+        The position reference (m), shape (N,), at the wafer stage's sample time.
+    """
     r = fourth_order_reference(default_move(), ratff_gym.plants.WAFER_TS, pre=500)
     return np.concatenate([r, np.full(max(N - r.size, 0), r[-1])])[:N]
 
 
 def update_time(spec, N: int) -> float:
-    """Wall time (s) of one update after a feedback-only trial and of one after a learned trial."""
+    """Wall time (s) of one update after a feedback-only trial and of one after a learned trial.
+
+    Parameters
+    ----------
+    spec : experiments.lineup.LearnerSpec
+        The learner and its basis.
+    N : int
+        Trial length (samples) of the reference (:func:`long_reference`).
+
+    Returns
+    -------
+    float
+        The median of the first two update times (s), i.e. their mean.
+    """
     basis = spec.basis()
     env = FlexibleStageEnv(reference=long_reference(N), basis=basis, noise_std=NOISE_STD)
     agent = spec.make(env)
@@ -44,6 +68,18 @@ def update_time(spec, N: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Build the learners' table (see the module doc), write learner_table.csv and print it.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command-line arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", default="results/learner_table")
     parser.add_argument("--quick", action="store_true", help="skip N = 1e5")

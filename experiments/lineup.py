@@ -25,7 +25,19 @@ class LearnerSpec:
 
 
 def deterministic_lineup(model=None) -> list[LearnerSpec]:
-    """Lifted ILC, polynomial/rational ILC, extended FIR, and IV with and without ``optimal``."""
+    """Lifted ILC, polynomial/rational ILC, extended FIR, and IV with and without ``optimal``.
+
+    Parameters
+    ----------
+    model : control.StateSpace, optional
+        The plant model (N to m) of the model-based learners (default: ``ratff_gym.conditions.wrong_model()``,
+        the wafer stage 10 % off in mass, stiffness and damping).
+
+    Returns
+    -------
+    list of LearnerSpec
+        The eight learners, each with its basis and the oracle kind it is compared with.
+    """
     model = wrong_model() if model is None else model
     return [
         LearnerSpec("lifted ILC", FreeSignal, lambda env: learners.LiftedILC.for_env(env, model=model), "lifted"),

@@ -39,10 +39,35 @@ class Stage:
     truth: plants.TwoMass
 
     def make_env(self, basis, noise_std: float) -> gym.Env:
+        """The stage's env with the given basis and measurement noise.
+
+        Parameters
+        ----------
+        basis : ratff_gym.Rational, ratff_gym.Polynomial or ratff_gym.FreeSignal
+            The feedforward basis of the env (an instance).
+        noise_std : float
+            Standard deviation of the measurement noise on y (m).
+
+        Returns
+        -------
+        gymnasium.Env
+            The env, made with ``gym.make(self.env_id, ...)``.
+        """
         return gym.make(self.env_id, basis=basis, noise_std=noise_std)
 
     def model(self, error: float):
-        """The stage with mass x (1 + error), stiffness x (1 - error), damping x (1 + error)."""
+        """The stage with mass x (1 + error), stiffness x (1 - error), damping x (1 + error).
+
+        Parameters
+        ----------
+        error : float
+            Relative model error (0.1 is 10 %).
+
+        Returns
+        -------
+        control.StateSpace
+            The wrong plant model (continuous, N to m).
+        """
         return self.truth.perturbed(mass=1 + error, stiffness=1 - error, damping=1 + error).plant()
 
 
@@ -74,7 +99,26 @@ def clean_costs(make_env: Callable[[float], gym.Env], make_agent: Callable[[gym.
     """Noise-free cost (m^2) of the theta applied in each trial of a run with measurement noise.
 
     ``make_env(noise_std)`` builds the env (any stage, any task); the run uses ``make_env(noise_std)``
-    and each applied theta is evaluated once more on ``make_env(0.0)``."""
+    and each applied theta is evaluated once more on ``make_env(0.0)``.
+
+    Parameters
+    ----------
+    make_env : callable
+        Builds the env from a noise std (m).
+    make_agent : callable
+        Builds the agent for the noisy env.
+    trials : int
+        Number of trials, trial 0 included.
+    seed : int
+        Seed of the run (and of the noise-free twin's first reset).
+    noise_std : float
+        Measurement noise std of the run (m).
+
+    Returns
+    -------
+    numpy.ndarray
+        Noise-free cost per trial (m^2), shape (trials,).
+    """
     env, clean = make_env(noise_std), make_env(0.0)
     records = learners.run(env, make_agent(env), trials, seed=seed)
     clean.reset(seed=seed)
@@ -86,21 +130,58 @@ def clean_costs(make_env: Callable[[float], gym.Env], make_agent: Callable[[gym.
 
 
 def oracle_cost(make_env: Callable[[float], gym.Env]) -> float:
-    """The best noise-free cost of the env's basis (``learners.oracle``)."""
+    """The best noise-free cost of the env's basis (``learners.oracle``).
+
+    Parameters
+    ----------
+    make_env : callable
+        Builds the env from a noise std (m); called with 0.0.
+
+    Returns
+    -------
+    float
+        The oracle cost (m^2).
+    """
     env = make_env(0.0)
     env.reset(seed=0)
     return float(learners.oracle(env)[1])
 
 
 def max_rise(c: np.ndarray, start: int = 1) -> float:
-    """Largest trial-to-trial cost ratio c[k+1] / c[k] for k >= start."""
+    """Largest trial-to-trial cost ratio c[k+1] / c[k] for k >= start.
+
+    Parameters
+    ----------
+    c : numpy.ndarray
+        Costs per trial (any unit, e.g. over the oracle), at least ``start + 2`` of them.
+    start : int
+        First trial k of the ratios.
+
+    Returns
+    -------
+    float
+        The largest ratio (dimensionless).
+    """
     return float(np.max(c[start + 1 :] / c[start:-1]))
 
 
 def targets_met(ratio: np.ndarray, error: float) -> dict[str, bool]:
     """The model-based ILC targets of a noise-free cost curve over the oracle (trials 0, 1, ...):
     exact model (error 0): within 1.05 x by trial 3; 2 % model error: within 2 x by trial 10; any
-    error: after trial 1 no trial costs more than 1.2 x the trial before."""
+    error: after trial 1 no trial costs more than 1.2 x the trial before.
+
+    Parameters
+    ----------
+    ratio : numpy.ndarray
+        Noise-free cost over the oracle per trial (dimensionless).
+    error : float
+        The model error of the run (relative).
+
+    Returns
+    -------
+    dict
+        Target description -> whether it holds; only the targets that apply to ``error`` and the curve's length.
+    """
     out = {"no rise > 1.2x after trial 1": max_rise(ratio) <= 1.2}
     if error == 0 and ratio.size > 3:
         out["within 1.05x by trial 3"] = bool(ratio[3] <= 1.05)
@@ -111,7 +192,31 @@ def targets_met(ratio: np.ndarray, error: float) -> dict[str, bool]:
 
 def sweep(stage: Stage, errors: Sequence[float] = ERRORS, names: Sequence[str] = tuple(LEARNERS),
           trials: int = TRIALS, seed: int = 0, noise_std: float = NOISE_STD, **agent_options) -> list[dict]:
-    """One row per (learner, model error): the noise-free cost curve over the oracle of its basis."""
+    """One row per (learner, model error): the noise-free cost curve over the oracle of its basis.
+
+    Parameters
+    ----------
+    stage : Stage
+        The stage and its true plant (for the wrong models).
+    errors : sequence of float
+        Relative model errors (the data-only learners run at the first only).
+    names : sequence of str
+        Keys of ``LEARNERS``.
+    trials : int
+        Trials per run, trial 0 included.
+    seed : int
+        Seed of every run.
+    noise_std : float
+        Measurement noise std (m).
+    **agent_options
+        Passed on to the agent factories (used by the model-based learners).
+
+    Returns
+    -------
+    list of dict
+        Rows with the learner, model error, oracle kind, final cost over the rational oracle, cost over the
+        oracle of its basis at trials 1, 3 and the last, the largest rise and the whole curve.
+    """
     oracles = {kind: oracle_cost(lambda s, b=basis: stage.make_env(b(), s))
                for kind, basis in (("rational", Rational), ("polynomial", Polynomial))}
     rows = []
@@ -131,7 +236,22 @@ def sweep(stage: Stage, errors: Sequence[float] = ERRORS, names: Sequence[str] =
 
 def crossover(rows: list[dict], learner: str, iv: str = "IV rational") -> float | None:
     """The smallest model error at which ``iv`` ends below ``learner`` (final cost over the rational
-    oracle, one yardstick for all); None when the learner is better at every error of the sweep."""
+    oracle, one yardstick for all); None when the learner is better at every error of the sweep.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of :func:`sweep` holding both learners.
+    learner : str
+        The model-based learner.
+    iv : str
+        The data-only learner compared with.
+
+    Returns
+    -------
+    float or None
+        The relative model error, or None.
+    """
     line = next(r["final_over_rational_oracle"] for r in rows if r["learner"] == iv)
     worse = sorted(r["model_error"] for r in rows if r["learner"] == learner and r["final_over_rational_oracle"] > line)
     return worse[0] if worse else None
@@ -140,7 +260,26 @@ def crossover(rows: list[dict], learner: str, iv: str = "IV rational") -> float 
 def main(out: str = "results/model-error", quick: bool = False, progress: bool = True, stage: str = "wafer",
          **_) -> str:
     """The sweep on ``stage`` (``quick``: model errors 0, 2 and 10 % only); writes model_error.csv and
-    model_error.png and returns the printed table."""
+    model_error.png and returns the printed table.
+
+    Parameters
+    ----------
+    out : str
+        Output folder.
+    quick : bool
+        Model errors 0, 2 and 10 % instead of ``ERRORS``.
+    progress : bool
+        Show a progress bar over the learners.
+    stage : str
+        A key of ``STAGES``.
+    **_
+        Other options of the command line, ignored.
+
+    Returns
+    -------
+    str
+        The table, a note on the costs and one line per model-based learner on where IV rational ends below it.
+    """
     folder = out_dir(out)
     errors = (0.0, 0.02, 0.1) if quick else ERRORS
     trials = TRIALS

@@ -20,7 +20,19 @@ from .sweep import run_sweep
 
 
 def cell(c: dict) -> dict:
-    """One learner run: 3 trials (feedback only, after one update, after two)."""
+    """One learner run: 3 trials (feedback only, after one update, after two).
+
+    Parameters
+    ----------
+    c : dict
+        The sweep cell: ``method`` (``"iv"`` or ``"ls"``), ``basis`` (a key of ``ratff_gym.conditions.BASES``),
+        ``noise`` (measurement noise std, m) and ``seed``.
+
+    Returns
+    -------
+    dict
+        The cell's keys with the costs of trials 1 and 2 (m^2) and theta after the first update (a list).
+    """
     env = gym.make(ENV_ID, basis=BASES[c["basis"]](), noise_std=c["noise"])
     agent = learners.IVFeedforward.for_env(env, method=c["method"])
     recs = learners.run(env, agent, 3, seed=c["seed"])
@@ -49,6 +61,29 @@ def noise_floor(noise: float, seeds: int = 20) -> float:
 
 def main(out: str = "results/noise", quick: bool = False, resume: bool = False, backend: str = "loky",
          jobs: int = 2, progress: bool = True) -> str:
+    """Run the Monte Carlo sweep; write summary.csv and noise.png.
+
+    Parameters
+    ----------
+    out : str
+        Output folder (the cells go to its ``cells`` subfolder).
+    quick : bool
+        Noise levels 1e-8 and 1e-7 m with 5 seeds (full: 1e-9, 1e-8 and 1e-7 m with 20 seeds).
+    resume : bool
+        Continue an interrupted sweep in ``out``.
+    backend : str
+        Sweep backend (see ``experiments.sweep``).
+    jobs : int
+        Cells run at once.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    str
+        The printed table per basis, method and noise level (costs relative to the oracle, bias and spread
+        of theta).
+    """
     folder = out_dir(out)
     levels = [1e-8, 1e-7] if quick else [1e-9, 1e-8, 1e-7]
     seeds = range(5 if quick else 20)

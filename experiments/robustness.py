@@ -53,14 +53,40 @@ LEARNERS = {  # name: (basis kind, model-based, factory(env, model))
 
 
 def model_error(stage_seed: int, seed: int) -> dict[str, float]:
-    """Mass, stiffness and damping factors of the model (each 1 +- MODEL_ERROR, signs drawn)."""
+    """Mass, stiffness and damping factors of the model (each 1 +- MODEL_ERROR, signs drawn).
+
+    Parameters
+    ----------
+    stage_seed : int
+        Seed of the random stage.
+    seed : int
+        Seed of the run; with ``stage_seed`` it draws the signs.
+
+    Returns
+    -------
+    dict
+        ``mass``, ``stiffness`` and ``damping`` -> factor on the true value (1.1 or 0.9).
+    """
     rng = np.random.default_rng([stage_seed, seed, 0x30DE1])
     signs = rng.choice([-1.0, 1.0], size=3)
     return dict(zip(("mass", "stiffness", "damping"), 1.0 + MODEL_ERROR * signs, strict=True))
 
 
 def noise_std(env, relative: float) -> float:
-    """sigma (m) with N sigma^2 = relative * feedback-only cost of the env's default task."""
+    """sigma (m) with N sigma^2 = relative * feedback-only cost of the env's default task.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The (reset) env whose feedback-only cost (m^2) and trial length N set the scale.
+    relative : float
+        The noise floor N sigma^2 as a fraction of the feedback-only cost.
+
+    Returns
+    -------
+    float
+        The measurement noise std sigma (m).
+    """
     u = env.unwrapped
     return float(np.sqrt(relative * u.feedback_cost / u.N))
 
@@ -75,7 +101,20 @@ def _envs(stage_seed: int, kind: str, relative: float):
 
 
 def stage_oracle(stage_seed: int, kind: str) -> float:
-    """The oracle cost of the basis ``kind`` on the stage's default task (nan for lifted)."""
+    """The oracle cost of the basis ``kind`` on the stage's default task (nan for lifted).
+
+    Parameters
+    ----------
+    stage_seed : int
+        Seed of the random stage.
+    kind : str
+        A key of ``BASES``.
+
+    Returns
+    -------
+    float
+        The oracle cost (m^2), nan for ``"lifted"``.
+    """
     if kind == "lifted":
         return np.nan
     return float(learners.oracle(_envs(stage_seed, kind, 0.0)[0])[1])
@@ -83,7 +122,29 @@ def stage_oracle(stage_seed: int, kind: str) -> float:
 
 def run_learner(name: str, stage_seed: int, relative: float, seed: int, trials: int = TRIALS,
                 oracle: float | None = None) -> dict:
-    """One learner on one stage: noise-free costs of its applied thetas, and its oracle."""
+    """One learner on one stage: noise-free costs of its applied thetas, and its oracle.
+
+    Parameters
+    ----------
+    name : str
+        A key of ``LEARNERS``.
+    stage_seed : int
+        Seed of the random stage.
+    relative : float
+        Relative noise floor (see :func:`noise_std`).
+    seed : int
+        Seed of the run and of the model error's signs.
+    trials : int
+        Trials of the model-based learners; the data-driven ones run at most ``JUDGE_TRIAL + 1``.
+    oracle : float, optional
+        The oracle cost (m^2) of the learner's basis, if known (else computed).
+
+    Returns
+    -------
+    dict
+        ``costs`` (noise-free, m^2, per trial), ``oracle`` (m^2), ``feedback_cost`` (m^2), ``steps``,
+        ``measured`` (measured costs with the noise floor, m^2), ``N`` (samples) and ``n_params``.
+    """
     kind, model_based, factory = LEARNERS[name]
     clean, env = _envs(stage_seed, kind, relative)
     model = plants.random_stage(stage_seed).modal.perturbed(**model_error(stage_seed, seed)).plant()
@@ -98,7 +159,19 @@ def run_learner(name: str, stage_seed: int, relative: float, seed: int, trials: 
 
 def cell(c: dict) -> dict:
     """Every learner on one stage at every noise level of the cell (the oracles are shared); an
-    exception is recorded, never raised."""
+    exception is recorded, never raised.
+
+    Parameters
+    ----------
+    c : dict
+        A cell of :func:`cells_for`: ``stage``, ``seed``, ``noise`` (relative levels), ``learners`` and ``trials``.
+
+    Returns
+    -------
+    dict
+        ``stage``, ``seed``, ``info`` (the stage's description) and ``runs`` (per noise level the learners'
+        results of :func:`run_learner`, or their exceptions); ``error`` instead when the stage is refused.
+    """
     out = {"stage": c["stage"], "seed": c["seed"], "runs": []}
     try:
         out["info"] = dict(plants.random_stage(c["stage"]).describe())
@@ -120,13 +193,42 @@ def cell(c: dict) -> dict:
 
 
 def flatten(rows: list[dict]) -> list[dict]:
-    """One entry per (stage, noise, seed) with its learners, from the sweep's rows."""
+    """One entry per (stage, noise, seed) with its learners, from the sweep's rows.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of :func:`cell`.
+
+    Returns
+    -------
+    list of dict
+        ``stage``, ``seed``, ``info``, ``noise`` and ``learners`` per (stage, noise, seed); refused stages
+        contribute none.
+    """
     return [{"stage": r["stage"], "seed": r["seed"], "info": r.get("info"), **run}
             for r in rows for run in r.get("runs", [])]
 
 
 def learner_metrics(run: dict, model_based: bool, judge: int = JUDGE_TRIAL) -> dict:
-    """Ratios of one learner run (see the module doc)."""
+    """Ratios of one learner run (see the module doc).
+
+    Parameters
+    ----------
+    run : dict
+        A result of :func:`run_learner`.
+    model_based : bool
+        Judge at the last trial (model-based) or at ``judge``.
+    judge : int
+        Trial at which a data-driven learner is judged.
+
+    Returns
+    -------
+    dict
+        Cost over the oracle (lifted: over feedback-only) at the judged and final trial, trials to 2x (-1:
+        never), the largest rise between consecutive trials after trial 1, whether a trial after trial 0
+        was worse than feedback only, and the lowest ratio after trial 0.
+    """
     costs = np.asarray(run["costs"])
     ref = run["oracle"] if np.isfinite(run["oracle"]) else run["feedback_cost"]
     ratio = costs / ref
@@ -149,7 +251,22 @@ def estimation_bound(noise: float, run: dict, trials: int = JUDGE_TRIAL) -> floa
     variance sigma^2 = noise * feedback_cost / N per sample; an unbiased estimate of n_params parameters
     from ``trials`` trials of N samples then raises the expected cost by at least n_params sigma^2 /
     trials (the excess of least squares with the true regressors, the best linear unbiased estimate).
-    Where this exceeds 0.1 no learner can be expected within 1.1x of the oracle by that trial."""
+    Where this exceeds 0.1 no learner can be expected within 1.1x of the oracle by that trial.
+
+    Parameters
+    ----------
+    noise : float
+        Relative noise floor N sigma^2 / feedback-only cost.
+    run : dict
+        A result of :func:`run_learner` (``N``, ``n_params``, ``oracle`` and ``feedback_cost`` in m^2).
+    trials : int
+        Trials the estimate may use.
+
+    Returns
+    -------
+    float
+        The bound n_params sigma^2 / (trials * oracle) (dimensionless), or nan.
+    """
     if "N" not in run or not np.isfinite(run["oracle"]) or run["oracle"] <= 0:
         return np.nan
     sigma2 = noise * run["feedback_cost"] / run["N"]
@@ -157,7 +274,19 @@ def estimation_bound(noise: float, run: dict, trials: int = JUDGE_TRIAL) -> floa
 
 
 def summarise(rows: list[dict]) -> list[dict]:
-    """One row per learner over every run of the sweep."""
+    """One row per learner over every run of the sweep.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of :func:`flatten`.
+
+    Returns
+    -------
+    list of dict
+        Per learner the columns of ``COLUMNS`` (shares, medians and worst ratios, exceptions); learners
+        without runs are left out.
+    """
     summary = []
     for name, (kind, model_based, _) in LEARNERS.items():
         runs = [r["learners"][name] for r in rows if name in r.get("learners", {})]
@@ -196,7 +325,26 @@ FORMATS = {"within_1.1x": ".3f", "within_2x": ".3f", "median": ".3g", "worst": "
 
 
 def cells_for(stages, noise_levels=NOISE_LEVELS, seeds=(0,), names=tuple(LEARNERS), trials=TRIALS) -> list[dict]:
-    """Sweep cells: one per (stage, seed), each running ``names`` at every noise level."""
+    """Sweep cells: one per (stage, seed), each running ``names`` at every noise level.
+
+    Parameters
+    ----------
+    stages : iterable of int
+        Seeds of the random stages.
+    noise_levels : sequence of float
+        Relative noise floors (see :func:`noise_std`).
+    seeds : sequence of int
+        Seeds of the runs.
+    names : sequence of str
+        Keys of ``LEARNERS``.
+    trials : int
+        Trials per run of the model-based learners.
+
+    Returns
+    -------
+    list of dict
+        The cells, each with a unique ``key``.
+    """
     return [{"key": f"s{s}-r{k}", "stage": int(s), "noise": [float(n) for n in noise_levels], "seed": int(k),
              "learners": list(names), "trials": int(trials)}
             for s in stages for k in seeds]
@@ -206,7 +354,37 @@ def main(out: str = "results/robustness", quick: bool = False, resume: bool = Fa
          jobs: int = 2, progress: bool = True, stages: int | None = None,
          names: tuple[str, ...] = tuple(LEARNERS)) -> str:
     """Run the sweep (quick: 6 stages, full: 200; ``names``: the learners, keys of LEARNERS) and write
-    summary.csv, worst.csv and robustness.png."""
+    summary.csv, worst.csv and robustness.png.
+
+    Parameters
+    ----------
+    out : str
+        Output folder (the cells go to its ``cells`` subfolder).
+    quick : bool
+        6 stages instead of 200.
+    resume : bool
+        Continue an interrupted sweep in ``out``.
+    backend : str
+        Sweep backend (see ``experiments.sweep``).
+    jobs : int
+        Cells run at once.
+    progress : bool
+        Show a progress bar.
+    stages : int, optional
+        Number of stages, overriding ``quick``.
+    names : tuple of str
+        The learners, keys of ``LEARNERS``.
+
+    Returns
+    -------
+    str
+        The printed summary table, with a note on the stages the env refused.
+
+    Raises
+    ------
+    ValueError
+        If a name is not a learner of the sweep.
+    """
     unknown = [n for n in names if n not in LEARNERS]
     if unknown:
         raise ValueError(f"names must be learners of the sweep, got {unknown}; choose from {list(LEARNERS)}")
@@ -226,7 +404,21 @@ def main(out: str = "results/robustness", quick: bool = False, resume: bool = Fa
 
 
 def worst_runs(rows: list[dict], limit: int = 40) -> list[dict]:
-    """The runs furthest from their targets (for the closing note): stage, noise, learner, ratios."""
+    """The runs furthest from their targets (for the closing note): stage, noise, learner, ratios.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of :func:`flatten`.
+    limit : int
+        Number of runs returned.
+
+    Returns
+    -------
+    list of dict
+        The worst runs first (exceptions first of all), with the stage's collocation, modes (Hz) and
+        crossover (Hz).
+    """
     out = []
     for r in rows:
         for name, run in r.get("learners", {}).items():

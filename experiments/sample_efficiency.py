@@ -73,7 +73,22 @@ def ilc_model():
 
 
 def simulation_ms(env, theta, n: int = 30) -> float:
-    """Mean wall time (ms) of one env trial at theta (the simulation alone)."""
+    """Mean wall time (ms) of one env trial at theta (the simulation alone).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The env, reset once with seed 123.
+    theta : numpy.ndarray
+        Feedforward parameters, shape (n_params,), applied in every trial.
+    n : int
+        Number of trials timed.
+
+    Returns
+    -------
+    float
+        Mean wall time per trial (ms).
+    """
     env.reset(seed=123)
     start = time.perf_counter()
     for _ in range(n):
@@ -116,7 +131,32 @@ class _Timed:
 
 def run_loop_learner(name: str, agent, trials: int, seed: int, out: Path, recommend: str,
                      progress: bool = True) -> dict:
-    """Run an agent through learners.run; write its trials and curve; return its summary row data."""
+    """Run an agent through learners.run; write its trials and curve; return its summary row data.
+
+    Parameters
+    ----------
+    name : str
+        The learner's name, prefix of the files ``<name>_trials.csv``, ``<name>_curve.csv`` and
+        ``<name>_timing.json`` written to ``out``.
+    agent : learners.Agent
+        The agent, run on :func:`make_env`.
+    trials : int
+        Number of trials.
+    seed : int
+        Seed of the run.
+    out : pathlib.Path
+        Output folder.
+    recommend : str
+        ``"best"``: the recommended cost is the best so far (black-box optimisers; every trial is also kept);
+        any other value: the cost of each trial.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    dict
+        The timing: learner, trials run, wall time (s) and the agent's own act/observe time (s).
+    """
     env = make_env()
     timed = _Timed(agent)
     start = time.perf_counter()
@@ -139,7 +179,30 @@ def run_loop_learner(name: str, agent, trials: int, seed: int, out: Path, recomm
 
 
 def run_sac(trials: int, seed: int, out: Path, eval_every: int, resume: bool, progress: bool) -> None:
-    """Train SAC with the train-rl code, then run the saved model through learners.run."""
+    """Train SAC with the train-rl code, then run the saved model through learners.run.
+
+    Writes ``sac_curve.csv`` and ``sac_timing.json`` in ``out`` (the training itself in ``out/sac``).
+
+    Parameters
+    ----------
+    trials : int
+        Training trials.
+    seed : int
+        Seed of the training (the check run of 5 trials uses ``seed + 7``).
+    out : pathlib.Path
+        Output folder.
+    eval_every : int
+        Trials between evaluations of the deterministic policy.
+    resume : bool
+        Continue from the last checkpoint.
+    progress : bool
+        Show a progress bar.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        When the training was interrupted.
+    """
     sac_dir = out / "sac"
     result = train("sac", trials, sac_dir, seed=seed, env_kwargs={"noise_std": NOISE_STD}, resume=resume,
                    eval_every=eval_every, checkpoint_every=max(eval_every, 2000), progress=progress)
@@ -179,7 +242,19 @@ def _first_at(curve: list[tuple[int, float]], level: float) -> int | None:
 
 
 def report(out: Path) -> list[dict]:
-    """Rebuild table.md/table.csv and sample_efficiency.png from the CSVs in ``out``."""
+    """Rebuild table.md/table.csv and sample_efficiency.png from the CSVs in ``out``.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The folder of the run (with ``oracle.json`` and the learners' curve and timing files).
+
+    Returns
+    -------
+    list of dict
+        The table rows, one per learner found and one for the oracle (costs in m^2, times in ms per
+        trial); empty when ``oracle.json`` is missing.
+    """
     import json
 
     oracle_path = out / "oracle.json"
@@ -305,6 +380,18 @@ def _run_learners(todo: set[str], env, args: argparse.Namespace, out: Path, prog
 
 
 def main(argv=None) -> int:
+    """Run the sample-efficiency comparison from the command line and print its table (see the module doc).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command-line arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit status, 0 (also after an interruption, with the partial results).
+    """
     args = _parser().parse_args(argv)
     if args.quick:
         args.sac_trials, args.cmaes_trials = min(args.sac_trials, 600), min(args.cmaes_trials, 300)

@@ -78,7 +78,18 @@ def _current() -> SweepSettings:
 
 @contextlib.contextmanager
 def sweep_settings(**options) -> Iterator[SweepSettings]:
-    """Set :class:`SweepSettings` fields (``overwrite=``, ``address=``) for the sweeps run in the block."""
+    """Set :class:`SweepSettings` fields (``overwrite=``, ``address=``) for the sweeps run in the block.
+
+    Parameters
+    ----------
+    **options
+        Fields of :class:`SweepSettings` to change; the others keep their current values.
+
+    Yields
+    ------
+    SweepSettings
+        The settings in force inside the block (the previous ones are restored after it).
+    """
     settings = replace(_current(), **options)
     token = _SETTINGS.set(settings)
     try:
@@ -127,12 +138,34 @@ def _scan(path: Path) -> tuple[list[dict], list[str], list[int]]:
 
 
 def finished_keys(path: str | os.PathLike) -> set[str]:
-    """Keys of the complete rows in a results file (damaged lines, e.g. a torn last line, are ignored)."""
+    """Keys of the complete rows in a results file (damaged lines, e.g. a torn last line, are ignored).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The results file (``results.jsonl``); a missing file has no rows.
+
+    Returns
+    -------
+    set of str
+        The ``key`` of every complete row.
+    """
     return {r["key"] for r in _scan(Path(path))[0]}
 
 
 def read_rows(path: str | os.PathLike) -> list[dict]:
-    """All complete rows of a results file, in file order."""
+    """All complete rows of a results file, in file order.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The results file (``results.jsonl``); a missing file has no rows.
+
+    Returns
+    -------
+    list of dict
+        The rows, without their check field; damaged lines are skipped.
+    """
     return _scan(Path(path))[0]
 
 
@@ -246,7 +279,25 @@ def run_sweep(cells: Sequence[dict], fn: Callable[[dict], dict], out: str | os.P
 
 def check_jobs(jobs, backend: str) -> int:
     """The number of workers ``jobs`` asks for on ``backend`` (-1: one per CPU; for Ray resolved when the
-    cluster is known), or ValueError saying what is allowed."""
+    cluster is known), or ValueError saying what is allowed.
+
+    Parameters
+    ----------
+    jobs : int
+        Cells to run at once: a positive integer, or -1 for one per CPU.
+    backend : str
+        One of ``BACKENDS``; only ``"ray"`` is treated differently (no local limit, -1 kept).
+
+    Returns
+    -------
+    int
+        The number of workers (-1 kept as is for Ray).
+
+    Raises
+    ------
+    ValueError
+        If ``jobs`` is not a positive integer or -1, or asks for more than 4 local workers per CPU.
+    """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or (jobs < 1 and jobs != -1):
         raise ValueError(f"jobs must be a positive integer or -1 (one per CPU), got {jobs!r}")
     if backend == "ray":
