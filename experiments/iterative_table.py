@@ -22,12 +22,9 @@ import learners
 import ratff_gym  # registers the envs
 from learners.blackbox import BlackBoxAgent
 from learners.iterative import compare, per_trial_table
-from ratff_gym import Polynomial, Rational
-from ratff_gym.conditions import wrong_model
+from ratff_gym.conditions import BASES, wrong_model
 
 from .output import format_table
-
-BASES = {"rational": Rational, "polynomial": Polynomial}
 
 
 def ilc_model():

@@ -26,6 +26,7 @@ import numpy as np
 import learners
 import ratff_gym
 from ratff_gym import ENV_ID, plants
+from ratff_gym.conditions import BASES as COMPARED_BASES
 from ratff_gym.conditions import MODEL_ERROR_10_PERCENT
 
 from .output import format_table, out_dir, save_figure, write_csv
@@ -39,7 +40,8 @@ JUDGE_TRIAL = 5
 #: Relative size of each model error: that of ``MODEL_ERROR_10_PERCENT`` (rounded, as 1.1 - 1 is not
 #: exactly 0.1 in floating point); the signs are drawn per cell.
 MODEL_ERROR = round(abs(MODEL_ERROR_10_PERCENT["mass"] - 1.0), 12)
-BASES = {"polynomial": ratff_gym.Polynomial, "rational": ratff_gym.Rational, "lifted": ratff_gym.FreeSignal}
+#: The bases of the comparisons and the free signal of lifted ILC, by name.
+BASES = {**COMPARED_BASES, "lifted": ratff_gym.FreeSignal}
 LEARNERS = {  # name: (basis kind, model-based, factory(env, model))
     "IV polynomial": ("polynomial", False, lambda env, m: learners.IVFeedforward.for_env(env)),
     "IV rational": ("rational", False, lambda env, m: learners.IVFeedforward.for_env(env)),
