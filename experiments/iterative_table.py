@@ -22,12 +22,9 @@ import learners
 import ratff_gym  # registers the envs
 from learners.blackbox import BlackBoxAgent
 from learners.iterative import compare, per_trial_table
-from ratff_gym import Polynomial, Rational
-from ratff_gym.conditions import wrong_model
+from ratff_gym.conditions import BASES, wrong_model
 
 from .output import format_table
-
-BASES = {"rational": Rational, "polynomial": Polynomial}
 
 
 def ilc_model():
@@ -36,6 +33,18 @@ def ilc_model():
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run every learner through ``learners.iterative.compare`` and print the per-trial table (see the module doc).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command-line arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--trials", type=int, default=10)
