@@ -15,6 +15,24 @@ from .suite import CASES, FULL, QUICK, run
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line of ``python -m benchmarks``, parsed and checked.
+
+    Parameters
+    ----------
+    argv : list of str or None
+        The arguments after the program name; None reads ``sys.argv[1:]``.
+
+    Returns
+    -------
+    argparse.Namespace
+        ``quick``, ``out`` (folder), ``sizes`` (trial lengths N, samples), ``cases``, ``repeats``,
+        ``no_progress``, ``reference`` (a tree's path or None) and ``limits`` ("yes", "no" or "only").
+
+    Raises
+    ------
+    SystemExit
+        (from ``argparse``) on a bad argument, and when ``--reference`` holds no ``ratff_gym`` package.
+    """
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks",
         description="Linear-time trials and learner updates of ratff_gym against control.forced_response, "
@@ -41,6 +59,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the benchmarks the command line asks for, print the report and write its files.
+
+    Results are written after every case (an interrupted run keeps what it measured) and once more at
+    the end with the issue-12 limits.
+
+    Parameters
+    ----------
+    argv : list of str or None
+        The arguments after the program name (see :func:`parse_args`); None reads ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     args = parse_args(argv)
     config = QUICK if args.quick else FULL
     changes = {}

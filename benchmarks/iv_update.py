@@ -60,7 +60,29 @@ print(json.dumps(out))
 
 
 def run_tree(tree: Path, tasks: list[dict]) -> list[dict]:
-    """The tasks timed in a fresh process that imports the project from ``tree``."""
+    """The tasks timed in a fresh process that imports the project from ``tree``.
+
+    The process runs ``WORKER`` with ``PYTHONPATH=tree`` and BLAS on one thread.
+
+    Parameters
+    ----------
+    tree : pathlib.Path
+        Root of a project tree (the folder holding ``learners`` and ``ratff_gym``).
+    tasks : list of dict
+        Each with ``kind`` ("rational" or "polynomial"), ``N`` (trial length, samples) and ``repeats``
+        (updates timed).
+
+    Returns
+    -------
+    list of dict
+        Per task, the task's keys with ``seconds`` (median time of one update, s) and ``theta`` (the
+        updated parameters, list of float).
+
+    Raises
+    ------
+    RuntimeError
+        If the worker process fails (the end of its stderr is in the message).
+    """
     env = dict(os.environ, PYTHONPATH=str(tree), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
                MKL_NUM_THREADS="1")
     done = subprocess.run([sys.executable, "-c", WORKER], input=json.dumps(tasks), capture_output=True,
@@ -77,15 +99,22 @@ def measure(sizes=(10_000, 100_000), kinds=("rational",), reference: Path | None
 
     Parameters
     ----------
-    sizes : trial lengths N (samples).
-    kinds : "rational" and/or "polynomial" (the env's default bases).
-    reference : a tree of another version of the project, or None (this tree only).
-    rounds : alternating fresh processes per tree.
-    repeats : updates timed per process (their median is the process's figure).
+    sizes : sequence of int
+        Trial lengths N (samples).
+    kinds : sequence of str
+        "rational" and/or "polynomial" (the env's default bases).
+    reference : pathlib.Path or None
+        A tree of another version of the project, or None (this tree only).
+    rounds : int
+        Alternating fresh processes per tree.
+    repeats : int
+        Updates timed per process (their median is the process's figure).
 
     Returns
     -------
-    list of dict with kind, N, ours_s, reference_s, speedup, theta_rel_diff.
+    list of dict
+        With ``kind``, ``N``, ``ours_s`` (s), ``reference_s`` (s), ``speedup`` (reference_s / ours_s) and
+        ``theta_rel_diff``; the last three NaN without a reference.
     """
     tasks = [{"kind": k, "N": int(n), "repeats": int(repeats)} for k in kinds for n in sizes]
     trees = {"ours": HERE} | ({"reference": Path(reference)} if reference else {})
@@ -112,6 +141,18 @@ def measure(sizes=(10_000, 100_000), kinds=("rational",), reference: Path | None
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
+    """Command line: time the update (see :func:`measure`), print a table of the rows and return them.
+
+    Parameters
+    ----------
+    argv : list of str or None
+        ``--reference``, ``--sizes``, ``--kinds``, ``--rounds``, ``--repeats``; None reads ``sys.argv[1:]``.
+
+    Returns
+    -------
+    list of dict
+        The rows of :func:`measure`.
+    """
     p = argparse.ArgumentParser(description="Time one IV update here and in a reference tree.")
     p.add_argument("--reference", type=Path, default=None, help="tree of the version to compare with")
     p.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000], help="trial lengths N")

@@ -39,12 +39,36 @@ from ratff_gym.inversion import NoncausalFilter
 
 
 def matrix_gb(N: int) -> float:
-    """Size of one N x N float64 matrix (GB)."""
+    """Size of one N x N float64 matrix (GB).
+
+    Parameters
+    ----------
+    N : int
+        Trial length (samples).
+
+    Returns
+    -------
+    float
+        8 N^2 bytes in GB (1e9 bytes).
+    """
     return 8.0 * N * N / 1e9
 
 
 def causal_matrix(filt: ZpkFilter, N: int) -> np.ndarray:
-    """Lower-triangular Toeplitz matrix of a causal filter: M x = filt.apply(x) (zero initial state)."""
+    """Lower-triangular Toeplitz matrix of a causal filter: M x = filt.apply(x) (zero initial state).
+
+    Parameters
+    ----------
+    filt : ZpkFilter
+        The causal filter.
+    N : int
+        Trial length (samples).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N, N): the impulse response down the first column, in the filter's own units.
+    """
     h = filt.apply(np.eye(1, N).ravel())
     return toeplitz(h, np.zeros(N))
 
@@ -56,7 +80,20 @@ def two_sided_matrix(filt: NoncausalFilter, N: int) -> np.ndarray:
     (its stable inversion is exact there), so M is the Toeplitz matrix of the two-sided impulse response
     h[k], k = -(N-1)..N-1 (one filter pass over a unit impulse in the middle of 2N - 1 samples). The last
     column is the response to a unit input held beyond the window (the signal at rest after the trial),
-    one more filter pass."""
+    one more filter pass.
+
+    Parameters
+    ----------
+    filt : NoncausalFilter
+        The two-sided filter.
+    N : int
+        Trial length (samples).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N, N), in the filter's own units.
+    """
     impulse = np.eye(1, 2 * N - 1, N - 1).ravel()
     h = filt.apply(impulse, hold_end=False)
     M = toeplitz(h[N - 1 :], h[N - 1 :: -1])
@@ -65,7 +102,20 @@ def two_sided_matrix(filt: NoncausalFilter, N: int) -> np.ndarray:
 
 
 def differentiator_matrix(N: int, tau: float) -> np.ndarray:
-    """Xi: the lifted xi = (1 - z^-1)/tau (dense lower bidiagonal, zero before the first sample)."""
+    """Xi: the lifted xi = (1 - z^-1)/tau (dense lower bidiagonal, zero before the first sample).
+
+    Parameters
+    ----------
+    N : int
+        Trial length (samples).
+    tau : float
+        The differentiator's time scale (s).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N, N): 1/tau on the diagonal, -1/tau below it (1/s).
+    """
     col = np.zeros(N)
     col[0] = 1.0 / tau
     if N > 1:
@@ -74,7 +124,20 @@ def differentiator_matrix(N: int, tau: float) -> np.ndarray:
 
 
 def lifted_matrix(filt: ZpkFilter | NoncausalFilter, N: int) -> np.ndarray:
-    """The lifted matrix of a causal or two-sided filter."""
+    """The lifted matrix of a causal or two-sided filter.
+
+    Parameters
+    ----------
+    filt : ZpkFilter or NoncausalFilter
+        The filter (:func:`two_sided_matrix` for a ``NoncausalFilter``, else :func:`causal_matrix`).
+    N : int
+        Trial length (samples).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N, N).
+    """
     return two_sided_matrix(filt, N) if isinstance(filt, NoncausalFilter) else causal_matrix(filt, N)
 
 
@@ -94,7 +157,27 @@ class LiftedOperator:
         return getattr(self.filt, name)
 
     def apply(self, x: np.ndarray, **boundary) -> np.ndarray:
-        """M x along the last axis (like the filters); only the filters' default boundary conditions."""
+        """M x along the last axis (like the filters); only the filters' default boundary conditions.
+
+        A signal of another length than N (one continued past the window) goes through the filter itself.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Signal(s), samples along the last axis.
+        **boundary
+            The filters' boundary keywords: none, ``hold_end=True`` or ``at_rest=False`` (the defaults).
+
+        Returns
+        -------
+        numpy.ndarray
+            The filtered signal(s), shape of ``x``.
+
+        Raises
+        ------
+        NotImplementedError
+            For any other boundary condition.
+        """
         if boundary and boundary not in ({"hold_end": True}, {"at_rest": False}):
             raise NotImplementedError(f"the lifted matrix is built for the default boundary, not {boundary}")
         if self.matrix is None:
@@ -114,6 +197,20 @@ class LiftedRational(Rational):
 
     @classmethod
     def of(cls, basis: Rational, N: int) -> LiftedRational:
+        """A lifted copy of ``basis``: the same powers, tau and Ts, with the N x N differentiator matrix Xi.
+
+        Parameters
+        ----------
+        basis : Rational
+            The basis to copy (a ``Polynomial`` too); its time scale must be known (tau or Ts set).
+        N : int
+            Trial length (samples).
+
+        Returns
+        -------
+        LiftedRational
+            The copy, Xi built (8 N^2 bytes).
+        """
         out = cls(numerator=basis.numerator, denominator=basis.denominator, tau=basis.tau, Ts=basis.Ts)
         object.__setattr__(out, "N", int(N))
         object.__setattr__(out, "Xi", differentiator_matrix(int(N), out.time_scale))
@@ -133,6 +230,22 @@ class LiftedRational(Rational):
         return out
 
     def inverse_denominator(self, theta: np.ndarray, eps: float = 1e-10) -> LiftedOperator:
+        """B(theta)^-1 as a lifted operator: the filter basis' B(theta)^-1 applied by its N x N matrix.
+
+        The operators of the last two (theta, eps) are kept, so their matrices are built once.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,).
+        eps : float
+            Relative size at which the filter's tails are cut (see ``NoncausalFilter``).
+
+        Returns
+        -------
+        LiftedOperator
+            B(theta)^-1 on signals of N samples.
+        """
         key = (np.asarray(theta, dtype=float).tobytes(), eps)
         if key not in self._lifted:
             if len(self._lifted) >= 2:
@@ -146,6 +259,18 @@ class LiftedIV(IVFeedforward):
     lifted matrices, and a ``LiftedRational`` basis; made from a filter learner by :func:`lifted_iv`."""
 
     def controller_inverse(self, theta: np.ndarray) -> LiftedOperator:
+        """(C_fb + C_ff(theta))^-1 applied by its N x N matrix.
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Feedforward parameters, shape (n_params,).
+
+        Returns
+        -------
+        LiftedOperator
+            The learner's two-sided filter, lifted to signals of N samples.
+        """
         return LiftedOperator(super().controller_inverse(theta), self.basis.N)
 
     def _prefilter(self, C, theta):
@@ -157,7 +282,22 @@ class LiftedIV(IVFeedforward):
 
 def lifted_iv(learner: IVFeedforward, N: int, iterations: int | None = None) -> LiftedIV:
     """A lifted copy of an IV learner with its state (data so far). With ``iterations`` it runs exactly
-    that many inner iterations (tolerance 0): the number the filter version took."""
+    that many inner iterations (tolerance 0): the number the filter version took.
+
+    Parameters
+    ----------
+    learner : IVFeedforward
+        The filter learner (not changed).
+    N : int
+        Trial length (samples).
+    iterations : int or None
+        Inner iterations to run; None keeps the learner's own limit and tolerance.
+
+    Returns
+    -------
+    LiftedIV
+        The copy, with a :class:`LiftedRational` basis.
+    """
     out = copy.deepcopy(learner)
     out.__class__ = LiftedIV
     out.basis = LiftedRational.of(learner.basis, N)
@@ -169,7 +309,22 @@ def lifted_iv(learner: IVFeedforward, N: int, iterations: int | None = None) -> 
 def lifted_ilc(learner: BasisILC, r: np.ndarray, iterations: int | None = None) -> BasisILC:
     """A lifted copy of a basis ILC learner: SP_hat and the basis lifted, and the per-task cache
     (Psi_A r, SP_hat Psi_A r) recomputed with them (the per-task set-up). With ``iterations`` it runs
-    exactly that many Steiglitz-McBride iterations (no convergence test)."""
+    exactly that many Steiglitz-McBride iterations (no convergence test).
+
+    Parameters
+    ----------
+    learner : BasisILC
+        The filter learner (not changed).
+    r : numpy.ndarray
+        The task's reference (m), shape (N,).
+    iterations : int or None
+        Iterations to run; None keeps the learner's own limit and tolerance.
+
+    Returns
+    -------
+    BasisILC
+        The copy.
+    """
     N = int(np.asarray(r).size)
     out = copy.deepcopy(learner)
     out.basis = LiftedRational.of(learner.basis, N)
@@ -181,5 +336,18 @@ def lifted_ilc(learner: BasisILC, r: np.ndarray, iterations: int | None = None) 
 
 
 def regressors_lifted(basis: Rational, r: np.ndarray) -> np.ndarray:
-    """[Psi_A r, Psi_B r] with the lifted differentiator (its matrix built inside)."""
+    """[Psi_A r, Psi_B r] with the lifted differentiator (its matrix built inside).
+
+    Parameters
+    ----------
+    basis : Rational
+        The basis (its time scale must be known).
+    r : numpy.ndarray
+        Reference (m), shape (N,).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N, n_params): column i is xi^p_i r (m / s^p_i).
+    """
     return LiftedRational.of(basis, np.asarray(r).size).regressors(r)

@@ -77,7 +77,27 @@ def _median(values) -> float:
 
 
 def run_worker(tree: Path, tasks: list[dict], extra_env: dict | None = None) -> list[dict]:
-    """Run the tasks in a fresh process with ``PYTHONPATH=tree``."""
+    """Run the tasks in a fresh process with ``PYTHONPATH=tree``.
+
+    Parameters
+    ----------
+    tree : pathlib.Path
+        Root of the project tree to measure.
+    tasks : list of dict
+        Tasks of ``benchmarks/limits_worker.py`` (its module docstring lists them).
+    extra_env : dict or None
+        Environment variables added for the process (e.g. BLAS threads, ``NUMBA_CACHE_DIR``).
+
+    Returns
+    -------
+    list of dict
+        One result per task, as the worker printed it (times in s).
+
+    Raises
+    ------
+    RuntimeError
+        If the worker process fails (the end of its stderr is in the message).
+    """
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", ""))
     if not env["OMP_NUM_THREADS"]:
         del env["OMP_NUM_THREADS"]
@@ -135,15 +155,60 @@ class Limits:
         self.extras: tuple[list, list] = ([], [])
 
     def problem(self, N: int) -> Problem:
+        """The test problem at trial length N (built once, then reused).
+
+        Parameters
+        ----------
+        N : int
+            Trial length (samples).
+
+        Returns
+        -------
+        Problem
+        """
         if N not in self._problems:
             self._problems[N] = Problem(N, self.config.seed)
         return self._problems[N]
 
     def thetas(self, N: int, count: int, kind: str = "rational") -> list[list[float]]:
+        """``count`` distinct thetas near the IV learner's after one update at N, as lists (for JSON).
+
+        Parameters
+        ----------
+        N : int
+            Trial length (samples).
+        count : int
+            How many.
+        kind : str
+            The basis, "rational" or "polynomial".
+
+        Returns
+        -------
+        list of list of float
+            ``count`` parameter vectors of n_params entries.
+        """
         return self.problem(N).thetas(kind, count, self.rng).tolist()
 
     def compare(self, tasks: list[dict], extra_env: dict | None = None, busy: bool = False) -> tuple[list, list]:
-        """Per task: (our times, reference times), alternating the two trees ``rounds`` times."""
+        """Per task: (our times, reference times), alternating the two trees ``rounds`` times.
+
+        Also sets ``cpu`` (process CPU times per task, s) and ``extras`` (thread count, numba pool) per side.
+
+        Parameters
+        ----------
+        tasks : list of dict
+            Tasks of ``benchmarks/limits_worker.py``.
+        extra_env : dict or None
+            Environment variables added for the worker processes.
+        busy : bool
+            Run every worker beside two busy BLAS processes.
+
+        Returns
+        -------
+        tuple of (list, list)
+            Per task, the wall times (s) of every round: this tree's, then the reference tree's (empty lists
+            without a reference tree).
+        """
         ours = [[] for _ in tasks]
         ref = [[] for _ in tasks]
         self.cpu = ([[] for _ in tasks], [[] for _ in tasks])
@@ -257,7 +322,13 @@ class Limits:
             self.rows[-1]["note"] = "reference: control.forced_response; noise off, same theta, same samples"
 
     def big_vector(self, N: int) -> None:
-        """Batched vs sequential at a long trial (never slower), in this process."""
+        """Batched vs sequential at a long trial (never slower), in this process; appends one row.
+
+        Parameters
+        ----------
+        N : int
+            Trial length (samples).
+        """
         cfg = self.config
         self.log(f"limits: vector env vs sequential at N = {N}")
         thetas = np.asarray(self.thetas(N, cfg.batch))
@@ -285,6 +356,16 @@ class Limits:
             holds=_median(seq) / _median(vec) >= 1.0, note="reference: this code's sequential env.step"))
 
     def peak_memory(self, N: int) -> None:
+        """Peak memory (tracemalloc) of one vector-env step at batch ``config.batch``; appends one row.
+
+        Measured while the caller still holds the previous step's arrays and again once it has released
+        them; the goal is counted in (batch, N) float64 arrays.
+
+        Parameters
+        ----------
+        N : int
+            Trial length (samples).
+        """
         cfg = self.config
         self.log(f"limits: peak memory of a vector step at batch {cfg.batch}, N = {N}")
         p = self.problem(N)
@@ -404,6 +485,17 @@ class Limits:
 
 
 def limits_table(rows: list[dict]) -> str:
+    """The limits rows as a markdown table (times formatted, memory in MB).
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows with the keys of ``COLUMNS``.
+
+    Returns
+    -------
+    str
+    """
     from .report import fmt_num, fmt_time, markdown_table
 
     def value(r, key):

@@ -67,6 +67,26 @@ def _thread_count() -> int | None:
 
 
 def run_task(task: dict) -> dict:
+    """One task (see the module docstring), measured in this process.
+
+    Parameters
+    ----------
+    task : dict
+        ``kind`` ("trial", "sequential", "vector", "import" or "first_trial") and, for the first three,
+        ``N`` (samples), ``thetas``, optionally ``basis``, ``noise`` (m) and ``repeats``.
+
+    Returns
+    -------
+    dict
+        "trial": ``times``, ``cpu_times`` (s), ``threads`` and, with numba loaded, ``numba_pool``;
+        "sequential", "vector": ``times`` (s); "import": ``deps_s`` and ``seconds`` (s); "first_trial":
+        ``seconds`` and ``cpu_s`` (s).
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``kind``.
+    """
     kind = task["kind"]
     if kind == "first_trial":  # must come first in its process
         start = time.perf_counter()
@@ -136,6 +156,18 @@ def run_task(task: dict) -> dict:
 
 
 def main(argv: list[str]) -> int:
+    """Run the tasks and print their results as one JSON list.
+
+    Parameters
+    ----------
+    argv : list of str
+        One JSON list of tasks; empty: the list is read from stdin.
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     tasks = json.loads(argv[0]) if argv else json.load(sys.stdin)
     print(json.dumps([run_task(t) for t in tasks]))
     return 0

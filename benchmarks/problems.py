@@ -21,7 +21,25 @@ SHORT_MOVE = Move(0.05, 0.5, 20.0, 5e3, 2e6)
 
 def reference_of_length(N: int, Ts: float = plants.WAFER_TS) -> np.ndarray:
     """A fourth-order move padded with its final value to N samples: the default wafer move after 500
-    samples at rest for N >= 2000, else a shorter move after min(200, N/5) samples."""
+    samples at rest for N >= 2000, else a shorter move after min(200, N/5) samples.
+
+    Parameters
+    ----------
+    N : int
+        Trial length (samples).
+    Ts : float
+        Sample time (s).
+
+    Returns
+    -------
+    numpy.ndarray
+        Reference position (m), shape (N,).
+
+    Raises
+    ------
+    ValueError
+        If the move does not fit in N samples.
+    """
     if N >= 2000:
         x = fourth_order_reference(default_move(), Ts, pre=500)
     else:
@@ -32,7 +50,23 @@ def reference_of_length(N: int, Ts: float = plants.WAFER_TS) -> np.ndarray:
 
 
 def basis_of(kind: str) -> Rational:
-    """'rational' (the env default: numerator {1,2,4,5}, denominator {1,2,3}) or 'polynomial' (xi^1..5)."""
+    """'rational' (the env default: numerator {1,2,4,5}, denominator {1,2,3}) or 'polynomial' (xi^1..5).
+
+    Parameters
+    ----------
+    kind : str
+        "rational" or "polynomial".
+
+    Returns
+    -------
+    Rational
+        A new basis (``Polynomial`` for "polynomial"), not yet bound to a sample time.
+
+    Raises
+    ------
+    ValueError
+        For any other ``kind``.
+    """
     if kind == "rational":
         return Rational()
     if kind == "polynomial":
@@ -59,11 +93,41 @@ class Snapshot:
 
 
 def make_env(r: np.ndarray, kind: str, noise_std: float = NOISE_STD) -> FlexibleStageEnv:
+    """The flexible-stage env on reference ``r`` with the basis ``kind``.
+
+    Parameters
+    ----------
+    r : numpy.ndarray
+        Reference (m), shape (N,).
+    kind : str
+        "rational" or "polynomial" (see :func:`basis_of`).
+    noise_std : float
+        Standard deviation of the measurement noise (m).
+
+    Returns
+    -------
+    FlexibleStageEnv
+    """
     return FlexibleStageEnv(reference=r, basis=basis_of(kind), noise_std=noise_std)
 
 
 def learn_one_update(env: FlexibleStageEnv, learner, seed: int = 0) -> Snapshot:
-    """Trial 0 (feedback only), its update, and trial 1 at the theta it gave."""
+    """Trial 0 (feedback only), its update, and trial 1 at the theta it gave.
+
+    Parameters
+    ----------
+    env : FlexibleStageEnv
+        The env (reset here).
+    learner : IVFeedforward or BasisILC
+        A fresh learner for ``env``; it learns from trial 0 in place.
+    seed : int
+        Seed of ``env.reset``.
+
+    Returns
+    -------
+    Snapshot
+        The learner and trial 1.
+    """
     obs, _ = env.reset(seed=seed)
     obs, reward, _, _, info = env.step(learner.act(obs))
     learner.observe(obs, reward, True, False, info)
@@ -82,6 +146,17 @@ class Problem:
         self._envs: dict[str, FlexibleStageEnv] = {}
 
     def env(self, kind: str) -> FlexibleStageEnv:
+        """The env of basis ``kind`` on this problem's reference (made once, then reused).
+
+        Parameters
+        ----------
+        kind : str
+            "rational" or "polynomial".
+
+        Returns
+        -------
+        FlexibleStageEnv
+        """
         if kind not in self._envs:
             self._envs[kind] = make_env(self.r, kind)
         return self._envs[kind]
@@ -103,12 +178,38 @@ class Problem:
         return learn_one_update(env, BasisILC.for_env(env, model), self.seed)
 
     def theta(self, kind: str) -> np.ndarray:
-        """A good theta of the basis on this task: the IV learner's after one update."""
+        """A good theta of the basis on this task: the IV learner's after one update.
+
+        Parameters
+        ----------
+        kind : str
+            "rational" or "polynomial".
+
+        Returns
+        -------
+        numpy.ndarray
+            A copy, shape (n_params,).
+        """
         return self.iv[kind].learner.theta.copy()
 
     def thetas(self, kind: str, count: int, rng: np.random.Generator) -> np.ndarray:
         """``count`` distinct thetas near ``theta(kind)`` (relative spread 1e-3): trials of an RL or
-        Monte Carlo run, none of which hits a cache of an earlier one."""
+        Monte Carlo run, none of which hits a cache of an earlier one.
+
+        Parameters
+        ----------
+        kind : str
+            "rational" or "polynomial".
+        count : int
+            How many.
+        rng : numpy.random.Generator
+            Source of the spread.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (count, n_params).
+        """
         base = self.theta(kind)
         return base * (1.0 + 1e-3 * rng.standard_normal((count, base.size)))
 
@@ -120,7 +221,23 @@ class Problem:
 
 
 def closed_loop_system(env: FlexibleStageEnv) -> ct.StateSpace:
-    """(r, f) -> e of the default wafer stage in python-control (``control.interconnect``)."""
+    """(r, f) -> e of the default wafer stage in python-control (``control.interconnect``).
+
+    Parameters
+    ----------
+    env : FlexibleStageEnv
+        An env on the default wafer stage (its controller and sample time are used).
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete (sample time Ts): inputs r (m) and f (N), output e (m).
+
+    Raises
+    ------
+    ValueError
+        If the env's stage is not the default wafer stage.
+    """
     u = env.unwrapped
     if u.stage != "wafer":
         raise ValueError("the python-control reference loop is built for the default wafer stage")
@@ -134,6 +251,23 @@ def closed_loop_system(env: FlexibleStageEnv) -> ct.StateSpace:
 
 
 def forced_response_error(sys: ct.StateSpace, r: np.ndarray, f: np.ndarray, Ts: float) -> np.ndarray:
-    """e from ``control.forced_response`` of the closed loop on the same samples."""
+    """e from ``control.forced_response`` of the closed loop on the same samples.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        The loop of :func:`closed_loop_system`.
+    r : numpy.ndarray
+        Reference (m), shape (N,).
+    f : numpy.ndarray
+        Feedforward force (N), shape (N,).
+    Ts : float
+        Sample time (s).
+
+    Returns
+    -------
+    numpy.ndarray
+        The error e (m), shape (N,).
+    """
     t = np.arange(r.size) * Ts
     return np.asarray(ct.forced_response(sys, T=t, U=np.vstack([r, f])).outputs, dtype=float).ravel()

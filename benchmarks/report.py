@@ -14,6 +14,17 @@ from .suite import COLUMNS, select
 
 
 def fmt_time(s) -> str:
+    """A duration for a table: whole us below 1 ms, else ms or s to 3 significant digits; "-" for None or NaN.
+
+    Parameters
+    ----------
+    s : float or None
+        Duration (s).
+
+    Returns
+    -------
+    str
+    """
     if s is None or (isinstance(s, float) and math.isnan(s)):
         return "-"
     if s < 1e-3:
@@ -24,18 +35,57 @@ def fmt_time(s) -> str:
 
 
 def fmt_num(x, digits: int = 3, suffix: str = "") -> str:
+    """A number for a table to ``digits`` significant digits with ``suffix``; "-" for None or NaN.
+
+    Parameters
+    ----------
+    x : float or None
+        The number.
+    digits : int
+        Significant digits.
+    suffix : str
+        Appended text (e.g. "x").
+
+    Returns
+    -------
+    str
+    """
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "-"
     return f"{x:.{digits}g}{suffix}"
 
 
 def fmt_n(N: int) -> str:
+    """A trial length with thousands separators ("100,000").
+
+    Parameters
+    ----------
+    N : int
+        Trial length (samples).
+
+    Returns
+    -------
+    str
+    """
     return f"{N:,}"
 
 
 def markdown_table(headers: list[str], rows: list[list[str]], align: str | None = None) -> str:
-    """A GitHub markdown table, columns padded so that it also reads as plain text. ``align``: one
-    letter per column, 'l' or 'r' (default: first column left, the rest right)."""
+    """A GitHub markdown table, columns padded so that it also reads as plain text.
+
+    Parameters
+    ----------
+    headers : list of str
+        Column titles.
+    rows : list of list of str
+        The cells, one list per row.
+    align : str or None
+        One letter per column, 'l' or 'r' (default: first column left, the rest right).
+
+    Returns
+    -------
+    str
+    """
     align = align or "l" + "r" * (len(headers) - 1)
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(headers)]
 
@@ -49,7 +99,17 @@ def markdown_table(headers: list[str], rows: list[list[str]], align: str | None 
 
 
 def speed_table(rows: list[dict]) -> str:
-    """Cases against their references (everything but the vector env)."""
+    """Cases against their references (everything but the vector env), as a markdown table.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``benchmarks.suite.run``.
+
+    Returns
+    -------
+    str
+    """
     headers = ["case", "basis", "N", "ours", "reference", "ref. time", "speed-up", "ours MB", "ref. MB", "iters",
                "check"]
     body = []
@@ -75,6 +135,17 @@ def _short_ref(name: str) -> str:
 
 
 def vector_table(rows: list[dict]) -> str:
+    """The vector env rows as a markdown table: a batched step against sequential steps, in trials/s.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``benchmarks.suite.run`` (those of other cases are skipped).
+
+    Returns
+    -------
+    str
+    """
     headers = ["basis", "N", "batch", "batched step", "trials/s", "sequential trials/s", "ratio", "step MB"]
     body = [[r["basis"], fmt_n(r["N"]), str(r["batch"]), fmt_time(r["ours_s"]), fmt_num(r["trials_per_s"], 4),
              fmt_num(r["ref_trials_per_s"], 4), fmt_num(r["speedup"], suffix="x"), fmt_num(r["ours_mb"])]
@@ -88,7 +159,18 @@ def _one(rows, **match) -> dict | None:
 
 
 def targets(rows: list[dict]) -> list[dict]:
-    """The issue's targets: each with what was measured and whether it holds (None: not measured)."""
+    """The issue's targets: each with what was measured and whether it holds (None: not measured).
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``benchmarks.suite.run``.
+
+    Returns
+    -------
+    list of dict
+        With ``target`` (str), ``measured`` (str) and ``holds`` (bool or None).
+    """
     out = []
 
     def add(target, measured, holds):
@@ -125,16 +207,55 @@ def targets(rows: list[dict]) -> list[dict]:
 
 
 def targets_table(items: list[dict]) -> str:
+    """The targets as a markdown table.
+
+    Parameters
+    ----------
+    items : list of dict
+        As :func:`targets` returns them.
+
+    Returns
+    -------
+    str
+    """
     mark = {True: "yes", False: "no", None: "n/a"}
     return markdown_table(["target", "measured", "holds"],
                           [[t["target"], t["measured"], mark[t["holds"]]] for t in items], "llr")
 
 
 def machine_lines(info: dict) -> str:
+    """The machine description as a markdown list, one "- key: value" line per entry.
+
+    Parameters
+    ----------
+    info : dict
+        As ``benchmarks.machine.machine_info`` returns it.
+
+    Returns
+    -------
+    str
+    """
     return "\n".join(f"- {k}: {v}" for k, v in info.items())
 
 
 def report_markdown(rows: list[dict], info: dict, command: str, limit_rows: list[dict] | None = None) -> str:
+    """The whole report (results.md): command, machine, tables of the cases and targets, and the limits.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``benchmarks.suite.run`` (may be empty).
+    info : dict
+        The machine description.
+    command : str
+        The command line that made the run.
+    limit_rows : list of dict or None
+        Rows of ``benchmarks.limits.Limits.run``, or None.
+
+    Returns
+    -------
+    str
+    """
     parts = ["# ratff_gym benchmarks", f"Command: `{command}`", "## Machine\n\n" + machine_lines(info)]
     if rows:
         parts += ["## Against the references\n\n" + speed_table(rows),
@@ -148,6 +269,19 @@ def report_markdown(rows: list[dict], info: dict, command: str, limit_rows: list
 
 
 def csv_text(rows: list[dict], columns: list[str] = COLUMNS) -> str:
+    """Rows as CSV text, header first; None is written as an empty cell.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The rows.
+    columns : list of str
+        The columns, in order.
+
+    Returns
+    -------
+    str
+    """
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
@@ -159,7 +293,26 @@ def csv_text(rows: list[dict], columns: list[str] = COLUMNS) -> str:
 def write_results(out: str | Path, rows: list[dict], info: dict, command: str,
                   limit_rows: list[dict] | None = None) -> dict[str, Path]:
     """results.csv, machine.json and results.md in ``out`` (created if needed; each written atomically),
-    and limits.csv when the scaling limits ran."""
+    and limits.csv when the scaling limits ran.
+
+    Parameters
+    ----------
+    out : str or pathlib.Path
+        The folder.
+    rows : list of dict
+        Rows of ``benchmarks.suite.run``.
+    info : dict
+        The machine description.
+    command : str
+        The command line that made the run.
+    limit_rows : list of dict or None
+        Rows of ``benchmarks.limits.Limits.run``, or None.
+
+    Returns
+    -------
+    dict of str to pathlib.Path
+        The files written, by key: "csv", "machine", "markdown", and "limits" when there are limit rows.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"csv": out / "results.csv", "machine": out / "machine.json", "markdown": out / "results.md"}

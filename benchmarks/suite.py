@@ -63,6 +63,18 @@ class Config:
     quick: bool = False
 
     def lifted_runs(self, N: int) -> bool:
+        """Whether the lifted reference runs at N: one N x N matrix within ``lifted_max_gb`` and N within
+        ``lifted_max_n``.
+
+        Parameters
+        ----------
+        N : int
+            Trial length (samples).
+
+        Returns
+        -------
+        bool
+        """
         return matrix_gb(N) <= self.lifted_max_gb and N <= self.lifted_max_n
 
 
@@ -72,13 +84,33 @@ QUICK = Config(sizes=(500, 1_000), batches=(1, 8), sequential=8, repeats=1, budg
 
 
 def rel_err(a: np.ndarray, b: np.ndarray) -> float:
-    """max|a - b| / max|b|."""
+    """max|a - b| / max|b|.
+
+    Parameters
+    ----------
+    a, b : numpy.ndarray
+        Signals of one shape; ``b`` is the reference.
+
+    Returns
+    -------
+    float
+    """
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     return float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(b))), 1e-300))
 
 
 def theta_diff(a: np.ndarray, b: np.ndarray) -> float:
-    """Largest relative difference of two parameter vectors, entry by entry."""
+    """Largest relative difference of two parameter vectors, entry by entry.
+
+    Parameters
+    ----------
+    a, b : numpy.ndarray
+        Parameter vectors, shape (n_params,); ``b`` is the reference.
+
+    Returns
+    -------
+    float
+    """
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300)))
 
@@ -119,11 +151,27 @@ class Runner:
         return [(N, case) for N in self.config.sizes for case in self.config.cases]
 
     def run_case(self, p: Problem, case: str) -> None:
+        """Run one case on a problem, appending its rows.
+
+        Parameters
+        ----------
+        p : Problem
+            The test problem at one trial length N.
+        case : str
+            A name of ``CASES``.
+        """
         {"trial": self.trial, "regressors": self.regressors, "iv": self.iv_updates, "ilc": self.ilc_update,
          "vector": self.vector_env}[case](p)
 
     # ------------------------------------------------------------------ cases
     def trial(self, p: Problem) -> None:
+        """One ``env.step`` per basis against ``control.forced_response`` of the same loop.
+
+        Parameters
+        ----------
+        p : Problem
+            The test problem at one trial length N.
+        """
         sys = p.closed_loop
         checks, f_ref = {}, None
         for kind in ("rational", "polynomial"):
@@ -146,6 +194,13 @@ class Runner:
                      f"and noise {NOISE_STD:g} m"))
 
     def regressors(self, p: Problem) -> None:
+        """[Psi_A r, Psi_B r] of the rational basis against the lifted differentiator.
+
+        Parameters
+        ----------
+        p : Problem
+            The test problem at one trial length N.
+        """
         basis = p.env("rational").unwrapped.basis
         ours, ours_mb = self._measure(lambda: basis.regressors(p.r))
         filtered = ours.result
@@ -166,12 +221,26 @@ class Runner:
         gc.collect()
 
     def iv_updates(self, p: Problem) -> None:
+        """One IV update (polynomial and rational basis) against the lifted form.
+
+        Parameters
+        ----------
+        p : Problem
+            The test problem at one trial length N.
+        """
         for kind in ("polynomial", "rational"):
             snap = p.iv[kind]
             self._update_row(p, "IV update", kind, snap,
                              lambda learner, n, s=snap: lifted_iv(s.learner, p.N, n))
 
     def ilc_update(self, p: Problem) -> None:
+        """One rational ILC update against the lifted form.
+
+        Parameters
+        ----------
+        p : Problem
+            The test problem at one trial length N.
+        """
         snap = p.ilc
         self._update_row(p, "ILC update", "rational", snap,
                          lambda learner, n: lifted_ilc(snap.learner, snap.obs["r"], n))
@@ -217,6 +286,13 @@ class Runner:
         return out
 
     def vector_env(self, p: Problem) -> None:
+        """Trials/s of a batched step at each batch size against sequential ``env.step`` calls.
+
+        Parameters
+        ----------
+        p : Problem
+            The test problem at one trial length N.
+        """
         cfg = self.config
         for kind in ("polynomial", "rational"):
             env = gym.make(ENV_ID, reference=p.r, basis=basis_of(kind), noise_std=NOISE_STD)
@@ -252,7 +328,22 @@ class Runner:
 def run(config: Config = FULL, progress: bool = True, on_row: Callable[[list[dict]], None] | None = None
         ) -> list[dict]:
     """Run every case of ``config`` at every N; ``on_row`` is called with all rows so far after each
-    case (to save partial results)."""
+    case (to save partial results).
+
+    Parameters
+    ----------
+    config : Config
+        What to run.
+    progress : bool
+        Show a progress bar (tqdm).
+    on_row : callable or None
+        Called with the list of rows after each case.
+
+    Returns
+    -------
+    list of dict
+        One row per measurement, with the keys of ``COLUMNS`` (times in s, memory in MB).
+    """
     runner = Runner(config)
     tasks = runner.tasks()
     bar = None
@@ -279,5 +370,17 @@ def run(config: Config = FULL, progress: bool = True, on_row: Callable[[list[dic
 
 
 def select(rows: Iterable[dict], **match) -> list[dict]:
-    """Rows whose columns equal the given values."""
+    """Rows whose columns equal the given values.
+
+    Parameters
+    ----------
+    rows : iterable of dict
+        The rows.
+    **match
+        Column names and the values they must have.
+
+    Returns
+    -------
+    list of dict
+    """
     return [r for r in rows if all(r.get(k) == v for k, v in match.items())]
