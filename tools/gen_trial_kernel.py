@@ -21,7 +21,26 @@ MODE_NAMES = {0: "rational", 1: "linear", 2: "free"}
 
 
 def load(prefix: str, arr: str, n: int, count: str, ind: str) -> list[str]:
-    """Coefficients of sections 0..n-1 into locals; sections beyond ``count`` are not read (zeros)."""
+    """Coefficients of sections 0..n-1 into locals; sections beyond ``count`` are not read (zeros).
+
+    Parameters
+    ----------
+    prefix : str
+        Prefix of the local names (``{prefix}{s}b0`` .. ``{prefix}{s}a2`` for section s).
+    arr : str
+        Name of the kernel's (sections, 5) array of b0, b1, b2, a1, a2 per section.
+    n : int
+        Sections written out.
+    count : str
+        Name of the kernel variable holding the number of sections in use.
+    ind : str
+        Indentation of the lines.
+
+    Returns
+    -------
+    list of str
+        Source lines.
+    """
     out = []
     for s in range(n):
         names = ", ".join(f"{prefix}{s}{c}" for c in ("b0", "b1", "b2", "a1", "a2"))
@@ -35,12 +54,43 @@ def load(prefix: str, arr: str, n: int, count: str, ind: str) -> list[str]:
 
 
 def zero(prefix: str, n: int, ind: str) -> list[str]:
+    """The two states (z0, z1) of sections 0..n-1 set to zero, in one statement.
+
+    Parameters
+    ----------
+    prefix : str
+        Prefix of the local names.
+    n : int
+        Sections.
+    ind : str
+        Indentation of the lines.
+
+    Returns
+    -------
+    list of str
+        Source lines (one).
+    """
     names = [f"{prefix}{s}z{j}" for s in range(n) for j in range(2)]
     return [f"{ind}{' = '.join(names)} = 0.0"]
 
 
 def sections_in_use(bodies: list[list[str]], count: str, ind: str) -> list[str]:
-    """The statements of each section's body; section s > 0 only runs when ``count`` > s."""
+    """The statements of each section's body; section s > 0 only runs when ``count`` > s.
+
+    Parameters
+    ----------
+    bodies : list of list of str
+        Statements per section, unindented.
+    count : str
+        Name of the kernel variable holding the number of sections in use.
+    ind : str
+        Indentation of the lines.
+
+    Returns
+    -------
+    list of str
+        Source lines.
+    """
     out = []
     for s, body in enumerate(bodies):
         if s == 0:
@@ -52,6 +102,30 @@ def sections_in_use(bodies: list[list[str]], count: str, ind: str) -> list[str]:
 
 
 def chain(prefix: str, n: int, count: str, src: str, dst: str, ind: str) -> list[str]:
+    """One sample through the cascade of second-order sections (transposed direct form II).
+
+    ``v = src``, then each section in use turns v into its output and updates its states, then ``dst = v``.
+
+    Parameters
+    ----------
+    prefix : str
+        Prefix of the sections' local names.
+    n : int
+        Sections written out.
+    count : str
+        Name of the kernel variable holding the number of sections in use.
+    src : str
+        Expression of the input sample.
+    dst : str
+        Target of the output sample.
+    ind : str
+        Indentation of the lines.
+
+    Returns
+    -------
+    list of str
+        Source lines.
+    """
     bodies = [[f"y = {prefix}{s}b0 * v + {prefix}{s}z0",
                f"{prefix}{s}z0 = {prefix}{s}b1 * v - {prefix}{s}a1 * y + {prefix}{s}z1",
                f"{prefix}{s}z1 = {prefix}{s}b2 * v - {prefix}{s}a2 * y",
@@ -60,12 +134,48 @@ def chain(prefix: str, n: int, count: str, src: str, dst: str, ind: str) -> list
 
 
 def flush(prefix: str, n: int, ind: str) -> list[str]:
-    """States below FLUSH_THRESHOLD set to zero (one helper call per state: fewer blocks to compile)."""
+    """States below FLUSH_THRESHOLD set to zero (one helper call per state: fewer blocks to compile).
+
+    Parameters
+    ----------
+    prefix : str
+        Prefix of the sections' local names.
+    n : int
+        Sections.
+    ind : str
+        Indentation of the lines.
+
+    Returns
+    -------
+    list of str
+        Source lines, one per state.
+    """
     names = [f"{prefix}{s}z{j}" for s in range(n) for j in range(2)]
     return [f"{ind}{name} = _ftz({name})" for name in names]
 
 
 def steady(prefix: str, n: int, count: str, c: str, ind: str) -> list[str]:
+    """The states of the cascade at rest under a constant input: each section in use passes c on times
+    its DC gain (b0 + b1 + b2) / (1 + a1 + a2) and holds the states of that steady state.
+
+    Parameters
+    ----------
+    prefix : str
+        Prefix of the sections' local names.
+    n : int
+        Sections written out.
+    count : str
+        Name of the kernel variable holding the number of sections in use.
+    c : str
+        Expression of the constant input.
+    ind : str
+        Indentation of the lines.
+
+    Returns
+    -------
+    list of str
+        Source lines.
+    """
     bodies = [[f"y = c * ({prefix}{s}b0 + {prefix}{s}b1 + {prefix}{s}b2) / (1.0 + {prefix}{s}a1 + {prefix}{s}a2)",
                f"{prefix}{s}z0 = y - {prefix}{s}b0 * c",
                f"{prefix}{s}z1 = {prefix}{s}b2 * c - {prefix}{s}a2 * y",
@@ -75,7 +185,20 @@ def steady(prefix: str, n: int, count: str, c: str, ind: str) -> list[str]:
 
 def generate_mode(mode: int, L: int) -> list[str]:
     """The register kernel of one mode (0 rational, 1 linear, 2 free) for at most L sections of S and of
-    SP: each is compiled on its first use, so a process compiles only the kernels it runs."""
+    SP: each is compiled on its first use, so a process compiles only the kernels it runs.
+
+    Parameters
+    ----------
+    mode : int
+        0 (rational), 1 (linear) or 2 (free signal), the keys of ``MODE_NAMES``.
+    L : int
+        Sections of S and of SP the kernel holds in locals (one of ``LOOP_SIZES``).
+
+    Returns
+    -------
+    list of str
+        Source lines of the ``@njit`` function ``_fast_{mode name}_{L}``.
+    """
     B = MAX_BINV
     rational, linear = mode == 0, mode == 1
     i1, i2, i3, i4 = " " * 4, " " * 8, " " * 12, " " * 16
@@ -217,7 +340,20 @@ END = "# --- END GENERATED ---\n"
 
 
 def regenerated(text: str) -> str:
-    """``text`` (the kernel module) with its generated part replaced by :func:`generate`'s output."""
+    """``text`` (the kernel module) with its generated part replaced by :func:`generate`'s output.
+
+    Without the GENERATED markers the part is appended.
+
+    Parameters
+    ----------
+    text : str
+        Source of ``ratff_gym/_trial_kernel.py``.
+
+    Returns
+    -------
+    str
+        The new source.
+    """
     new = START + generate() + END
     if START in text:
         return re.sub(re.escape(START) + ".*?" + re.escape(END), lambda _: new, text, flags=re.S)
