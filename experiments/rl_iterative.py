@@ -42,19 +42,78 @@ from learners.iterative import PlantSequence, compare, per_trial_table
 from learners.rl_algos import algorithm_class
 from learners.rl_iterative import FeaturePolicyAgent
 from learners.rl_train import train
+from ratff_gym import plants
 
+from .blackbox_coordinates import priors
 from .output import format_table, out_dir, write_csv, write_json
+from .robustness import model_error
 
 #: First plant seed of the evaluation stages (training uses 0-99,999: see the packaged YAML).
 EVAL_FIRST_SEED = 1_000_000
 ALGOS = ("sac", "ppo")
 #: ``--learners`` keys and the names in the table.
 LEARNERS = {"iv": "IV", "iv-optimal": "IV-optimal", "rigid": "fitted rigid body", "gn": "prior-model Gauss-Newton",
-            "sac": "SAC", "ppo": "PPO"}
+            "cmaes": "CMA-ES (per task)", "ilc": "ILC rational (model 10 % off)", "sac": "SAC", "ppo": "PPO"}
+
+
+def _cmaes(env) -> learners.BlackBoxAgent:
+    """CMA-ES started afresh on each task, with the random family's priors (mass 0.5..200 kg, dynamics
+    20 Hz..0.45/Ts: :func:`experiments.blackbox_coordinates.priors`).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The evaluation env on the task's stage.
+
+    Returns
+    -------
+    learners.BlackBoxAgent
+        lq-CMA-ES in the physical search coordinates of those priors.
+    """
+    return learners.BlackBoxAgent.for_env(env, **priors("random", env))
+
+
+def _ilc(env) -> learners.BasisILC:
+    """Rational basis ILC given the stage's model with mass, stiffness and damping each 10 % off (signs drawn
+    per stage as in the robustness sweep, :func:`experiments.robustness.model_error`). Before the first
+    reset (no stage chosen yet) the agent is a placeholder that the evaluation rebuilds.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The evaluation env on the task's stage (``env.unwrapped.plant_seed``).
+
+    Returns
+    -------
+    learners.BasisILC
+        Rational basis ILC with that model.
+    """
+    stage_seed = env.unwrapped.plant_seed
+    if stage_seed is None:
+        stage_seed = 0
+    model = plants.random_stage(stage_seed).modal.perturbed(**model_error(stage_seed, 0)).plant()
+    return learners.BasisILC.for_env(env, model=model)
 
 
 def make_eval_env(first_seed: int, stages: int, trials: int, noise: float) -> gym.Env:
-    """The evaluation env: stages ``first_seed .. first_seed + stages - 1`` in order, a random move of each."""
+    """The evaluation env: stages ``first_seed .. first_seed + stages - 1`` in order, a random move of each.
+
+    Parameters
+    ----------
+    first_seed : int
+        Plant seed of the first stage.
+    stages : int
+        Number of stages (one task each).
+    trials : int
+        Trials per task (the first is feedback only).
+    noise : float
+        Measurement noise std on y (m).
+
+    Returns
+    -------
+    gymnasium.Env
+        The iterative-tuning env wrapped in :class:`learners.iterative.PlantSequence`.
+    """
     env = gym.make(ratff_gym.ITERATIVE_ENV_ID, stage="random", reference="random", noise_std=noise,
                    trials=trials, disable_env_checker=True)
     return PlantSequence(env, range(first_seed, first_seed + stages))
@@ -74,6 +133,18 @@ def _train(args, out: Path) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Train (``--train``) and evaluate the learners on unseen stages; print the per-trial tables.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default: ``sys.argv[1:]``); see ``--help``.
+
+    Returns
+    -------
+    int
+        The exit status (0).
+    """
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="results/rl_iterative", help="folder of the runs and the tables")
     parser.add_argument("--train", action="store_true", help="train before evaluating")
@@ -140,7 +211,18 @@ def main(argv: list[str] | None = None) -> int:
 
 def read_results(folders: list[Path]) -> dict[str, list[dict]]:
     """The evaluation records of every learner in ``folders``/eval (several folders: their stages joined); a
-    record without an oracle cost gets the one another learner's record of the same task carries."""
+    record without an oracle cost gets the one another learner's record of the same task carries.
+
+    Parameters
+    ----------
+    folders : list of pathlib.Path
+        ``--out`` folders of evaluations.
+
+    Returns
+    -------
+    dict
+        ``{learner name: records}`` (cost in m², normalised cost, trial, task, plant seed, oracle cost).
+    """
     results: dict[str, list[dict]] = {}
     for folder in folders:
         for key, name in LEARNERS.items():
@@ -162,7 +244,21 @@ def read_results(folders: list[Path]) -> dict[str, list[dict]]:
 
 def print_table(folders: list[Path], stages: int, first_seed: int, noise: float, trials: int) -> None:
     """Print the per-trial tables of the records in ``folders`` (written to the first folder's
-    per_trial.csv): cost / feedback-only on every task, and cost / oracle on the tasks whose oracle is known."""
+    per_trial.csv): cost / feedback-only on every task, and cost / oracle on the tasks whose oracle is known.
+
+    Parameters
+    ----------
+    folders : list of pathlib.Path
+        ``--out`` folders of evaluations.
+    stages : int
+        Number of stages (for the title).
+    first_seed : int
+        First plant seed (for the title).
+    noise : float
+        Measurement noise std (m), for the title.
+    trials : int
+        Trials per task: the table's columns.
+    """
     results = read_results(folders)
     with_oracle = {name: [r for r in recs if "oracle_cost" in r] for name, recs in results.items()}
     rows = per_trial_table(results) + [{**r, "subset": "oracle known"} for r in per_trial_table(with_oracle)
@@ -196,6 +292,8 @@ def _agents(args, out: Path, parser) -> dict[str, tuple[str, object]]:
         "iv-optimal": lambda env: learners.IVFeedforward.for_env(env, optimal=True),
         "rigid": FeaturePolicyAgent.rigid_body,
         "gn": FeaturePolicyAgent.gauss_newton,
+        "cmaes": _cmaes,
+        "ilc": _ilc,
     }
     for algo in ALGOS:
         given = getattr(args, f"{algo}_model")
