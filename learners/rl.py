@@ -359,7 +359,7 @@ class WrapperOptions:
 
     @classmethod
     def from_dict(cls, options: dict | None) -> WrapperOptions:
-        """From keyword options; unknown keys raise TypeError.
+        """From keyword options; unknown keys raise ValueError.
 
         Parameters
         ----------
@@ -373,14 +373,14 @@ class WrapperOptions:
 
         Raises
         ------
-        TypeError
+        ValueError
             If a key is not a field of this class.
         """
         options = dict(options or {})
         known = set(cls.__dataclass_fields__)
         unknown = set(options) - known
         if unknown:
-            raise TypeError(f"unknown wrap_for_sb3 options {sorted(unknown)}; known: {sorted(known)}")
+            raise ValueError(f"unknown wrap_for_sb3 options {sorted(unknown)}; known: {sorted(known)}")
         for key in ("mass_range", "resonance_range_hz", "ratio_range"):
             if key in options:
                 options[key] = tuple(float(v) for v in options[key])
@@ -440,7 +440,7 @@ def wrap_for_sb3(env: gym.Env, **options) -> gym.Env:
     env : gymnasium.Env
         The raw ratff env (not changed).
     **options
-        Options of :class:`WrapperOptions` (listed above); unknown keys raise TypeError.
+        Options of :class:`WrapperOptions` (listed above); unknown keys raise ValueError.
 
     Returns
     -------
@@ -454,6 +454,28 @@ def wrap_for_sb3(env: gym.Env, **options) -> gym.Env:
 
 
 # ---------------------------------------------------------------------------------------------- agent
+def load_model(path: str | Path, algo: str | None = None):
+    """A saved SB3 model, on the CPU. Security: the zip is loaded with (cloud)pickle, which runs code of
+    whoever wrote it; load only models you trust.
+
+    Parameters
+    ----------
+    path : str or Path
+        The model zip (the ``.zip`` suffix may be left off).
+    algo : str or None
+        The SB3 algorithm; None detects it with :func:`detect_algo`.
+
+    Returns
+    -------
+    stable_baselines3.common.base_class.BaseAlgorithm
+        The loaded model.
+    """
+    path = Path(path)
+    if not path.exists() and path.with_suffix(".zip").exists():
+        path = path.with_suffix(".zip")
+    return algorithm_class(algo or detect_algo(path)).load(str(path), device="cpu")
+
+
 def detect_algo(path: str | Path) -> str:
     """The SB3 algorithm ('sac', 'td3', ...) of a saved model zip: the name ``ratff train-rl`` stores with the
     model, else the module of its policy class (which does not tell PPO from A2C).
@@ -536,12 +558,7 @@ class RLAgent(Learner):
         RLAgent
             The agent around the loaded (CPU) model.
         """
-        path = Path(path)
-        if not path.exists() and path.with_suffix(".zip").exists():
-            path = path.with_suffix(".zip")
-        algo = algo or detect_algo(path)
-        model = algorithm_class(algo).load(str(path), device="cpu")
-        return cls(model, env, deterministic, **options)
+        return cls(load_model(path, algo), env, deterministic, **options)
 
     def reset(self) -> None:
         """Clear the record of the last trial (the policy itself is not changed)."""
@@ -597,5 +614,5 @@ class RLAgent(Learner):
 
 
 __all__ = ["DEFAULT_MASS_RANGE", "DEFAULT_RESONANCE_RANGE_HZ", "LogCostReward", "NormalizedThetaAction",
-           "ObservationFeatures", "RLAgent", "ThetaMap", "TrialFeatures", "WrapperOptions", "detect_algo",
+           "ObservationFeatures", "RLAgent", "ThetaMap", "TrialFeatures", "WrapperOptions", "detect_algo", "load_model",
            "theta_map_for", "wrap_for_sb3"]

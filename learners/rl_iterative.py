@@ -16,7 +16,6 @@ import gymnasium as gym
 import numpy as np
 
 from .agent import check_observation
-from .rl_algos import algorithm_class
 from .rl_features import FeatureOptions, TaskFeatures
 
 __all__ = ["FeaturePolicyAgent", "IterativeFeatures", "is_iterative_env"]
@@ -280,13 +279,9 @@ class FeaturePolicyAgent:
         FeaturePolicyAgent
             The agent around the loaded (CPU) model.
         """
-        from .rl import detect_algo
+        from .rl import load_model
 
-        path = Path(path)
-        if not path.exists() and path.with_suffix(".zip").exists():
-            path = path.with_suffix(".zip")
-        model = algorithm_class(algo or detect_algo(path)).load(str(path), device="cpu")
-        return cls.from_model(model, env, deterministic, name)
+        return cls.from_model(load_model(path, algo), env, deterministic, name)
 
     def reset(self) -> None:
         """Forget the tasks (the policy is not changed)."""
