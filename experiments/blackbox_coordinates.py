@@ -33,6 +33,7 @@ import numpy as np
 import learners
 import ratff_gym
 from learners.blackbox import COORDINATES, BlackBoxAgent
+from ratff_gym.conditions import NOISE_STD
 
 IDS = {"wafer": ratff_gym.ENV_ID, "noncollocated": "ratff_gym/NoncollocatedStage-v0",
        "bolder": "ratff_gym/BolderMotion-v0", "random": ratff_gym.ENV_ID}
@@ -221,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="stages of the random family for --stage random")
     parser.add_argument("--coordinates", nargs="+", choices=COORDINATES, default=["physical"])
     parser.add_argument("--plain", action="store_true", help="plain IPOP-CMA-ES instead of lq-CMA-ES (surrogate)")
-    parser.add_argument("--noise", type=float, default=1e-8)
+    parser.add_argument("--noise", type=float, default=NOISE_STD)
     parser.add_argument("--quadratic", action="store_true", help="also run CMA-ES on the local quadratic model")
     args = parser.parse_args(argv)
     summary: dict[str, list[tuple[float, float]]] = {}

@@ -8,6 +8,7 @@ import time
 import warnings
 
 from learners.cli_types import folder, jobs, non_negative_float, positive_int, seed
+from ratff_gym.conditions import NOISE_STD
 
 from .sweep import BACKENDS
 
@@ -36,7 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--out", type=folder, default="results/compare", help="output folder (default: %(default)s)")
     c.add_argument("--trials", type=positive_int, default=10, help="trials per learner (default: %(default)s)")
     c.add_argument("--seed", type=seed, default=0, help="seed of the noise (default: %(default)s)")
-    c.add_argument("--noise", type=non_negative_float, default=1e-8,
+    c.add_argument("--noise", type=non_negative_float, default=NOISE_STD,
                    help="measurement noise std on y in metres (default: %(default)s)")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
 

@@ -22,7 +22,7 @@ import learners
 import ratff_gym  # registers the envs
 from learners.blackbox import BlackBoxAgent
 from learners.iterative import compare, per_trial_table
-from ratff_gym.conditions import BASES, wrong_model
+from ratff_gym.conditions import BASES, NOISE_STD, wrong_model
 
 from .output import format_table
 
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--basis", choices=sorted(BASES), default="rational")
-    parser.add_argument("--noise", type=float, default=1e-8)
+    parser.add_argument("--noise", type=float, default=NOISE_STD)
     parser.add_argument("--reference", choices=("default", "random"), default="random")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)

@@ -43,6 +43,7 @@ from learners.rl_algos import algorithm_class
 from learners.rl_iterative import FeaturePolicyAgent
 from learners.rl_train import train
 from ratff_gym import plants
+from ratff_gym.conditions import NOISE_STD
 
 from .blackbox_coordinates import priors
 from .output import format_table, out_dir, write_csv, write_json
@@ -157,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stages", type=int, default=50, help="unseen evaluation stages")
     parser.add_argument("--first-seed", type=int, default=EVAL_FIRST_SEED, help="plant seed of the first one")
     parser.add_argument("--trials", type=int, default=10, help="trials per task")
-    parser.add_argument("--noise", type=float, default=1e-8, help="measurement noise (m)")
+    parser.add_argument("--noise", type=float, default=NOISE_STD, help="measurement noise (m)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--learners", default=None,
                         help=f"comma-separated subset of {','.join(LEARNERS)} (default: all with a model); the "
