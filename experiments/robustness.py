@@ -433,7 +433,7 @@ def worst_runs(rows: list[dict], limit: int = 40) -> list[dict]:
             out.append({"learner": name, "stage": r["stage"], "noise": r["noise"], "seed": r["seed"], **m,
                         "collocated": r["info"]["collocated"], "modes_hz": r["info"]["modes_hz"],
                         "crossover_hz": r["info"]["crossover_hz"]})
-    out.sort(key=lambda x: -x["ratio_judged"] * (1 + x.get("max_rise", 1) > 1.2))
+    out.sort(key=lambda x: -x["ratio_judged"] * (1 + (x.get("max_rise", 1) > 1.2)))  # a rise counts double
     return out[:limit]
 
 
