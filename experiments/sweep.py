@@ -389,6 +389,33 @@ def _execute_ray(todo: list[dict], fn, jobs: int, address: str | None) -> Iterat
             _stop_local_head(head)
 
 
+def ensure_ray_token() -> None:
+    """Give a private Ray head an authentication token (Ray 2.61 and later refuse ``ray start --head``
+    without one, token authentication being their default).
+
+    The user's own token is used where there is one (``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH`` or
+    ``~/.ray/auth_token``), and nothing is done with ``RAY_AUTH_MODE=disabled``. Otherwise a random token is
+    written to a file only this user can read, in a private temporary folder kept for this process, and
+    ``RAY_AUTH_TOKEN_PATH`` points to it: this process and the Ray processes it starts inherit it (older
+    Ray versions ignore it).
+    """
+    import atexit
+    import secrets
+    import shutil
+
+    if os.environ.get("RAY_AUTH_MODE", "").lower() == "disabled" or os.environ.get("RAY_AUTH_TOKEN"):
+        return
+    given = os.environ.get("RAY_AUTH_TOKEN_PATH")
+    if (given and os.path.exists(given)) or (not given and (Path.home() / ".ray" / "auth_token").exists()):
+        return
+    folder = tempfile.mkdtemp(prefix="ratff-ray-")  # mode 0700
+    atexit.register(shutil.rmtree, folder, True)
+    path = os.path.join(folder, "auth_token")
+    with os.fdopen(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), "w") as fh:
+        fh.write(secrets.token_hex(32))
+    os.environ["RAY_AUTH_TOKEN_PATH"] = path
+
+
 def _start_local_head(cpus: int):
     """A private Ray head for one sweep: ``ray start --head --block`` as a child process that gets SIGTERM
     (and then stops every Ray process it started) when this process dies, even by ``kill -9``."""
@@ -410,6 +437,7 @@ def _start_local_head(cpus: int):
         def end_with_parent() -> None:
             prctl(1, sigterm)  # PR_SET_PDEATHSIG = 1
 
+    ensure_ray_token()
     cmd = [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", f"--port={port}",
            f"--num-cpus={cpus}", "--include-dashboard=false", "--disable-usage-stats"]
     log = tempfile.TemporaryFile()  # not a pipe: a chatty head must never block on a full pipe

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -208,10 +209,16 @@ def _free_port() -> int:
 
 
 @pytest.mark.slow
-def test_ray_cluster_gives_the_same_rows_as_local_processes(tmp_path):
+def test_ray_cluster_gives_the_same_rows_as_local_processes(tmp_path, monkeypatch):
     """A real Ray head (``ray start --head``) joined with ``address=``, against the loky backend."""
     pytest.importorskip("ray")
     from experiments.noise import cell
+
+    # the cluster's token, as `ray get-auth-token --generate` makes it, here under tmp_path (Ray >= 2.61)
+    token = tmp_path / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
 
     cells = [{"key": f"iv-rational-{n:g}-{s}", "method": "iv", "basis": "rational", "noise": n, "seed": s}
              for n, s in ((0.0, 0), (1e-8, 0), (1e-8, 1))]
