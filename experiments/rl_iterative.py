@@ -42,12 +42,11 @@ from learners.iterative import PlantSequence, compare, per_trial_table
 from learners.rl_algos import algorithm_class
 from learners.rl_iterative import FeaturePolicyAgent
 from learners.rl_train import train
-from ratff_gym import plants
 from ratff_gym.conditions import NOISE_STD
 
 from .blackbox_coordinates import priors
 from .output import format_table, out_dir, write_csv, write_json
-from .robustness import model_error
+from .robustness import stage_model
 
 #: First plant seed of the evaluation stages (training uses 0-99,999: see the packaged YAML).
 EVAL_FIRST_SEED = 1_000_000
@@ -92,8 +91,7 @@ def _ilc(env) -> learners.BasisILC:
     stage_seed = env.unwrapped.plant_seed
     if stage_seed is None:
         stage_seed = 0
-    model = plants.random_stage(stage_seed).modal.perturbed(**model_error(stage_seed, 0)).plant()
-    return learners.BasisILC.for_env(env, model=model)
+    return learners.BasisILC.for_env(env, model=stage_model(stage_seed, 0))
 
 
 def make_eval_env(first_seed: int, stages: int, trials: int, noise: float) -> gym.Env:

@@ -74,6 +74,25 @@ def model_error(stage_seed: int, seed: int) -> dict[str, float]:
     return dict(zip(("mass", "stiffness", "damping"), 1.0 + MODEL_ERROR * signs, strict=True))
 
 
+def stage_model(stage_seed: int, seed: int):
+    """The model a model-based learner gets of random stage ``stage_seed``: its modal form with mass,
+    stiffness and damping off by :func:`model_error` (python-control system).
+
+    Parameters
+    ----------
+    stage_seed : int
+        Seed of the random stage.
+    seed : int
+        Seed of the run (draws the signs of the errors).
+
+    Returns
+    -------
+    control.StateSpace or control.TransferFunction
+        The wrong model of the plant.
+    """
+    return plants.random_stage(stage_seed).modal.perturbed(**model_error(stage_seed, seed)).plant()
+
+
 def noise_std(env, relative: float) -> float:
     """sigma (m) with N sigma^2 = relative * feedback-only cost of the env's default task.
 
@@ -149,7 +168,7 @@ def run_learner(name: str, stage_seed: int, relative: float, seed: int, trials: 
     """
     kind, model_based, factory = LEARNERS[name]
     clean, env = _envs(stage_seed, kind, relative)
-    model = plants.random_stage(stage_seed).modal.perturbed(**model_error(stage_seed, seed)).plant()
+    model = stage_model(stage_seed, seed)
     agent = factory(env, model)
     records = learners.run(env, agent, trials if model_based else min(trials, JUDGE_TRIAL + 1), seed=seed)
     costs = [float(clean.step(rec["theta"])[4]["cost"]) for rec in records]  # noise-free, applied theta
