@@ -544,7 +544,7 @@ def random_stage(seed: int, max_sensitivity: float = MAX_SENSITIVITY, max_draws:
         For a seed that is not a non-negative integer, or when ``max_draws`` plants all fail.
     """
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"plant_seed must be a non-negative integer, got {seed!r}")
+        raise ValueError(f"seed (the env's plant_seed) must be a non-negative integer, got {seed!r}")
     rng = np.random.default_rng([int(seed), 0x5EED])
     redraws = 0
     for _ in range(max_draws):

@@ -68,7 +68,7 @@ def test_unstable_design_is_detected():
 
 def test_bad_plant_seed_is_refused():
     for bad in (-1, 1.5, "3", True):
-        with pytest.raises(ValueError, match="plant_seed"):
+        with pytest.raises(ValueError, match="seed .*plant_seed"):  # its own argument, and the env's name
             plants.random_stage(bad)
     with pytest.raises(ValueError, match="plant_seed"):
         gym.make(ENV_ID, stage="wafer", plant_seed=1)
