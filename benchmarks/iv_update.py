@@ -47,14 +47,16 @@ for task in json.loads(sys.stdin.read()):
     obs, reward, _, _, info = env.step(learner.act(obs))
     learner.observe(obs, reward, True, False, info)
     obs, reward, _, _, info = env.step(learner.act(obs))
-    times, theta = [], None
+    times, cpu, theta = [], [], None
     for _ in range(task["repeats"]):
         fresh = copy.deepcopy(learner)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fresh.observe(obs, reward, True, False, info)
+        cpu.append(time.process_time() - start_cpu)
         times.append(time.perf_counter() - start)
         theta = fresh.theta
-    out.append({**task, "seconds": float(np.median(times)), "theta": list(map(float, theta))})
+    out.append({**task, "seconds": float(np.median(times)), "cpu_seconds": float(np.median(cpu)),
+                "theta": list(map(float, theta))})
 print(json.dumps(out))
 '''
 
@@ -75,8 +77,8 @@ def run_tree(tree: Path, tasks: list[dict]) -> list[dict]:
     Returns
     -------
     list of dict
-        Per task, the task's keys with ``seconds`` (median time of one update, s) and ``theta`` (the
-        updated parameters, list of float).
+        Per task, the task's keys with ``seconds`` (median wall time of one update, s), ``cpu_seconds``
+        (median process CPU time of one update, s) and ``theta`` (the updated parameters, list of float).
 
     Raises
     ------
@@ -113,28 +115,33 @@ def measure(sizes=(10_000, 100_000), kinds=("rational",), reference: Path | None
     Returns
     -------
     list of dict
-        With ``kind``, ``N``, ``ours_s`` (s), ``reference_s`` (s), ``speedup`` (reference_s / ours_s) and
-        ``theta_rel_diff``; the last three NaN without a reference.
+        With ``kind``, ``N``, ``ours_s`` (s), ``reference_s`` (s), ``speedup`` (reference_s / ours_s), the
+        same in process CPU time (``ours_cpu_s``, ``reference_cpu_s``, ``cpu_speedup``) and
+        ``theta_rel_diff``; the reference's figures NaN without a reference.
     """
     tasks = [{"kind": k, "N": int(n), "repeats": int(repeats)} for k in kinds for n in sizes]
     trees = {"ours": HERE} | ({"reference": Path(reference)} if reference else {})
     seconds: dict[tuple[str, str, int], list[float]] = {}
+    cpu: dict[tuple[str, str, int], list[float]] = {}
     thetas: dict[tuple[str, str, int], np.ndarray] = {}
     for _ in range(rounds):
         for side, tree in trees.items():
             for res in run_tree(tree, tasks):
                 key = (side, res["kind"], res["N"])
                 seconds.setdefault(key, []).append(res["seconds"])
+                cpu.setdefault(key, []).append(res.get("cpu_seconds", np.nan))
                 thetas[key] = np.asarray(res["theta"])
     rows = []
     for t in tasks:
         ours = float(np.median(seconds["ours", t["kind"], t["N"]]))
+        ours_cpu = float(np.median(cpu["ours", t["kind"], t["N"]]))
         row = {"kind": t["kind"], "N": t["N"], "ours_s": ours, "reference_s": np.nan, "speedup": np.nan,
-               "theta_rel_diff": np.nan}
+               "ours_cpu_s": ours_cpu, "reference_cpu_s": np.nan, "cpu_speedup": np.nan, "theta_rel_diff": np.nan}
         if reference:
             ref = float(np.median(seconds["reference", t["kind"], t["N"]]))
+            ref_cpu = float(np.median(cpu["reference", t["kind"], t["N"]]))
             a, b = thetas["ours", t["kind"], t["N"]], thetas["reference", t["kind"], t["N"]]
-            row.update(reference_s=ref, speedup=ref / ours,
+            row.update(reference_s=ref, speedup=ref / ours, reference_cpu_s=ref_cpu, cpu_speedup=ref_cpu / ours_cpu,
                        theta_rel_diff=float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300))))
         rows.append(row)
     return rows
@@ -161,9 +168,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--repeats", type=int, default=3, help="updates timed per process")
     a = p.parse_args(argv)
     rows = measure(a.sizes, a.kinds, a.reference, a.rounds, a.repeats)
-    print(f"{'kind':10s} {'N':>7s} {'ours (s)':>9s} {'ref (s)':>9s} {'speed-up':>8s} {'theta rel diff':>14s}")
+    print(f"{'kind':10s} {'N':>7s} {'ours (s)':>9s} {'ref (s)':>9s} {'speed-up':>8s} {'CPU ours':>9s} "
+          f"{'CPU ref':>9s} {'CPU x':>6s} {'theta rel diff':>14s}")
     for r in rows:
         print(f"{r['kind']:10s} {r['N']:7d} {r['ours_s']:9.4f} {r['reference_s']:9.4f} {r['speedup']:8.2f} "
+              f"{r['ours_cpu_s']:9.4f} {r['reference_cpu_s']:9.4f} {r['cpu_speedup']:6.2f} "
               f"{r['theta_rel_diff']:14.2e}")
     return rows
 

@@ -14,6 +14,7 @@ i.e. the usual zero-pole-gain form with the relative degree made explicit as a d
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +29,9 @@ from .fpu import flush_denormals
 FLUSH_THRESHOLD = 1e-200
 #: Samples filtered between two flushes of the filter state.
 CHUNK = 8192
+#: Inputs of several rows and at least this many samples in all are filtered in the compiled kernel
+#: (``ratff_gym._filter_kernel``; the same numbers as scipy's sosfilt, all rows at once).
+COMPILED_SAMPLES = 1 << 15
 
 
 def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:
@@ -76,6 +80,8 @@ def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None
     if zi is None:
         zi = np.zeros((sos.shape[0],) + x.shape[:-1] + (2,))
     with flush_denormals() as flushing:
+        if flushing and x.ndim > 1 and x.size >= COMPILED_SAMPLES and x.size > n and _compiled_allowed():
+            return _sosfilt_compiled(sos, x, zi)
         if flushing or n <= CHUNK:
             return signal.sosfilt(sos, x, axis=-1, zi=zi)[0]
     out = np.empty_like(x)
@@ -84,6 +90,28 @@ def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None
         out[..., start:stop], zi = signal.sosfilt(sos, x[..., start:stop], axis=-1, zi=zi)
         zi[np.abs(zi) < FLUSH_THRESHOLD] = 0.0
     return out
+
+
+def _compiled_allowed() -> bool:
+    """False when ``RATFF_GYM_KERNEL=0`` asks for scipy only (as for the trial kernel)."""
+    return os.environ.get("RATFF_GYM_KERNEL", "1") != "0"
+
+
+def _sosfilt_compiled(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
+    """``scipy.signal.sosfilt(sos, x, axis=-1, zi=zi)[0]`` (the same numbers) in the compiled kernel of
+    :mod:`ratff_gym._filter_kernel`, all rows of ``x`` (..., N) advanced together."""
+    from ._filter_kernel import sosfilt_time_major
+
+    sos = np.ascontiguousarray(sos, dtype=float)
+    if not np.all(sos[:, 3] == 1.0):
+        return signal.sosfilt(sos, x, axis=-1, zi=zi)[0]
+    rows = x.reshape(-1, x.shape[-1])
+    states = np.asarray(zi, dtype=float).reshape(sos.shape[0], rows.shape[0], 2)
+    z0, z1 = np.ascontiguousarray(states[..., 0]), np.ascontiguousarray(states[..., 1])
+    columns = np.ascontiguousarray(rows.T)
+    out = np.empty_like(columns)
+    sosfilt_time_major(sos, columns, z0, z1, out)
+    return np.ascontiguousarray(out.T).reshape(x.shape)
 
 
 def shift(x: np.ndarray, delay: int, hold_end: bool = False, hold_start: bool = False) -> np.ndarray:
@@ -138,6 +166,121 @@ def _all_pole_sos(poles: np.ndarray, gain: float) -> np.ndarray:
     sos = np.array(rows, dtype=float)
     sos[0, 0] = gain
     return sos
+
+
+def _section(num: list, den: list) -> list:
+    """[b0, b1, b2, 1, a1, a2] of prod(1 - z_i z^-1) / prod(1 - p_i z^-1) over up to two zeros and two
+    poles (conjugate pairs or real roots): the products written out as ``numpy.convolve`` forms them
+    in ``scipy.signal.zpk2tf`` (the same rounding, checked bit for bit in the tests)."""
+    row = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    for roots, at in ((num, 0), (den, 3)):
+        coeffs = [1.0]
+        if len(roots) == 1:
+            coeffs = [1.0, (-roots[0]).real]
+        elif len(roots) == 2:
+            a, b = -roots[0], -roots[1]
+            coeffs = [1.0, (b + a).real, (a * b).real]
+        row[at + 3 - len(coeffs) : at + 3] = coeffs
+    return row
+
+
+def _nearest(candidates: np.ndarray, target: complex, which: str = "any") -> int:
+    """Index of the candidate nearest to ``target`` ("any", or only "real" or "complex" candidates),
+    found by the same sort zpk2sos uses, so that ties go the same way."""
+    order = np.argsort(np.abs(candidates - target))
+    if which == "any":
+        return int(order[0])
+    real = candidates[order].imag == 0
+    return int(order[np.flatnonzero(real if which == "real" else ~real)[0]])
+
+
+def nearest_pairing_sos(zeros: np.ndarray, poles: np.ndarray, gain: float) -> np.ndarray:
+    """Second-order sections of gain prod(1 - z_i z^-1) / prod(1 - p_i z^-1) (equally many conjugate-
+    closed roots, as ``ZpkFilter`` pads them), paired as ``scipy.signal.zpk2sos(..., pairing="nearest")``
+    pairs them and with the same coefficients to the bit: the pole nearest the unit circle goes into the
+    last section with the zero nearest to it, and so on inward; the gain multiplies the first section.
+    zpk2sos itself costs several times more (a polynomial conversion per section), which dominated the
+    set-up of the filters for each new theta in the IV update.
+
+    Parameters
+    ----------
+    zeros : numpy.ndarray
+        Complex zeros, conjugate pairs exact (as ``_pair_conjugates`` returns them), as many as poles.
+    poles : numpy.ndarray
+        Complex poles, conjugate pairs exact.
+    gain : float
+        Gain.
+
+    Returns
+    -------
+    numpy.ndarray
+        Sections [b0, b1, b2, 1, a1, a2], shape ((n + 1) // 2, 6) for n poles (one section without roots).
+    """
+    z, p = np.asarray(zeros, dtype=complex), np.asarray(poles, dtype=complex)
+    if z.size == 0 and p.size == 0:
+        return np.array([[gain, 0.0, 0.0, 1.0, 0.0, 0.0]])
+    n_sections = (p.size + 1) // 2
+    if p.size % 2:
+        z, p = np.append(z, 0.0), np.append(p, 0.0)
+    z, p = _upper_then_real(z), _upper_then_real(p)
+    p_list = p.tolist()
+    p_worst = np.abs(1.0 - np.abs(p)).tolist()  # closeness to the unit circle, smallest first
+    rows = [None] * n_sections
+    for si in range(n_sections - 1, -1, -1):
+        i = min(range(len(p_worst)), key=p_worst.__getitem__)
+        p1 = p_list.pop(i)
+        del p_worst[i]
+        n_real_p = sum(1 for x in p_list if x.imag == 0)
+        if p1.imag == 0 and n_real_p == 0:  # the last real pole: with the nearest real zero
+            j = _nearest(z, p1, "real")
+            num, den = [z[j], 0j], [p1, 0j]
+            z = np.delete(z, j)
+        elif p1.imag != 0 and len(p_list) + 1 == z.size and n_real_p == 1 and np.count_nonzero(z.imag == 0) == 1:
+            # one real pole and one real zero left besides this pair: the pair takes a complex zero
+            j = _nearest(z, p1, "complex")
+            num, den = [z[j], np.conj(z[j])], [p1, p1.conjugate()]
+            z = np.delete(z, j)
+        else:
+            if p1.imag == 0:  # a second real pole: the real one nearest the unit circle
+                k = min((m for m, x in enumerate(p_list) if x.imag == 0), key=p_worst.__getitem__)
+                den = [p1, p_list.pop(k)]
+                del p_worst[k]
+            else:
+                den = [p1, p1.conjugate()]
+            if z.size == 0:
+                num = []
+            else:
+                j = _nearest(z, p1)
+                z1 = z[j]
+                z = np.delete(z, j)
+                if z1.imag != 0:
+                    num = [z1, np.conj(z1)]
+                elif z.size:
+                    k = _nearest(z, p1, "real")
+                    num = [z1, z[k]]
+                    z = np.delete(z, k)
+                else:
+                    num = [z1]
+        rows[si] = _section([complex(x) for x in num], [complex(x) for x in den])
+    sos = np.array(rows)
+    sos[0, :3] *= gain
+    return sos
+
+
+def _upper_then_real(roots: np.ndarray) -> np.ndarray:
+    """One root of each complex pair (the one above the real axis) then the real roots, in the order in
+    which zpk2sos meets them: by real part, then |imag|, runs of equal real part (to 100 eps) by |imag|."""
+    roots = roots[np.lexsort((np.abs(roots.imag), roots.real))]
+    real = roots.imag == 0
+    upper = roots[~real & (roots.imag > 0)]
+    if upper.size > 1:
+        tol = 100 * np.finfo(float).eps
+        same = np.diff(upper.real) <= tol * np.abs(upper[:-1])
+        edges = np.diff(np.concatenate(([0], same, [0])))
+        for start, stop in zip(np.flatnonzero(edges > 0), np.flatnonzero(edges < 0) + 1, strict=True):
+            run = upper[start:stop]
+            upper[start:stop] = run[np.lexsort([np.abs(run.imag)])]
+    return np.concatenate([upper, roots[real].real.astype(complex)])
 
 
 def zpk_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, z) -> np.ndarray:
@@ -203,7 +346,7 @@ class ZpkFilter:
                 n = max(self.zeros.size, self.poles.size, 1)
                 zp = np.concatenate([self.zeros, np.zeros(n - self.zeros.size)])
                 pp = np.concatenate([self.poles, np.zeros(n - self.poles.size)])
-                self._sos.append(signal.zpk2sos(zp, pp, float(self.gain)))
+                self._sos.append(nearest_pairing_sos(zp, pp, float(self.gain)))
         return self._sos[0]
 
     @property

@@ -656,9 +656,17 @@ class Realization:
             The series connection (this system's output drives ``other``).
         """
         n1, n2 = self.nstates, other.nstates
-        A = np.block([[self.A, np.zeros((n1, n2))], [other.B @ self.C, other.A]])
-        return Realization(A, np.vstack([self.B, other.B @ self.D]), np.hstack([other.D @ self.C, other.C]),
-                           other.D @ self.D)
+        A = np.zeros((n1 + n2, n1 + n2))  # [[A1, 0], [B2 C1, A2]], assembled in place (np.block costs more)
+        A[:n1, :n1] = self.A
+        A[n1:, :n1] = other.B @ self.C
+        A[n1:, n1:] = other.A
+        B = np.empty((n1 + n2, 1))
+        B[:n1] = self.B
+        B[n1:] = other.B @ self.D
+        C = np.empty((1, n1 + n2))
+        C[:, :n1] = other.D @ self.C
+        C[:, n1:] = other.C
+        return Realization(A, B, C, other.D @ self.D)
 
     def parallel(self, other: Realization) -> Realization:
         """self + other.
@@ -674,7 +682,9 @@ class Realization:
             The parallel connection (common input, summed outputs).
         """
         n1, n2 = self.nstates, other.nstates
-        A = np.block([[self.A, np.zeros((n1, n2))], [np.zeros((n2, n1)), other.A]])
+        A = np.zeros((n1 + n2, n1 + n2))  # block diagonal
+        A[:n1, :n1] = self.A
+        A[n1:, n1:] = other.A
         return Realization(A, np.vstack([self.B, other.B]), np.hstack([self.C, other.C]), self.D + other.D)
 
 
@@ -734,6 +744,22 @@ def ss_from_roots(zeros: np.ndarray, poles: np.ndarray, gain: float) -> Realizat
     return sys
 
 
+#: Realisations kept by ``_realization_of`` (the feedback controller's is asked for with every theta).
+_REALIZATIONS: dict = {}
+_REALIZATIONS_KEPT = 16
+
+
+def _realization_of(zeros: np.ndarray, poles: np.ndarray, gain: float) -> Realization:
+    """``ss_from_roots(zeros, poles, gain)``, kept for the last few root sets (same arrays, same result)."""
+    key = (zeros.tobytes(), poles.tobytes(), float(gain))
+    found = _REALIZATIONS.get(key)
+    if found is None:
+        if len(_REALIZATIONS) >= _REALIZATIONS_KEPT:
+            _REALIZATIONS.pop(next(iter(_REALIZATIONS)))
+        found = _REALIZATIONS[key] = ss_from_roots(zeros, poles, gain)
+    return found
+
+
 def add_filters(f1: ZpkFilter, f2: ZpkFilter, Ts: float = 1.0) -> ZpkFilter:
     """The parallel connection f1 + f2 as an accurate zpk filter (causal filters): poles are those of
     both in standard form, zeros the transmission zeros of the summed minimal realisation; checked
@@ -764,7 +790,7 @@ def add_filters(f1: ZpkFilter, f2: ZpkFilter, Ts: float = 1.0) -> ZpkFilter:
         return f1
     z1, p1, k1 = standard_form(f1)
     z2, p2, k2 = standard_form(f2)
-    total = ss_from_roots(z1, p1, k1).parallel(ss_from_roots(z2, p2, k2))
+    total = _realization_of(z1, p1, k1).parallel(_realization_of(z2, p2, k2))
     poles = np.concatenate([p1, p2])
     zeros = transmission_zeros(total)
 

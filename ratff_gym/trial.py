@@ -171,9 +171,10 @@ class TrialRunner:
         if isinstance(self.basis, FreeSignal):
             return Task(r, Sr, cost, window=window)
         if self.basis.is_rational:  # A(theta) r = (Psi_A r) theta_A, then B^-1 and the loop per trial
-            return Task(r, Sr, cost, self.basis.numerator_regressors(r), window=window)
-        Psi_r = self.basis.regressors(r)
-        SP_Psi_r = np.moveaxis(self.loop.SP.apply(np.moveaxis(Psi_r, -1, -2)), -2, -1)
+            return Task(r, Sr, cost, np.ascontiguousarray(self.basis.numerator_regressors(r)), window=window)
+        # C-contiguous once here, so that the kernel does not copy the (N, n) columns on every trial
+        Psi_r = np.ascontiguousarray(self.basis.regressors(r))
+        SP_Psi_r = np.ascontiguousarray(np.moveaxis(self.loop.SP.apply(np.moveaxis(Psi_r, -1, -2)), -2, -1))
         return Task(r, Sr, cost, Psi_r, SP_Psi_r, window)
 
     # ------------------------------------------------------------------ the compiled path
