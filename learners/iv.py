@@ -664,10 +664,12 @@ class IVFeedforward(Agent):
         if not np.any(ta):
             return None
         w_k = C_inv.apply(r)
-        rows = [b.numerator_regressors(w_k).T]
-        if b.is_rational:
-            rows.append(-b.denominator_regressors(b.apply(theta, w_k)).T)
-        return np.concatenate(rows, axis=0)
+        if not b.is_rational:
+            return b.derivative_rows(w_k, b.numerator)
+        rows = np.empty((b.n_params, w_k.size))
+        rows[: b.n_a] = b.derivative_rows(w_k, b.numerator)
+        np.negative(b.derivative_rows(b.apply(theta, w_k), b.denominator), out=rows[b.n_a :])
+        return rows
 
     def predicted_cost(self, theta, w, e_tilde) -> float:
         """||e_tilde - C_ff(theta) w||_W^2 from data (inf if B(theta) is not invertible).

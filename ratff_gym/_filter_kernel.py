@@ -15,16 +15,15 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy")
-def sosfilt_time_major(sos, x, z0, z1, out):
-    """Filter the columns of ``x`` (n, rows), samples along axis 0, through ``sos`` (n_sections, 6) with
-    a0 = 1, from the states ``z0``, ``z1`` (n_sections, rows), which are left at the final states; writes
-    ``out`` (n, rows)."""
-    n, rows = x.shape
+def sosfilt_rows(sos, x, z0, z1, out):
+    """Filter the rows of ``x`` (rows, n) through ``sos`` (n_sections, 6) with a0 = 1, from the states
+    ``z0``, ``z1`` (n_sections, rows), which are left at the final states; writes ``out`` (rows, n)."""
+    rows, n = x.shape
     n_sections = sos.shape[0]
-    cur = x[0].copy() if n else x[:0, 0].copy()
+    cur = z0[0].copy()
     for k in range(n):
         for i in range(rows):
-            cur[i] = x[k, i]
+            cur[i] = x[i, k]
         for s in range(n_sections):
             b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
             zs0 = z0[s]
@@ -36,4 +35,4 @@ def sosfilt_time_major(sos, x, z0, z1, out):
                 zs1[i] = b2 * c - a2 * y
                 cur[i] = y
         for i in range(rows):
-            out[k, i] = cur[i]
+            out[i, k] = cur[i]

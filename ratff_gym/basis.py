@@ -268,6 +268,31 @@ class Rational:
             out[..., idx] = current
         return out
 
+    def derivative_rows(self, x: np.ndarray, powers: tuple[int, ...]) -> np.ndarray:
+        """Rows xi^p x for p in powers of a signal x (N,), shape (len(powers), N), C-contiguous: the
+        columns of ``_derivatives`` (the same numbers) laid out as rows, for filters that run along rows.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Signal, shape (N,) (any unit u).
+        powers : tuple of int
+            Powers of xi (>= 0).
+
+        Returns
+        -------
+        numpy.ndarray
+            Row i is xi^powers[i] x (u / s^powers[i]), shape (len(powers), N).
+        """
+        x = np.asarray(x, dtype=float)
+        out = np.empty((len(powers), x.shape[-1]))
+        current, k = x, 0
+        for idx in np.argsort(powers):
+            current = differentiate(current, powers[idx] - k, self.time_scale)
+            k = powers[idx]
+            out[idx] = current
+        return out
+
     def numerator_regressors(self, x: np.ndarray) -> np.ndarray:
         """Psi_A x: columns xi^p_i x, shape x.shape + (n_a,).
 

@@ -100,7 +100,7 @@ def _compiled_allowed() -> bool:
 def _sosfilt_compiled(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
     """``scipy.signal.sosfilt(sos, x, axis=-1, zi=zi)[0]`` (the same numbers) in the compiled kernel of
     :mod:`ratff_gym._filter_kernel`, all rows of ``x`` (..., N) advanced together."""
-    from ._filter_kernel import sosfilt_time_major
+    from ._filter_kernel import sosfilt_rows
 
     sos = np.ascontiguousarray(sos, dtype=float)
     if not np.all(sos[:, 3] == 1.0):
@@ -108,10 +108,9 @@ def _sosfilt_compiled(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndar
     rows = x.reshape(-1, x.shape[-1])
     states = np.asarray(zi, dtype=float).reshape(sos.shape[0], rows.shape[0], 2)
     z0, z1 = np.ascontiguousarray(states[..., 0]), np.ascontiguousarray(states[..., 1])
-    columns = np.ascontiguousarray(rows.T)
-    out = np.empty_like(columns)
-    sosfilt_time_major(sos, columns, z0, z1, out)
-    return np.ascontiguousarray(out.T).reshape(x.shape)
+    out = np.empty(rows.shape)
+    sosfilt_rows(sos, rows, z0, z1, out)
+    return out.reshape(x.shape)
 
 
 def shift(x: np.ndarray, delay: int, hold_end: bool = False, hold_start: bool = False) -> np.ndarray:
