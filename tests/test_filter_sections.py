@@ -1,0 +1,78 @@
+"""The fast primitives of ratff_gym.filters give scipy's numbers to the bit: the sections paired as
+``zpk2sos`` pairs them, and the compiled cascade for many long rows against ``sosfilt``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from ratff_gym import FlexibleStageEnv, filters, lti
+from ratff_gym.filters import COMPILED_SAMPLES, _pair_conjugates, nearest_pairing_sos, sosfilt_flushed
+
+
+def _roots(count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` conjugate-closed roots: complex pairs, reals, and round values (1, 0, -1) that tie."""
+    out: list[complex] = []
+    while len(out) < count:
+        if rng.integers(3) == 0 or len(out) == count - 1:
+            out.append(complex(rng.choice([rng.uniform(-1.5, 1.5), 1.0, 0.0, -1.0])))
+        else:
+            r = rng.uniform(0.0, 1.5) * np.exp(1j * rng.uniform(0, np.pi))
+            out += [r, np.conj(r)]
+    return _pair_conjugates(np.array(out, dtype=complex), "roots")
+
+
+def _padded(zeros, poles):
+    n = max(zeros.size, poles.size, 1)
+    return (np.concatenate([zeros, np.zeros(n - zeros.size)]), np.concatenate([poles, np.zeros(n - poles.size)]))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_nearest_pairing_equals_zpk2sos_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(150):
+        n_zeros, n_poles = rng.integers(0, 13, size=2)
+        z, p = _padded(_roots(n_zeros, rng), _roots(n_poles, rng))
+        gain = float(rng.normal())
+        expected = signal.zpk2sos(z, p, gain)
+        got = nearest_pairing_sos(z, p, gain)
+        assert got.shape == expected.shape
+        assert np.array_equal(got, expected), (z, p)
+
+
+@pytest.mark.parametrize("stage", ["wafer", "random"])
+def test_nearest_pairing_on_the_project_filters(stage):
+    """The sensitivities and the controller of a built-in and of a random stage."""
+    env = FlexibleStageEnv(stage=stage, plant_seed=3 if stage == "random" else None)
+    loop = env._runner.loop
+    for filt in (loop.S, loop.SP, lti.zpk_of(env.controller, name="controller")):
+        z, p = _padded(filt.zeros, filt.poles)
+        assert np.array_equal(filt.sos, signal.zpk2sos(z, p, float(filt.gain)))
+
+
+def test_empty_filter_sections():
+    assert np.array_equal(nearest_pairing_sos(np.zeros(0), np.zeros(0), 2.5), signal.zpk2sos([], [], 2.5))
+
+
+@pytest.mark.parametrize("shape", [(3, COMPILED_SAMPLES), (2, 4, COMPILED_SAMPLES // 4 + 7), (15, 40_000)])
+def test_compiled_cascade_equals_sosfilt_bit_for_bit(shape):
+    rng = np.random.default_rng(sum(shape))
+    poles = 0.999 * np.sqrt(rng.uniform(0, 1, 7)) * np.exp(1j * rng.uniform(0, np.pi, 7))
+    sos = np.zeros((7, 6))
+    sos[:, :3] = rng.normal(size=(7, 3))
+    sos[:, 3] = 1.0
+    sos[:, 4], sos[:, 5] = -2 * poles.real, np.abs(poles) ** 2
+    x = rng.normal(size=shape) * 1e-3
+    zi = rng.normal(size=(7,) + shape[:-1] + (2,))
+    for signal_in in (x, x[..., ::-1]):  # also a reversed view (the backward passes of stable inversion)
+        expected = signal.sosfilt(sos, signal_in, axis=-1, zi=zi)[0]
+        assert np.array_equal(sosfilt_flushed(sos, signal_in, zi), expected)
+        assert np.array_equal(sosfilt_flushed(sos, signal_in), signal.sosfilt(sos, signal_in, axis=-1))
+
+
+def test_compiled_cascade_is_off_with_the_kernel_switch(monkeypatch):
+    monkeypatch.setenv("RATFF_GYM_KERNEL", "0")
+    assert not filters._compiled_allowed()
+    monkeypatch.setenv("RATFF_GYM_KERNEL", "1")
+    assert filters._compiled_allowed()
