@@ -29,9 +29,10 @@ from .fpu import flush_denormals
 FLUSH_THRESHOLD = 1e-200
 #: Samples filtered between two flushes of the filter state.
 CHUNK = 8192
-#: Inputs of several rows and at least this many samples in all are filtered in the compiled kernel
-#: (``ratff_gym._filter_kernel``; the same numbers as scipy's sosfilt, all rows at once).
+#: Inputs of at least ``COMPILED_ROWS`` rows and ``COMPILED_SAMPLES`` samples in all are filtered in the
+#: compiled kernel (``ratff_gym._filter_kernel``; the same numbers as scipy's sosfilt, all rows at once).
 COMPILED_SAMPLES = 1 << 15
+COMPILED_ROWS = 4
 
 
 def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:
@@ -80,7 +81,7 @@ def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None
     if zi is None:
         zi = np.zeros((sos.shape[0],) + x.shape[:-1] + (2,))
     with flush_denormals() as flushing:
-        if flushing and x.ndim > 1 and x.size >= COMPILED_SAMPLES and x.size > n and _compiled_allowed():
+        if flushing and _use_compiled(x):
             return _sosfilt_compiled(sos, x, zi)
         if flushing or n <= CHUNK:
             return signal.sosfilt(sos, x, axis=-1, zi=zi)[0]
@@ -95,6 +96,13 @@ def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None
 def _compiled_allowed() -> bool:
     """False when ``RATFF_GYM_KERNEL=0`` asks for scipy only (as for the trial kernel)."""
     return os.environ.get("RATFF_GYM_KERNEL", "1") != "0"
+
+
+def _use_compiled(x: np.ndarray) -> bool:
+    """Whether ``x`` goes through the compiled cascade: at least ``COMPILED_ROWS`` rows and
+    ``COMPILED_SAMPLES`` samples in all (with fewer rows the rows' recursions leave the SIMD lanes idle and
+    scipy's loop is as fast)."""
+    return x.size >= COMPILED_SAMPLES and x.size >= COMPILED_ROWS * x.shape[-1] and _compiled_allowed()
 
 
 def _sosfilt_compiled(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:

@@ -55,7 +55,7 @@ def test_empty_filter_sections():
     assert np.array_equal(nearest_pairing_sos(np.zeros(0), np.zeros(0), 2.5), signal.zpk2sos([], [], 2.5))
 
 
-@pytest.mark.parametrize("shape", [(3, COMPILED_SAMPLES), (2, 4, COMPILED_SAMPLES // 4 + 7), (15, 40_000)])
+@pytest.mark.parametrize("shape", [(4, COMPILED_SAMPLES // 4), (2, 4, COMPILED_SAMPLES // 8 + 7), (15, 40_000)])
 def test_compiled_cascade_equals_sosfilt_bit_for_bit(shape):
     rng = np.random.default_rng(sum(shape))
     poles = 0.999 * np.sqrt(rng.uniform(0, 1, 7)) * np.exp(1j * rng.uniform(0, np.pi, 7))
@@ -72,7 +72,9 @@ def test_compiled_cascade_equals_sosfilt_bit_for_bit(shape):
 
 
 def test_compiled_cascade_is_off_with_the_kernel_switch(monkeypatch):
+    x = np.zeros((filters.COMPILED_ROWS, COMPILED_SAMPLES))
     monkeypatch.setenv("RATFF_GYM_KERNEL", "0")
-    assert not filters._compiled_allowed()
+    assert not filters._use_compiled(x)
     monkeypatch.setenv("RATFF_GYM_KERNEL", "1")
-    assert filters._compiled_allowed()
+    assert filters._use_compiled(x)
+    assert not filters._use_compiled(x[:1])  # one row: scipy's loop
