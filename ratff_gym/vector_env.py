@@ -8,10 +8,12 @@ equals ``gymnasium.vector.SyncVectorEnv`` over the single env, also with noise, 
 (for ``reference="random"``), and ``reset(options={"reset_mask": mask})`` resets only the rows in mask.
 
 Gymnasium 1.x conventions: ``reset(seed=None)`` keeps each row's generator (rows are seeded once, by
-an int seed ``s`` as ``s + i`` or by a list of one seed per row); ``np_random_seed`` is the int seed of
-the last seeded reset; info dicts carry every key of the single env's info with its ``_key`` mask;
-unknown reset options raise ``ValueError`` as in the single env. Rendering is not supported: a
-``render_mode`` is refused at construction (render single envs, e.g. through ``SyncVectorEnv``).
+an int seed ``s`` as ``s + i`` or by a list of one seed per row); ``np_random`` and ``np_random_seed``
+are tuples of one entry per row, as in ``SyncVectorEnv`` (after ``reset(seed=42)`` the seeds are
+``(42, 43, ...)``, and ``reset(seed=None)`` keeps them); info dicts carry every key of the single env's
+info with its ``_key`` mask; unknown reset options raise ``ValueError`` as in the single env
+(``plant_seed`` too: the rows share one plant). Rendering is not supported: a ``render_mode`` is refused
+at construction (render single envs, e.g. through ``SyncVectorEnv``).
 
 Observations: ``e`` and ``y`` (and ``info["f"]``) are arrays of this step, never overwritten while
 anyone still holds them: a step writes into the previous step's arrays only when nothing but the env
@@ -66,7 +68,12 @@ class FlexibleStageVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.Ts, self.basis, self.N = self.env.Ts, self.env.basis, self.env.N
-        self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+        self._rngs: list[np.random.Generator] = []
+        self._seeds: list[int] = []  # the seed of each row's generator
+        for _ in range(self.num_envs):
+            rng, row_seed = seeding.np_random(None)
+            self._rngs.append(rng)
+            self._seeds.append(int(row_seed))
         self._references: np.ndarray | None = None  # (num_envs, N) when rows have their own tasks
         self._task: Task = simulation_of(self.env).task
         # e, y, f of the last step (or reset): the last observation, and buffers for the next step
@@ -90,6 +97,12 @@ class FlexibleStageVectorEnv(VectorEnv):
     @np_random.setter
     def np_random(self, value) -> None:
         raise AttributeError("set the rows' generators by reset(seed=...)")
+
+    @property
+    def np_random_seed(self) -> tuple[int, ...]:
+        """The seeds of the rows' generators (row i's is ``s + i`` after ``reset(seed=s)``), as in
+        ``SyncVectorEnv``; unseeded rows have the random seed they were drawn with."""
+        return tuple(self._seeds)
 
     # ------------------------------------------------------------------ tasks
     def _observed_r(self) -> np.ndarray:
@@ -174,17 +187,20 @@ class FlexibleStageVectorEnv(VectorEnv):
             For a reset mask that is not a bool numpy array.
         """
         options = dict(options or {})
+        if "plant_seed" in options:
+            raise ValueError("reset option 'plant_seed' is not supported by FlexibleStageVectorEnv: its rows share "
+                             "one plant; make a new vector env with plant_seed=k, or rows on different stages with "
+                             "gym.make_vec(..., vectorization_mode='sync')")
         unknown = set(options) - set(RESET_OPTIONS)
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; supported: {list(RESET_OPTIONS)}")
         mask = self._reset_mask(options)
         seeds = self._row_seeds(seed)
         R_new = self._reference_option(options["reference"]) if "reference" in options else None
-        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            super().reset(seed=int(seed))
         for i in np.flatnonzero(mask):
             if seeds[i] is not None:
-                self._rngs[i] = seeding.np_random(seeds[i])[0]
+                self._rngs[i], row_seed = seeding.np_random(seeds[i])
+                self._seeds[i] = int(row_seed)
         if R_new is not None or simulation_of(self.env).random_tasks:
             R = np.array(self._observed_r())
             for i in np.flatnonzero(mask):

@@ -228,9 +228,9 @@ def test_reset_without_seed_keeps_each_rows_generator():
 def test_np_random_seed_reflects_the_seed():
     venv = make_vec()
     venv.reset(seed=42)
-    assert venv.unwrapped.np_random_seed == 42
+    assert venv.unwrapped.np_random_seed == (42, 43, 44, 45)  # one seed per row, as in SyncVectorEnv
     venv.reset()
-    assert venv.unwrapped.np_random_seed == 42
+    assert venv.unwrapped.np_random_seed == (42, 43, 44, 45)
     assert len(venv.unwrapped.np_random) == NUM_ENVS
 
 
