@@ -13,6 +13,7 @@ from gymnasium import spaces
 from . import plants
 from .basis import FreeSignal, Polynomial, Rational
 from .disturbances import as_disturbance
+from .inversion import UnitCircleRootError
 from .loop import close_loop
 from .lti import sample_time_of
 from .references import validate_reference
@@ -106,14 +107,15 @@ class FlexibleStageEnv(gym.Env):
                  stable_inversion: bool = True, weight: float | np.ndarray | None = None,
                  action_bounds: np.ndarray | None = None, render_mode: str | None = None,
                  plant_seed: int | None = None):
+        if render_mode is not None and not (isinstance(render_mode, str)
+                                            and render_mode in self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                             f"got {render_mode!r}")
+        _check_arguments(stage, noise_std, stable_inversion, Ts)
         # the arguments, to rebuild on another random stage (only then: python-control systems do not pickle)
         self._init_kwargs = ({k: v for k, v in locals().items() if k not in ("self", "__class__")}
                              if stage == "random" and plant is None else None)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
-                             f"got {render_mode!r}")
         self.render_mode = render_mode
-        _check_arguments(stage, noise_std, stable_inversion, Ts)
         self.stage_info: dict | None = None
         if plant_seed is not None and (stage != "random" or plant is not None):
             raise ValueError(f"plant_seed is only used with stage='random' (got stage={stage!r}"
@@ -167,7 +169,18 @@ class FlexibleStageEnv(gym.Env):
                 raise ValueError(f"action_bounds must be {self.basis.n_params} positive finite half-widths")
             return b
         nyquist = np.pi / self.Ts
-        return self.basis.parameter_scale(PRIOR_MASS, 2 * np.pi * PRIOR_LOW_HZ, nyquist)
+        try:
+            with np.errstate(over="ignore"):
+                scale = np.asarray(self.basis.parameter_scale(PRIOR_MASS, 2 * np.pi * PRIOR_LOW_HZ, nyquist),
+                                   dtype=float)
+        except OverflowError:
+            scale = np.array([np.inf])
+        if not np.all(np.isfinite(scale) & (scale > 0)):
+            tau = getattr(self.basis, "time_scale", None)
+            raise ValueError(f"the basis' parameter ranges overflow for tau = {tau!r} s (theta_p scales as tau^p); "
+                             "use a tau near the sample time (the default) or the move's duration, or give "
+                             "action_bounds")
+        return scale
 
     def _set_task(self, r: np.ndarray) -> None:
         _check_basis_range(self.basis, r)
@@ -223,7 +236,7 @@ class FlexibleStageEnv(gym.Env):
             stage other than "random".
         """
         super().reset(seed=seed)
-        options = options or {}
+        options = check_options(options)
         unknown = set(options) - {"reference", "plant_seed"}
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; supported: 'reference', 'plant_seed'")
@@ -278,7 +291,10 @@ class FlexibleStageEnv(gym.Env):
             For an action of the wrong shape or with non-finite entries.
         """
         theta = self.basis.check_theta(action)
-        e, y, cost, reward, info = self._runner.run(theta, self._task, self.np_random)
+        try:
+            e, y, cost, reward, info = self._runner.run(theta, self._task, self.np_random)
+        except UnitCircleRootError as exc:
+            raise theta_error(exc) from None
         self._last = {"e": e, "y": y, "f": info["f"]}
         obs = {"r": self.reference.copy(), "e": e, "y": y}
         if self.render_mode == "human":
@@ -429,10 +445,59 @@ def _resolve_system(stage, plant, controller, Ts):
     return plant, controller, float(Ts), "custom"
 
 
+def check_options(options) -> dict:
+    """The reset ``options`` as a dict (None gives {}); ValueError for anything but a dict or None.
+
+    Parameters
+    ----------
+    options : dict or None
+        The ``options`` argument of ``reset``.
+
+    Returns
+    -------
+    dict
+        A shallow copy of the options.
+
+    Raises
+    ------
+    ValueError
+        For options that are not a dict or None.
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise ValueError(f"reset options must be a dict or None, got {type(options).__name__} {options!r}")
+    return dict(options)
+
+
+def theta_error(exc: UnitCircleRootError, row: int | None = None) -> UnitCircleRootError:
+    """The error of a theta whose C_ff cannot be applied (a pole of 1/B(theta) on the unit circle), naming
+    the action (and its row in a batch).
+
+    Parameters
+    ----------
+    exc : UnitCircleRootError
+        The error of the inversion.
+    row : int or None
+        The row of the batch, or None for a single env.
+
+    Returns
+    -------
+    UnitCircleRootError
+        The same error with the action named.
+    """
+    where = "action (theta)" if row is None else f"actions row {row} (theta)"
+    return UnitCircleRootError(f"{where} cannot be applied: {exc}")
+
+
 def _real_array(value, name: str) -> np.ndarray:
-    """``value`` as a float array; ValueError naming ``name`` for complex or non-numeric input."""
+    """``value`` as a float array; ValueError naming ``name`` for complex or non-numeric input (strings
+    and booleans too: numpy would turn "1e-8" into 1e-8 and True into 1.0)."""
     if np.iscomplexobj(value):
         raise ValueError(f"{name} must be real, got complex values")
+    kind = np.asarray(value).dtype.kind if not isinstance(value, dict) else "O"
+    if kind in "bUSO" or isinstance(value, bool):
+        raise ValueError(f"{name} must be a real number or array of numbers, got {value!r}")
     try:
         return np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:

@@ -33,7 +33,8 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import FlexibleStageEnv, simulation_of
+from .env import FlexibleStageEnv, check_options, simulation_of, theta_error
+from .inversion import UnitCircleRootError
 from .references import validate_reference
 from .trial import Task
 
@@ -53,7 +54,8 @@ class FlexibleStageVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.DISABLED, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, **kwargs):
-        if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
+        if (isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer | float)
+                or int(num_envs) != num_envs or num_envs < 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         render_mode = kwargs.pop("render_mode", None)
         if render_mode is not None:
@@ -186,7 +188,7 @@ class FlexibleStageVectorEnv(VectorEnv):
         TypeError
             For a reset mask that is not a bool numpy array.
         """
-        options = dict(options or {})
+        options = check_options(options)
         if "plant_seed" in options:
             raise ValueError("reset option 'plant_seed' is not supported by FlexibleStageVectorEnv: its rows share "
                              "one plant; make a new vector env with plant_seed=k, or rows on different stages with "
@@ -246,7 +248,10 @@ class FlexibleStageVectorEnv(VectorEnv):
         thetas = np.asarray(actions)
         if np.iscomplexobj(thetas):
             raise ValueError("actions must be real, got a complex array")
-        thetas = thetas.astype(float)
+        try:
+            thetas = thetas.astype(float)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be numeric, got an array of dtype {thetas.dtype}") from None
         if thetas.shape != (self.num_envs, self.basis.n_params):
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.basis.n_params}), got {thetas.shape}")
         if not np.all(np.isfinite(thetas)):
@@ -255,7 +260,10 @@ class FlexibleStageVectorEnv(VectorEnv):
                 self.basis.check_theta(thetas[row])
             except ValueError as err:
                 raise ValueError(f"actions row {row}: {err}") from None
-        result = simulation_of(self.env).runner.run_batch(thetas, self._task, self._rngs, self._free_buffers())
+        try:
+            result = simulation_of(self.env).runner.run_batch(thetas, self._task, self._rngs, self._free_buffers())
+        except UnitCircleRootError as exc:
+            raise theta_error(exc, self._unit_circle_row(thetas)) from None
         self._buffers = [result.e, result.y, result.info["f"]]
         obs = {"r": self._observed_r(), "e": result.e, "y": result.y}
         info = {}
@@ -263,6 +271,17 @@ class FlexibleStageVectorEnv(VectorEnv):
         for key, value in result.info.items():
             info[key], info[f"_{key}"] = value, ones.copy()
         return obs, result.reward, ones, ~ones, info
+
+    def _unit_circle_row(self, thetas: np.ndarray) -> int | None:
+        """The first row whose 1/B(theta) has a pole on the unit circle (None if no row's alone has)."""
+        if not hasattr(self.basis, "inverse_denominator"):
+            return None
+        for row, theta in enumerate(thetas):
+            try:
+                self.basis.inverse_denominator(theta)
+            except UnitCircleRootError:
+                return row
+        return None
 
     def _free_buffers(self) -> tuple | None:
         """The last step's e, y, f when only this env refers to them (2 = the list's reference and

@@ -201,22 +201,30 @@ def measure(n_pairs: int, seed: int = 0, n_samples: int = 300, forms=("tf", "tfd
             ) -> dict[str, dict[str, object]]:
     """Accept/refuse every pair in each form; for accepted loops the relative error of e against the
     reference (:func:`reference_error` of the modal plant for "ss", :func:`exact_error` of the given
-    transfer functions otherwise). Returns {form: {"accepted", "refused", "max_rel_err", ...}}."""
+    transfer functions otherwise). For "tfd" (python-control's discrete transfer function of the sampled
+    plant, a slightly different system) each pair's own closed loop is also judged exactly
+    (:func:`exact_closed_loop_radius`): ``refused_unstable`` counts refusals whose loop is truly unstable,
+    ``accepted_unstable`` acceptances whose loop is not stable (both by radius 1 +- 1e-9).
+    Returns {form: {"accepted", "refused", "max_rel_err", ...}}."""
     from ratff_gym.loop import close_loop
 
     out: dict[str, dict[str, object]] = {}
     pairs = stages(n_pairs, seed)
     for form in forms:
         accepted, errs, reasons = 0, [], {}
+        refused_unstable = accepted_unstable = 0
         for stage in pairs:
             systems = stage.systems(form)
+            radius = exact_closed_loop_radius(systems[0], systems[1]) if form == "tfd" else 0.0
             try:
                 loop = close_loop(*systems)
             except ValueError as exc:
                 key = str(exc)[:90]
                 reasons[key] = reasons.get(key, 0) + 1
+                refused_unstable += radius > 1 + 1e-9
                 continue
             accepted += 1
+            accepted_unstable += radius > 1 - 1e-9
             r, f = test_signals(stage, n_samples)
             ref = reference_error(stage, r, f) if form == "ss" else exact_error(*systems, r, f)
             got = loop.error(r, f)
@@ -224,7 +232,8 @@ def measure(n_pairs: int, seed: int = 0, n_samples: int = 300, forms=("tf", "tfd
         out[form] = {"accepted": accepted, "refused": len(pairs) - accepted,
                      "max_rel_err": max(errs, default=float("nan")),
                      "median_rel_err": float(np.median(errs)) if errs else float("nan"),
-                     "over_1e-9": int(np.sum(np.array(errs) > 1e-9)), "reasons": reasons}
+                     "over_1e-9": int(np.sum(np.array(errs) > 1e-9)), "reasons": reasons,
+                     "refused_unstable": int(refused_unstable), "accepted_unstable": int(accepted_unstable)}
     return out
 
 
@@ -334,5 +343,8 @@ if __name__ == "__main__":
         print(f"{form}: accepted {res['accepted']}/{n_pairs} ({100 * res['accepted'] / n_pairs:.1f} %), "
               f"rel err of e: max {res['max_rel_err']:.2e}, median {res['median_rel_err']:.2e}, "
               f"{res['over_1e-9']} above 1e-9")
+        if form == "tfd":
+            print(f"    exact closed-loop radius of the given coefficients: {res['refused_unstable']} of "
+                  f"{res['refused']} refused are unstable, {res['accepted_unstable']} accepted are not stable")
         for reason, count in res["reasons"].items():
             print(f"    refused {count}: {reason}")

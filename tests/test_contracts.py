@@ -179,6 +179,13 @@ BAD_CONSTRUCTION = {
     "action_bounds complex": (lambda: FlexibleStageEnv(action_bounds=np.ones(7) * 1j), "action_bounds"),
     "action_bounds str": (lambda: FlexibleStageEnv(action_bounds="big"), "action_bounds"),
     "render mode": (lambda: FlexibleStageEnv(render_mode="ansi"), "render_mode"),
+    "render mode array": (lambda: FlexibleStageEnv(render_mode=np.ones(3)), "render_mode must be one of"),
+    "stage array": (lambda: FlexibleStageEnv(stage=np.ones(3)), "stage must be a string"),
+    "weight str": (lambda: FlexibleStageEnv(weight="1e-8"), "weight must be a real number"),
+    "weight bool": (lambda: FlexibleStageEnv(weight=True), "weight must be a real number"),
+    "action_bounds bool": (lambda: FlexibleStageEnv(action_bounds=[True] * 7), "action_bounds must be a real"),
+    "tau overflows the parameter ranges": (lambda: FlexibleStageEnv(basis=Rational(tau=1e300)), "tau = 1e\\+300"),
+    "polynomial tau overflows": (lambda: FlexibleStageEnv(basis=Polynomial(tau=1e100)), "tau = 1e\\+100"),
 }
 
 
@@ -219,6 +226,22 @@ def test_bad_reset_reference_is_refused_and_the_env_stays_usable(env):
             env.reset(options={"reference": bad})
         env.reset()
         assert env.step(np.zeros(7))[1] == pytest.approx(-1.0)
+
+
+def test_reset_options_that_are_not_a_dict_are_refused(env):
+    for bad in (["reference"], "reference", 3):
+        with pytest.raises(ValueError, match="reset options must be a dict or None"):
+            env.reset(options=bad)
+    env.reset(options=None)
+    assert env.step(np.zeros(7))[1] == pytest.approx(-1.0)
+
+
+def test_a_theta_whose_inverse_has_a_unit_circle_pole_is_refused_naming_the_action(env):
+    """theta = 1e300 everywhere puts a pole of 1/B(theta) at z = 1 (numpy's own message named nothing)."""
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action \(theta\) cannot be applied: pole at z = 1"):
+        env.step(np.full(7, 1e300))
+    assert env.step(np.zeros(7))[1] == pytest.approx(-1.0)
 
 
 def test_free_signal_refuses_complex_theta():

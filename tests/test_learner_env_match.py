@@ -67,3 +67,44 @@ def test_observe_refuses_an_observation_of_another_length(wafer):
     agent.reset()  # the trial length is part of what the learner was built for: kept across reset
     with pytest.raises(ValueError, match="samples"):
         agent.observe(short, reward, term, trunc, info)
+
+
+def _basis_ilc(env):
+    from learners_common import wrong_wafer_model
+
+    import learners
+    return learners.BasisILC.for_env(env, model=wrong_wafer_model())
+
+
+def _lifted_ilc(env):
+    from learners_common import wrong_wafer_model
+
+    import learners
+    return learners.LiftedILC.for_env(env, model=wrong_wafer_model())
+
+
+@pytest.mark.parametrize("make", [_basis_ilc, _lifted_ilc], ids=["BasisILC", "LiftedILC"])
+def test_an_ilc_for_the_wafer_stage_is_refused_on_the_bolder_env(make):
+    """The issue's case: BasisILC built for the wafer env and run on the Bolder env ended at 1.0e4x
+    feedback-only. Refused by run (Ts, or the free signal's length), and, once the learner has seen a
+    trial of its env, by observe (trial length)."""
+    from ratff_gym.basis import FreeSignal
+
+    basis = FreeSignal if make is _lifted_ilc else Polynomial
+    wafer, bolder = FlexibleStageEnv(basis=basis()), FlexibleStageEnv(stage="bolder", basis=basis())
+    agent = make(wafer)
+    with pytest.raises(ValueError, match="Ts = |parameters"):
+        run(bolder, agent, 1)
+    run(wafer, agent, 1)
+    obs, _ = bolder.reset(seed=0)
+    obs, reward, term, trunc, info = bolder.step(np.zeros(bolder.action_space.shape))
+    with pytest.raises(ValueError, match=f"N = {wafer.N}"):
+        agent.observe(obs, reward, term, trunc, info)
+
+
+def test_a_cmaes_with_another_number_of_parameters_is_refused(wafer):
+    from learners import BlackBoxAgent
+
+    agent = BlackBoxAgent.for_env(FlexibleStageEnv(basis=Polynomial(powers=(1, 2, 3))))
+    with pytest.raises(ValueError, match="parameters"):
+        run(wafer, agent, 1)

@@ -120,6 +120,32 @@ def test_action_shape_errors_raise(actions):
     assert venv.step(thetas("rational"))[1].shape == (NUM_ENVS,)  # still usable
 
 
+@pytest.mark.parametrize("num_envs", [0, -1, 2.5, "3", True, None])
+def test_bad_num_envs_is_refused(num_envs):
+    with pytest.raises(ValueError, match="num_envs must be a positive integer"):
+        make_vec(num_envs=num_envs)
+
+
+def test_string_actions_and_non_dict_options_are_refused():
+    venv = make_vec()
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="actions must be numeric"):
+        venv.step([["a"] * 7] * NUM_ENVS)
+    with pytest.raises(ValueError, match="reset options must be a dict"):
+        venv.reset(options=["reset_mask"])
+    assert venv.step(thetas("rational"))[1].shape == (NUM_ENVS,)
+
+
+def test_a_row_whose_inverse_has_a_unit_circle_pole_is_named():
+    venv = make_vec()
+    venv.reset(seed=0)
+    actions = thetas("rational")
+    actions[2] = 1e300
+    with pytest.raises(ValueError, match=r"actions row 2 \(theta\) cannot be applied"):
+        venv.step(actions)
+    assert venv.step(thetas("rational"))[1].shape == (NUM_ENVS,)
+
+
 def test_non_finite_action_raises():
     venv = make_vec()
     venv.reset(seed=0)
