@@ -180,21 +180,28 @@ def _t1(p: float, v: float, a: float, j: float, d: float) -> float:
     return min((p / (8.0 * d)) ** 0.25, (v / (2.0 * d)) ** (1.0 / 3.0), math.sqrt(a / d), j / d)
 
 
-def _t2(t1: float, p: float, v: float, a: float, d: float) -> float:
-    """Constant-jerk time t2 (s) given t1: largest value allowed by a, v and p with t3 = t4 = 0."""
-    by_acc = a / (d * t1) - t1  # d t1 (t1 + t2) = a
-    by_vel = 0.5 * (-3.0 * t1 + math.sqrt(t1 * t1 + 4.0 * v / (d * t1)))  # d t1 (t1+t2)(2t1+t2) = v
+def _t2_by_velocity(t1: float, v: float, d: float) -> float:
+    """t2 (s) at which the peak velocity d t1 (t1 + t2)(2 t1 + t2) reaches v (t3 = 0); may be negative."""
+    return 0.5 * (-3.0 * t1 + math.sqrt(t1 * t1 + 4.0 * v / (d * t1)))
+
+
+def _t2_by_distance(t1: float, p: float, d: float) -> float:
+    """t2 (s) at which the distance 2 d t1 (t1 + t2)(2 t1 + t2)^2 reaches p (t3 = t4 = 0), >= 0."""
 
     def excess(u: float) -> float:
         """Distance (m) of the profile with t2 = u, t3 = t4 = 0, minus p."""
         return 2.0 * d * t1 * (t1 + u) * (2.0 * t1 + u) ** 2 - p
 
     if excess(0.0) >= 0.0:
-        by_dist = 0.0
-    else:
-        upper = (p / (2.0 * d * t1)) ** (1.0 / 3.0)  # excess(upper) >= 0 since 2 d t1 u^3 <= distance
-        by_dist = brentq(excess, 0.0, upper, xtol=1e-300, rtol=4.0 * np.finfo(float).eps, maxiter=500)
-    return _clean(min(by_acc, by_vel, by_dist), t1)
+        return 0.0
+    upper = (p / (2.0 * d * t1)) ** (1.0 / 3.0)  # excess(upper) >= 0 since 2 d t1 u^3 <= distance
+    return brentq(excess, 0.0, upper, xtol=1e-300, rtol=4.0 * np.finfo(float).eps, maxiter=500)
+
+
+def _t2(t1: float, p: float, v: float, a: float, d: float) -> float:
+    """Constant-jerk time t2 (s) given t1: largest value allowed by a, v and p with t3 = t4 = 0."""
+    by_acc = a / (d * t1) - t1  # d t1 (t1 + t2) = a
+    return _clean(min(by_acc, _t2_by_velocity(t1, v, d), _t2_by_distance(t1, p, d)), t1)
 
 
 def _t3(t1: float, t2: float, p: float, v: float, d: float) -> float:
@@ -254,12 +261,15 @@ def make4(
     acceleration a (m/s^2), jerk j (m/s^3) and snap d (m/s^4).
 
     Ts=None: continuous time, d_used = d. Otherwise the durations are fixed one after the other, as in
-    ``make4.m``: t1 from the bounds, rounded up to whole samples, then d lowered so that the bound that
-    fixed t1 holds with equality; t2 from the remaining bounds with that lowered d, rounded up, d lowered
-    again; likewise t3 and t4. The final d meets |p| exactly. Every bound holds. Unlike ``make4.m``, a
-    duration within 1e-9 sample of a whole number is not rounded up by one more sample (its round-off
-    bug). For the default wafer move at Ts = 0.4 ms this gives t/Ts = [5, 8, 57, 357] (543 intervals);
-    :func:`make4_rounded_together`, the rule of the built-in stages' tasks, gives 546.
+    ``make4.m``: each from the distance bound first (with the snap d its phase starts with), rounded up to
+    whole samples, and the snap lowered to dd so that the distance holds with equality; then each further
+    bound of that duration (velocity, acceleration, jerk for t1; velocity, acceleration for t2; velocity
+    for t3) is checked with dd and, when violated, gives the duration anew from d, rounded up, with dd
+    from that bound; dd is the next phase's d. t4 is the rest of the distance at the peak velocity. The
+    final d meets |p| exactly. Every bound holds. Unlike ``make4.m``, a duration within 1e-9 sample of a
+    whole number is not rounded up by one more sample (its round-off bug). For the default wafer move at
+    Ts = 0.4 ms this gives t/Ts = [5, 8, 57, 357] (543 intervals); :func:`make4_rounded_together`, the
+    rule of the built-in stages' tasks, gives 546.
 
     Parameters
     ----------
@@ -291,20 +301,39 @@ def make4(
     p_abs, v, a, j, d, Ts = _check_bounds(p, v, a, j, d, Ts)
     if Ts is None:
         return _continuous_durations(p_abs, v, a, j, d), d
-    # t1: the first bound (distance, velocity, acceleration, jerk) it meets; d from that bound's equation
-    t1 = _t1(p_abs, v, a, j, d)
-    t1 = _ceil_samples(t1, Ts)
-    d = min(d, p_abs / (8 * t1**4), v / (2 * t1**3), a / t1**2, j / t1)
-    # t2 with t3 = t4 = 0 (distance, velocity, acceleration), then d from the distance factor so far
-    t2 = _ceil_samples(_t2(t1, p_abs, v, a, d), Ts)
-    d = min(d, p_abs / (2 * t1 * (t1 + t2) * (2 * t1 + t2) ** 2), v / (t1 * (t1 + t2) * (2 * t1 + t2)),
-            a / (t1 * (t1 + t2)))
-    # t3 with t4 = 0 (distance, velocity)
-    t3 = _ceil_samples(_t3(t1, t2, p_abs, v, d), Ts)
-    s = 2 * t1 + t2
-    d = min(d, p_abs / (t1 * (t1 + t2) * (s + t3) * (2 * s + t3)), v / (t1 * (t1 + t2) * (s + t3)))
-    # t4: the rest of the distance at the peak velocity; d meets p exactly
-    t4 = _ceil_samples(_t4(t1, t2, t3, p_abs, d), Ts)
+    # Each duration in make4.m's order of bounds: from the first bound with the snap d of its phase, rounded
+    # up, and the snap lowered (dd) so that this bound holds with equality (never above d: round-off); each
+    # later bound is checked with dd and, where violated, gives the duration anew (from d, rounded up, dd
+    # from that bound).
+    t1 = _ceil_samples((p_abs / (8.0 * d)) ** 0.25, Ts)  # distance, t2 = t3 = t4 = 0
+    dd = min(d, p_abs / (8.0 * t1**4))
+    if v < 2.0 * dd * t1**3:
+        t1 = _ceil_samples((v / (2.0 * d)) ** (1.0 / 3.0), Ts)
+        dd = min(d, v / (2.0 * t1**3))
+    if a < dd * t1**2:
+        t1 = _ceil_samples(math.sqrt(a / d), Ts)
+        dd = min(d, a / t1**2)
+    if j < dd * t1:
+        t1 = _ceil_samples(j / d, Ts)
+        dd = min(d, j / t1)
+    d = dd
+    t2 = _ceil_samples(_t2_by_distance(t1, p_abs, d), Ts)  # distance, t3 = t4 = 0
+    dd = min(d, p_abs / (2.0 * t1 * (t1 + t2) * (2.0 * t1 + t2) ** 2))
+    if v < dd * t1 * (t1 + t2) * (2.0 * t1 + t2):
+        t2 = _ceil_samples(_t2_by_velocity(t1, v, d), Ts)
+        dd = min(d, v / (t1 * (t1 + t2) * (2.0 * t1 + t2)))
+    if a < dd * t1 * (t1 + t2):
+        t2 = _ceil_samples(a / (d * t1) - t1, Ts)
+        dd = min(d, a / (t1 * (t1 + t2)))
+    d = dd
+    acc, s = t1 * (t1 + t2), 2.0 * t1 + t2  # acceleration per unit snap, and the velocity's time factor
+    t3 = _ceil_samples(0.5 * (-3.0 * s + math.sqrt(s * s + 4.0 * p_abs / (d * acc))), Ts)  # distance, t4 = 0
+    dd = min(d, p_abs / (acc * (s + t3) * (2.0 * s + t3)))
+    if v < dd * acc * (s + t3):
+        t3 = _ceil_samples(v / (d * acc) - s, Ts)
+        dd = min(d, v / (acc * (s + t3)))
+    d = dd
+    t4 = _ceil_samples(p_abs / (d * acc * (s + t3)) - (2.0 * s + t3), Ts)  # the rest at the peak velocity
     t = np.array([t1, t2, t3, t4], dtype=np.float64)
     return t, min(d, p_abs / _distance_factor(t))
 

@@ -432,6 +432,28 @@ def test_make4_gives_make4m_durations_for_the_default_move() -> None:
     assert round(WEIGHTS @ t / Ts) == 543 and round(WEIGHTS @ t_tasks / Ts) == 546
 
 
+#: Bounds (p, v, a, j, d), Ts and make4.m's durations in samples (run under GNU Octave), where a rule that
+#: takes the tightest bound of each duration before rounding up gives other durations: make4.m rounds the
+#: distance-bound duration up first and checks the later bounds with the snap that rounding lowered.
+MAKE4M_SEQUENTIAL_CASES = [
+    ((0.014212072225106944, 0.06164197827534315, 2.7359268649897914, 132.8893865947385, 916927.441952399),
+     1e-3, [1, 21, 0, 185]),
+    ((0.012238667432952002, 0.06548385821226771, 0.3470266603919281, 324.9101372205868, 435064.24561495514),
+     4e-4, [3, 0, 461, 0]),
+    ((0.0013083757689812637, 0.14868965817045626, 3.2931662633802965, 1850.1914782978338, 90384.67718579815),
+     1e-3, [7, 1, 0, 0]),
+]
+
+
+@pytest.mark.parametrize(("bounds", "Ts", "samples"), MAKE4M_SEQUENTIAL_CASES)
+def test_make4_checks_the_later_bounds_after_rounding_as_make4m_does(bounds, Ts, samples) -> None:
+    t, d_used = make4(*bounds, Ts=Ts)
+    np.testing.assert_array_equal(np.round(t / Ts), samples)
+    assert closed_forms(t, d_used)[3] == pytest.approx(bounds[0], rel=1e-12)
+    jerk, acc, vel, _ = closed_forms(t, d_used)
+    assert jerk <= bounds[3] * (1 + 1e-12) and acc <= bounds[2] * (1 + 1e-12) and vel <= bounds[1] * (1 + 1e-12)
+
+
 @pytest.mark.parametrize("Ts", [1e-3, 1 / 2500, 1e-4])
 @pytest.mark.parametrize("bounds", BOUND_SETS + [HAND])
 def test_make4_discrete_rule_respects_every_bound_and_is_not_longer(bounds, Ts) -> None:
