@@ -25,6 +25,14 @@ EXPERIMENTS = {
 }
 
 
+#: What ``ratff experiment --help`` says about the files it loads.
+EXPERIMENT_SECURITY_NOTE = (
+    "Security: head-to-head loads its SAC agent (the zip named by RATFF_RL_MODEL, or OUT/sac_seed*/model.zip "
+    "of an earlier run, which it also resumes) with (cloud)pickle, which runs code of whoever wrote it: use "
+    "only models and folders you trust. Result lines (--resume) are JSON and run no code."
+)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ratff", description="Iterative (rational) feedforward tuning benchmark.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -41,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="measurement noise std on y in metres (default: %(default)s)")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    e = sub.add_parser("experiment", help="reproduce a paper's figures or run a study",
+    e = sub.add_parser("experiment", help="reproduce a paper's figures or run a study", epilog=EXPERIMENT_SECURITY_NOTE,
                        description="Experiments: " + ", ".join(f"{k} ({v})" for k, v in EXPERIMENTS.items())
                                    + ". Sweeps stream each finished cell to OUT/cells/results.jsonl; they refuse "
                                    "a folder that already holds results unless --resume or --overwrite is given, "

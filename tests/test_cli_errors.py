@@ -69,3 +69,20 @@ def test_train_rl_help_has_the_security_note(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "(cloud)pickle" in text and "runs code of whoever wrote it" in text
     assert "module:Env imports the Python module" in text
+
+
+def test_experiment_help_has_the_security_note(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["experiment", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "(cloud)pickle" in text and "RATFF_RL_MODEL" in text and "runs code of whoever wrote it" in text
+
+
+def test_readme_has_the_security_notes():
+    from pathlib import Path
+
+    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8").split())
+    section = readme[readme.index("**Security.**"):][:700]
+    for phrase in ("train-rl --resume", "RLAgent.load", "(cloud)pickle", "runs their code", "--env module:Env-v0",
+                   "imports the Python module"):
+        assert phrase in section, phrase
