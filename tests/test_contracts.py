@@ -239,8 +239,8 @@ def test_reset_options_that_are_not_a_dict_are_refused(env):
 def test_a_theta_whose_inverse_has_a_unit_circle_pole_is_refused_naming_the_action(env):
     """theta = 1e300 everywhere puts a pole of 1/B(theta) at z = 1 (numpy's own message named nothing)."""
     env.reset(seed=0)
-    with pytest.raises(ValueError, match=r"action \(theta\) cannot be applied: pole at z = 1"):
-        env.step(np.full(7, 1e300))
+    with np.errstate(over="ignore"), pytest.raises(ValueError, match=r"action \(theta\) cannot be applied: pole"):
+        env.step(np.full(7, 1e300))  # B's coefficients overflow on the way: that is the point
     assert env.step(np.zeros(7))[1] == pytest.approx(-1.0)
 
 

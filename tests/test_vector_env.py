@@ -141,8 +141,8 @@ def test_a_row_whose_inverse_has_a_unit_circle_pole_is_named():
     venv.reset(seed=0)
     actions = thetas("rational")
     actions[2] = 1e300
-    with pytest.raises(ValueError, match=r"actions row 2 \(theta\) cannot be applied"):
-        venv.step(actions)
+    with np.errstate(over="ignore"), pytest.raises(ValueError, match=r"actions row 2 \(theta\) cannot be applied"):
+        venv.step(actions)  # B's coefficients overflow on the way: that is the point
     assert venv.step(thetas("rational"))[1].shape == (NUM_ENVS,)
 
 
