@@ -8,10 +8,12 @@ equals ``gymnasium.vector.SyncVectorEnv`` over the single env, also with noise, 
 (for ``reference="random"``), and ``reset(options={"reset_mask": mask})`` resets only the rows in mask.
 
 Gymnasium 1.x conventions: ``reset(seed=None)`` keeps each row's generator (rows are seeded once, by
-an int seed ``s`` as ``s + i`` or by a list of one seed per row); ``np_random_seed`` is the int seed of
-the last seeded reset; info dicts carry every key of the single env's info with its ``_key`` mask;
-unknown reset options raise ``ValueError`` as in the single env. Rendering is not supported: a
-``render_mode`` is refused at construction (render single envs, e.g. through ``SyncVectorEnv``).
+an int seed ``s`` as ``s + i`` or by a list of one seed per row); ``np_random`` and ``np_random_seed``
+are tuples of one entry per row, as in ``SyncVectorEnv`` (after ``reset(seed=42)`` the seeds are
+``(42, 43, ...)``, and ``reset(seed=None)`` keeps them); info dicts carry every key of the single env's
+info with its ``_key`` mask; unknown reset options raise ``ValueError`` as in the single env
+(``plant_seed`` too: the rows share one plant). Rendering is not supported: a ``render_mode`` is refused
+at construction (render single envs, e.g. through ``SyncVectorEnv``).
 
 Observations: ``e`` and ``y`` (and ``info["f"]``) are arrays of this step, never overwritten while
 anyone still holds them: a step writes into the previous step's arrays only when nothing but the env
@@ -31,7 +33,8 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import FlexibleStageEnv, simulation_of
+from .env import FlexibleStageEnv, check_options, simulation_of, theta_error
+from .inversion import UnitCircleRootError
 from .references import validate_reference
 from .trial import Task
 
@@ -51,7 +54,8 @@ class FlexibleStageVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.DISABLED, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, **kwargs):
-        if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
+        if (isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer | float)
+                or int(num_envs) != num_envs or num_envs < 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         render_mode = kwargs.pop("render_mode", None)
         if render_mode is not None:
@@ -66,7 +70,12 @@ class FlexibleStageVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.Ts, self.basis, self.N = self.env.Ts, self.env.basis, self.env.N
-        self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+        self._rngs: list[np.random.Generator] = []
+        self._seeds: list[int] = []  # the seed of each row's generator
+        for _ in range(self.num_envs):
+            rng, row_seed = seeding.np_random(None)
+            self._rngs.append(rng)
+            self._seeds.append(int(row_seed))
         self._references: np.ndarray | None = None  # (num_envs, N) when rows have their own tasks
         self._task: Task = simulation_of(self.env).task
         # e, y, f of the last step (or reset): the last observation, and buffers for the next step
@@ -90,6 +99,12 @@ class FlexibleStageVectorEnv(VectorEnv):
     @np_random.setter
     def np_random(self, value) -> None:
         raise AttributeError("set the rows' generators by reset(seed=...)")
+
+    @property
+    def np_random_seed(self) -> tuple[int, ...]:
+        """The seeds of the rows' generators (row i's is ``s + i`` after ``reset(seed=s)``), as in
+        ``SyncVectorEnv``; unseeded rows have the random seed they were drawn with."""
+        return tuple(self._seeds)
 
     # ------------------------------------------------------------------ tasks
     def _observed_r(self) -> np.ndarray:
@@ -173,18 +188,21 @@ class FlexibleStageVectorEnv(VectorEnv):
         TypeError
             For a reset mask that is not a bool numpy array.
         """
-        options = dict(options or {})
+        options = check_options(options)
+        if "plant_seed" in options:
+            raise ValueError("reset option 'plant_seed' is not supported by FlexibleStageVectorEnv: its rows share "
+                             "one plant; make a new vector env with plant_seed=k, or rows on different stages with "
+                             "gym.make_vec(..., vectorization_mode='sync')")
         unknown = set(options) - set(RESET_OPTIONS)
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; supported: {list(RESET_OPTIONS)}")
         mask = self._reset_mask(options)
         seeds = self._row_seeds(seed)
         R_new = self._reference_option(options["reference"]) if "reference" in options else None
-        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            super().reset(seed=int(seed))
         for i in np.flatnonzero(mask):
             if seeds[i] is not None:
-                self._rngs[i] = seeding.np_random(seeds[i])[0]
+                self._rngs[i], row_seed = seeding.np_random(seeds[i])
+                self._seeds[i] = int(row_seed)
         if R_new is not None or simulation_of(self.env).random_tasks:
             R = np.array(self._observed_r())
             for i in np.flatnonzero(mask):
@@ -230,7 +248,10 @@ class FlexibleStageVectorEnv(VectorEnv):
         thetas = np.asarray(actions)
         if np.iscomplexobj(thetas):
             raise ValueError("actions must be real, got a complex array")
-        thetas = thetas.astype(float)
+        try:
+            thetas = thetas.astype(float)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be numeric, got an array of dtype {thetas.dtype}") from None
         if thetas.shape != (self.num_envs, self.basis.n_params):
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.basis.n_params}), got {thetas.shape}")
         if not np.all(np.isfinite(thetas)):
@@ -239,7 +260,10 @@ class FlexibleStageVectorEnv(VectorEnv):
                 self.basis.check_theta(thetas[row])
             except ValueError as err:
                 raise ValueError(f"actions row {row}: {err}") from None
-        result = simulation_of(self.env).runner.run_batch(thetas, self._task, self._rngs, self._free_buffers())
+        try:
+            result = simulation_of(self.env).runner.run_batch(thetas, self._task, self._rngs, self._free_buffers())
+        except UnitCircleRootError as exc:
+            raise theta_error(exc, self._unit_circle_row(thetas)) from None
         self._buffers = [result.e, result.y, result.info["f"]]
         obs = {"r": self._observed_r(), "e": result.e, "y": result.y}
         info = {}
@@ -247,6 +271,17 @@ class FlexibleStageVectorEnv(VectorEnv):
         for key, value in result.info.items():
             info[key], info[f"_{key}"] = value, ones.copy()
         return obs, result.reward, ones, ~ones, info
+
+    def _unit_circle_row(self, thetas: np.ndarray) -> int | None:
+        """The first row whose 1/B(theta) has a pole on the unit circle (None if no row's alone has)."""
+        if not hasattr(self.basis, "inverse_denominator"):
+            return None
+        for row, theta in enumerate(thetas):
+            try:
+                self.basis.inverse_denominator(theta)
+            except UnitCircleRootError:
+                return row
+        return None
 
     def _free_buffers(self) -> tuple | None:
         """The last step's e, y, f when only this env refers to them (2 = the list's reference and
