@@ -540,27 +540,113 @@ class IVFeedforward(Agent):
         whose energy depends on theta: ranking candidates by ||e_hat||^2 would favour the theta that
         amplifies the measured noise least. The costs compared are therefore
 
-        - with two or more stored trials with feedforward, split into interleaved halves A and B:
-          <e_hat_A(theta), e_hat_B(theta)>_W, unbiased (the noise of A and B is independent);
+        - with two or more stored trials with feedforward: the latest trial's squared predicted error less
+          its expected noise energy (``latest_trial_cost``), an unbiased estimate whose scatter vanishes
+          as theta approaches theta_j (the same noise realisation enters both costs compared);
         - with only this trial: ||(C_j / C(theta)) e_hat(theta)||_W^2, whose noise term is -S v_j for
           every theta (it weights the noise-free error by |C_j / C(theta)|^2, which is 1 at theta_j and
           close to 1 for the small steps near the noise floor where the check matters).
         """
+        candidates = [theta_j + 0.5**i * (theta_new - theta_j) for i in range(halvings + 1)]
         if len(data) >= 2:
-            half_a, half_b = (self._prediction(*self._mean_data(half)) for half in (data[0::2], data[1::2]))
-            cost = lambda theta: cross_cost(half_a, half_b, theta)  # noqa: E731
+            valid = data[-1].e.size - self._unpredicted_end([theta_j, data[-2].theta, *candidates], data[-1].e.size)
+            cost = self.latest_trial_cost(theta_j, data[-1], data[-2], valid)
         else:
             w_j, e_tilde_j = data[0].w, data[0].e_tilde
             C_j = self.controller_sum(theta_j)
             cost = lambda theta: self.whitened_cost(theta, C_j, w_j, e_tilde_j)  # noqa: E731
         J_j = cost(theta_j)
-        alpha = 1.0
-        for _ in range(halvings + 1):
-            candidate = theta_j + alpha * (theta_new - theta_j)
+        for i, candidate in enumerate(candidates):
             if cost(candidate) <= J_j:
-                return candidate, alpha
-            alpha *= 0.5
+                return candidate, 0.5**i
         return theta_j.copy(), 0.0
+
+    def _unpredicted_end(self, thetas: list[np.ndarray], n: int) -> int:
+        """Samples at the end of a window of n that the data cannot predict for these thetas: B(theta)^-1
+        runs backward from beyond the window, where w = S P r is not measured, so the last samples of
+        C_ff(theta) w carry the unknown future of w until its anti-stable part has decayed to
+        ``PREACTUATION_TAIL`` (the slowest such pole over the thetas); at most half the window."""
+        if not self.basis.is_rational:
+            return 0
+        poles = [inv.poles for theta in thetas
+                 if (inv := _formed(lambda t=theta: self.basis.inverse_denominator(t))) is not None]
+        return min(_tail_samples(np.concatenate(poles) if poles else np.zeros(0), PREACTUATION_TAIL), n // 2)
+
+    def latest_trial_cost(self, theta_j, latest: TrialData, earlier: TrialData,
+                          valid: int | None = None) -> Callable[[np.ndarray], float]:
+        """The cost estimate of ``_checked_step`` from the latest trial (taken at theta_j) and an earlier
+        one (at theta_k): theta -> ||e_hat_j(theta)||_W^2 - nu(theta), inf where C(theta) cannot be formed.
+
+        The latest trial's predicted error is e_hat_j(theta) = e_0(theta) - H(theta) n_j, with e_0 the
+        noise-free error, n_j = S v_j the noise of the measured error and H(theta) = C(theta) / C_j
+        (module doc), so E ||e_hat_j||^2 = ||e_0||^2 + nu(theta) with nu = n int |H|^2 Phi_n dw / 2pi over
+        n samples of stationary noise of spectrum Phi_n (times the mean of W for a per-sample weight).
+        Phi_n is not known (S contains the plant), but the two trials' predictions at theta_j differ by
+        noise alone (e_0(theta_j) cancels),
+
+            d = e_j - e_hat_k(theta_j) = -n_j + G n_k,   G = C_j / C_k,   E |D(w)|^2 = n Phi_n (1 + |G|^2),
+
+        so nu(theta) = sum_f |H(w_f)|^2 Phi_f / M with Phi_f = |D_f|^2 / (n (1 + |G(w_f)|^2)) from an
+        M-point DFT D of the n compared samples of d (M >= 2N, zero padded; Parseval: nu = ||d||^2 when
+        H = 1 and G = 0). d is Hann-tapered (its periodogram rescaled by n / sum taper^2): |G| spans
+        decades where C_k differs much from C_j, and the untapered periodogram's leakage from those bands
+        then dominates the others (measured: stage 1 of the random family at a floor of 1e-10, nu at
+        theta_j 6.8 for a true 4.6 oracle costs; tapered 4.9, and nu(theta) - nu(theta_j) to 0.1 %).
+        nu estimates the expected noise energy, not its realisation: the difference of the estimates at
+        theta and theta_j scatters with (|H|^2 - 1) only, which is small for the steps the check
+        compares. Unlike the cross product of averaged earlier trials, no older trial's C_k enters the
+        theta-dependent part (where C_k differs much from C(theta), that cross product's noise swamps
+        the cost: -1339x for a true 48x on the stage above). Neglected: the window's edges in nu (the
+        response of H's slow roots to noise before the window).
+
+        Only the first ``valid`` samples are compared (``_unpredicted_end``): B(theta)^-1 runs backward
+        from beyond the window, where w is not measured, and there the prediction is off without any
+        noise (same stage: 27x predicted for a true 1.26x, all of it in the last 10 % of the window).
+
+        Parameters
+        ----------
+        theta_j : numpy.ndarray
+            Parameters of the latest trial, shape (n_params,).
+        latest : TrialData
+            The latest trial's data (taken at theta_j).
+        earlier : TrialData
+            Another trial of the task with feedforward (independent noise).
+        valid : int, optional
+            Compare only the first ``valid`` samples (``_unpredicted_end``); the whole window by default.
+
+        Returns
+        -------
+        callable
+            theta -> estimated noise-free cost, m^2 (weighted); inf where C(theta) cannot be formed or
+            B(theta) inverted.
+        """
+        n = latest.e.size
+        valid = n if valid is None else int(valid)
+        m = 1 << int(np.ceil(np.log2(2 * n)))
+        z = np.exp(2j * np.pi * np.arange(m) / m)
+        C_j = self.controller_sum(theta_j)
+        C_k = _formed(lambda: self.controller_sum(earlier.theta))
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            d = (latest.e - (earlier.e_tilde - self.basis.apply(theta_j, earlier.w)))[:valid]
+            gain = np.abs(_ratio_response(C_j, C_k, z)) ** 2 if C_k is not None else np.full(m, np.inf)
+            taper = np.sin(np.pi * (np.arange(valid) + 0.5) / valid) ** 2  # Hann: |G| spans decades
+            periodogram = np.abs(np.fft.fft(taper * d, m)) ** 2 * (valid / np.sum(taper**2))
+            spectrum = periodogram / (1.0 + gain) / m  # Phi_n / M at the DFT frequencies
+        spectrum = np.where(np.isfinite(spectrum), spectrum, 0.0)
+        weight = np.broadcast_to(np.asarray(self.weight, dtype=float), (n,))[:valid]
+        mean_weight = float(np.mean(weight))
+
+        def cost(theta: np.ndarray) -> float:
+            C = _formed(lambda: self.controller_sum(theta))
+            if C is None or not _invertible(self.basis, theta):
+                return np.inf
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                nu = float(np.sum(np.abs(_ratio_response(C, C_j, z)) ** 2 * spectrum))
+                e_hat = (latest.e_tilde - self.basis.apply(theta, latest.w))[:valid]
+                J = float(np.sum(weight * e_hat**2)) - mean_weight * nu
+            return J if np.isfinite(J) else np.inf
+
+        return cost
 
     def whitened_cost(self, theta, C_j: ZpkFilter, w_j, e_tilde_j) -> float:
         """||(C_j / C(theta)) (e_tilde_j - C_ff(theta) w_j)||_W^2 for the data of one trial taken with
@@ -716,6 +802,13 @@ def _cut_tail(poles: np.ndarray, lead_in: int) -> float:
     return float((1.0 / np.min(outside)) ** lead_in) if outside.size else 0.0
 
 
+def _tail_samples(poles: np.ndarray, tail: float) -> int:
+    """Samples until the anti-stable part of a filter with these poles (in z) has decayed to ``tail``
+    (relative): log(tail) / log(1 / |p|) for the slowest pole outside the unit circle (0 without one)."""
+    outside = np.abs(poles[np.abs(poles) > 1])
+    return int(np.ceil(np.log(tail) / -np.log(np.min(outside)))) if outside.size else 0
+
+
 def _denominator_of_poles(basis: Rational, poles: np.ndarray) -> np.ndarray | None:
     """theta_B whose B(theta)^-1 has the given poles (z = 1/(1 - tau xi)), constant term 1; None when
     that B needs a power of xi the basis lacks."""
@@ -744,6 +837,13 @@ def _formed(build: Callable[[], T]) -> T | None:
 def _invertible(basis: Rational, theta: np.ndarray) -> bool:
     """True when B(theta) has no root on the unit circle."""
     return _formed(lambda: basis.inverse_denominator(theta)) is not None
+
+
+def _ratio_response(num: ZpkFilter, den: ZpkFilter, z: np.ndarray) -> np.ndarray:
+    """num(z) / den(z) with the roots the two share cancelled first (e.g. the controller's integrator,
+    whose pole at z = 1 would give inf / inf)."""
+    zeros, poles = _cancel_common(np.concatenate([num.zeros, den.poles]), np.concatenate([num.poles, den.zeros]))
+    return ZpkFilter(zeros, poles, num.gain / den.gain, num.delay - den.delay).freqresp(z)
 
 
 def _cancel_common(a: np.ndarray, b: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
