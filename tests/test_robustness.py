@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import learners
 from experiments import robustness as R
 
 #: Stages with short trials (N < 1000): 1 (non-collocated, one mode), 10 (collocated, three modes),
@@ -50,9 +51,38 @@ def test_rational_iv_holds_on_random_stages_slow(stage):
     _check("IV-optimal rational", stage, 0.0, 1.1)
 
 
+def test_step_check_refuses_noise_driven_rises():
+    """Stage 1 at a floor 4x the rational oracle: the step check's former estimate (cross product of
+    halves of the averaged trials) accepted a step 1.65 -> 48x at trial 5 (estimated -1339x)."""
+    _check("IV rational", 1, 1e-10, 2.0)
+
+
+def test_step_check_cost_tracks_the_noise_free_cost_along_a_step():
+    """The estimate the step check compares (``IVFeedforward.latest_trial_cost``) against the noise-free
+    cost of the same samples, along the step of plain rational IV's third update on stage 1 at a floor
+    4x the oracle: its changes from theta_j follow the true ones to within the noise floor N sigma^2
+    (measured: at most 0.56 of it, where |C(theta)/C_j| reaches 3.4; the former estimate was off by about
+    100 floors there)."""
+    clean, env = R._envs(1, "rational", 1e-10)
+    agent = R.LEARNERS["IV rational"][2](env, None)
+    learners.run(env, agent, 3, seed=0)
+    data = [d for d in agent._data if not d.feedback_only]
+    theta_j, theta_next = data[-1].theta, agent.theta
+    candidates = [theta_j + 0.5**i * (theta_next - theta_j) for i in range(5)]
+    n = data[-1].e.size
+    valid = n - agent._unpredicted_end([theta_j, data[-2].theta, *candidates], n)
+    assert valid >= n // 2
+    estimate = agent.latest_trial_cost(theta_j, data[-1], data[-2], valid)
+    true = lambda theta: float(np.sum(np.asarray(clean.step(theta)[0]["e"])[:valid] ** 2))  # noqa: E731
+    floor = n * env.unwrapped.noise_std**2
+    oracle = R.stage_oracle(1, "rational")
+    assert floor > 2 * oracle  # the regime where the former estimate failed
+    for theta in candidates:
+        error = (estimate(theta) - estimate(theta_j)) - (true(theta) - true(theta_j))
+        assert abs(error) <= floor, (error / oracle, floor / oracle)
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known (docs/robustness.md): at a noise floor of 4x the oracle the "
-                   "polished IV-optimal step can rise 6x before the trial-level safeguard undoes it")
 def test_iv_optimal_rational_does_not_rise_at_a_noise_floor_above_the_oracle():
     _check("IV-optimal rational", 1, 1e-10, 2.0)
 
