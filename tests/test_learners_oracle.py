@@ -159,32 +159,53 @@ def test_oracle_finds_an_inverse_in_the_basis(basis, b, expected):
     np.testing.assert_allclose(theta, expected, rtol=1e-6, atol=1e-12)
 
 
-def _two_resonance_task():
-    """A task whose cost over the rational basis xi^2 / (1 + b xi^2) has several local minima: the
-    target is the sum of a strong 5 Hz and a weak 50 Hz resonance, G = 1. The fixed starts (SM, extended
-    FIR, polynomial) end in a basin near b < 0; the global minimum lies at 5 Hz."""
+def _two_resonance_task(resonances=((5.0, 5.0), (1.0, 50.0))):
+    """A task whose cost over the rational basis xi^2 / (1 + b xi^2) has several local minima: the target
+    is a sum of undamped resonances (amplitude, Hz), G = 1. Returns the oracle module, the task's
+    prediction and its global minimum (J, theta), found by a dense scan of b (the numerator is then
+    linear) and a Levenberg-Marquardt polish."""
     import importlib
 
     from learners.iv import IDENTITY
     from learners.nls import Prediction
     from ratff_gym.references import Move, fourth_order_reference
 
+    oracle_module = importlib.import_module("learners.oracle")
     basis = Rational(numerator=(2,), denominator=(2,)).bind(1e-3)
     r = fourth_order_reference(Move(0.1, 0.5, 10, 500, 5e4), 1e-3, pre=200, post=400)
-    resonance = lambda a, hz: basis.apply(np.array([a, 1 / (2 * np.pi * hz) ** 2]), r)  # noqa: E731
-    target = resonance(5.0, 5.0) + resonance(1.0, 50.0)
-    return importlib.import_module("learners.oracle"), Prediction(basis, IDENTITY, r, target, np.zeros_like(r))
-
-
-def test_oracle_restarts_leave_a_worse_local_minimum():
-    oracle_module, pred = _two_resonance_task()
-    # the global minimum, by a dense scan of b (the numerator is then linear) and a polish
+    target = sum(basis.apply(np.array([a, 1 / (2 * np.pi * hz) ** 2]), r) for a, hz in resonances)
+    pred = Prediction(basis, IDENTITY, r, target, np.zeros_like(r))
     grid = np.geomspace(1 / (2 * np.pi * 300) ** 2, 1 / (2 * np.pi * 0.5) ** 2, 600)
     scan = min((pred.cost(oracle_module._numerator_fit(pred, np.array([g]))), g) for g in grid)
     best_scan, _ = learners.nls.levenberg_marquardt(pred, oracle_module._numerator_fit(pred, np.array([scan[1]])))
-    J_global = pred.cost(best_scan)
+    return oracle_module, pred, (pred.cost(best_scan), best_scan)
+
+
+def _hz(theta) -> float:
+    """The resonance frequency (Hz) of the denominator 1 + b xi^2 of theta = [a, b], b > 0."""
+    return float(np.sqrt(1 / theta[1]) / (2 * np.pi))
+
+
+def test_oracle_restarts_leave_a_worse_local_minimum():
+    """A strong 5 Hz and a weak 50 Hz resonance: the fixed starts (SM, extended FIR, polynomial) end in a
+    basin near b < 0; the global minimum lies at 5 Hz, and the oracle finds it."""
+    oracle_module, pred, (J_global, _) = _two_resonance_task()
     fixed_only = oracle_module.best_theta(pred, starts=0, grid_starts=0, denominator_starts=0)[1]
     assert fixed_only > 10 * J_global  # the trap is real: the fixed starts alone miss the better basin
     theta, J = oracle_module.best_theta(pred)
     assert J <= (1 + 1e-6) * J_global
-    assert np.sqrt(1 / theta[1]) / (2 * np.pi) == pytest.approx(5.0, rel=0.02)
+    assert _hz(theta) == pytest.approx(5.0, rel=0.02)
+
+
+def test_oracle_random_restarts_alone_leave_a_worse_local_minimum():
+    """The restarts around the best result (steps 3 and 4 of ``learners.oracle``), the denominator grid
+    switched off: a 5 Hz and a 1.3x stronger 2.5 Hz resonance, whose fixed starts end near b < 0 at 4.5x
+    the global minimum (2.5 Hz). The restarts reach the global minimum (measured with seeds 0-7: every
+    one; the perturbed restarts alone: 2 of seeds 0-3, the denominator restarts alone: 4 of 4)."""
+    oracle_module, pred, (J_global, theta_global) = _two_resonance_task(((1.0, 5.0), (1.3, 2.5)))
+    assert _hz(theta_global) == pytest.approx(2.5, rel=0.02)
+    fixed_only = oracle_module.best_theta(pred, starts=0, grid_starts=0, denominator_starts=0)[1]
+    assert fixed_only > 2 * J_global
+    theta, J = oracle_module.best_theta(pred, grid_starts=0)
+    assert J <= (1 + 1e-6) * J_global
+    assert _hz(theta) == pytest.approx(2.5, rel=0.02)
