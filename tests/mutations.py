@@ -48,11 +48,15 @@ MUTATIONS = (
     Mutation("iv-window-ignored", "learners/iv.py",  # every trial of the task averaged
              "self._data = self._data[-self.average :]", "self._data = self._data",
              ("tests/test_learners_iv_safeguards.py::test_averaging_window_has_the_length_average_says",
-              "tests/test_learners_iv_safeguards.py::test_averaging_lowers_the_variance_of_the_estimate")),
+              "tests/test_learners_iv_safeguards.py::test_averaging_lowers_the_variance_of_the_estimate",
+              "tests/test_learners_iv_safeguards.py::"
+              "test_averaging_lowers_the_variance_on_random_stages_where_steps_are_accepted")),
     Mutation("iv-no-averaging", "learners/iv.py",  # only the current trial's w, e_tilde
              "w, e_tilde = self._mean_data(used)", "w, e_tilde = self._mean_data([trial])",
              ("tests/test_learners_iv_safeguards.py::test_averaging_window_has_the_length_average_says",
-              "tests/test_learners_iv_safeguards.py::test_averaging_lowers_the_variance_of_the_estimate")),
+              "tests/test_learners_iv_safeguards.py::test_averaging_lowers_the_variance_of_the_estimate",
+              "tests/test_learners_iv_safeguards.py::"
+              "test_averaging_lowers_the_variance_on_random_stages_where_steps_are_accepted")),
     Mutation("sm-wdf-sign", "learners/nls.py",  # penalises ||f + f_j|| instead of ||f - f_j||
              "np.hstack([self.psi_a_r, -psi_b_f, self.f_prev[:, None]])",
              "np.hstack([self.psi_a_r, psi_b_f, -self.f_prev[:, None]])",

@@ -58,12 +58,15 @@ def test_averaging_window_has_the_length_average_says():
     assert rec3["averaged_trials"] == 3 and not np.allclose(three, full, rtol=1e-9)
 
 
-def _estimates(average: int, seeds=range(6), trials: int = 6, noise: float = 1e-7) -> np.ndarray:
+def _estimates(average: int, make_env=lambda s: wafer_env("polynomial", s), noise: float = 1e-7, seeds=range(6),
+               trials: int = 6) -> np.ndarray:
     """Procedure 2's estimate (``record["estimate"]``, before any safeguard) after ``trials`` trials
-    all run at the same theta (the noise-free IV fixed point), one row per noise seed."""
-    env = wafer_env("polynomial", 0.0)
+    all run at the same theta (the noise-free IV fixed point), one row per noise seed, relative to that
+    theta. ``make_env(noise_std)`` builds the env (polynomial basis)."""
+    env = make_env(0.0)
+    env.reset(seed=0)
     fixed = learners.run(env, learners.IVFeedforward.for_env(env), 3, seed=0)[-1]["theta"]
-    noisy = wafer_env("polynomial", noise)
+    noisy = make_env(noise)
     rows = []
     for s in seeds:
         agent = learners.IVFeedforward.for_env(noisy, average=average)
@@ -77,6 +80,28 @@ def test_averaging_lowers_the_variance_of_the_estimate():
     six trials must give a clearly smaller spread over noise seeds than using each trial's data alone
     (about 1/6 of the variance in theory; at least a factor 2 asked)."""
     averaged, single = _estimates(10), _estimates(1)
+    var_avg, var_single = averaged.var(axis=0, ddof=1), single.var(axis=0, ddof=1)
+    assert np.sum(var_avg) < 0.5 * np.sum(var_single), (var_avg, var_single)
+
+
+@pytest.mark.parametrize("stage", [0, 1])
+def test_averaging_lowers_the_variance_on_random_stages_where_steps_are_accepted(stage):
+    """As above on stages of the random family, at a noise floor (N sigma^2 = 1e-8 x the feedback-only
+    cost) where a real run's step check accepts steps after trial 2, so the estimate's variance reaches
+    the applied theta. Measured variance ratios (averaged / single): stage 0: 0.37, stage 1: 0.079
+    (the same at a floor of 1e-10)."""
+    from experiments.robustness import noise_std
+
+    def make_env(sigma):
+        return gym.make(WAFER_ID, stage="random", plant_seed=stage, basis=Polynomial(), noise_std=sigma)
+
+    clean = make_env(0.0)
+    clean.reset(seed=0)
+    noise = noise_std(clean, 1e-8)
+    noisy = make_env(noise)
+    steps = [r.get("step", 0.0) for r in learners.run(noisy, learners.IVFeedforward.for_env(noisy), 5, seed=0)[2:]]
+    assert max(steps) > 0, steps  # the step check lets the estimate through
+    averaged, single = _estimates(10, make_env, noise), _estimates(1, make_env, noise)
     var_avg, var_single = averaged.var(axis=0, ddof=1), single.var(axis=0, ddof=1)
     assert np.sum(var_avg) < 0.5 * np.sum(var_single), (var_avg, var_single)
 
