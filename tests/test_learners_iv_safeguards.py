@@ -114,15 +114,15 @@ def test_a_diverged_trial_neither_poisons_nor_slows_the_next_update():
     for optimal in (False, True):
         env = gym.make(WAFER_ID, basis=Rational(), noise_std=1e-8, stable_inversion=False)
         agent = learners.IVFeedforward.for_env(env, optimal=optimal, theta0=theta_opt)
-        start = time.perf_counter()
+        start = time.process_time()  # CPU time: a loaded machine's share of the cores does not count
         records = learners.run(env, agent, 4, seed=0)
-        wall = time.perf_counter() - start
+        cpu = time.process_time() - start
         cost = [r["normalized_cost"] for r in records]
         assert cost[0] > 1e6  # the start diverged
         assert "diverged" in records[0]["status"]
         assert all(c <= 1.001 for c in cost[1:]), cost  # never (noticeably) worse than feedback-only again
         assert cost[-1] < cost[1]  # and it learns
-        assert wall < 60, wall
+        assert cpu < 30, cpu  # 0.6 s (IV) and 2.4 s (IV-optimal) of CPU; a poisoned update took 11.5 s
 
 
 def test_polynomial_env_with_diverged_start_recovers():
