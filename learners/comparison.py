@@ -17,9 +17,18 @@ def _basis_signature(basis) -> tuple:
     return (type(basis).__name__, getattr(basis, "n_samples", None))
 
 
+def _same_controller(a, b, Ts: float) -> bool:
+    """Whether two discrete controllers have the same frequency response (to 1e-9 relative) on a grid of
+    64 frequencies up to Nyquist: realisations of one controller may differ, its response may not."""
+    w = np.geomspace(1e-3, 1.0, 64) * np.pi / Ts
+    ha = np.asarray(a(np.exp(1j * w * Ts))).ravel()
+    hb = np.asarray(b(np.exp(1j * w * Ts))).ravel()
+    return bool(np.all(np.abs(ha - hb) <= 1e-9 * np.maximum(np.abs(ha), np.abs(hb))))
+
+
 def check_agent_matches_env(agent, env) -> None:
     """Raise ValueError when ``agent`` was built for another env than ``env``: a different number of
-    parameters, sample time Ts, basis (powers, tau) or trial length N. Attributes the agent does not
+    parameters, sample time Ts, basis (powers, tau), feedback controller or trial length N. Attributes the agent does not
     have are not checked (a learner without a model of the env, e.g. a random search, matches any).
 
     Parameters
@@ -50,6 +59,11 @@ def check_agent_matches_env(agent, env) -> None:
         if _basis_signature(basis) != _basis_signature(env_basis):
             raise ValueError(f"{name} learns with basis {basis!r} but this env applies {env_basis!r} "
                              f"(powers or tau differ); {remedy}")
+    controller, env_controller = getattr(agent, "controller", None), getattr(u, "controller", None)
+    if controller is not None and env_controller is not None and env_ts is not None:
+        if not _same_controller(controller, env_controller, float(env_ts)):
+            raise ValueError(f"{name} was built for another feedback controller than this env's (their "
+                             f"frequency responses differ); {remedy}")
     n_samples = getattr(agent, "n_samples", None)
     if n_samples is not None and getattr(u, "N", None) is not None and int(n_samples) != int(u.N):
         raise ValueError(f"{name} learns from trials of N = {n_samples} samples but this env's trials have "

@@ -143,6 +143,7 @@ class IVFeedforward(Agent):
             raise ValueError("IVFeedforward needs a Polynomial or Rational basis")
         self.basis = basis.bind(Ts)
         self.Ts = float(Ts)
+        self.controller = controller  # the known feedback controller (python-control), as the env has it
         self.controller_filter = zpk_of(controller, name="controller")
         self.optimal, self.method = bool(optimal), method
         if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
@@ -178,7 +179,9 @@ class IVFeedforward(Agent):
             The learner.
         """
         u = env.unwrapped
-        return cls(u.basis, u.controller, u.Ts, weight=u.weight, **options)
+        learner = cls(u.basis, u.controller, u.Ts, weight=u.weight, **options)
+        learner.n_samples = int(u.N)  # trials of another length are refused, also when fed by hand
+        return learner
 
     def _on_reset(self) -> None:
         self._data: list[TrialData] = []

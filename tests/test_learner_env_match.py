@@ -108,3 +108,22 @@ def test_a_cmaes_with_another_number_of_parameters_is_refused(wafer):
     agent = BlackBoxAgent.for_env(FlexibleStageEnv(basis=Polynomial(powers=(1, 2, 3))))
     with pytest.raises(ValueError, match="parameters"):
         run(wafer, agent, 1)
+
+
+def test_a_learner_for_another_controller_is_refused(wafer):
+    """The non-collocated stage shares the wafer stage's Ts, N and basis but not its controller: an IV
+    learner filters its data with the controller it was built for, so it must not run there."""
+    noncollocated = FlexibleStageEnv(stage="noncollocated", basis=Polynomial())
+    assert noncollocated.Ts == wafer.Ts and noncollocated.N == wafer.N
+    with pytest.raises(ValueError, match="controller"):
+        run(noncollocated, IVFeedforward.for_env(wafer), 1)
+    rebuilt = IVFeedforward(Polynomial(), noncollocated.controller, noncollocated.Ts)  # the same controller
+    assert len(run(noncollocated, rebuilt, 1)) == 1
+
+
+def test_for_env_fixes_the_trial_length_before_the_first_observation(wafer):
+    agent = IVFeedforward.for_env(wafer)
+    assert agent.n_samples == wafer.N
+    obs = {"r": np.zeros(wafer.N + 1), "e": np.zeros(wafer.N + 1), "y": np.zeros(wafer.N + 1)}
+    with pytest.raises(ValueError, match="samples"):
+        agent.observe(obs, 0.0, True, False, {"theta": np.zeros(agent.n_params)})
