@@ -28,8 +28,9 @@ def _same_controller(a, b, Ts: float) -> bool:
 
 def check_agent_matches_env(agent, env) -> None:
     """Raise ValueError when ``agent`` was built for another env than ``env``: a different number of
-    parameters, sample time Ts, basis (powers, tau), feedback controller or trial length N. Attributes the agent does not
-    have are not checked (a learner without a model of the env, e.g. a random search, matches any).
+    parameters, sample time Ts, basis (powers, tau), feedback controller or trial length N. Attributes the
+    agent does not have are not checked (a learner without a model of the env, e.g. a random search,
+    matches any).
 
     Parameters
     ----------
