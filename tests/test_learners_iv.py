@@ -291,9 +291,10 @@ def test_iv_holds_no_reference_to_the_true_plant(basis):
 
 @pytest.mark.parametrize("basis", BASIS_NAMES)
 def test_for_env_reads_only_the_public_attributes(basis):
-    """IVFeedforward.for_env reads controller, Ts, basis and weight from the env, nothing else."""
+    """IVFeedforward.for_env reads controller, Ts, basis, weight and the trial length N from the env,
+    nothing else."""
     read = attributes_read_by(learners.IVFeedforward.for_env, wafer_env(basis))
-    assert read == {"controller", "Ts", "basis", "weight"}
+    assert read == {"controller", "Ts", "basis", "weight", "N"}
 
 
 @pytest.fixture(scope="module")
