@@ -18,7 +18,13 @@ after trial 1, and exceptions. ``docs/robustness.md`` holds the table of the las
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
+import time
 import traceback
+from collections.abc import Sequence
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -28,6 +34,7 @@ import ratff_gym
 from ratff_gym import ENV_ID, plants
 from ratff_gym.conditions import BASES as COMPARED_BASES
 from ratff_gym.conditions import MODEL_ERROR_10_PERCENT
+from ratff_gym.files import atomic_write_text
 
 from .output import format_table, out_dir, save_figure, write_csv
 from .sweep import run_sweep
@@ -54,8 +61,18 @@ LEARNERS = {  # name: (basis kind, model-based, factory(env, model))
 }
 
 
-def model_error(stage_seed: int, seed: int) -> dict[str, float]:
-    """Mass, stiffness and damping factors of the model (each 1 +- MODEL_ERROR, signs drawn).
+def _check_size(size: float) -> float:
+    if isinstance(size, bool) or not isinstance(size, (int, float, np.floating, np.integer)) \
+            or not (np.isfinite(size) and 0 <= size < 1):
+        raise ValueError(f"size must be a relative model error in [0, 1), got {size!r}: use e.g. size=0.1 for 10 %")
+    return float(size)
+
+
+def model_error(stage_seed: int, seed: int, size: float = MODEL_ERROR) -> dict[str, float]:
+    """Mass, stiffness and damping factors of the model (each 1 +- size, signs drawn).
+
+    The signs depend only on ``stage_seed`` and ``seed``, so models of one cell with different sizes
+    err in the same directions.
 
     Parameters
     ----------
@@ -63,18 +80,21 @@ def model_error(stage_seed: int, seed: int) -> dict[str, float]:
         Seed of the random stage.
     seed : int
         Seed of the run; with ``stage_seed`` it draws the signs.
+    size : float
+        Relative size of each error, in [0, 1) (0.1 is 10 %; 0 gives the exact model).
 
     Returns
     -------
     dict
-        ``mass``, ``stiffness`` and ``damping`` -> factor on the true value (1.1 or 0.9).
+        ``mass``, ``stiffness`` and ``damping`` -> factor on the true value (1 + size or 1 - size).
     """
+    size = _check_size(size)
     rng = np.random.default_rng([stage_seed, seed, 0x30DE1])
     signs = rng.choice([-1.0, 1.0], size=3)
-    return dict(zip(("mass", "stiffness", "damping"), 1.0 + MODEL_ERROR * signs, strict=True))
+    return dict(zip(("mass", "stiffness", "damping"), 1.0 + size * signs, strict=True))
 
 
-def stage_model(stage_seed: int, seed: int):
+def stage_model(stage_seed: int, seed: int, size: float = MODEL_ERROR):
     """The model a model-based learner gets of random stage ``stage_seed``: its modal form with mass,
     stiffness and damping off by :func:`model_error` (python-control system).
 
@@ -84,13 +104,15 @@ def stage_model(stage_seed: int, seed: int):
         Seed of the random stage.
     seed : int
         Seed of the run (draws the signs of the errors).
+    size : float
+        Relative size of each error (0 gives the stage's own modal form, the exact model).
 
     Returns
     -------
     control.StateSpace or control.TransferFunction
         The wrong model of the plant.
     """
-    return plants.random_stage(stage_seed).modal.perturbed(**model_error(stage_seed, seed)).plant()
+    return plants.random_stage(stage_seed).modal.perturbed(**model_error(stage_seed, seed, size)).plant()
 
 
 def noise_std(env, relative: float) -> float:
@@ -121,7 +143,7 @@ def _envs(stage_seed: int, kind: str, relative: float):
     return clean, env
 
 
-def stage_oracle(stage_seed: int, kind: str) -> float:
+def stage_oracle(stage_seed: int, kind: str, cache: str | None = None) -> float:
     """The oracle cost of the basis ``kind`` on the stage's default task (nan for lifted).
 
     Parameters
@@ -130,6 +152,11 @@ def stage_oracle(stage_seed: int, kind: str) -> float:
         Seed of the random stage.
     kind : str
         A key of ``BASES``.
+    cache : str, optional
+        A folder of oracle costs (one ``KIND-SEED.json`` each) computed earlier by this function with the
+        same code: read from there if present, else computed and written there. The rational oracle
+        takes most of a model-based cell's time, and sweeps of other learners or model errors on the
+        same stages share it.
 
     Returns
     -------
@@ -138,11 +165,20 @@ def stage_oracle(stage_seed: int, kind: str) -> float:
     """
     if kind == "lifted":
         return np.nan
-    return float(learners.oracle(_envs(stage_seed, kind, 0.0)[0])[1])
+    path = None if cache is None else Path(cache) / f"{kind}-{int(stage_seed)}.json"
+    if path is not None and path.exists():
+        stored = json.loads(path.read_text())
+        if stored.get("stage") == int(stage_seed) and stored.get("kind") == kind:
+            return float(stored["oracle"])
+    value = float(learners.oracle(_envs(stage_seed, kind, 0.0)[0])[1])
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, json.dumps({"stage": int(stage_seed), "kind": kind, "oracle": value}))
+    return value
 
 
 def run_learner(name: str, stage_seed: int, relative: float, seed: int, trials: int = TRIALS,
-                oracle: float | None = None) -> dict:
+                oracle: float | None = None, model_error_size: float = MODEL_ERROR) -> dict:
     """One learner on one stage: noise-free costs of its applied thetas, and its oracle.
 
     Parameters
@@ -159,23 +195,27 @@ def run_learner(name: str, stage_seed: int, relative: float, seed: int, trials: 
         Trials of the model-based learners; the data-driven ones run at most ``JUDGE_TRIAL + 1``.
     oracle : float, optional
         The oracle cost (m^2) of the learner's basis, if known (else computed).
+    model_error_size : float
+        Relative size of the model's errors (:func:`model_error`; 0: the exact model).
 
     Returns
     -------
     dict
         ``costs`` (noise-free, m^2, per trial), ``oracle`` (m^2), ``feedback_cost`` (m^2), ``steps``,
-        ``measured`` (measured costs with the noise floor, m^2), ``N`` (samples) and ``n_params``.
+        ``measured`` (measured costs with the noise floor, m^2), ``N`` (samples), ``n_params`` and
+        ``seconds`` (wall time of the run, s).
     """
+    start = time.perf_counter()
     kind, model_based, factory = LEARNERS[name]
     clean, env = _envs(stage_seed, kind, relative)
-    model = stage_model(stage_seed, seed)
+    model = stage_model(stage_seed, seed, model_error_size)
     agent = factory(env, model)
     records = learners.run(env, agent, trials if model_based else min(trials, JUDGE_TRIAL + 1), seed=seed)
     costs = [float(clean.step(rec["theta"])[4]["cost"]) for rec in records]  # noise-free, applied theta
     return {"costs": costs, "oracle": stage_oracle(stage_seed, kind) if oracle is None else oracle,
             "feedback_cost": clean.feedback_cost, "steps": [rec.get("step", np.nan) for rec in records],
             "measured": [float(rec["cost"]) for rec in records],  # with the noise floor
-            "N": int(clean.N), "n_params": int(clean.basis.n_params)}
+            "N": int(clean.N), "n_params": int(clean.basis.n_params), "seconds": time.perf_counter() - start}
 
 
 def cell(c: dict) -> dict:
@@ -185,31 +225,43 @@ def cell(c: dict) -> dict:
     Parameters
     ----------
     c : dict
-        A cell of :func:`cells_for`: ``stage``, ``seed``, ``noise`` (relative levels), ``learners`` and ``trials``.
+        A cell of :func:`cells_for`: ``stage``, ``seed``, ``noise`` (relative levels), ``learners``, ``trials``
+        and optionally ``model_errors`` (relative sizes; default ``[MODEL_ERROR]``) and ``oracle_cache``
+        (a folder, see :func:`stage_oracle`). The data-driven
+        learners need no model and run at the first size only.
 
     Returns
     -------
     dict
-        ``stage``, ``seed``, ``info`` (the stage's description) and ``runs`` (per noise level the learners'
-        results of :func:`run_learner`, or their exceptions); ``error`` instead when the stage is refused.
+        ``stage``, ``seed``, ``info`` (the stage's description) and ``runs`` (per noise level and model
+        error the learners' results of :func:`run_learner`, or their exceptions; lifted ILC's carry the
+        rational oracle as ``rational_oracle`` when it was computed); ``error`` instead when the stage is
+        refused.
     """
     out = {"stage": c["stage"], "seed": c["seed"], "runs": []}
+    sizes = c.get("model_errors", [MODEL_ERROR])
     try:
         out["info"] = dict(plants.random_stage(c["stage"]).describe())
-        oracles = {kind: stage_oracle(c["stage"], kind) for kind in {LEARNERS[n][0] for n in c["learners"]}}
+        kinds = {LEARNERS[n][0] for n in c["learners"]} | ({"rational"} if c.get("rational_oracle") else set())
+        oracles = {kind: stage_oracle(c["stage"], kind, c.get("oracle_cache")) for kind in kinds}
     except Exception as exc:  # noqa: BLE001 (e.g. close_loop refusing the loop: counted, not hidden)
         out["error"] = f"{type(exc).__name__}: {exc}"
         return out
     for noise in c["noise"]:
-        learners_out = {}
-        for name in c["learners"]:
-            try:
-                learners_out[name] = run_learner(name, c["stage"], noise, c["seed"], c["trials"],
-                                                 oracles[LEARNERS[name][0]])
-            except Exception as exc:  # noqa: BLE001 (the sweep counts every exception)
-                learners_out[name] = {"exception": f"{type(exc).__name__}: {exc}",
-                                      "where": traceback.format_exc(limit=3)[-600:]}
-        out["runs"].append({"noise": noise, "learners": learners_out})
+        for i, size in enumerate(sizes):
+            learners_out = {}
+            for name in c["learners"]:
+                if i > 0 and not LEARNERS[name][1]:
+                    continue
+                try:
+                    learners_out[name] = run_learner(name, c["stage"], noise, c["seed"], c["trials"],
+                                                     oracles[LEARNERS[name][0]], size)
+                    if LEARNERS[name][0] == "lifted" and "rational" in oracles:
+                        learners_out[name]["rational_oracle"] = oracles["rational"]
+                except Exception as exc:  # noqa: BLE001 (the sweep counts every exception)
+                    learners_out[name] = {"exception": f"{type(exc).__name__}: {exc}",
+                                          "where": traceback.format_exc(limit=3)[-600:]}
+            out["runs"].append({"noise": noise, "model_error": float(size), "learners": learners_out})
     return out
 
 
@@ -345,8 +397,9 @@ FORMATS = {"within_1.1x": ".3f", "within_2x": ".3f", "median": ".3g", "worst": "
            "worse_than_fb": ".3f", "min_vs_oracle": ".4f", "reachable_1.1x": ".3f", "within_1.1x_of_reachable": ".3f"}
 
 
-def cells_for(stages, noise_levels=NOISE_LEVELS, seeds=(0,), names=tuple(LEARNERS), trials=TRIALS) -> list[dict]:
-    """Sweep cells: one per (stage, seed), each running ``names`` at every noise level.
+def cells_for(stages, noise_levels=NOISE_LEVELS, seeds=(0,), names=tuple(LEARNERS), trials=TRIALS,
+              model_errors: Sequence[float] | None = None) -> list[dict]:
+    """Sweep cells: one per (stage, seed), each running ``names`` at every noise level (and model error).
 
     Parameters
     ----------
@@ -360,14 +413,20 @@ def cells_for(stages, noise_levels=NOISE_LEVELS, seeds=(0,), names=tuple(LEARNER
         Keys of ``LEARNERS``.
     trials : int
         Trials per run of the model-based learners.
+    model_errors : sequence of float, optional
+        Relative sizes of the model errors (:func:`model_error`); None: ``MODEL_ERROR`` only. With lifted
+        ILC among ``names`` and given sizes, the cells also compute the rational oracle (lifted ILC's target).
 
     Returns
     -------
     list of dict
         The cells, each with a unique ``key``.
     """
+    extra = {}
+    if model_errors is not None:
+        extra = {"model_errors": [_check_size(e) for e in model_errors], "rational_oracle": "lifted ILC" in names}
     return [{"key": f"s{s}-r{k}", "stage": int(s), "noise": [float(n) for n in noise_levels], "seed": int(k),
-             "learners": list(names), "trials": int(trials)}
+             "learners": list(names), "trials": int(trials), **extra}
             for s in stages for k in seeds]
 
 
@@ -481,3 +540,235 @@ def _plot(rows: list[dict], path) -> None:
     fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)
+
+
+#: Model-based learners of :func:`model_based_main`, by default.
+MODEL_BASED = ("ILC polynomial", "ILC rational")
+#: Model errors of :func:`model_based_main` (issue 15's targets: exact, 2 % and 10 % models).
+MODEL_ERRORS = (0.0, 0.02, 0.1)
+#: Trials of :func:`model_based_main`: trial 0 (feedback only) ... trial 10.
+MODEL_BASED_TRIALS = 11
+#: The relative noise floor of :func:`model_based_main` by default.
+MODEL_BASED_NOISE = (1e-10,)
+
+
+def target(size: float) -> str:
+    """The property a model-based learner is held to with a model error of relative ``size``.
+
+    Exact model (0): within 1.05x the oracle of its basis by trial 3 (lifted ILC: below the rational
+    oracle by trial 3); up to 2 %: within 2x the oracle by trial 10; larger: no rise of more than 1.2x
+    between consecutive trials after trial 1.
+
+    Parameters
+    ----------
+    size : float
+        Relative model error.
+
+    Returns
+    -------
+    str
+        ``"1.05x by trial 3"``, ``"2x by trial 10"`` or ``"no rise > 1.2x"``.
+    """
+    if size == 0:
+        return "1.05x by trial 3"
+    return "2x by trial 10" if size <= 0.02 else "no rise > 1.2x"
+
+
+def model_based_metrics(run: dict, size: float) -> dict:
+    """Ratios of one model-based run and whether it meets :func:`target` (size).
+
+    Parameters
+    ----------
+    run : dict
+        A result of :func:`run_learner` (lifted ILC: with ``rational_oracle``).
+    size : float
+        Relative model error of the run.
+
+    Returns
+    -------
+    dict
+        ``ratio_final`` (trial 10, or the last, over the oracle; lifted ILC over the rational oracle),
+        ``ratio_3`` (trial 3), ``max_rise``, ``worse_than_feedback`` and ``meets`` (bool).
+    """
+    costs = np.asarray(run["costs"])
+    ref = run["oracle"] if np.isfinite(run["oracle"]) else run.get("rational_oracle", run["feedback_cost"])
+    ratio = costs / ref
+    base = learner_metrics(run, True)
+    r3, r10 = float(ratio[min(3, ratio.size - 1)]), float(ratio[min(10, ratio.size - 1)])
+    kind = target(size)
+    if kind == "1.05x by trial 3":
+        meets = r3 < 1.0 if not np.isfinite(run["oracle"]) else r3 <= 1.05
+    elif kind == "2x by trial 10":
+        meets = r10 <= 2.0
+    else:
+        meets = base["max_rise"] <= 1.2
+    return {"ratio_3": r3, "ratio_final": r10, "max_rise": base["max_rise"],
+            "worse_than_feedback": base["worse_than_feedback"], "meets": bool(meets)}
+
+
+MODEL_BASED_COLUMNS = ["learner", "model_error", "noise", "runs", "target", "meets", "median", "worst",
+                       "rise_gt_1.2", "worst_rise", "worse_than_fb", "exceptions", "seconds"]
+MODEL_BASED_FORMATS = {"model_error": ".3g", "noise": ".0e", "meets": ".3f", "median": ".3g", "worst": ".3g",
+                       "rise_gt_1.2": ".3f", "worst_rise": ".3g", "worse_than_fb": ".3f", "seconds": ".0f"}
+
+
+def model_based_summary(rows: list[dict]) -> tuple[list[dict], list[dict]]:
+    """Per (learner, model error, noise): the share meeting :func:`target`, median and worst trial-10 cost
+    over the oracle, the share with a rise > 1.2x after trial 1, the share worse than feedback-only after
+    trial 1, exceptions and the summed wall time; and every run that misses its target.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of :func:`flatten` (with ``model_error``; rows without it have ``MODEL_ERROR``).
+
+    Returns
+    -------
+    tuple of (list of dict, list of dict)
+        The summary rows (``MODEL_BASED_COLUMNS``) and the failures (learner, model error, noise, stage,
+        seed, ratios; exceptions with their message).
+    """
+    groups: dict[tuple, list] = {}
+    for r in rows:
+        for name, run in r.get("learners", {}).items():
+            if LEARNERS[name][1]:
+                groups.setdefault((name, r.get("model_error", MODEL_ERROR), r["noise"]), []).append((r, run))
+    summary, failures = [], []
+    for (name, size, noise), runs in sorted(groups.items(), key=lambda g: (list(LEARNERS).index(g[0][0]),
+                                                                            g[0][1], g[0][2])):
+        m = []
+        for r, run in runs:
+            where = {"learner": name, "model_error": size, "noise": noise, "stage": r["stage"], "seed": r["seed"]}
+            if "exception" in run:
+                failures.append({**where, "exception": run["exception"][:200]})
+                continue
+            x = model_based_metrics(run, size)
+            m.append(x)
+            if not x["meets"] or x["worse_than_feedback"]:
+                failures.append({**where, **x})
+        final = np.array([x["ratio_final"] for x in m]) if m else np.array([np.nan])
+        summary.append({
+            "learner": name, "model_error": size, "noise": noise, "runs": len(runs), "target": target(size),
+            "meets": float(np.mean([x["meets"] for x in m])) if m else np.nan,
+            "median": float(np.median(final)), "worst": float(np.max(final)),
+            "rise_gt_1.2": float(np.mean([x["max_rise"] > 1.2 for x in m])) if m else np.nan,
+            "worst_rise": float(np.max([x["max_rise"] for x in m])) if m else np.nan,
+            "worse_than_fb": float(np.mean([x["worse_than_feedback"] for x in m])) if m else np.nan,
+            "exceptions": len(runs) - len(m),
+            "seconds": float(sum(run.get("seconds", 0.0) for _, run in runs if "exception" not in run)),
+        })
+    return summary, failures
+
+
+def model_based_main(out: str = "results/robustness-model-based", stages: int = 100, first_stage: int = 0,
+                     model_errors: Sequence[float] = MODEL_ERRORS, noise_levels: Sequence[float] = MODEL_BASED_NOISE,
+                     names: Sequence[str] = MODEL_BASED, trials: int = MODEL_BASED_TRIALS, resume: bool = False,
+                     backend: str = "loky", jobs: int = 2, progress: bool = True,
+                     oracle_cache: str | None = None) -> str:
+    """The model-based learners on ``stages`` random stages at every model error and noise floor; writes
+    model_based.csv and model_based_failures.csv and returns the table (see :func:`model_based_summary`).
+
+    Parameters
+    ----------
+    out : str
+        Output folder (the cells go to its ``cells`` subfolder).
+    stages : int
+        Number of stages (plant seeds ``first_stage`` ... ``first_stage + stages - 1``).
+    first_stage : int
+        The first plant seed.
+    model_errors : sequence of float
+        Relative model errors (:func:`model_error`; 0: the exact model).
+    noise_levels : sequence of float
+        Relative noise floors (:func:`noise_std`).
+    names : sequence of str
+        Model-based keys of ``LEARNERS``.
+    trials : int
+        Trials per run, trial 0 (feedback only) included.
+    resume : bool
+        Continue an interrupted sweep in ``out``.
+    backend, jobs, progress : as in :func:`main`.
+    oracle_cache : str, optional
+        A folder of oracle costs shared between sweeps (:func:`stage_oracle`).
+
+    Returns
+    -------
+    str
+        The printed table, the wall time of the sweep and the runs that miss their target.
+
+    Raises
+    ------
+    ValueError
+        If a name is not a model-based learner of the sweep, or stages / trials are not positive.
+    """
+    bad = [n for n in names if n not in LEARNERS or not LEARNERS[n][1]]
+    if bad:
+        raise ValueError(f"names must be model-based learners, got {bad}; choose from "
+                         f"{[n for n in LEARNERS if LEARNERS[n][1]]}")
+    for label, value in (("stages", stages), ("trials", trials)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{label} must be a positive integer, got {value!r}")
+    start = time.perf_counter()
+    folder = out_dir(out)
+    cells = cells_for(range(first_stage, first_stage + stages), noise_levels, names=tuple(names), trials=trials,
+                      model_errors=model_errors)
+    if oracle_cache is not None:
+        cells = [{**c, "oracle_cache": str(oracle_cache)} for c in cells]
+    rows = run_sweep(cells, cell, folder / "cells", resume, backend, jobs, progress)
+    refused = [r for r in rows if "error" in r]
+    summary, failures = model_based_summary(flatten(rows))
+    write_csv(folder / "model_based.csv", summary)
+    write_csv(folder / "model_based_failures.csv", failures)
+    lines = [format_table(summary, MODEL_BASED_COLUMNS, MODEL_BASED_FORMATS),
+             f"\n{len(cells)} stages x {len(model_errors)} model errors x {len(noise_levels)} noise floors, "
+             f"{time.perf_counter() - start:.0f} s wall (seconds: summed run time per row)"]
+    if refused:
+        lines.append(f"{len(refused)} stages refused by the env: {[r['error'][:80] for r in refused]}")
+    for f in failures:
+        what = f.get("exception") or (f"trial 3 {f['ratio_3']:.3g}, trial 10 {f['ratio_final']:.3g}, "
+                                      f"rise {f['max_rise']:.3g}, worse than feedback {f['worse_than_feedback']}")
+        lines.append(f"miss: {f['learner']}, model error {f['model_error']:g}, noise {f['noise']:g}, "
+                     f"stage {f['stage']}: {what}")
+    return "\n".join(lines)
+
+
+def _cli(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python3 -m experiments.robustness", description=__doc__.splitlines()[0])
+    p.add_argument("--model-based", action="store_true",
+                   help="only the model-based learners, at each --model-errors size, with issue 15's targets")
+    p.add_argument("--model-errors", type=float, nargs="+", default=list(MODEL_ERRORS),
+                   help="(--model-based) relative model errors (default: %(default)s)")
+    p.add_argument("--noise", type=float, nargs="+", default=None,
+                   help="relative noise floors (default: 1e-10 with --model-based, else all of NOISE_LEVELS)")
+    p.add_argument("--learners", nargs="+", default=None, help="keys of LEARNERS (default: all, or "
+                   "with --model-based the polynomial and rational BasisILC)")
+    p.add_argument("--stages", type=int, default=None, help="number of stages (default: 100, or 200 without "
+                   "--model-based)")
+    p.add_argument("--first-stage", type=int, default=0, help="(--model-based) first plant seed")
+    p.add_argument("--trials", type=int, default=MODEL_BASED_TRIALS, help="(--model-based) trials incl. trial 0")
+    p.add_argument("--out", default=None, help="output folder")
+    p.add_argument("--oracle-cache", default=None, help="(--model-based) folder of oracle costs shared between "
+                   "sweeps on the same stages and code")
+    p.add_argument("--jobs", type=int, default=2, help="cells run at once")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    try:
+        if a.model_based:
+            text = model_based_main(a.out or "results/robustness-model-based", 100 if a.stages is None else a.stages,
+                                    a.first_stage, a.model_errors, a.noise or MODEL_BASED_NOISE,
+                                    tuple(a.learners or MODEL_BASED), a.trials, a.resume, jobs=a.jobs,
+                                    progress=not a.no_progress, oracle_cache=a.oracle_cache)
+        else:
+            if a.noise is not None:
+                raise ValueError("--noise is for --model-based; the full sweep runs every NOISE_LEVELS")
+            text = main(a.out or "results/robustness", resume=a.resume, jobs=a.jobs, progress=not a.no_progress,
+                        stages=a.stages, names=tuple(a.learners or LEARNERS))
+    except (ValueError, OSError) as exc:
+        print(f"robustness: error: {exc}", file=sys.stderr)
+        return 2
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(_cli())

@@ -3,6 +3,8 @@ sweep (``ratff experiment robustness``, docs/robustness.md) shows for it, so a r
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -79,3 +81,66 @@ def test_summary_counts_exceptions_and_runs():
     summary = {s["learner"]: s for s in R.summarise(rows)}
     assert summary["IV polynomial"]["exceptions"] == 1 and summary["IV rational"]["within_1.1x"] == 1.0
     assert np.isfinite(summary["IV rational"]["median"])
+
+
+# ---------------------------------------------------------------------- model-based ILC at several model errors
+#: Stages with short trials (N < 1000) for the model-based targets of issue 15 (``R.target``): 0, 1
+#: (non-collocated, one mode) and 7 (non-collocated).
+ILC_STAGES = (0, 1, 7)
+#: (stage, model error) where rational ILC met its target in the model-based sweep (docs/robustness.md):
+#: measured trial 3 at 1.013 (stage 2) and 1.002 (3) with an exact model, trial 10 at 1.001 (2) and 1.000
+#: (6) with a 2 % model, largest rise 0.99 (2) and 0.93 (7) with a 10 % model.
+RATIONAL_CASES = ((2, 0.0), (3, 0.0), (2, 0.02), (6, 0.02), (2, 0.1), (7, 0.1))
+
+
+@functools.cache
+def _model_based(name: str, stage: int, size: float) -> dict:
+    run = R.run_learner(name, stage, 1e-10, seed=0, trials=R.MODEL_BASED_TRIALS, model_error_size=size)
+    return R.model_based_metrics(run, size)
+
+
+@pytest.mark.parametrize("stage", ILC_STAGES)
+@pytest.mark.parametrize("size", R.MODEL_ERRORS)
+def test_polynomial_ilc_meets_the_model_error_targets_on_random_stages(stage, size):
+    m = _model_based("ILC polynomial", stage, size)
+    assert m["meets"] and not m["worse_than_feedback"] and m["max_rise"] <= 1.2, (stage, size, m)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("stage", "size"), RATIONAL_CASES)
+def test_rational_ilc_meets_the_model_error_targets_on_random_stages(stage, size):
+    m = _model_based("ILC rational", stage, size)
+    assert m["meets"] and not m["worse_than_feedback"] and m["max_rise"] <= 1.2, (stage, size, m)
+
+
+def test_model_error_size_sets_the_model_and_zero_is_exact():
+    exact = R.model_error(3, 0, 0.0)
+    assert exact == {"mass": 1.0, "stiffness": 1.0, "damping": 1.0}
+    two, ten = R.model_error(3, 0, 0.02), R.model_error(3, 0, 0.1)
+    assert {k: np.sign(v - 1) for k, v in two.items()} == {k: np.sign(v - 1) for k, v in ten.items()}
+    assert R.model_error(3, 0) == ten  # the sweep's default is 10 %
+    with pytest.raises(ValueError, match="size"):
+        R.model_error(3, 0, 1.5)
+
+
+def test_model_based_targets_and_metrics():
+    assert [R.target(e) for e in (0.0, 0.02, 0.1)] == ["1.05x by trial 3", "2x by trial 10", "no rise > 1.2x"]
+    run = {"costs": [100.0, 3.0, 1.5, 1.04, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.9], "oracle": 1.0, "feedback_cost": 100.0}
+    assert R.model_based_metrics(run, 0.0)["meets"]
+    assert R.model_based_metrics(run, 0.02)["meets"] and not R.model_based_metrics(run, 0.1)["meets"]  # 1.9x rise
+    run["costs"][10] = 2.1
+    assert not R.model_based_metrics(run, 0.02)["meets"]
+    lifted = {"costs": [100.0, 3.0, 1.5, 0.9], "oracle": np.nan, "rational_oracle": 1.0, "feedback_cost": 100.0}
+    assert R.model_based_metrics(lifted, 0.0)["meets"]  # below the rational oracle by trial 3
+    rows = [{"stage": 0, "seed": 0, "noise": 1e-10, "model_error": 0.02,
+             "learners": {"ILC rational": run, "ILC polynomial": {"exception": "ValueError: x"}}}]
+    summary, failures = R.model_based_summary(rows)
+    by = {s["learner"]: s for s in summary}
+    assert by["ILC rational"]["meets"] == 0.0 and by["ILC polynomial"]["exceptions"] == 1
+    assert {f["learner"] for f in failures} == {"ILC rational", "ILC polynomial"}
+
+
+def test_stage_oracle_cache_round_trip(tmp_path):
+    value = R.stage_oracle(18, "polynomial", str(tmp_path))
+    assert (tmp_path / "polynomial-18.json").exists()
+    assert R.stage_oracle(18, "polynomial", str(tmp_path)) == value == R.stage_oracle(18, "polynomial")
