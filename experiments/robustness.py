@@ -14,6 +14,12 @@ its oracles. Per learner the summary gives the share of runs within 1.1x and 2x 
 5 (10 for the model-based learners), median and worst final/oracle, trials to 2x, the share whose cost
 rises more than 1.2x between consecutive trials after trial 1, the share ever worse than feedback-only
 after trial 1, and exceptions. ``docs/robustness.md`` holds the table of the last full run.
+
+``python3 -m experiments.robustness --model-based`` (:func:`model_based_main`) runs only the model-based
+learners, at several model-error sizes (0: the exact model, 2 %, 10 %; the signs drawn per cell as for
+the full sweep), for 11 trials, and holds them to the targets of issue 15 (:func:`target`): per learner
+and size the share meeting its target, median and worst trial-10 cost over the oracle, rises, crossings
+of feedback-only, exceptions and wall time.
 """
 
 from __future__ import annotations
@@ -708,9 +714,9 @@ def model_based_main(out: str = "results/robustness-model-based", stages: int = 
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{label} must be a positive integer, got {value!r}")
     start = time.perf_counter()
-    folder = out_dir(out)
     cells = cells_for(range(first_stage, first_stage + stages), noise_levels, names=tuple(names), trials=trials,
                       model_errors=model_errors)
+    folder = out_dir(out)
     if oracle_cache is not None:
         cells = [{**c, "oracle_cache": str(oracle_cache)} for c in cells]
     rows = run_sweep(cells, cell, folder / "cells", resume, backend, jobs, progress)

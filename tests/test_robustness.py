@@ -144,3 +144,12 @@ def test_stage_oracle_cache_round_trip(tmp_path):
     value = R.stage_oracle(18, "polynomial", str(tmp_path))
     assert (tmp_path / "polynomial-18.json").exists()
     assert R.stage_oracle(18, "polynomial", str(tmp_path)) == value == R.stage_oracle(18, "polynomial")
+
+
+def test_model_based_command_refuses_bad_arguments(capsys):
+    assert R._cli(["--model-based", "--stages", "0"]) == 2
+    assert "stages must be a positive integer" in capsys.readouterr().err
+    assert R._cli(["--model-based", "--learners", "IV rational"]) == 2
+    assert "model-based learners" in capsys.readouterr().err
+    assert R._cli(["--model-based", "--model-errors", "1.5"]) == 2
+    assert "size must be a relative model error" in capsys.readouterr().err
