@@ -291,6 +291,7 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
             raise ValueError(f"tol must be a positive number, got {tol!r}")
         self.trust_region = _check_trust_region(trust_region)
         self.basis = basis.bind(Ts)
+        self.controller = controller  # the known feedback controller (python-control), as the env has it
         self.model_loop = _model_loop(model, controller, Ts)
         self.optimal, self.prefilter = bool(optimal), bool(prefilter)
         self.max_iter, self.tol = int(max_iter), float(tol)
@@ -335,7 +336,9 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
         u = env.unwrapped
         if "we" not in options:
             options.setdefault("weight", u.weight)
-        return cls(u.basis, u.controller, u.Ts, model, **options)
+        learner = cls(u.basis, u.controller, u.Ts, model, **options)
+        learner.n_samples = int(u.N)  # trials of another length are refused, also when fed by hand
+        return learner
 
     def _on_reset(self) -> None:
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -452,6 +455,8 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
             if not (np.isfinite(value) and 0 < value < 1):
                 raise ValueError(f"{name} must be in (0, 1), got {value!r}")
         self.trust_region = _check_trust_region(trust_region)
+        self.controller = controller
+        self.n_samples = int(N)  # lifted ILC's free signal has the trial length
         self.model_loop = _model_loop(model, controller, Ts)
         self._scale = _max_gain(self.model_loop.SP)
         scale = float(np.max(self.weight)) * self._scale**2

@@ -7,7 +7,7 @@ import pytest
 
 from learners.comparison import check_agent_matches_env, run
 from learners.iv import IVFeedforward
-from ratff_gym.basis import Polynomial
+from ratff_gym.basis import FreeSignal, Polynomial
 from ratff_gym.env import FlexibleStageEnv
 
 
@@ -88,8 +88,6 @@ def test_an_ilc_for_the_wafer_stage_is_refused_on_the_bolder_env(make):
     """The issue's case: BasisILC built for the wafer env and run on the Bolder env ended at 1.0e4x
     feedback-only. Refused by run (Ts, or the free signal's length), and, once the learner has seen a
     trial of its env, by observe (trial length)."""
-    from ratff_gym.basis import FreeSignal
-
     basis = FreeSignal if make is _lifted_ilc else Polynomial
     wafer, bolder = FlexibleStageEnv(basis=basis()), FlexibleStageEnv(stage="bolder", basis=basis())
     agent = make(wafer)
@@ -119,6 +117,10 @@ def test_a_learner_for_another_controller_is_refused(wafer):
         run(noncollocated, IVFeedforward.for_env(wafer), 1)
     rebuilt = IVFeedforward(Polynomial(), noncollocated.controller, noncollocated.Ts)  # the same controller
     assert len(run(noncollocated, rebuilt, 1)) == 1
+    for make in (_basis_ilc, _lifted_ilc):  # a model-based learner forms SP_hat with its controller
+        basis = FreeSignal if make is _lifted_ilc else Polynomial
+        with pytest.raises(ValueError, match="controller"):
+            run(FlexibleStageEnv(stage="noncollocated", basis=basis()), make(FlexibleStageEnv(basis=basis())), 1)
 
 
 def test_for_env_fixes_the_trial_length_before_the_first_observation(wafer):
