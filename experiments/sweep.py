@@ -345,8 +345,9 @@ def _execute(todo: list[dict], fn, backend: str, jobs: int, address: str | None)
             future.cancel()
         if backend == "threading":
             executor.shutdown(wait=clean, cancel_futures=True)
-        else:
-            executor.shutdown(wait=clean, kill_workers=not clean)
+        else:  # after a failure the workers are killed, and waited for: while loky's manager thread still
+            # forks replacements, a child between fork and exec shares the output lock and holds it
+            executor.shutdown(wait=True, kill_workers=not clean)
 
 
 def _execute_ray(todo: list[dict], fn, jobs: int, address: str | None) -> Iterator[dict]:
