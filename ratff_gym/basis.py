@@ -74,7 +74,7 @@ def _powers(values, name: str, allow_empty: bool) -> tuple[int, ...]:
         raise ValueError(f"{name} powers must be <= {MAX_POWER}, got {list(out)}: xi^p has gain (2/tau)^p, "
                          "which leaves double precision far below that; use low powers")
     if not allow_empty and not out:
-        raise ValueError(f"{name} needs at least one power")
+        raise ValueError(f"{name} powers must hold at least one power, got {values!r}")
     if any(p < 0 for p in out) or len(set(out)) != len(out):
         raise ValueError(f"{name} powers must be distinct non-negative integers, got {list(values)}")
     if name == "denominator" and 0 in out:

@@ -258,6 +258,9 @@ class FlexibleStageEnv(gym.Env):
         """Rebuild this env on stage ``plant_seed`` of the random family (same arguments otherwise)."""
         if self.stage != "random":
             raise ValueError(f"reset option 'plant_seed' needs stage='random', this env has stage {self.stage!r}")
+        if isinstance(plant_seed, bool) or not isinstance(plant_seed, int | np.integer) or plant_seed < 0:
+            raise ValueError(f"reset option 'plant_seed' must be a non-negative integer, got {plant_seed!r} (leave "
+                             "the option out to keep the current stage)")
         kwargs = {**self._init_kwargs, "plant_seed": plant_seed}
         rng = self._np_random
         self.close()

@@ -116,3 +116,15 @@ def test_random_and_custom_envs_pickle_and_switch_after_unpickling():
     copy = pickle.loads(pickle.dumps(env))
     copy.reset(options={"plant_seed": 5})
     assert copy.stage_info == plants.random_stage(5).describe()
+
+
+def test_a_bad_plant_seed_in_reset_options_is_refused_and_the_env_stays_on_its_stage():
+    env = gym.make(ENV_ID, stage="random", plant_seed=3)
+    env.reset(seed=0)
+    before = dict(env.unwrapped.stage_info)
+    for bad in (None, -1, 1.5, "2", True):
+        with pytest.raises(ValueError, match="plant_seed"):
+            env.reset(options={"plant_seed": bad})
+    assert env.unwrapped.stage_info == before
+    env.reset(seed=0)
+    assert np.isfinite(env.step(np.zeros(env.action_space.shape))[4]["cost"])
