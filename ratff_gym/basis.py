@@ -257,16 +257,17 @@ class Rational:
         """Columns xi^p x for p in powers, shape x.shape + (len(powers),)."""
         x = np.asarray(x, dtype=float)
         out = np.empty(x.shape + (len(powers),))
-        if not powers:
-            return out
-        tau = self.time_scale
-        order = np.argsort(powers)
-        current, k = x, 0
-        for idx in order:
-            current = differentiate(current, powers[idx] - k, tau)
-            k = powers[idx]
-            out[..., idx] = current
+        for idx, derivative in self._ascending_derivatives(x, powers):
+            out[..., idx] = derivative
         return out
+
+    def _ascending_derivatives(self, x: np.ndarray, powers: tuple[int, ...]):
+        """(i, xi^powers[i] x) in ascending powers, each derivative differentiated from the previous one."""
+        current, k = x, 0
+        for idx in np.argsort(powers):
+            current = differentiate(current, powers[idx] - k, self.time_scale)
+            k = powers[idx]
+            yield idx, current
 
     def derivative_rows(self, x: np.ndarray, powers: tuple[int, ...]) -> np.ndarray:
         """Rows xi^p x for p in powers of a signal x (N,), shape (len(powers), N), C-contiguous: the
@@ -286,11 +287,8 @@ class Rational:
         """
         x = np.asarray(x, dtype=float)
         out = np.empty((len(powers), x.shape[-1]))
-        current, k = x, 0
-        for idx in np.argsort(powers):
-            current = differentiate(current, powers[idx] - k, self.time_scale)
-            k = powers[idx]
-            out[idx] = current
+        for idx, derivative in self._ascending_derivatives(x, powers):
+            out[idx] = derivative
         return out
 
     def numerator_regressors(self, x: np.ndarray) -> np.ndarray:
