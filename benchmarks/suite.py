@@ -160,8 +160,11 @@ class Runner:
         case : str
             A name of ``CASES``.
         """
-        {"trial": self.trial, "regressors": self.regressors, "iv": self.iv_updates, "ilc": self.ilc_update,
-         "vector": self.vector_env}[case](p)
+        cases = {"trial": self.trial, "regressors": self.regressors, "iv": self.iv_updates, "ilc": self.ilc_update,
+                 "vector": self.vector_env}
+        if case not in cases:
+            raise ValueError(f"case must be one of {sorted(cases)}, got {case!r}")
+        cases[case](p)
 
     # ------------------------------------------------------------------ cases
     def trial(self, p: Problem) -> None:

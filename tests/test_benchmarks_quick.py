@@ -99,3 +99,10 @@ def test_issue_12_targets_are_measured(quick_run):
     memory = next(r for r in rows if r["case"] == "memory")
     assert 0 < _float(memory["ratio"]) < 10  # the peak in (batch, N) arrays: e, y, f and a block buffer
     assert "## Near the machine's limit (issue 12)" in (out / "results.md").read_text(encoding="utf-8")
+
+
+def test_an_unknown_case_is_refused_by_name():
+    from benchmarks.suite import Config, Runner
+
+    with pytest.raises(ValueError, match=r"case must be one of .*'trial'.*got 'trials'"):
+        Runner(Config()).run_case(None, "trials")
