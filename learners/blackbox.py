@@ -79,7 +79,9 @@ class BlackBoxAgent(Learner):
     search from scratch with the same seed. ``best_theta``/``best_cost`` are the best trial so far: what a
     practitioner would deploy after the search. ``observe`` refuses (ValueError) an ``info["theta"]`` of the
     wrong length or with NaN/inf entries, and a cost that is NaN. ``predict`` (a batched observation) gives
-    every row the current candidate.
+    every row the current candidate. An agent pickles mid-search (e.g. into a checkpoint): its CMA-ES search
+    is stored as the objective values told so far and rebuilt by replaying them, so the copy proposes the
+    same candidates as the original from there on.
 
     Parameters
     ----------
@@ -201,10 +203,7 @@ class BlackBoxAgent(Learner):
         if self.method == "cmaes":
             if self._search is not None:
                 self._search.stop()
-            restart_point = getattr(self.theta_map, "restart_point", None)
-            self._search = _CMASearch(self.lower, self.upper, self.x0, self.sigma0, self.popsize, self.restarts,
-                                      self.surrogate, self._rng, self.cma_options, restart_point)
-            weakref.finalize(self, self._search.stop)
+            self._search = self._new_search()
         else:
             self._study = self._new_study()
 
@@ -276,6 +275,26 @@ class BlackBoxAgent(Learner):
             self._pending = []
         self.last_update = record
 
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict:
+        """The agent without its search thread: the CMA-ES search is kept as the objective values told so
+        far, and rebuilt on unpickling by replaying them (the search is deterministic given the seed)."""
+        state = self.__dict__.copy()
+        if self.method == "cmaes":
+            state["_search"] = None
+            state["_told"] = list(self._search.told)
+            state.pop("_rng")
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        told = state.pop("_told", None)
+        self.__dict__.update(state)
+        if self.method == "cmaes":
+            self._rng = np.random.default_rng(self.seed)
+            self._search = self._new_search()
+            for value in told:
+                self._search.tell(value)
+
     @property
     def n_restarts(self) -> int:
         """Restarts of the CMA-ES search so far (0 for optuna)."""
@@ -290,6 +309,14 @@ class BlackBoxAgent(Learner):
         return self.best_theta if self.best_theta is not None else self.theta_map.to_theta(self.x0)
 
     # ------------------------------------------------------------------ CMA-ES
+    def _new_search(self) -> _CMASearch:
+        """A CMA-ES search from the start, drawing from ``self._rng``; its thread ends with the agent."""
+        restart_point = getattr(self.theta_map, "restart_point", None)
+        search = _CMASearch(self.lower, self.upper, self.x0, self.sigma0, self.popsize, self.restarts,
+                            self.surrogate, self._rng, self.cma_options, restart_point)
+        weakref.finalize(self, search.stop)
+        return search
+
     def _candidate(self) -> np.ndarray:
         if self.method == "optuna":
             if self._optuna_trial is None:
@@ -341,6 +368,7 @@ class _CMASearch:
         self.best_x: np.ndarray | None = None
         self._best_value = np.inf
         self._run_values: list[float] = []
+        self.told: list[float] = []
         self._requests: queue.Queue = queue.Queue(maxsize=1)
         self._replies: queue.Queue = queue.Queue(maxsize=1)
         self._request = None
@@ -365,6 +393,7 @@ class _CMASearch:
         if value < self._best_value:
             self._best_value, self.best_x = value, x.copy()
         self._request = None
+        self.told.append(float(value))
         self._replies.put(value)
         self.candidate()
 

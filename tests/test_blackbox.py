@@ -177,3 +177,29 @@ def test_an_error_inside_the_search_reaches_the_caller():
     obs, _ = env.reset(seed=0)
     with pytest.raises(RuntimeError, match="CMA-ES search failed"):
         agent.act(obs)
+
+
+@pytest.mark.parametrize("surrogate", [True, False])
+def test_a_pickled_agent_mid_search_continues_with_the_same_candidates(surrogate):
+    import pickle
+
+    env = gym.make(ENV_ID, noise_std=1e-8)
+    agent = BlackBoxAgent.for_env(env, seed=2, surrogate=surrogate, popsize=4)
+
+    def trials(agent, n, seed):
+        thetas = []
+        obs, _ = env.reset(seed=seed)
+        for _ in range(n):
+            theta = agent.act(obs)
+            obs, reward, terminated, truncated, info = env.step(theta)
+            agent.observe(obs, reward, terminated, truncated, info)
+            thetas.append(theta)
+            obs, _ = env.reset()
+        return np.array(thetas)
+
+    trials(agent, 23, seed=0)  # part-way through a generation of plain CMA-ES (4 candidates each)
+    copy = pickle.loads(pickle.dumps(agent))
+    assert copy.trials == agent.trials == 23 and copy.best_cost == agent.best_cost
+    assert copy._search is not agent._search
+    np.testing.assert_array_equal(copy.mean_theta, agent.mean_theta)
+    np.testing.assert_array_equal(trials(copy, 12, seed=7), trials(agent, 12, seed=7))
