@@ -244,7 +244,7 @@ def binv_sections(xi, count, lead, tau, stable_inversion, real_tol, unit_tol, in
             if abs(mag - 1.0) < unit_tol and status == 0:
                 status = 2
                 info[7, i], info[8, i] = p_re, p_im
-            is_real = abs(p_im) <= real_tol * max(1.0, mag)
+            is_real = abs(p_im) <= real_tol * (mag if mag > 1.0 else 1.0)
             if mag > 1.0:
                 info[5, i] = 1.0
             if stable_inversion and mag > 1.0:
@@ -259,8 +259,12 @@ def binv_sections(xi, count, lead, tau, stable_inversion, real_tol, unit_tol, in
                     n_cplx_c += 1
         info[6, i] = status
         gain = 1.0 / g_re if count[i] > 0 else 1.0
-        mc = max(mc, n_cplx_c + (n_real_c + 1) // 2)
-        ma = max(ma, n_cplx_a + (n_real_a + 1) // 2)
+        need_c = n_cplx_c + (n_real_c + 1) // 2
+        need_a = n_cplx_a + (n_real_a + 1) // 2
+        if need_c > mc:
+            mc = need_c
+        if need_a > ma:
+            ma = need_a
         if status != 0:
             info[0, i] = gain
             continue
@@ -278,15 +282,16 @@ def binv_sections(xi, count, lead, tau, stable_inversion, real_tol, unit_tol, in
             p_im = work[1, i, j]
             mag2 = p_re * p_re + p_im * p_im
             mag = math.sqrt(mag2)
-            is_real = abs(p_im) <= real_tol * max(1.0, mag)
-            if mag > 1.0:
-                rho_out = max(rho_out, 1.0 / mag)
-            elif mag > rho_in:
+            is_real = abs(p_im) <= real_tol * (mag if mag > 1.0 else 1.0)
+            if mag > 1.0 and 1.0 / mag > rho_out:
+                rho_out = 1.0 / mag
+            elif mag <= 1.0 and mag > rho_in:
                 rho_in = mag
             if stable_inversion and mag > 1.0:
                 ar = p_re / mag2  # a = 1/p = conj(p)/|p|^2
                 ai = -p_im / mag2
-                rho_anti = max(rho_anti, 1.0 / mag)
+                if 1.0 / mag > rho_anti:
+                    rho_anti = 1.0 / mag
                 if is_real:
                     re_a[n_re_a] = ar
                     n_re_a += 1
@@ -306,8 +311,16 @@ def binv_sections(xi, count, lead, tau, stable_inversion, real_tol, unit_tol, in
                     sections[0, i, nc, 3] = -2.0 * p_re
                     sections[0, i, nc, 4] = mag2
                     nc += 1
-        _sort(re_c, n_re_c)
-        _sort(re_a, n_re_a)
+        for part in range(2):  # insertion sort of each part's real poles (a handful), in place
+            v = re_c if part == 0 else re_a
+            n = n_re_c if part == 0 else n_re_a
+            for j in range(1, n):
+                x = v[j]
+                q = j - 1
+                while q >= 0 and v[q] > x:
+                    v[q + 1] = v[q]
+                    q -= 1
+                v[q + 1] = x
         for j in range(0, n_re_c - 1, 2):
             sections[0, i, nc, 3] = -(re_c[j] + re_c[j + 1])
             sections[0, i, nc, 4] = re_c[j] * re_c[j + 1]
@@ -330,22 +343,14 @@ def binv_sections(xi, count, lead, tau, stable_inversion, real_tol, unit_tol, in
         # samples for a geometric tail with ratio rho to fall below eps (as inversion.decay_samples)
         info[1, i] = math.ceil(math.log(info_eps) / math.log(rho_out)) if rho_out > 0 else 0.0
         info[2, i] = math.ceil(math.log(info_eps) / math.log(rho_in)) if rho_in > 0 else 0.0
-        n_ext = min(math.ceil(math.log(ext_eps) / math.log(rho_anti)), ext_cap) if rho_anti > 0 else 0
+        n_ext = 0
+        if rho_anti > 0:
+            n_ext = math.ceil(math.log(ext_eps) / math.log(rho_anti))
+            if n_ext > ext_cap:
+                n_ext = ext_cap
         info[3, i] = n_ext
         info[4, i] = math.exp(n_ext * math.log(rho_anti)) if rho_anti > 0 else 0.0
     return mc, ma
-
-
-@njit(cache=True, error_model="numpy")
-def _sort(v, n):
-    """Insertion sort of v[:n] in place (a handful of real poles)."""
-    for j in range(1, n):
-        x = v[j]
-        q = j - 1
-        while q >= 0 and v[q] > x:
-            v[q + 1] = v[q]
-            q -= 1
-        v[q + 1] = x
 
 
 # --- GENERATED (tools/gen_trial_kernel.py) ---

@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from . import plants
+from . import kernels, plants
 from .basis import FreeSignal, Polynomial, Rational
 from .disturbances import as_disturbance
 from .inversion import UnitCircleRootError
@@ -120,34 +120,37 @@ class FlexibleStageEnv(gym.Env):
         if plant_seed is not None and (stage != "random" or plant is not None):
             raise ValueError(f"plant_seed is only used with stage='random' (got stage={stage!r}"
                              f"{' and a plant' if plant is not None else ''}); drop plant_seed or use stage='random'")
-        if stage == "random" and plant is None and controller is None:
-            drawn = plants.random_stage(0 if plant_seed is None else plant_seed)
-            plant, controller, Ts = _random_system(drawn, Ts)
-            self.stage_info = drawn.describe()
-            self._tasks: TaskSet = drawn.tasks
-            self.stage = "random"
-        else:
-            plant, controller, Ts, self.stage = _resolve_system(stage, plant, controller, Ts)
-            self._tasks = TASKS.get(self.stage, TASKS["wafer"])
-        loop = close_loop(plant, controller, Ts)
-        self.Ts = float(Ts)
-        self._random_tasks = isinstance(reference, str) and reference == "random"
-        self._reference = self._initial_reference(reference)
-        self.N = int(self._reference.size)
-        basis = Rational() if basis is None else basis
-        if not isinstance(basis, Rational | FreeSignal):
-            raise ValueError("basis must be a ratff_gym.basis.Rational, Polynomial or FreeSignal, "
-                             f"got {type(basis).__name__}")
-        self.basis = basis.bind(self.Ts).for_length(self.N)
-        self.noise_std = float(noise_std)
-        self._runner = TrialRunner(loop, self.basis, _check_weight(weight, self.N), self.noise_std,
-                                   as_disturbance(disturbance), bool(stable_inversion))
-        bounds = self._bounds(action_bounds)
-        self.action_space = spaces.Box(-bounds, bounds, dtype=np.float64)
-        self.observation_space = spaces.Dict({
-            k: spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(self.N,), dtype=np.float64) for k in ("r", "e", "y")
-        })
-        self._set_task(self._reference)
+        # Building the loop and the task makes BLAS calls that would wake OpenBLAS worker threads, which
+        # then spin for ~0.1 s and take a core from the trials that follow: one thread is enough here.
+        with kernels.single_threaded_blas():
+            if stage == "random" and plant is None and controller is None:
+                drawn = plants.random_stage(0 if plant_seed is None else plant_seed)
+                plant, controller, Ts = _random_system(drawn, Ts)
+                self.stage_info = drawn.describe()
+                self._tasks: TaskSet = drawn.tasks
+                self.stage = "random"
+            else:
+                plant, controller, Ts, self.stage = _resolve_system(stage, plant, controller, Ts)
+                self._tasks = TASKS.get(self.stage, TASKS["wafer"])
+            loop = close_loop(plant, controller, Ts)
+            self.Ts = float(Ts)
+            self._random_tasks = isinstance(reference, str) and reference == "random"
+            self._reference = self._initial_reference(reference)
+            self.N = int(self._reference.size)
+            basis = Rational() if basis is None else basis
+            if not isinstance(basis, Rational | FreeSignal):
+                raise ValueError("basis must be a ratff_gym.basis.Rational, Polynomial or FreeSignal, "
+                                 f"got {type(basis).__name__}")
+            self.basis = basis.bind(self.Ts).for_length(self.N)
+            self.noise_std = float(noise_std)
+            self._runner = TrialRunner(loop, self.basis, _check_weight(weight, self.N), self.noise_std,
+                                       as_disturbance(disturbance), bool(stable_inversion))
+            bounds = self._bounds(action_bounds)
+            self.action_space = spaces.Box(-bounds, bounds, dtype=np.float64)
+            self.observation_space = spaces.Dict({
+                k: spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(self.N,), dtype=np.float64) for k in ("r", "e", "y")
+            })
+            self._set_task(self._reference)
         del self._reference
         self._last: dict[str, np.ndarray] | None = None
         self._figure = None
@@ -183,11 +186,12 @@ class FlexibleStageEnv(gym.Env):
         return scale
 
     def _set_task(self, r: np.ndarray) -> None:
-        _check_basis_range(self.basis, r)
-        try:
-            task = self._runner.prepare(r)
-        except ValueError as exc:
-            raise ValueError(_explain_zero_feedback_cost(self._runner, r) or str(exc)) from exc
+        with kernels.single_threaded_blas():  # the (N, n) regressor products: see __init__
+            _check_basis_range(self.basis, r)
+            try:
+                task = self._runner.prepare(r)
+            except ValueError as exc:
+                raise ValueError(_explain_zero_feedback_cost(self._runner, r) or str(exc)) from exc
         if not np.isfinite(task.feedback_cost):
             raise ValueError(f"the feedback-only cost of this reference overflows ({float(task.feedback_cost)}); "
                              "lower the weight or the reference's size")

@@ -227,3 +227,43 @@ def test_trials_start_no_numba_thread_pool():
     env.step(theta)
     env._runner.run_batch(np.stack([theta, theta]), env._task, [np.random.default_rng(i) for i in range(2)])
     assert not parallel._is_initialized
+
+
+def _other_threads_cpu_ticks() -> int:
+    """CPU clock ticks (user + system) of this process's threads other than the main one, from /proc."""
+    import os
+
+    total = 0
+    for tid in os.listdir("/proc/self/task"):
+        if int(tid) == os.getpid():
+            continue
+        try:
+            with open(f"/proc/self/task/{tid}/stat", encoding="ascii") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except OSError:  # the thread ended
+            continue
+        total += int(fields[11]) + int(fields[12])
+    return total
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc/self/task"), reason="per-thread CPU times from /proc")
+def test_building_a_long_env_leaves_no_blas_thread_spinning():
+    """Building the loop and the task (N = 1e5: (N, n) regressor products) would wake OpenBLAS worker
+    threads, which spin for ~0.1 s after a call and take a core from the trials that follow (process CPU
+    time about twice the wall time); the env makes those calls on one thread, so no other thread of the
+    process runs while it is built or in the 0.2 s after."""
+    import os
+    import time
+
+    from ratff_gym.references import default_move, fourth_order_reference
+
+    r = fourth_order_reference(default_move(), 1.0 / 2500.0, pre=500)
+    r = np.concatenate([r, np.full(100_000 - r.size, r[-1])])
+    np.ones((400, 400)) @ np.ones((400, 400))  # wake the BLAS threads once, and let them fall asleep
+    time.sleep(0.5)
+    before = _other_threads_cpu_ticks()
+    env = FlexibleStageEnv(reference=r, noise_std=1e-8)
+    env.reset(seed=0)
+    time.sleep(0.2)
+    spent = (_other_threads_cpu_ticks() - before) / os.sysconf("SC_CLK_TCK")
+    assert spent <= 0.02, f"other threads ran {spent:.3f} s of CPU while the env was built"
