@@ -64,7 +64,7 @@ from typing import TypeVar
 import numpy as np
 
 from ratff_gym.basis import Rational
-from ratff_gym.filters import ZpkFilter
+from ratff_gym.filters import ZpkFilter, two_sided_apply
 from ratff_gym.inversion import NoncausalFilter, UnitCircleRootError, inverse
 from ratff_gym.lti import add_filters, zpk_of
 
@@ -93,6 +93,9 @@ PREACTUATION_TAIL = 1e-3
 
 #: Thetas whose filters an IV learner keeps (an update visits a few dozen at most).
 FILTER_CACHE_SIZE = 64
+
+#: Signals whose Psi_A x an IV learner keeps (the data of the latest update: w, w_j, the earlier w).
+NUMERATOR_CACHE_SIZE = 4
 
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
@@ -235,9 +238,14 @@ class IVFeedforward(Agent):
         cache = self.__dict__.setdefault("_theta_filters", {})
         if key not in cache:
             while len(cache) >= FILTER_CACHE_SIZE:
-                cache.pop(next(iter(cache)))
+                cache.pop(next(k for k in cache if k != "scratch"))
             cache[key] = {}
         return cache[key]
+
+    def _update_scratch(self) -> dict:
+        """Arrays one update reuses (Psi_A of its data, the rows X of ``procedure_2``), kept beside the
+        filters of its thetas (the str keys never equal a theta's bytes) and dropped with them."""
+        return self.__dict__.setdefault("_theta_filters", {}).setdefault("scratch", {})
 
     def controller_sum(self, theta: np.ndarray) -> ZpkFilter:
         """C = C_fb + C_ff(theta) as an accurate zpk filter (built once per theta).
@@ -298,11 +306,11 @@ class IVFeedforward(Agent):
         C_inv = self.controller_inverse(theta_j)  # a filter on any length (the window plus pad)
         pad = max(-C_inv.delay, 0)
         if pad == 0 or y.size < 3:
-            return C_inv.apply(y)
+            return _two_sided(C_inv, y)
         k = np.arange(1, pad + 1)
         y2, y1, y0 = y[-3], y[-2], y[-1]
         tail = y0 + k * (y0 - y1) + 0.5 * k * (k + 1) * (y0 - 2 * y1 + y2)
-        return C_inv.apply(np.concatenate([y, tail]))[: y.size]
+        return _two_sided(C_inv, np.concatenate([y, tail]))[: y.size]
 
     def prefilter(self, theta: np.ndarray) -> NoncausalFilter:
         """B(theta)^-1 C_fb C(theta)^-1 (``_prefilter``), built once per theta.
@@ -339,8 +347,25 @@ class IVFeedforward(Agent):
         zeros, poles = _cancel_common(np.concatenate([Cfb.zeros, C.poles]), den)
         return NoncausalFilter(zeros, np.concatenate([poles, C.zeros]), gain, Cfb.delay - C.delay)
 
+    def _feedforward(self, theta: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """C_ff(theta) x = ``basis.apply(theta, x)`` (the same numbers): Psi_A x kept for the signals the
+        update filters at many thetas (w, the data), B(theta)^-1 applied by ``_two_sided``."""
+        b = self.basis
+        ta, _ = b.split(theta)
+        cache = self._update_scratch().setdefault("numerator_columns", {})
+        entry = cache.get(id(x))
+        if entry is None or entry[0] is not x:  # the entry holds x, so its id names no other array
+            while len(cache) >= NUMERATOR_CACHE_SIZE:
+                cache.pop(next(iter(cache)))
+            entry = cache[id(x)] = (x, b.numerator_regressors(x))
+        numerator = entry[1] @ ta
+        return _two_sided(b.inverse_denominator(theta), numerator) if b.n_b else numerator
+
     def _weighted(self, M: np.ndarray) -> np.ndarray:
+        """M (rows of samples) times sqrt(W); M itself for the unit weight (the same numbers, no copy)."""
         sw = np.sqrt(np.asarray(self.weight, dtype=float))
+        if sw.ndim == 0 and sw == 1.0:
+            return M
         return M * (sw[:, None] if sw.ndim and M.ndim == 2 else sw)
 
     # ------------------------------------------------------------------ the update
@@ -630,7 +655,7 @@ class IVFeedforward(Agent):
         C_j = self.controller_sum(theta_j)
         C_k = _formed(lambda: self.controller_sum(earlier.theta))
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            d = (latest.e - (earlier.e_tilde - self.basis.apply(theta_j, earlier.w)))[:valid]
+            d = (latest.e - (earlier.e_tilde - self._feedforward(theta_j, earlier.w)))[:valid]
             gain = np.abs(_ratio_response(C_j, C_k, z)) ** 2 if C_k is not None else np.full(m, np.inf)
             taper = np.sin(np.pi * (np.arange(valid) + 0.5) / valid) ** 2  # Hann: |G| spans decades
             periodogram = np.abs(np.fft.fft(taper * d, m)) ** 2 * (valid / np.sum(taper**2))
@@ -645,7 +670,7 @@ class IVFeedforward(Agent):
                 return np.inf
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
                 nu = float(np.sum(np.abs(_ratio_response(C, C_j, z)) ** 2 * spectrum))
-                e_hat = (latest.e_tilde - self.basis.apply(theta, latest.w))[:valid]
+                e_hat = (latest.e_tilde - self._feedforward(theta, latest.w))[:valid]
                 J = float(np.sum(weight * e_hat**2)) - mean_weight * nu
             return J if np.isfinite(J) else np.inf
 
@@ -680,7 +705,7 @@ class IVFeedforward(Agent):
         if ratio is None:
             return np.inf
         with np.errstate(over="ignore", invalid="ignore"):
-            e_hat = ratio.apply(e_tilde_j - self.basis.apply(theta, w_j))
+            e_hat = _two_sided(ratio, e_tilde_j - self._feedforward(theta, w_j))
             J = float(np.sum(np.asarray(self.weight) * e_hat**2))
         return J if np.isfinite(J) else np.inf
 
@@ -704,8 +729,8 @@ class IVFeedforward(Agent):
         + 1, N); regressors and instruments are prefiltered together, in one pass over contiguous rows."""
         n = self.basis.n_params
         Z = None if self.method == "ls" else self._instruments(theta, r, self.controller_inverse(theta))
-        rows = X if Z is None else np.concatenate([X, Z], axis=0)
-        filtered = self.prefilter(theta).apply(rows)
+        rows = X if Z is None else self._stacked(X, Z)
+        filtered = _two_sided(self.prefilter(theta), rows)
         if Z is not None:
             try:
                 Xf, yf, Zf = filtered[:n].T, filtered[n], filtered[n + 1 :].T
@@ -714,6 +739,18 @@ class IVFeedforward(Agent):
                 pass  # e.g. B = 1: the denominator instruments repeat numerator ones; take an LS step
         Xf, yf = filtered[:n].T, filtered[n]
         return scaled_lstsq(self._weighted(Xf), self._weighted(yf)), False
+
+    def _stacked(self, X: np.ndarray, Z: np.ndarray) -> np.ndarray:
+        """The rows of X then Z in one array (``np.concatenate([X, Z])``), X copied in once per
+        ``procedure_2`` (its rows stay the same over the iterations) and only Z at each iteration."""
+        kept = self._update_scratch()
+        entry = kept.get("stack")
+        if entry is None or entry[0] is not X or entry[1].shape != (X.shape[0] + Z.shape[0], X.shape[1]):
+            buffer = np.empty((X.shape[0] + Z.shape[0], X.shape[1]))
+            buffer[: X.shape[0]] = X
+            entry = kept["stack"] = (X, buffer)
+        entry[1][X.shape[0] :] = Z
+        return entry[1]
 
     def _polish(self, theta_iv, theta_j, data: list[TrialData]):
         """Minimise the cost of theta estimated from data, in two stages, and keep the better result.
@@ -752,12 +789,14 @@ class IVFeedforward(Agent):
         ta, _ = b.split(theta)
         if not np.any(ta):
             return None
-        w_k = C_inv.apply(r)
+        w_k = _two_sided(C_inv, r)
         if not b.is_rational:
             return b.derivative_rows(w_k, b.numerator)
+        columns = b.numerator_regressors(w_k)  # Psi_A w_k: the instruments' first block and A(theta) w_k
         rows = np.empty((b.n_params, w_k.size))
-        rows[: b.n_a] = b.derivative_rows(w_k, b.numerator)
-        np.negative(b.derivative_rows(b.apply(theta, w_k), b.denominator), out=rows[b.n_a :])
+        rows[: b.n_a] = columns.T
+        f_k = _two_sided(b.inverse_denominator(theta), columns @ ta)  # C_ff(theta) w_k as basis.apply forms it
+        np.negative(b.derivative_rows(f_k, b.denominator), out=rows[b.n_a :])
         return rows
 
     def predicted_cost(self, theta, w, e_tilde) -> float:
@@ -780,7 +819,7 @@ class IVFeedforward(Agent):
         if not _invertible(self.basis, theta):
             return np.inf
         with np.errstate(over="ignore", invalid="ignore"):
-            e_hat = e_tilde - self.basis.apply(theta, w)
+            e_hat = e_tilde - self._feedforward(theta, w)
             J = float(np.sum(np.asarray(self.weight) * e_hat**2))
         return J if np.isfinite(J) else np.inf
 
@@ -842,6 +881,16 @@ def _formed(build: Callable[[], T]) -> T | None:
 def _invertible(basis: Rational, theta: np.ndarray) -> bool:
     """True when B(theta) has no root on the unit circle."""
     return _formed(lambda: basis.inverse_denominator(theta)) is not None
+
+
+def _two_sided(filt: NoncausalFilter, x: np.ndarray) -> np.ndarray:
+    """``filt.apply(x)`` (the same numbers) in one compiled pass where the CPU allows it
+    (``filters.two_sided_apply``): the update applies a few filters per theta to (rows of) N samples,
+    and scipy's set-up and the timeline's copies in ``NoncausalFilter.apply`` dominated it."""
+    if type(filt) is not NoncausalFilter:  # e.g. the lifted operators of the benchmarks
+        return filt.apply(x)
+    out = two_sided_apply(filt.causal, filt.anticausal, filt.delay, filt.extension(np.shape(x)[-1])[0], x)
+    return filt.apply(x) if out is None else out
 
 
 def _ratio_response(num: ZpkFilter, den: ZpkFilter, z: np.ndarray) -> np.ndarray:

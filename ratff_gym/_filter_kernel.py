@@ -11,6 +11,7 @@ sosfilt runs one row after the other along a chain of dependent operations.
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 
@@ -36,3 +37,161 @@ def sosfilt_rows(sos, x, z0, z1, out):
                 cur[i] = y
         for i in range(rows):
             out[i, k] = cur[i]
+
+
+@njit(cache=True, error_model="numpy")
+def _cascade_step(sos, z0, z1, cur):
+    """Advance every row's cascade by one sample: ``cur`` (rows,) in, the cascade's output out."""
+    rows = cur.shape[0]
+    for s in range(sos.shape[0]):
+        b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+        zs0 = z0[s]
+        zs1 = z1[s]
+        for i in range(rows):
+            c = cur[i]
+            y = b0 * c + zs0[i]
+            zs0[i] = b1 * c - a1 * y + zs1[i]
+            zs1[i] = b2 * c - a2 * y
+            cur[i] = y
+
+
+@njit(cache=True, error_model="numpy")
+def two_sided_rows(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, causal_sos, causal_delay, out):
+    """The two-sided filter of ``ratff_gym.inversion.NoncausalFilter.apply`` on the rows of ``x`` (rows, n),
+    written to ``out`` (rows, n), with the same operations in the same order (so the same numbers):
+
+    1. the timeline: ``ext`` zeros, the first ``ahead = min(-delay, n)`` samples (an advance, delay < 0),
+       then x advanced by ``ahead`` (filled with the last sample when ``hold_end``, else zeros);
+    2. the anticausal cascade ``anti_sos`` (skipped when it has no sections) backward from the end, from
+       the state ``anti_unit`` (n_sections, 2, the unit-step state of ``scipy.signal.sosfilt_zi``) times
+       the last sample when ``hold_end`` (else from rest), its output delayed by ``anti_delay`` in
+       reversed time with the first sample held;
+    3. the causal cascade ``causal_sos`` forward from rest, delayed by ``causal_delay`` (zeros in); the
+       last n samples of the timeline are the output.
+    """
+    rows, n = x.shape
+    ahead = min(-delay, n) if delay < 0 else 0
+    base = ext + ahead
+    length = base + n
+    t = np.empty((length, rows))
+    for k in range(ext):
+        for i in range(rows):
+            t[k, i] = 0.0
+    for k in range(ahead):
+        for i in range(rows):
+            t[ext + k, i] = x[i, k]
+    for k in range(n - ahead):
+        for i in range(rows):
+            t[base + k, i] = x[i, k + ahead]
+    for k in range(n - ahead, n):
+        for i in range(rows):
+            t[base + k, i] = x[i, n - 1] if hold_end else 0.0
+    cur = np.empty(rows)
+    n_anti = anti_sos.shape[0]
+    if n_anti:
+        z0 = np.zeros((n_anti, rows))
+        z1 = np.zeros((n_anti, rows))
+        if hold_end:
+            for s in range(n_anti):
+                for i in range(rows):
+                    z0[s, i] = anti_unit[s, 0] * t[length - 1, i]
+                    z1[s, i] = anti_unit[s, 1] * t[length - 1, i]
+        for k in range(length - 1, -1, -1):
+            for i in range(rows):
+                cur[i] = t[k, i]
+            _cascade_step(anti_sos, z0, z1, cur)
+            for i in range(rows):
+                t[k, i] = cur[i]
+        for k in range(length):  # the delay in reversed time: an advance here, read ahead of k
+            j = k + anti_delay
+            for i in range(rows):
+                if j <= length - 1:
+                    t[k, i] = t[j, i]
+                else:
+                    t[k, i] = t[length - 1, i] if hold_end else 0.0
+    for m in range(min(max(causal_delay - base, 0), n)):
+        for i in range(rows):
+            out[i, m] = 0.0
+    n_causal = causal_sos.shape[0]
+    z0 = np.zeros((n_causal, rows))
+    z1 = np.zeros((n_causal, rows))
+    for k in range(length):
+        for i in range(rows):
+            cur[i] = t[k, i]
+        _cascade_step(causal_sos, z0, z1, cur)
+        m = k + causal_delay - base
+        if 0 <= m < n:
+            for i in range(rows):
+                out[i, m] = cur[i]
+
+
+@njit(cache=True, error_model="numpy")
+def _cascade_pass(sos, z0, z1, t, start, stop, step):
+    """One row's cascade over ``t[start:stop:step]`` in place, from and to the states ``z0``, ``z1``."""
+    n_sections = sos.shape[0]
+    for k in range(start, stop, step):
+        c = t[k]
+        for s in range(n_sections):
+            y = sos[s, 0] * c + z0[s]
+            z0[s] = sos[s, 1] * c - sos[s, 4] * y + z1[s]
+            z1[s] = sos[s, 2] * c - sos[s, 5] * y
+            c = y
+        t[k] = c
+
+
+@njit(cache=True, error_model="numpy")
+def two_sided_row(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, causal_sos, causal_delay, out):
+    """``two_sided_rows`` for one row ``x`` (n,) into ``out`` (n,): the same operations, with the states
+    in scalars' reach (one row leaves no lanes to fill)."""
+    n = x.shape[0]
+    ahead = min(-delay, n) if delay < 0 else 0
+    base = ext + ahead
+    length = base + n
+    t = np.empty(length)
+    t[:ext] = 0.0
+    t[ext:base] = x[:ahead]
+    t[base : base + n - ahead] = x[ahead:]
+    t[base + n - ahead :] = x[n - 1] if hold_end else 0.0
+    n_anti = anti_sos.shape[0]
+    if n_anti:
+        z0 = np.zeros(n_anti)
+        z1 = np.zeros(n_anti)
+        if hold_end:
+            for s in range(n_anti):
+                z0[s] = anti_unit[s, 0] * t[length - 1]
+                z1[s] = anti_unit[s, 1] * t[length - 1]
+        _cascade_pass(anti_sos, z0, z1, t, length - 1, -1, -1)
+        last = t[length - 1] if hold_end else 0.0
+        for k in range(length):
+            j = k + anti_delay
+            t[k] = t[j] if j <= length - 1 else last
+    n_causal = causal_sos.shape[0]
+    z0 = np.zeros(n_causal)
+    z1 = np.zeros(n_causal)
+    _cascade_pass(causal_sos, z0, z1, t, 0, length, 1)
+    for m in range(n):
+        k = base + m - causal_delay
+        out[m] = t[k] if k >= 0 else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def derivative_levels(x, tau, slot, out, as_rows):
+    """xi^p x for p = 0 .. slot.size - 1 in one pass over x (n,), xi = (1 - z^-1) / tau from rest: level p
+    at sample k is (level p-1 at k - level p-1 at k-1) / tau, the operations of
+    ``ratff_gym.basis.differentiate`` (so the same numbers). Level p goes to row (``as_rows``) or column
+    ``slot[p]`` of ``out`` ((len, n) or (n, len)); levels with a negative slot are not stored."""
+    top = slot.shape[0] - 1
+    old = np.zeros(top + 1)
+    for k in range(x.shape[0]):
+        cur = x[k]
+        for p in range(top + 1):
+            if p:
+                new = (cur - old[p - 1]) / tau
+                old[p - 1] = cur
+                cur = new
+            j = slot[p]
+            if j >= 0:
+                if as_rows:
+                    out[j, k] = cur
+                else:
+                    out[k, j] = cur

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import control as ct
 import numpy as np
 
-from .filters import ZpkFilter
+from .filters import ZpkFilter, _compiled_allowed
 from .inversion import NoncausalFilter
 
 
@@ -53,6 +53,10 @@ def differentiate(x: np.ndarray, power: int, tau: float) -> np.ndarray:
         y = d / tau
     return y
 
+
+#: Signals of at least this many samples are differentiated in one compiled pass (``_filter_kernel``);
+#: shorter ones (e.g. the env's short trials) never load numba for it.
+COMPILED_DERIVATIVE_SAMPLES = 4096
 
 #: Largest power of xi a basis may hold. xi^p has gain (2/tau)^p at Nyquist: beyond p ~ 40 its columns
 #: leave double precision for any practical tau (and forming xi^p x costs p passes over x).
@@ -257,9 +261,23 @@ class Rational:
         """Columns xi^p x for p in powers, shape x.shape + (len(powers),)."""
         x = np.asarray(x, dtype=float)
         out = np.empty(x.shape + (len(powers),))
-        for idx, derivative in self._ascending_derivatives(x, powers):
-            out[..., idx] = derivative
+        if not self._compiled_derivatives(x, powers, out, as_rows=False):
+            for idx, derivative in self._ascending_derivatives(x, powers):
+                out[..., idx] = derivative
         return out
+
+    def _compiled_derivatives(self, x: np.ndarray, powers: tuple[int, ...], out: np.ndarray, as_rows: bool) -> bool:
+        """Fill ``out`` with xi^p x (rows or columns in the order of ``powers``) in one compiled pass over a
+        signal x (N,) of at least ``COMPILED_DERIVATIVE_SAMPLES`` samples (``_filter_kernel.derivative_levels``:
+        the numbers of ``differentiate``, without a temporary per power); False (nothing written) otherwise."""
+        if x.ndim != 1 or x.size < COMPILED_DERIVATIVE_SAMPLES or not powers or not _compiled_allowed():
+            return False
+        from ._filter_kernel import derivative_levels
+
+        slot = np.full(max(powers) + 1, -1, dtype=np.int64)
+        slot[list(powers)] = np.arange(len(powers))
+        derivative_levels(x, float(self.time_scale), slot, out, as_rows)
+        return True
 
     def _ascending_derivatives(self, x: np.ndarray, powers: tuple[int, ...]):
         """(i, xi^powers[i] x) in ascending powers, each derivative differentiated from the previous one."""
@@ -287,8 +305,9 @@ class Rational:
         """
         x = np.asarray(x, dtype=float)
         out = np.empty((len(powers), x.shape[-1]))
-        for idx, derivative in self._ascending_derivatives(x, powers):
-            out[idx] = derivative
+        if not self._compiled_derivatives(x, powers, out, as_rows=True):
+            for idx, derivative in self._ascending_derivatives(x, powers):
+                out[idx] = derivative
         return out
 
     def numerator_regressors(self, x: np.ndarray) -> np.ndarray:

@@ -451,3 +451,59 @@ def zpk_from_roots(zeros: np.ndarray, poles: np.ndarray, gain_at: complex, value
             "the zeros or poles are inaccurate"
         )
     return ZpkFilter(zeros, poles, ratio.real, poles.size - zeros.size)
+
+
+def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int, ext: int, x: np.ndarray,
+                    hold_end: bool = True) -> np.ndarray:
+    """The two-sided application of ``ratff_gym.inversion.NoncausalFilter.apply`` in one compiled call,
+    with the same numbers: the anticausal part backward (from the end of the window, continued ``ext``
+    samples before it), then the causal part forward, without the timeline's copies, reversals and
+    shifts, and without scipy's per-call set-up (which dominates short signals). Where the CPU cannot
+    flush subnormals (``ratff_gym.fpu``), or ``RATFF_GYM_KERNEL=0``, the caller's filter path is used
+    (None is returned, and the caller applies its filter itself).
+
+    Parameters
+    ----------
+    causal : ZpkFilter
+        The zeros, stable poles and delay (>= 0) of the filter, applied forward.
+    anticausal : ZpkFilter or None
+        The reversed-time part of the anti-stable poles (see ``NoncausalFilter``), or None.
+    delay : int
+        The filter's delay (samples; negative for a time advance).
+    ext : int
+        Samples the backward pass continues before the window (``NoncausalFilter.extension``).
+    x : numpy.ndarray
+        Input, shape (N,) or (rows, N) (any unit u).
+    hold_end : bool, optional
+        Whether the input beyond the window holds its last value (True) or is zero.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        The filtered signal, shape of ``x`` (C-contiguous), or None where the compiled path is not used.
+    """
+    x = np.asarray(x, dtype=float)
+    if x.ndim not in (1, 2) or x.shape[-1] == 0 or not _compiled_allowed():
+        return None
+    sections = [causal.sos] + ([anticausal.sos] if anticausal is not None else [])
+    if any(not np.all(s[:, 3] == 1.0) for s in sections):
+        return None
+    if anticausal is not None:
+        if hold_end and len(anticausal._sos) < 2:
+            anticausal._sos.append(signal.sosfilt_zi(anticausal.sos))
+        anti_sos = np.ascontiguousarray(anticausal.sos)
+        anti_unit = anticausal._sos[1] if hold_end else np.zeros((anti_sos.shape[0], 2))
+        anti_delay = anticausal.delay
+    else:
+        anti_sos, anti_unit, anti_delay = np.zeros((0, 6)), np.zeros((0, 2)), 0
+    from ._filter_kernel import two_sided_row, two_sided_rows
+
+    rows = x.reshape(-1, x.shape[-1])
+    out = np.empty(rows.shape)
+    kernel, args = (two_sided_row, (rows[0], out[0])) if rows.shape[0] == 1 else (two_sided_rows, (rows, out))
+    with flush_denormals() as flushing:
+        if not flushing:
+            return None
+        kernel(args[0], int(delay), bool(hold_end), int(ext), anti_sos, np.ascontiguousarray(anti_unit),
+               int(anti_delay), np.ascontiguousarray(causal.sos), int(causal.delay), args[1])
+    return out.reshape(x.shape)

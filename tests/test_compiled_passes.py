@@ -1,0 +1,106 @@
+"""The compiled passes of the IV update give the numbers of the scipy / numpy paths to the bit: the
+two-sided filter (``filters.two_sided_apply``) against ``NoncausalFilter.apply``, the one-pass
+derivatives against repeated ``basis.differentiate``, and the IV learner's update with every compiled
+pass on against the same update with them off (``RATFF_GYM_KERNEL=0``)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from learners import IVFeedforward
+from ratff_gym import FlexibleStageEnv, Polynomial, Rational, basis, plants
+from ratff_gym.filters import two_sided_apply
+from ratff_gym.inversion import NoncausalFilter
+from ratff_gym.references import default_move, fourth_order_reference
+
+
+def _roots(count: int, low: float, high: float, rng: np.random.Generator) -> np.ndarray:
+    """``count`` or ``count + 1`` conjugate-closed roots with moduli in [low, high)."""
+    out: list[complex] = []
+    while len(out) < count:
+        r = rng.uniform(low, high)
+        if rng.random() < 0.5:
+            angle = rng.uniform(0.0, np.pi)
+            out += [r * np.exp(1j * angle), r * np.exp(-1j * angle)]
+        else:
+            out.append(complex(r * rng.choice([-1.0, 1.0])))
+    return np.array(out, dtype=complex)
+
+
+def _compiled(filt: NoncausalFilter, x: np.ndarray, hold_end: bool) -> np.ndarray:
+    out = two_sided_apply(filt.causal, filt.anticausal, filt.delay, filt.extension(x.shape[-1])[0], x, hold_end)
+    assert out is not None, "the compiled path did not run (no flush-to-zero on this CPU?)"
+    return out
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_two_sided_pass_equals_noncausal_apply_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    zeros = _roots(int(rng.integers(0, 5)), 0.1, 1.6, rng)
+    poles = np.concatenate([_roots(int(rng.integers(0, 4)), 0.1, 0.99, rng),
+                            _roots(int(rng.integers(0, 3)), 1.002, 3.0, rng)])
+    filt = NoncausalFilter(zeros, poles, rng.uniform(0.5, 2.0), int(rng.integers(-4, 5)))
+    n = int(rng.choice([1, 2, 3, 7, 300, 5000]))
+    shape = (n,) if seed % 2 else (int(rng.choice([2, 5, 15])), n)
+    x = np.cumsum(rng.standard_normal(shape), axis=-1)
+    for hold_end in (True, False):
+        expected = filt.apply(x, hold_end=hold_end)
+        got = _compiled(filt, x, hold_end)
+        assert got.shape == expected.shape and got.flags.c_contiguous
+        np.testing.assert_array_equal(got, expected)
+
+
+def test_two_sided_pass_on_the_learner_filters():
+    """C^-1 with a pole of its anticausal part near the circle (a long continuation before the window)."""
+    filt = NoncausalFilter(np.array([0.9, 0.5 + 0.3j, 0.5 - 0.3j, 1.3]),
+                           np.array([0.99, 0.8 + 0.1j, 0.8 - 0.1j, 1.001, 1.5]), 2.0, -2)
+    assert filt.extension(20_000)[0] > 20_000
+    x = np.cumsum(np.random.default_rng(3).standard_normal((15, 20_000)), axis=-1)
+    np.testing.assert_array_equal(_compiled(filt, x, True), filt.apply(x))
+    np.testing.assert_array_equal(_compiled(filt, x[0], True), filt.apply(x[0]))
+
+
+def test_two_sided_pass_is_off_with_the_kernel_switch(monkeypatch):
+    filt = NoncausalFilter(np.zeros(0), np.array([0.5, 2.0]), 1.0)
+    monkeypatch.setenv("RATFF_GYM_KERNEL", "0")
+    assert two_sided_apply(filt.causal, filt.anticausal, 0, 10, np.ones(50)) is None
+
+
+@pytest.mark.parametrize("make", [lambda: Rational(), lambda: Polynomial(),
+                                  lambda: Rational(numerator=[0, 2, 3], denominator=[1, 4], tau=1.0)])
+def test_compiled_derivatives_equal_repeated_differences(make, monkeypatch):
+    b = make().bind(plants.WAFER_TS)
+    rng = np.random.default_rng(0)
+    x = np.cumsum(rng.standard_normal(basis.COMPILED_DERIVATIVE_SAMPLES + 17)) * 1e-3
+    x[3], x[9] = -0.0, np.nan
+    powers = [p for p in (b.numerator, b.denominator, (0,), (3, 1, 2)) if p]
+    compiled = [(b._derivatives(x, p), b.derivative_rows(x, p)) for p in powers]
+    monkeypatch.setattr(basis, "COMPILED_DERIVATIVE_SAMPLES", 10**12)
+    for p, (columns, rows) in zip(powers, compiled, strict=True):
+        np.testing.assert_array_equal(columns, b._derivatives(x, p))
+        np.testing.assert_array_equal(rows, b.derivative_rows(x, p))
+        assert columns.flags.c_contiguous and rows.flags.c_contiguous
+
+
+@pytest.mark.parametrize("kind", ["rational", "polynomial"])
+def test_iv_update_with_compiled_passes_equals_the_scipy_path(kind, monkeypatch):
+    """Two updates (the second with the step check) on N = 6000: the same thetas with the compiled
+    passes on and off."""
+    x = fourth_order_reference(default_move(), plants.WAFER_TS, pre=500)
+    r = np.concatenate([x, np.full(6000 - x.size, x[-1])])
+    env = FlexibleStageEnv(reference=r, basis=Rational() if kind == "rational" else Polynomial(), noise_std=1e-8)
+    learner = IVFeedforward.for_env(env)
+    obs, _ = env.reset(seed=0)
+    obs, reward, _, _, info = env.step(learner.act(obs))
+    learner.observe(obs, reward, True, False, info)
+    obs, reward, _, _, info = env.step(learner.act(obs))
+    thetas = []
+    for switch in ("1", "0"):
+        monkeypatch.setenv("RATFF_GYM_KERNEL", switch)
+        fresh = copy.deepcopy(learner)
+        fresh.observe(obs, reward, True, False, info)
+        thetas.append(fresh.theta.copy())
+    np.testing.assert_array_equal(thetas[0], thetas[1])
