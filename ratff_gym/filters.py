@@ -43,8 +43,13 @@ def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:
         raise ValueError(f"{what} contain non-finite values: {roots}")
     is_real = np.abs(roots.imag) <= 1e-12 * np.maximum(1.0, np.abs(roots))
     real = roots[is_real].real
-    upper = list(roots[~is_real & (roots.imag > 0)])
-    lower = list(np.conj(roots[~is_real & (roots.imag < 0)]))
+    upper, lower = roots[~is_real & (roots.imag > 0)], np.conj(roots[~is_real & (roots.imag < 0)])
+    if upper.size == lower.size and np.array_equal(upper, lower) and np.all(upper.real != 0) and \
+            np.all(np.abs(upper) < 1e300):
+        # exact conjugates in the same order (as roots of real matrices come): each u meets its own
+        # conjugate below, and 0.5 (u + u) is u to the bit (no zero real part whose sign could change)
+        return np.concatenate([real.astype(complex), upper, np.conj(upper)])
+    upper, lower = list(upper), list(lower)
     if len(upper) != len(lower):
         raise ValueError(f"{what} are not closed under complex conjugation: {roots}")
     pairs = []
