@@ -56,6 +56,24 @@ def _cascade_step(sos, z0, z1, cur):
 
 
 @njit(cache=True, error_model="numpy")
+def _causal_rows(x, sos, delay, cur, out):
+    """The causal cascade ``sos`` on the rows of ``x`` (rows, n) from rest, delayed by ``delay`` >= 0
+    samples (zeros in), into ``out``: the last step of ``two_sided_rows`` when x itself is the timeline."""
+    rows, n = x.shape
+    z0 = np.zeros((sos.shape[0], rows))
+    z1 = np.zeros((sos.shape[0], rows))
+    for m in range(min(delay, n)):
+        for i in range(rows):
+            out[i, m] = 0.0
+    for k in range(n - min(delay, n)):
+        for i in range(rows):
+            cur[i] = x[i, k]
+        _cascade_step(sos, z0, z1, cur)
+        for i in range(rows):
+            out[i, k + delay] = cur[i]
+
+
+@njit(cache=True, error_model="numpy")
 def two_sided_rows(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, causal_sos, causal_delay, out):
     """The two-sided filter of ``ratff_gym.inversion.NoncausalFilter.apply`` on the rows of ``x`` (rows, n),
     written to ``out`` (rows, n), with the same operations in the same order (so the same numbers):
@@ -73,6 +91,10 @@ def two_sided_rows(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, cau
     ahead = min(-delay, n) if delay < 0 else 0
     base = ext + ahead
     length = base + n
+    cur = np.empty(rows)
+    if base == 0 and anti_sos.shape[0] == 0:  # a causal filter: x is the timeline, no copy of it
+        _causal_rows(x, causal_sos, causal_delay, cur, out)
+        return
     t = np.empty((length, rows))
     for k in range(ext):
         for i in range(rows):
@@ -86,7 +108,6 @@ def two_sided_rows(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, cau
     for k in range(n - ahead, n):
         for i in range(rows):
             t[base + k, i] = x[i, n - 1] if hold_end else 0.0
-    cur = np.empty(rows)
     n_anti = anti_sos.shape[0]
     if n_anti:
         z0 = np.zeros((n_anti, rows))
