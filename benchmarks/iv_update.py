@@ -47,7 +47,7 @@ for task in json.loads(sys.stdin.read()):
     obs, reward, _, _, info = env.step(learner.act(obs))
     learner.observe(obs, reward, True, False, info)
     obs, reward, _, _, info = env.step(learner.act(obs))
-    times, cpu, theta = [], [], None
+    times, cpu, theta, estimate = [], [], None, None
     for _ in range(task["repeats"]):
         fresh = copy.deepcopy(learner)
         start, start_cpu = time.perf_counter(), time.process_time()
@@ -55,8 +55,9 @@ for task in json.loads(sys.stdin.read()):
         cpu.append(time.process_time() - start_cpu)
         times.append(time.perf_counter() - start)
         theta = fresh.theta
+        estimate = fresh.last_update.get("estimate", np.full(theta.size, np.nan))
     out.append({**task, "seconds": float(np.median(times)), "cpu_seconds": float(np.median(cpu)),
-                "theta": list(map(float, theta))})
+                "theta": list(map(float, theta)), "estimate": list(map(float, estimate))})
 print(json.dumps(out))
 '''
 
@@ -94,6 +95,11 @@ def run_tree(tree: Path, tasks: list[dict]) -> list[dict]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def _relative_difference(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest |a - b| / |b| over the entries (NaN when either side has no such figure)."""
+    return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300)))
+
+
 def measure(sizes=(10_000, 100_000), kinds=("rational",), reference: Path | None = None, rounds: int = 3,
             repeats: int = 3) -> list[dict]:
     """One row per (kind, N): seconds per update here and in ``reference`` (medians over ``rounds``
@@ -117,13 +123,16 @@ def measure(sizes=(10_000, 100_000), kinds=("rational",), reference: Path | None
     list of dict
         With ``kind``, ``N``, ``ours_s`` (s), ``reference_s`` (s), ``speedup`` (reference_s / ours_s), the
         same in process CPU time (``ours_cpu_s``, ``reference_cpu_s``, ``cpu_speedup``) and
-        ``theta_rel_diff``; the reference's figures NaN without a reference.
+        ``theta_rel_diff`` (the applied theta) and ``estimate_rel_diff`` (Procedure 2's theta before the
+        step check, ``record["estimate"]``: the check may refuse the step, and the applied theta is then
+        the trial's own); the reference's figures NaN without a reference.
     """
     tasks = [{"kind": k, "N": int(n), "repeats": int(repeats)} for k in kinds for n in sizes]
     trees = {"ours": HERE} | ({"reference": Path(reference)} if reference else {})
     seconds: dict[tuple[str, str, int], list[float]] = {}
     cpu: dict[tuple[str, str, int], list[float]] = {}
     thetas: dict[tuple[str, str, int], np.ndarray] = {}
+    estimates: dict[tuple[str, str, int], np.ndarray] = {}
     for _ in range(rounds):
         for side, tree in trees.items():
             for res in run_tree(tree, tasks):
@@ -131,18 +140,21 @@ def measure(sizes=(10_000, 100_000), kinds=("rational",), reference: Path | None
                 seconds.setdefault(key, []).append(res["seconds"])
                 cpu.setdefault(key, []).append(res.get("cpu_seconds", np.nan))
                 thetas[key] = np.asarray(res["theta"])
+                estimates[key] = np.asarray(res.get("estimate", np.full(len(res["theta"]), np.nan)))
     rows = []
     for t in tasks:
         ours = float(np.median(seconds["ours", t["kind"], t["N"]]))
         ours_cpu = float(np.median(cpu["ours", t["kind"], t["N"]]))
         row = {"kind": t["kind"], "N": t["N"], "ours_s": ours, "reference_s": np.nan, "speedup": np.nan,
-               "ours_cpu_s": ours_cpu, "reference_cpu_s": np.nan, "cpu_speedup": np.nan, "theta_rel_diff": np.nan}
+               "ours_cpu_s": ours_cpu, "reference_cpu_s": np.nan, "cpu_speedup": np.nan, "theta_rel_diff": np.nan,
+               "estimate_rel_diff": np.nan}
         if reference:
             ref = float(np.median(seconds["reference", t["kind"], t["N"]]))
             ref_cpu = float(np.median(cpu["reference", t["kind"], t["N"]]))
             a, b = thetas["ours", t["kind"], t["N"]], thetas["reference", t["kind"], t["N"]]
+            c, d = estimates["ours", t["kind"], t["N"]], estimates["reference", t["kind"], t["N"]]
             row.update(reference_s=ref, speedup=ref / ours, reference_cpu_s=ref_cpu, cpu_speedup=ref_cpu / ours_cpu,
-                       theta_rel_diff=float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300))))
+                       theta_rel_diff=_relative_difference(a, b), estimate_rel_diff=_relative_difference(c, d))
         rows.append(row)
     return rows
 
@@ -169,11 +181,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     a = p.parse_args(argv)
     rows = measure(a.sizes, a.kinds, a.reference, a.rounds, a.repeats)
     print(f"{'kind':10s} {'N':>7s} {'ours (s)':>9s} {'ref (s)':>9s} {'speed-up':>8s} {'CPU ours':>9s} "
-          f"{'CPU ref':>9s} {'CPU x':>6s} {'theta rel diff':>14s}")
+          f"{'CPU ref':>9s} {'CPU x':>6s} {'theta rel diff':>14s} {'estimate diff':>13s}")
     for r in rows:
         print(f"{r['kind']:10s} {r['N']:7d} {r['ours_s']:9.4f} {r['reference_s']:9.4f} {r['speedup']:8.2f} "
               f"{r['ours_cpu_s']:9.4f} {r['reference_cpu_s']:9.4f} {r['cpu_speedup']:6.2f} "
-              f"{r['theta_rel_diff']:14.2e}")
+              f"{r['theta_rel_diff']:14.2e} {r['estimate_rel_diff']:13.2e}")
     return rows
 
 

@@ -901,13 +901,13 @@ def _ratio_response(num: ZpkFilter, den: ZpkFilter, z: np.ndarray) -> np.ndarray
 
 
 def _cancel_common(a: np.ndarray, b: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
-    """a and b with the roots they share (to ``tol``) removed from both."""
-    rest = list(np.asarray(b, complex))
-    keep = []
-    for x in np.asarray(a, complex):
-        match = next((i for i, y in enumerate(rest) if abs(x - y) <= tol * max(1.0, abs(x))), None)
-        if match is None:
-            keep.append(x)
-        else:
-            rest.pop(match)
-    return np.array(keep, dtype=complex), np.array(rest, dtype=complex)
+    """a and b with the roots they share (to ``tol``) removed from both: each root of a, in order, takes
+    the first root of b not yet taken within tol * max(1, |root|), and both are dropped."""
+    a, b = np.asarray(a, complex).ravel(), np.asarray(b, complex).ravel()
+    close = np.abs(a[:, None] - b[None, :]) <= tol * np.maximum(1.0, np.abs(a))[:, None]
+    shared, taken = np.zeros(a.size, dtype=bool), np.zeros(b.size, dtype=bool)
+    for i in np.flatnonzero(close.any(axis=1)):
+        free = np.flatnonzero(close[i] & ~taken)
+        if free.size:
+            shared[i], taken[free[0]] = True, True
+    return a[~shared], b[~taken]

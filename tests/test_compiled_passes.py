@@ -102,5 +102,7 @@ def test_iv_update_with_compiled_passes_equals_the_scipy_path(kind, monkeypatch)
         monkeypatch.setenv("RATFF_GYM_KERNEL", switch)
         fresh = copy.deepcopy(learner)
         fresh.observe(obs, reward, True, False, info)
-        thetas.append(fresh.theta.copy())
-    np.testing.assert_array_equal(thetas[0], thetas[1])
+        thetas.append((fresh.theta.copy(), fresh.last_update["estimate"]))
+    assert fresh.last_update["iterations"] >= 2
+    np.testing.assert_array_equal(thetas[0][0], thetas[1][0])
+    np.testing.assert_array_equal(thetas[0][1], thetas[1][1])  # Procedure 2's theta, before the step check
