@@ -1,12 +1,15 @@
-"""Compiled (numba) cascade of second-order sections for many rows of a long signal at once.
+"""Compiled (numba) passes over long signals: cascades of second-order sections and xi-derivatives.
 
-Imported lazily by :mod:`ratff_gym.filters` for inputs of several rows and at least
-``filters.COMPILED_SAMPLES`` samples, so that short filters (and ``import ratff_gym``) never load numba.
-The recursion of each row is the transposed direct form II of ``scipy.signal.sosfilt``, term for term
-(numba does not fuse multiply-adds without fastmath), so each row's output equals sosfilt's to the bit.
-The rows are advanced together, one sample at a time, with the state of each section stored row-
-contiguous: the rows' recursions are independent, so the loop over them runs in SIMD lanes, where
-sosfilt runs one row after the other along a chain of dependent operations.
+Imported lazily (by :mod:`ratff_gym.filters` and :mod:`ratff_gym.basis` for long inputs, by
+``filters.two_sided_apply`` for the IV learner's filters), so that ``import ratff_gym`` and the env's
+short filters never load numba. The recursion of each row is the transposed direct
+form II of ``scipy.signal.sosfilt``, term for term (numba does not fuse multiply-adds without fastmath),
+so each row's output equals sosfilt's to the bit. Many rows are advanced together, one sample at a
+time, with the state of each section stored row-contiguous: the rows' recursions are independent, so
+the loop over them runs in SIMD lanes, where sosfilt runs one row after the other along a chain of
+dependent operations. ``two_sided_rows`` / ``two_sided_row`` run the whole two-sided filter of
+``ratff_gym.inversion.NoncausalFilter.apply`` (backward pass, continuation before the window, shifts,
+forward pass) in one call; ``derivative_levels`` forms every power of xi in one pass.
 """
 
 from __future__ import annotations

@@ -126,6 +126,35 @@ def _sosfilt_compiled(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndar
     return out.reshape(x.shape)
 
 
+def unit_step_states(sos: np.ndarray) -> np.ndarray:
+    """``scipy.signal.sosfilt_zi(sos)``, the same numbers by the same operations (section by section:
+    the 2 x 2 solve of ``lfilter_zi`` on I - companion(a)^T, scaled by the gains at z = 1 of the sections
+    before), without scipy's per-call array-namespace set-up, which cost more than the solves for the
+    few sections of the filters built for every new theta. Sections with a0 != 1 go to scipy.
+
+    Parameters
+    ----------
+    sos : numpy.ndarray
+        Second-order sections, shape (n_sections, 6).
+
+    Returns
+    -------
+    numpy.ndarray
+        Initial states for a unit-step input at rest, shape (n_sections, 2).
+    """
+    sos = np.asarray(sos, dtype=float)
+    if sos.ndim != 2 or sos.shape[1] != 6 or not np.all(sos[:, 3] == 1.0):
+        return signal.sosfilt_zi(sos)
+    zi = np.empty((sos.shape[0], 2))
+    scale = 1.0
+    for section in range(sos.shape[0]):
+        b, a = sos[section, :3], sos[section, 3:]
+        companion = np.array([[-a[1] / 1.0, -a[2] / 1.0], [1.0, 0.0]])  # scipy.linalg.companion(a)
+        zi[section] = scale * np.linalg.solve(np.eye(2) - companion.T, b[1:] - a[1:] * b[0])
+        scale *= np.sum(b) / np.sum(a)
+    return zi
+
+
 def shift(x: np.ndarray, delay: int, hold_end: bool = False, hold_start: bool = False) -> np.ndarray:
     """Delay (delay > 0) or advance (delay < 0) a signal along its last axis.
 
@@ -389,7 +418,7 @@ class ZpkFilter:
         zi = None
         if at_rest:
             if len(self._sos) < 2:
-                self._sos.append(signal.sosfilt_zi(self.sos))
+                self._sos.append(unit_step_states(self.sos))
             unit = self._sos[1].reshape((self.sos.shape[0],) + (1,) * (x.ndim - 1) + (2,))
             zi = unit * x[..., 0][None, ..., None]
         return shift(sosfilt_flushed(self.sos, x, zi), self.delay, hold_start=at_rest)
@@ -495,7 +524,7 @@ def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int,
         return None
     if anticausal is not None:
         if hold_end and len(anticausal._sos) < 2:
-            anticausal._sos.append(signal.sosfilt_zi(anticausal.sos))
+            anticausal._sos.append(unit_step_states(anticausal.sos))
         anti_sos = np.ascontiguousarray(anticausal.sos)
         anti_unit = anticausal._sos[1] if hold_end else np.zeros((anti_sos.shape[0], 2))
         anti_delay = anticausal.delay

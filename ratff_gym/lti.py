@@ -624,9 +624,10 @@ def standard_form(filt: ZpkFilter) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 def _split_roots(roots: np.ndarray) -> tuple[list[float], list[complex]]:
-    real = [float(r.real) for r in roots if abs(r.imag) <= 1e-12 * max(1.0, abs(r))]
-    upper = [complex(r) for r in roots if r.imag > 1e-12 * max(1.0, abs(r))]
-    return real, upper
+    """(real roots, roots above the real axis) of conjugate-closed roots, as Python numbers in order."""
+    roots = np.asarray(roots, dtype=complex).ravel()
+    tol = 1e-12 * np.maximum(1.0, np.abs(roots))
+    return roots.real[np.abs(roots.imag) <= tol].tolist(), roots[roots.imag > tol].tolist()
 
 
 @dataclass(frozen=True)

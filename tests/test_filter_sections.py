@@ -78,3 +78,23 @@ def test_compiled_cascade_is_off_with_the_kernel_switch(monkeypatch):
     monkeypatch.setenv("RATFF_GYM_KERNEL", "1")
     assert filters._use_compiled(x)
     assert not filters._use_compiled(x[:1])  # one row: scipy's loop
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_unit_step_states_equal_sosfilt_zi_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        n = int(rng.integers(1, 6))
+        sos = rng.standard_normal((n, 6)) * 10.0 ** rng.integers(-3, 3, (n, 6))
+        sos[:, 3] = 1.0
+        sos[: int(rng.integers(0, n + 1)), 1:3] = 0.0  # all-pole sections, as B^-1 has
+        np.testing.assert_array_equal(filters.unit_step_states(sos), signal.sosfilt_zi(sos))
+    sos = np.array([[1.0, 0.5, 0.0, 2.0, 0.3, 0.1]])  # a0 != 1: scipy's normalisation
+    np.testing.assert_array_equal(filters.unit_step_states(sos), signal.sosfilt_zi(sos))
+
+
+def test_split_roots_keeps_the_order_and_the_numbers():
+    roots = np.array([0.5 + 0.2j, 0.3, 0.5 - 0.2j, -1.0 + 1e-15j, 2.0 + 1j, 2.0 - 1j])
+    real, upper = lti._split_roots(roots)
+    assert real == [0.3, -1.0] and upper == [0.5 + 0.2j, 2.0 + 1j]
+    assert all(type(x) is float for x in real) and all(type(x) is complex for x in upper)
