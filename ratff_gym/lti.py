@@ -483,6 +483,20 @@ def evalfr(sys: ct.StateSpace, z: complex) -> complex:
     return complex((sys.C @ x).item()) + D
 
 
+def _balanced(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``scipy.linalg.matrix_balance(A, permute=False)``: LAPACK's gebal (scaling only, by powers of
+    2) and the diagonal similarity T, called directly: the wrapper's checks cost more than the balancing
+    of the small realisations built for every new theta. Falls back to scipy where gebal reports more
+    than a scaling."""
+    if not np.all(np.isfinite(A)):
+        raise ValueError("array must not contain infs or NaNs")
+    gebal = sla.get_lapack_funcs("gebal", (A,))
+    balanced, lo, hi, scale, info = gebal(A, scale=True, permute=False, overwrite_a=False)
+    if info < 0 or lo != 0 or hi != A.shape[0] - 1:
+        return sla.matrix_balance(A, permute=False)
+    return balanced, np.diag(scale.astype(float))
+
+
 def transmission_zeros(sys) -> np.ndarray:
     """Finite zeros of a SISO state-space system (generalised eigenvalues of the system pencil).
 
@@ -502,7 +516,7 @@ def transmission_zeros(sys) -> np.ndarray:
     n = np.asarray(sys.A).shape[0]
     if n == 0:
         return np.zeros(0, dtype=complex)
-    A, T = sla.matrix_balance(np.asarray(sys.A, dtype=float), permute=False)
+    A, T = _balanced(np.asarray(sys.A, dtype=float))
     B = np.linalg.solve(T, np.asarray(sys.B, dtype=float))
     C = np.asarray(sys.C, dtype=float) @ T
     D = np.asarray(sys.D, dtype=float)
@@ -512,7 +526,9 @@ def transmission_zeros(sys) -> np.ndarray:
     M = np.block([[A, B], [C, D]])
     N = np.zeros_like(M)
     N[:n, :n] = np.eye(n)
-    ab = sla.eig(M, N, left=False, right=False, homogeneous_eigvals=True)
+    if not np.all(np.isfinite(M)):
+        raise ValueError("array must not contain infs or NaNs")  # scipy's check, made once here
+    ab = sla.eig(M, N, left=False, right=False, homogeneous_eigvals=True, check_finite=False)
     alpha, beta = ab[0], ab[1]
     finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
     return (alpha[finite] / beta[finite]).astype(complex)
