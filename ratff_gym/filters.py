@@ -532,7 +532,7 @@ def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int,
         anti_sos, anti_unit, anti_delay = np.zeros((0, 6)), np.zeros((0, 2)), 0
     from ._filter_kernel import two_sided_row, two_sided_rows
 
-    rows = x.reshape(-1, x.shape[-1])
+    rows = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))  # one compiled signature (a cold cache compiles each)
     out = np.empty(rows.shape)
     kernel, args = (two_sided_row, (rows[0], out[0])) if rows.shape[0] == 1 else (two_sided_rows, (rows, out))
     with flush_denormals() as flushing:
