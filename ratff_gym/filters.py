@@ -43,8 +43,13 @@ def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:
         raise ValueError(f"{what} contain non-finite values: {roots}")
     is_real = np.abs(roots.imag) <= 1e-12 * np.maximum(1.0, np.abs(roots))
     real = roots[is_real].real
-    upper = list(roots[~is_real & (roots.imag > 0)])
-    lower = list(np.conj(roots[~is_real & (roots.imag < 0)]))
+    upper, lower = roots[~is_real & (roots.imag > 0)], np.conj(roots[~is_real & (roots.imag < 0)])
+    if upper.size == lower.size and np.array_equal(upper, lower) and np.all(upper.real != 0) and \
+            np.all(np.abs(upper) < 1e300):
+        # exact conjugates in the same order (as roots of real matrices come): each u meets its own
+        # conjugate below, and 0.5 (u + u) is u to the bit (no zero real part whose sign could change)
+        return np.concatenate([real.astype(complex), upper, np.conj(upper)])
+    upper, lower = list(upper), list(lower)
     if len(upper) != len(lower):
         raise ValueError(f"{what} are not closed under complex conjugation: {roots}")
     pairs = []
@@ -119,6 +124,35 @@ def _sosfilt_compiled(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndar
     out = np.empty(rows.shape)
     sosfilt_rows(sos, rows, z0, z1, out)
     return out.reshape(x.shape)
+
+
+def unit_step_states(sos: np.ndarray) -> np.ndarray:
+    """``scipy.signal.sosfilt_zi(sos)``, the same numbers by the same operations (section by section:
+    the 2 x 2 solve of ``lfilter_zi`` on I - companion(a)^T, scaled by the gains at z = 1 of the sections
+    before), without scipy's per-call array-namespace set-up, which cost more than the solves for the
+    few sections of the filters built for every new theta. Sections with a0 != 1 go to scipy.
+
+    Parameters
+    ----------
+    sos : numpy.ndarray
+        Second-order sections, shape (n_sections, 6).
+
+    Returns
+    -------
+    numpy.ndarray
+        Initial states for a unit-step input at rest, shape (n_sections, 2).
+    """
+    sos = np.asarray(sos, dtype=float)
+    if sos.ndim != 2 or sos.shape[1] != 6 or not np.all(sos[:, 3] == 1.0):
+        return signal.sosfilt_zi(sos)
+    zi = np.empty((sos.shape[0], 2))
+    scale = 1.0
+    for section in range(sos.shape[0]):
+        b, a = sos[section, :3], sos[section, 3:]
+        companion = np.array([[-a[1] / 1.0, -a[2] / 1.0], [1.0, 0.0]])  # scipy.linalg.companion(a)
+        zi[section] = scale * np.linalg.solve(np.eye(2) - companion.T, b[1:] - a[1:] * b[0])
+        scale *= np.sum(b) / np.sum(a)
+    return zi
 
 
 def shift(x: np.ndarray, delay: int, hold_end: bool = False, hold_start: bool = False) -> np.ndarray:
@@ -384,7 +418,7 @@ class ZpkFilter:
         zi = None
         if at_rest:
             if len(self._sos) < 2:
-                self._sos.append(signal.sosfilt_zi(self.sos))
+                self._sos.append(unit_step_states(self.sos))
             unit = self._sos[1].reshape((self.sos.shape[0],) + (1,) * (x.ndim - 1) + (2,))
             zi = unit * x[..., 0][None, ..., None]
         return shift(sosfilt_flushed(self.sos, x, zi), self.delay, hold_start=at_rest)
@@ -451,3 +485,59 @@ def zpk_from_roots(zeros: np.ndarray, poles: np.ndarray, gain_at: complex, value
             "the zeros or poles are inaccurate"
         )
     return ZpkFilter(zeros, poles, ratio.real, poles.size - zeros.size)
+
+
+def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int, ext: int, x: np.ndarray,
+                    hold_end: bool = True) -> np.ndarray:
+    """The two-sided application of ``ratff_gym.inversion.NoncausalFilter.apply`` in one compiled call,
+    with the same numbers: the anticausal part backward (from the end of the window, continued ``ext``
+    samples before it), then the causal part forward, without the timeline's copies, reversals and
+    shifts, and without scipy's per-call set-up (which dominates short signals). Where the CPU cannot
+    flush subnormals (``ratff_gym.fpu``), or ``RATFF_GYM_KERNEL=0``, the caller's filter path is used
+    (None is returned, and the caller applies its filter itself).
+
+    Parameters
+    ----------
+    causal : ZpkFilter
+        The zeros, stable poles and delay (>= 0) of the filter, applied forward.
+    anticausal : ZpkFilter or None
+        The reversed-time part of the anti-stable poles (see ``NoncausalFilter``), or None.
+    delay : int
+        The filter's delay (samples; negative for a time advance).
+    ext : int
+        Samples the backward pass continues before the window (``NoncausalFilter.extension``).
+    x : numpy.ndarray
+        Input, shape (N,) or (rows, N) (any unit u).
+    hold_end : bool, optional
+        Whether the input beyond the window holds its last value (True) or is zero.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        The filtered signal, shape of ``x`` (C-contiguous), or None where the compiled path is not used.
+    """
+    x = np.asarray(x, dtype=float)
+    if x.ndim not in (1, 2) or x.shape[-1] == 0 or not _compiled_allowed():
+        return None
+    sections = [causal.sos] + ([anticausal.sos] if anticausal is not None else [])
+    if any(not np.all(s[:, 3] == 1.0) for s in sections):
+        return None
+    if anticausal is not None:
+        if hold_end and len(anticausal._sos) < 2:
+            anticausal._sos.append(unit_step_states(anticausal.sos))
+        anti_sos = np.ascontiguousarray(anticausal.sos)
+        anti_unit = anticausal._sos[1] if hold_end else np.zeros((anti_sos.shape[0], 2))
+        anti_delay = anticausal.delay
+    else:
+        anti_sos, anti_unit, anti_delay = np.zeros((0, 6)), np.zeros((0, 2)), 0
+    from ._filter_kernel import two_sided_row, two_sided_rows
+
+    rows = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))  # one compiled signature (a cold cache compiles each)
+    out = np.empty(rows.shape)
+    kernel, args = (two_sided_row, (rows[0], out[0])) if rows.shape[0] == 1 else (two_sided_rows, (rows, out))
+    with flush_denormals() as flushing:
+        if not flushing:
+            return None
+        kernel(args[0], int(delay), bool(hold_end), int(ext), anti_sos, np.ascontiguousarray(anti_unit),
+               int(anti_delay), np.ascontiguousarray(causal.sos), int(causal.delay), args[1])
+    return out.reshape(x.shape)
