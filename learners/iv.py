@@ -16,12 +16,13 @@ are not (here prefiltered by B_k^-1 like the regressors, the refined-IV form). A
 block vanishes (C_ff = 0): the first iteration then uses the regressors themselves (a least-squares
 start) and the IV iterations take over from its theta.
 
-Safeguard (beyond the papers; with ``optimal`` for the update that has no earlier trial to polish
-with): from the second update of a task on, a step whose estimated cost is higher than that of the
-theta just applied is halved until it is not, or refused (``step`` in the record: 1 = the full IV step,
-0 = refused). Near the noise floor the IV estimate scatters around a fixed point that is no minimiser,
-so without this a new estimate can be worse than the last. The cost estimate keeps the measurement
-noise from favouring one candidate over another (see ``_checked_step``).
+Safeguard (beyond the papers; for every IV variant): from the second update of a task on, the next
+theta is the candidate of lowest estimated cost among the proposals (Procedure 2's estimate and, with
+``optimal``, its polished step) and their halved steps from the theta just applied, or that theta when
+no candidate is estimated cheaper (``step`` in the record: 1 = a full step, 0 = refused; ``accepted``:
+the proposal it lies on). Near the noise floor the IV estimate scatters around a fixed point that is no
+minimiser, so without this a new estimate can be worse than the last. The cost estimate keeps the
+measurement noise from favouring one candidate over another (see ``_checked_step``).
 
 Near the noise floor the check may refuse every step after the first update: when the first estimate
 already sits at IV's fixed point, later estimates only scatter around it. The averaging then shows in
@@ -356,11 +357,17 @@ class IVFeedforward(Agent):
         with_feedforward = [d for d in data if not d.feedback_only]
         record.update(averaged_trials=len(used), estimate=theta.copy(),  # Procedure 2's theta
                       unreliable_w=sum(not d.reliable for d in data))
+        proposals = {"estimate": theta}
         if self.optimal and len(with_feedforward) >= 2 and not trial.feedback_only:
-            theta = self._polished_step(theta, theta_j, data, record)
-        theta, record["preactuation_projected"] = self._within_lead_in(theta, w, e_tilde, _lead_in(r, info))
+            proposals = {"polished": self._polished_step(theta, theta_j, data, record), **proposals}
+        lead_in = _lead_in(r, info)
+        projected = {key: self._within_lead_in(p, w, e_tilde, lead_in) for key, p in proposals.items()}
+        record["preactuation_projected"] = next(iter(projected.values()))[1]
+        proposals = {key: p for key, (p, _) in projected.items()}
         if with_feedforward and not trial.feedback_only:
-            theta, record["step"] = self._checked_step(theta_j, theta, with_feedforward)
+            theta, record["step"], record["accepted"] = self._checked_step(theta_j, proposals, data)
+        else:
+            theta = next(iter(proposals.values()))
         if self._causal_only:
             theta, record["causal_step"] = self._causal_step(theta_j, theta)
         return theta, record
@@ -533,9 +540,21 @@ class IVFeedforward(Agent):
             alpha *= 0.5
         return theta_j.copy(), 0.0
 
-    def _checked_step(self, theta_j, theta_new, data, halvings: int = 4) -> tuple[np.ndarray, float]:
-        """Safeguard: the step theta_j -> theta_new, halved up to ``halvings`` times until the estimated
-        cost does not rise, or no step at all; returns (theta, step length in [0, 1]).
+    def _checked_step(self, theta_j, proposals: dict[str, np.ndarray], data: list[TrialData],
+                      halvings: int = 4) -> tuple[np.ndarray, float, str | None]:
+        """Safeguard: the candidate of lowest estimated cost among the proposals and their halved steps,
+        if it is below the estimated cost of theta_j; else no step. Returns (theta, step length in [0, 1],
+        the key of the proposal it lies on, None for no step).
+
+        The candidates are theta_j + 2^-i (p - theta_j), i = 0 .. ``halvings``, for every proposal p: the
+        polished step of ``optimal`` (``_polished_step``) and Procedure 2's estimate (both after
+        ``_within_lead_in``). The estimate is a candidate also when a polished step exists: near the noise
+        floor the polish (fitted to averaged data whose own noise pulls its minimiser off) can land far
+        above the estimate (measured: stage 11 of the random family at a floor of 1e-8, polished steps at
+        4.8e4 and 2.5e5 oracle costs beside estimates at 6 to 10). Taking the lowest of the estimated
+        costs, rather than the longest step that does not rise, lets the rule choose between proposals.
+        No margin on the estimate's scatter (tried, see docs/robustness.md): near the floor it refused
+        most of the steps that reach the optimum.
 
         The IV fixed point is not a minimiser of the cost (module doc): near the noise floor the estimate
         scatters around it, and a new estimate can be worse than the theta just applied. The predicted
@@ -543,26 +562,54 @@ class IVFeedforward(Agent):
         whose energy depends on theta: ranking candidates by ||e_hat||^2 would favour the theta that
         amplifies the measured noise least. The costs compared are therefore
 
-        - with two or more stored trials with feedforward: the latest trial's squared predicted error less
-          its expected noise energy (``latest_trial_cost``), an unbiased estimate whose scatter vanishes
-          as theta approaches theta_j (the same noise realisation enters both costs compared);
-        - with only this trial: ||(C_j / C(theta)) e_hat(theta)||_W^2, whose noise term is -S v_j for
-          every theta (it weights the noise-free error by |C_j / C(theta)|^2, which is 1 at theta_j and
-          close to 1 for the small steps near the noise floor where the check matters).
+        - with an earlier trial of the task (``_reference_trial``, feedback only if there is no other):
+          the latest trial's squared predicted error less its expected noise energy
+          (``latest_trial_cost``), an unbiased estimate whose scatter vanishes as theta approaches theta_j
+          (the same noise realisation enters both costs compared);
+        - with only this trial (a task started from a given theta0): ||(C_j / C(theta)) e_hat(theta)||_W^2,
+          whose noise term is -S v_j for every theta (it weights the noise-free error by
+          |C_j / C(theta)|^2, which is 1 at theta_j and close to 1 for small steps; far from theta_j it
+          is no estimate of the cost: on the stage above it gave 7.7e8 oracle costs for a true 898,
+          where ``latest_trial_cost`` with the feedback-only trial gave the true cost to 1 %).
+
+        Parameters
+        ----------
+        theta_j : numpy.ndarray
+            Parameters of the latest trial, shape (n_params,).
+        proposals : dict of str to numpy.ndarray
+            The proposed next parameters by name (``"polished"``, ``"estimate"``), shape (n_params,) each.
+        data : list of TrialData
+            The task's stored trials, the latest (taken at theta_j) last.
+        halvings : int
+            How many times each step may be halved.
+
+        Returns
+        -------
+        tuple of (numpy.ndarray, float, str or None)
+            The accepted theta, its step length (0: theta_j kept) and its proposal's key.
         """
-        candidates = [theta_j + 0.5**i * (theta_new - theta_j) for i in range(halvings + 1)]
-        if len(data) >= 2:
-            valid = data[-1].e.size - self._unpredicted_end([theta_j, data[-2].theta, *candidates], data[-1].e.size)
-            cost = self.latest_trial_cost(theta_j, data[-1], data[-2], valid)
+        candidates = []
+        for key, p in proposals.items():
+            for i in range(halvings + 1):
+                theta = theta_j + 0.5**i * (p - theta_j)
+                if not any(np.array_equal(theta, c) for _, _, c in candidates):
+                    candidates.append((key, 0.5**i, theta))
+        earlier = _reference_trial(data)
+        if earlier is not None:
+            n = data[-1].e.size
+            valid = n - self._unpredicted_end([theta_j, earlier.theta, *(c for _, _, c in candidates)], n)
+            cost = self.latest_trial_cost(theta_j, data[-1], earlier, valid)
         else:
-            w_j, e_tilde_j = data[0].w, data[0].e_tilde
+            w_j, e_tilde_j = data[-1].w, data[-1].e_tilde
             C_j = self.controller_sum(theta_j)
             cost = lambda theta: self.whitened_cost(theta, C_j, w_j, e_tilde_j)  # noqa: E731
-        J_j = cost(theta_j)
-        for i, candidate in enumerate(candidates):
-            if cost(candidate) <= J_j:
-                return candidate, 0.5**i
-        return theta_j.copy(), 0.0
+        best, best_J = (None, 0.0, theta_j.copy()), cost(theta_j)
+        for candidate in candidates:
+            J = cost(candidate[2])
+            if J < best_J:
+                best, best_J = candidate, J
+        key, step, theta = best
+        return theta, step, key
 
     def _unpredicted_end(self, thetas: list[np.ndarray], n: int) -> int:
         """Samples at the end of a window of n that the data cannot predict for these thetas: B(theta)^-1
@@ -613,7 +660,7 @@ class IVFeedforward(Agent):
         latest : TrialData
             The latest trial's data (taken at theta_j).
         earlier : TrialData
-            Another trial of the task with feedforward (independent noise).
+            An earlier trial of the task (independent noise; feedback only if there is no other).
         valid : int, optional
             Compare only the first ``valid`` samples (``_unpredicted_end``); the whole window by default.
 
@@ -826,6 +873,15 @@ def _denominator_of_poles(basis: Rational, poles: np.ndarray) -> np.ndarray | No
     if coeffs.size > full.size or np.any(np.abs(full[missing]) > 1e-12 * np.max(np.abs(full))):
         return None
     return full[list(basis.denominator)]
+
+
+def _reference_trial(data: list[TrialData]) -> TrialData | None:
+    """The earlier trial whose prediction at theta_j gives ``latest_trial_cost`` its noise spectrum: the
+    latest earlier trial with feedforward, else the latest earlier one (feedback only: its w carries
+    C_fb^-1-amplified noise, which the spectrum's 1 + |C_j / C_k|^2 accounts for); None without one."""
+    earlier = data[:-1]
+    with_feedforward = [d for d in earlier if not d.feedback_only]
+    return (with_feedforward or earlier or [None])[-1]
 
 
 def _formed(build: Callable[[], T]) -> T | None:
