@@ -550,8 +550,8 @@ class IVFeedforward(Agent):
         polished step of ``optimal`` (``_polished_step``) and Procedure 2's estimate (both after
         ``_within_lead_in``). The estimate is a candidate also when a polished step exists: near the noise
         floor the polish (fitted to averaged data whose own noise pulls its minimiser off) can land far
-        above the estimate (measured: stage 11 of the random family at a floor of 1e-8, polished steps at
-        4.8e4 and 2.5e5 oracle costs beside estimates at 6 to 10). Taking the lowest of the estimated
+        above the estimate (measured: stage 13 of the random family at a floor of 1e-8, polished steps at
+        14 to 31 oracle costs beside estimates at 3.2 to 4.4). Taking the lowest of the estimated
         costs, rather than the longest step that does not rise, lets the rule choose between proposals.
         No margin on the estimate's scatter (tried, see docs/robustness.md): near the floor it refused
         most of the steps that reach the optimum.
