@@ -24,7 +24,9 @@ from ratff_gym.loop import close_loop
 from ratff_gym.trial import motion_window
 
 from .agent import Agent
+from .linalg import scaled_lstsq
 from .nls import Prediction, TrialTrustRegion, levenberg_marquardt, noise_tolerance, sm_iterations
+from .oracle import denominator_grid
 
 
 def _model_loop(model, controller, Ts):
@@ -91,6 +93,13 @@ class _TrialTrustRegionMixin:
         self._base: tuple[np.ndarray, np.ndarray, float] | None = None
         self._proposal: tuple[np.ndarray, float] | None = None
         self._noise_var: float | None = None
+        self._repeats = 1  # trials at the base theta whose errors are averaged into the base
+        self._repeating = False  # the proposal is the base theta again (see ``average_repeats``)
+        self._floor_offset = 0.0  # N q (1 - 1/repeats): the noise floor a single trial has above the base
+
+    #: Apply the base theta again, and average the errors of the trials at it, when the best step predicts a
+    #: gain the noise in the base's data could account for (see the BasisILC class doc).
+    average_repeats = False
 
     def _measured_cost(self, e: np.ndarray) -> float:
         return float(np.sum(self.weight * e * e))
@@ -118,18 +127,29 @@ class _TrialTrustRegionMixin:
         if self._noise_var is None:
             self._noise_var = self._estimate_noise(r, e, theta_j)
         verdict, extra = "start", {}
-        if self._base is not None and self._proposal is not None:
+        same = self._base is not None and self._proposal is not None and self._repeating \
+            and np.array_equal(theta_j, self._base[0])
+        if same:
+            # the base theta applied again: its errors are averaged, which divides the noise in the base by k
+            k = self._repeats
+            e_avg = (k * self._base[1] + e) / (k + 1)
+            self._base, self._repeats = (self._base[0], e_avg, self._measured_cost(e_avg)), k + 1
+            self.trust.judge(self._base[2], self._base[2], self._base[2], 0.0)  # a stall: widen by one decade
+            verdict = f"repeat: {k + 1} trials averaged"
+        elif self._base is not None and self._proposal is not None:
             expected = self._proposal[0]
             if np.allclose(theta_j, expected, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(expected), initial=0.0))):
                 # a step too small to be resolved above the noise says nothing about the model error
                 resolvable = self._base[2] - self._proposal[1] > 10 * self._tolerance(self._base[2], e.size)
                 extra = self._discrepancy(r, e, theta_j) if resolvable else {}
-                verdict = self.trust.judge(self._base[2], self._proposal[1], J, self._tolerance(self._base[2], e.size),
+                # an averaged base has a lower noise floor than the single trial it is compared with
+                J_base, J_pred = self._base[2] + self._floor_offset, self._proposal[1] + self._floor_offset
+                verdict = self.trust.judge(J_base, J_pred, J, self._tolerance(J_base, e.size),
                                            extra.get("eps2", np.nan), extra.get("step_energy", np.nan))
             else:
                 verdict = "restart: the applied theta is not the one proposed"
-        if verdict != "step back":
-            self._base = (np.array(theta_j, dtype=float), e.copy(), J)
+        if verdict != "step back" and not same:
+            self._base, self._repeats = (np.array(theta_j, dtype=float), e.copy(), J), 1
         theta_b, e_b, J_b = self._base
         f_b = self._feedforward(theta_b, r)
         previous = None
@@ -154,6 +174,19 @@ class _TrialTrustRegionMixin:
                 break
             previous = (desired, record, J_pred, robust, wdf, self.trust.mu)
             self.trust.mu = self.trust.model_floor * self.trust.model_error(energy)
+        q = (self._noise_var or 0.0) / self._repeats
+        self._repeating = False
+        if self.average_repeats and self.trust.adaptive and q > 0:
+            # J_base - J_pred = 2 <e_base, G df> - ||G df||^2 carries the noise of the base as 2 <n, G df>, of
+            # standard deviation 2 sqrt(q) ||G df|| (q: noise variance per sample of the base). A gain below
+            # three of those the noise alone can give (a least-squares fit of pure noise gains n_params q,
+            # 0.5 sqrt(n_params) of them): the base theta is applied again and its errors averaged
+            e_hat = self._predicted_error(r, e_b, theta_b, desired)
+            change = np.inf if e_hat is None else np.sqrt(self._measured_cost(e_b - e_hat))
+            if not J_b - J_pred > 6 * np.sqrt(q) * change:
+                desired, J_pred, self._repeating = theta_b.copy(), J_b, True
+                record = {**record, "repeat": True}
+        self._floor_offset = e.size * (self._noise_var or 0.0) * (1 - 1 / self._repeats)
         self._proposal = (desired.copy(), J_pred)
         target = theta_j + (desired - theta_j) / self.gain
         record.update(trust_region=verdict, wdf=wdf, robust_cost=robust, mu=self.trust.mu, predicted_error_cost=J_pred,
@@ -168,7 +201,7 @@ class _TrialTrustRegionMixin:
         if e_hat is None:
             return {}
         df = self._feedforward(theta_j, r) - self._feedforward(theta_b, r)
-        d2 = float(np.sum((e - e_hat) ** 2)) - 2 * e.size * (self._noise_var or 0.0)
+        d2 = float(np.sum((e - e_hat) ** 2)) - (1 + 1 / self._repeats) * e.size * (self._noise_var or 0.0)
         energy = float(np.sum(df * df)) / float(np.max(self.weight))
         den = self.trust.scale * energy
         return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan, "step_energy": energy}
@@ -276,6 +309,7 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
     """
 
     name = "ILC"
+    average_repeats = True
 
     def __init__(self, basis: Rational, controller, Ts: float, model, weight: float | np.ndarray | None = None,
                  wf: float = 0.0, wdf: float | None = None, gain: float = 1.0, optimal: bool = False,
@@ -348,6 +382,7 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
         psi = self.basis.numerator_regressors(r)
         self._cache = (r, psi, self.model_loop.SP.apply(psi.T).T)
         self._base, self._proposal, self._noise_var = None, None, None
+        self._searched = False
 
     def _feedforward(self, theta: np.ndarray, r: np.ndarray) -> np.ndarray:
         return self.basis.apply(theta, r)
@@ -366,19 +401,78 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
             return None
         return e_hat if np.all(np.isfinite(e_hat)) else None
 
-    def _propose(self, r, e_base, theta_base, wdf):
-        pred = self._prediction(r, e_base, theta_base, wdf)
+    def _solve_from(self, pred: Prediction, start: np.ndarray, theta_base: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Procedure 5 from ``start`` on the prediction of the base trial, polished by Levenberg-Marquardt
+        when asked (``optimal``) or when it could not lower J below its value at the base."""
         # the best iterate is kept, so a Steiglitz-McBride step that first raises J may go on (it often
         # crosses from a local minimum of J into a better basin)
         rise = 1e3 if self.trust.adaptive else 1.1
-        theta, record = sm_iterations(pred, theta_base, self.max_iter, self.tol, self.prefilter, rise_factor=rise)
+        theta, record = sm_iterations(pred, start, self.max_iter, self.tol, self.prefilter, rise_factor=rise)
         stalled = record["predicted_cost"] >= (1 - 1e-9) * pred.cost(theta_base)
         if self.basis.is_rational and self.prefilter and (self.optimal or stalled):
             # Steiglitz-McBride is no descent method: polish (optimal) or, when it could not lower the
             # predicted cost at all, take a Levenberg-Marquardt step on J instead
             theta, lm = levenberg_marquardt(pred, theta)
             record.update(lm, fallback="levenberg-marquardt" if stalled else "")
+            if stalled and self.trust.adaptive:
+                # Procedure 5's fixed point is not a stationary point of J, so from the minimum of J that
+                # Levenberg-Marquardt found the iteration moves on, often into a better basin: kept if lower
+                again, rec = sm_iterations(pred, theta, self.max_iter, self.tol, self.prefilter, rise_factor=rise)
+                if rec["predicted_cost"] < lm["predicted_cost"]:
+                    theta, record = levenberg_marquardt(pred, again)[0], {**rec, "fallback": "sm after lm"}
         return theta, record
+
+    def _worst_case(self, r, e_base, theta_base, theta) -> float:
+        """The robust cost (``nls.TrialTrustRegion.robust_cost``) of moving from the base to ``theta``."""
+        J_pred = self._predicted_error_cost(r, e_base, theta_base, theta)
+        try:
+            df = self._feedforward(theta, r) - self._feedforward(theta_base, r)
+        except UnitCircleRootError:
+            return np.inf
+        return self.trust.robust_cost(J_pred, float(np.sum(df * df)) / float(np.max(self.weight)))
+
+    def _propose(self, r, e_base, theta_base, wdf):
+        pred = self._prediction(r, e_base, theta_base, wdf)
+        theta, record = self._solve_from(pred, theta_base, theta_base)
+        if self.trust.adaptive and self.basis.is_rational and self.prefilter and np.any(theta_base != 0):
+            # J of a rational theta has local minima, and iterations from the base stay in its basin: a
+            # second start from theta = 0 (B = 1, the first step is the linear least squares of the
+            # numerator) is kept if its worst case under the model error measured so far is lower. Once per
+            # task, when the trust region is first as loose as the plain update (mu at most ``floor``: a
+            # tighter W_df pulls any start back towards the base), the best denominators of a grid too
+            starts = [("zero", np.zeros_like(theta_base))]
+            if not self._searched and self.trust.mu <= self.trust.floor:
+                self._searched = True
+                starts += [("grid", t) for t in self._grid_starts(pred)]
+            best = self._worst_case(r, e_base, theta_base, theta)
+            for label, start in starts:
+                if label == "grid":
+                    other, rec = levenberg_marquardt(pred, start)
+                else:
+                    other, rec = self._solve_from(pred, start, theta_base)
+                worst = self._worst_case(r, e_base, theta_base, other)
+                if worst < best:
+                    theta, record, best = other, {**rec, "start": label}, worst
+        return theta, record
+
+    def _grid_starts(self, pred: Prediction, points: int = 4, keep: int = 4) -> list[np.ndarray]:
+        """Starts in other basins of J: the ``keep`` best denominators of ``oracle.denominator_grid`` (on
+        ``points`` frequencies), each with its optimal numerator for the predicted error."""
+        b = self.basis
+        sw = np.sqrt(np.asarray(self.weight, dtype=float))
+        scored = []
+        for tb in denominator_grid(b, points):
+            theta = np.concatenate([np.zeros(b.n_a), tb])
+            try:
+                cols = b.inverse_denominator(theta).apply(pred.g_psi_a_r.T).T
+            except (UnitCircleRootError, ValueError):
+                continue
+            theta[: b.n_a] = scaled_lstsq(cols * (sw[:, None] if sw.ndim else sw), pred.e_tilde * sw)
+            J = pred.cost(theta)
+            if np.isfinite(J):
+                scored.append((J, theta))
+        scored.sort(key=lambda t: t[0])
+        return [t for _, t in scored[:keep]]
 
     def _update(self, r, e, y, theta_j, info):
         with single_threaded_blas():  # tall, thin least squares: threads only contend for the cores

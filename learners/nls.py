@@ -508,6 +508,11 @@ class TrialTrustRegion:
                 self.eps2 = max(eps2, self.eps2_failed if self.follow_latest else self.eps2)
                 if np.isfinite(step_energy):
                     self._measured.append((float(step_energy), float(eps2)))
+        if self.adaptive and verdict == "loosen" and self.model_floor > 0 and np.isfinite(eps2):
+            # a step that agreed with its prediction and measured the model error along itself: the
+            # floor W_df = eps2 scale covers that error, so loosen straight to it (the robust check
+            # still bounds the next step), not by one factor ``loosen`` per trial
+            self.mu = 0.0
         if self.adaptive:
             self.mu = max(self.mu, self.model_floor * self.eps2)
         return verdict
