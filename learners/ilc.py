@@ -201,7 +201,11 @@ class _TrialTrustRegionMixin:
         if e_hat is None:
             return {}
         df = self._feedforward(theta_j, r) - self._feedforward(theta_b, r)
-        d2 = float(np.sum((e - e_hat) ** 2)) - (1 + 1 / self._repeats) * e.size * (self._noise_var or 0.0)
+        # e - e_hat carries the noise of both trials, per sample variance q (1 + 1/k) for a base of k averaged
+        # trials: its expected energy, and five standard deviations of it (sqrt(2 N) per unit of variance),
+        # are taken off, so that eps2 stays a lower bound when the step is small against the noise
+        q2 = (1 + 1 / self._repeats) * (self._noise_var or 0.0)
+        d2 = float(np.sum((e - e_hat) ** 2)) - q2 * (e.size + 5 * np.sqrt(2 * e.size))
         energy = float(np.sum(df * df)) / float(np.max(self.weight))
         den = self.trust.scale * energy
         return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan, "step_energy": energy}
