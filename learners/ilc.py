@@ -439,13 +439,14 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
         pred = self._prediction(r, e_base, theta_base, wdf)
         theta, record = self._solve_from(pred, theta_base, theta_base)
         if self.trust.adaptive and self.basis.is_rational and self.prefilter and np.any(theta_base != 0):
-            # J of a rational theta has local minima, and iterations from the base stay in its basin: a
-            # second start from theta = 0 (B = 1, the first step is the linear least squares of the
-            # numerator) is kept if its worst case under the model error measured so far is lower. Once per
-            # task, when the trust region is first as loose as the plain update (mu at most ``floor``: a
-            # tighter W_df pulls any start back towards the base), the best denominators of a grid too
-            starts = [("zero", np.zeros_like(theta_base))]
-            if not self._searched and self.trust.mu <= self.trust.floor:
+            # J of a rational theta has local minima, and iterations from the base stay in its basin. Once
+            # per task (at the first update with a measured model error) the best denominators of a grid,
+            # and while the trust region is as loose as the plain update (mu at most ``floor``; a tighter
+            # W_df pulls the start back towards the base) a start from theta = 0 (B = 1: the first step is
+            # the linear least squares of the numerator), are polished on J and kept if their worst case
+            # under the model error measured so far is lower than that of the step from the base
+            starts = [("zero", np.zeros_like(theta_base))] if self.trust.mu <= self.trust.floor else []
+            if not self._searched:
                 self._searched = True
                 starts += [("grid", t) for t in self._grid_starts(pred)]
             best = self._worst_case(r, e_base, theta_base, theta)

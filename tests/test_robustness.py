@@ -143,6 +143,21 @@ def test_rational_ilc_meets_the_model_error_targets_on_random_stages(stage, size
     assert m["meets"] and not m["worse_than_feedback"] and m["max_rise"] <= 1.2, (stage, size, m)
 
 
+#: (stage, model error) where main's rule (before the fast loosening, the second starts and the averaging of
+#: repeated trials) missed its target in the model-based sweep at 1e-10 and the present rule meets it: exact
+#: model trial 3 at 1.20 then (stage 45, a second basin), 2 % model trial 10 at 2.20 (stage 28, loosened too
+#: slowly), 10 % model a rise of 1.61x (stage 15).
+FIXED_CASES = ((45, 0.0), (28, 0.02), (15, 0.1))
+
+
+@pytest.mark.parametrize(("stage", "size"), FIXED_CASES)
+def test_rational_ilc_meets_the_targets_main_missed(stage, size):
+    """Measured with the present rule: stage 45 trial 3 at 1.00, stage 28 trial 10 at 1.23, stage 15 largest
+    rise 0.91 (trial 10 at 1.12 against 732)."""
+    m = _model_based("ILC rational", stage, size)
+    assert m["meets"] and not m["worse_than_feedback"] and m["max_rise"] <= 1.2, (stage, size, m)
+
+
 def test_model_error_size_sets_the_model_and_zero_is_exact():
     exact = R.model_error(3, 0, 0.0)
     assert exact == {"mass": 1.0, "stiffness": 1.0, "damping": 1.0}
