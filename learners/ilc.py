@@ -275,6 +275,26 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
       model, W_df started at 0: one trial 27 x worse than the one before). For a polynomial basis the
       floor is off: the Thm 2 update (7) is one linear least squares that converged monotonically with
       10 % model errors on every built-in stage, and the floor slowed it.
+    - *loosening to the floor*: with the model-error floor on, a trial that agreed (alpha >= 0.8) and
+      measured eps2 along its step sets mu to that floor at once instead of mu / 100: W_df = eps2 weight
+      max|SP_hat|^2 already covers the error the step showed, and the robust check bounds the next step.
+      With an exact model the plain update then comes at trial 1, not trial 3-4. eps2 takes off the
+      expected noise energy of the two trials and five standard deviations of it, so a small step on a
+      noisy trial does not read the noise as model error (which held W_df at 1e-6 with an exact model).
+    - *other basins* (rational basis, Procedure 5): J(theta) has local minima and iterations from the
+      base stay in its basin. Once per task (the first update after trial 0) the best denominators of
+      ``oracle.denominator_grid`` on four frequencies, each with its least-squares numerator and
+      polished by Levenberg-Marquardt on J, and, while mu is at most ``floor``, a start from theta = 0
+      in every update, compete with the step from the base; the lowest *worst case* (the robust cost
+      above, with the error measured so far) wins, so a jump to another basin is taken only when the
+      model error measured on the task cannot undo its predicted gain.
+    - *repeats* (``average_repeats``, BasisILC): J_base - J_pred = 2 <e_base, SP_hat df> - ||SP_hat
+      df||^2 carries the noise of the base trial as 2 <n, SP_hat df>, of standard deviation 2 sqrt(q)
+      ||SP_hat df|| (q: noise variance per sample). When the best step predicts a gain below three of
+      those (a least-squares fit of pure noise gains about n_params q, 0.5 sqrt(n_params) of them), the
+      base theta is applied again and the errors of the trials at it are averaged (q / k after k
+      trials), instead of stepping on one trial's noise; the averaged base is compared with a single
+      trial after adding back the noise floor N q (1 - 1/k) it lacks.
 
     Comparing decades rather than the LM gain ratio (J_base - J_meas)/(J_base - J_pred) matters at the
     trial level: from feedback only a 10 %-wrong model still achieves 99.6 % of the predicted reduction
