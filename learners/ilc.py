@@ -476,8 +476,8 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
                 else:
                     other, rec = self._solve_from(pred, start, theta_base)
                 worst = self._worst_case(r, e_base, theta_base, other)
-                if worst < best:
-                    theta, record, best = other, {**rec, "start": label}, worst
+                if worst < best:  # the record keeps the Procedure-5 iterations of the step from the base
+                    theta, record, best = other, {**record, **rec, "start": label}, worst
         return theta, record
 
     def _grid_starts(self, pred: Prediction, points: int = 4, keep: int = 4) -> list[np.ndarray]:
