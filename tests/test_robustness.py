@@ -143,18 +143,18 @@ def test_rational_ilc_meets_the_model_error_targets_on_random_stages(stage, size
     assert m["meets"] and not m["worse_than_feedback"] and m["max_rise"] <= 1.2, (stage, size, m)
 
 
-#: (stage, model error) where main's rule (before the loosening to the model-error floor, the other starts and
-#: the averaging of repeated trials) missed its target in the model-based sweep at 1e-10 and the present rule
-#: meets it: exact model trial 3 at 1.20 then (stage 45, a second basin), 2 % model trial 10 at 2.20 (stage 28),
-#: 10 % model a rise of 1.61x (stage 15). The exact and 2 % cases need the rational oracle (about a minute).
+#: (stage, model error) cells where a rule without the loosening to the model-error floor, the other starts and
+#: the averaging of repeated trials misses its target (measured in the model-based sweep at 1e-10) and the
+#: present rule meets it: exact model trial 3 at 1.20 (stage 45, a second basin), 2 % model trial 10 at 2.20
+#: (stage 28), 10 % model a rise of 1.61x (stage 15). The exact and 2 % cases need the rational oracle (about a minute).
 FIXED_CASES = (pytest.param(45, 0.0, marks=pytest.mark.slow), pytest.param(28, 0.02, marks=pytest.mark.slow),
                (15, 0.1))
 
 
 @pytest.mark.parametrize(("stage", "size"), FIXED_CASES)
-def test_rational_ilc_meets_the_targets_main_missed(stage, size):
+def test_rational_ilc_meets_the_targets_on_cells_a_simpler_rule_misses(stage, size):
     """Measured with the present rule: stage 45 trial 3 at 1.00, stage 28 trial 10 at 1.23, stage 15 largest
-    rise 0.92 (trial 10 at 1.09 x the oracle against main's 732). The 10 % target is a ratio of consecutive
+    rise 0.92 (trial 10 at 1.09 x the oracle; 732 without those parts). The 10 % target is a ratio of consecutive
     trials, so that case runs without the oracle."""
     if R.target(size) == "no rise > 1.2x":
         run = R.run_learner("ILC rational", stage, 1e-10, seed=0, trials=R.MODEL_BASED_TRIALS, oracle=1.0,
