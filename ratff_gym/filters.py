@@ -347,23 +347,9 @@ def zpk_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, 
     """
     z = np.asarray(z, dtype=complex)
     zinv = 1.0 / z
-    return gain * zinv**delay * _product_of_factors(zinv, zeros) / _product_of_factors(zinv, poles)
-
-
-def _product_of_factors(zinv: np.ndarray, roots: np.ndarray) -> np.ndarray | float:
-    """prod_i (1 - roots_i zinv), one root at a time into one buffer (no (points, roots) temporaries: on
-    the 2^15-point grids of the IV step check this is 8x cheaper than the outer product, and equal to it
-    to rounding)."""
-    roots = np.ravel(roots)
-    if not roots.size:
-        return 1.0
-    product = 1.0 - zinv * roots[0]
-    factor = np.empty_like(product)
-    for root in roots[1:]:
-        np.multiply(zinv, root, out=factor)
-        np.subtract(1.0, factor, out=factor)
-        product *= factor
-    return product
+    num = np.prod(1.0 - np.multiply.outer(zinv, zeros), axis=-1) if np.size(zeros) else 1.0
+    den = np.prod(1.0 - np.multiply.outer(zinv, poles), axis=-1) if np.size(poles) else 1.0
+    return gain * zinv**delay * num / den
 
 
 @dataclass(frozen=True)
