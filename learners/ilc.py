@@ -24,9 +24,8 @@ from ratff_gym.loop import close_loop
 from ratff_gym.trial import motion_window
 
 from .agent import Agent
-from .linalg import scaled_lstsq
 from .nls import Prediction, TrialTrustRegion, levenberg_marquardt, noise_tolerance, sm_iterations
-from .oracle import denominator_grid
+from .oracle import grid_candidates
 
 
 def _model_loop(model, controller, Ts):
@@ -468,7 +467,7 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
             starts = [("zero", np.zeros_like(theta_base))] if self.trust.mu <= self.trust.floor else []
             if not self._searched:
                 self._searched = True
-                starts += [("grid", t) for t in self._grid_starts(pred)]
+                starts += [("grid", t) for _, t in grid_candidates(pred, points=4)[:4]]
             best = self._worst_case(r, e_base, theta_base, theta)
             for label, start in starts:
                 if label == "grid":
@@ -479,25 +478,6 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
                 if worst < best:  # the record keeps the Procedure-5 iterations of the step from the base
                     theta, record, best = other, {**record, **rec, "start": label}, worst
         return theta, record
-
-    def _grid_starts(self, pred: Prediction, points: int = 4, keep: int = 4) -> list[np.ndarray]:
-        """Starts in other basins of J: the ``keep`` best denominators of ``oracle.denominator_grid`` (on
-        ``points`` frequencies), each with its optimal numerator for the predicted error."""
-        b = self.basis
-        sw = np.sqrt(np.asarray(self.weight, dtype=float))
-        scored = []
-        for tb in denominator_grid(b, points):
-            theta = np.concatenate([np.zeros(b.n_a), tb])
-            try:
-                cols = b.inverse_denominator(theta).apply(pred.g_psi_a_r.T).T
-            except (UnitCircleRootError, ValueError):
-                continue
-            theta[: b.n_a] = scaled_lstsq(cols * (sw[:, None] if sw.ndim else sw), pred.e_tilde * sw)
-            J = pred.cost(theta)
-            if np.isfinite(J):
-                scored.append((J, theta))
-        scored.sort(key=lambda t: t[0])
-        return [t for _, t in scored[:keep]]
 
     def _update(self, r, e, y, theta_j, info):
         with single_threaded_blas():  # tall, thin least squares: threads only contend for the cores

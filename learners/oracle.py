@@ -96,7 +96,7 @@ def best_theta(pred: Prediction, starts: int = 6, seed: int = 0, grid_starts: in
     zero = np.zeros(b.n_params)
     candidates = [sm_iterations(pred, zero, max_iter=50, tol=1e-13)[0],
                   sm_iterations(pred, zero, prefilter=False)[0], _polynomial_start(pred)]
-    candidates += [theta for _, theta in _grid(pred)[:grid_starts]]
+    candidates += [theta for _, theta in grid_candidates(pred)[:grid_starts]]
     results = []
     for c in candidates:
         theta, _ = levenberg_marquardt(pred, c, max_iter=100, tol=1e-14)
@@ -177,10 +177,24 @@ def denominator_grid(basis: Rational, points: int = GRID_POINTS) -> list[np.ndar
     return out
 
 
-def _grid(pred: Prediction) -> list[tuple[float, np.ndarray]]:
-    """(cost, theta) of every denominator on the grid with its optimal numerator, best first."""
+def grid_candidates(pred: Prediction, points: int = GRID_POINTS) -> list[tuple[float, np.ndarray]]:
+    """(cost, theta) of every denominator of ``denominator_grid`` with its optimal numerator for ``pred``,
+    best first: starts in the basins of J a local search from one theta does not reach.
+
+    Parameters
+    ----------
+    pred : Prediction
+        The predicted error as a function of theta (true or model-based).
+    points : int
+        Number of frequencies on the grid's log scale.
+
+    Returns
+    -------
+    list of (float, numpy.ndarray)
+        Predicted cost (m^2, weighted) and full theta, lowest cost first.
+    """
     scored = []
-    for tb in denominator_grid(pred.basis):
+    for tb in denominator_grid(pred.basis, points):
         try:
             theta = _numerator_fit(pred, tb)
         except (UnitCircleRootError, ValueError, np.linalg.LinAlgError):

@@ -23,26 +23,16 @@ def sosfilt_rows(sos, x, z0, z1, out):
     """Filter the rows of ``x`` (rows, n) through ``sos`` (n_sections, 6) with a0 = 1, from the states
     ``z0``, ``z1`` (n_sections, rows), which are left at the final states; writes ``out`` (rows, n)."""
     rows, n = x.shape
-    n_sections = sos.shape[0]
     cur = z0[0].copy()
     for k in range(n):
         for i in range(rows):
             cur[i] = x[i, k]
-        for s in range(n_sections):
-            b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
-            zs0 = z0[s]
-            zs1 = z1[s]
-            for i in range(rows):
-                c = cur[i]
-                y = b0 * c + zs0[i]
-                zs0[i] = b1 * c - a1 * y + zs1[i]
-                zs1[i] = b2 * c - a2 * y
-                cur[i] = y
+        _cascade_step(sos, z0, z1, cur)
         for i in range(rows):
             out[i, k] = cur[i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _cascade_step(sos, z0, z1, cur):
     """Advance every row's cascade by one sample: ``cur`` (rows,) in, the cascade's output out."""
     rows = cur.shape[0]
