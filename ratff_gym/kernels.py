@@ -21,6 +21,7 @@ Set ``RATFF_GYM_KERNEL=0`` to run every trial on the scipy reference path instea
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 
@@ -142,6 +143,137 @@ def _roots_xi(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return roots, degree, lead
 
 
+def _binv_sections(xi: np.ndarray, count: np.ndarray, lead: np.ndarray, tau: float, stable_inversion: bool,
+                   ext_cap: int, sections: np.ndarray, info: np.ndarray) -> tuple[int, int]:
+    """Sections of B(theta)^-1 for each row from the roots of B in xi, built straight from the paired
+    roots (plain Python on a handful of roots per row: no compile on the first trial).
+
+    Poles p = 1/(1 - tau xi) (a root counts as real when |imag| <= REAL_TOL max(1, |p|)); gain of B^-1 =
+    1/(lead prod((1 - tau xi)/tau)). Complex pairs give one section each (in the order of their roots),
+    real poles are sorted and paired (an odd one last, as a first-order section).
+
+    Parameters
+    ----------
+    xi : numpy.ndarray
+        Roots of B per row (complex, (rows, m), closed under conjugation), the first ``count[i]`` in use.
+    count : numpy.ndarray
+        Roots in use per row, shape (rows,).
+    lead : numpy.ndarray
+        Leading coefficient of B per row, shape (rows,).
+    tau : float
+        Time scale of the basis (s): xi = (1 - 1/z) / tau.
+    stable_inversion : bool
+        Whether anti-stable poles go to the anticausal part (else every pole is causal).
+    ext_cap : int
+        Most samples the backward continuation before the window may take.
+    sections : numpy.ndarray
+        Output, (2, rows, M, 5), filled with identity sections [1, 0, 0, 0, 0] by the caller: [0] the
+        causal sections of the stable poles, each [1, 0, 0, a1, a2]; [1] the anticausal sections of the
+        anti-stable poles in reversed time, a = 1/p, each a strictly causal rho/(1 - a rho) or
+        rho^2/((1 - a rho)(1 - conj(a) rho)). M >= (max(count) + 1) // 2 and >= 1.
+    info : numpy.ndarray
+        Output, (9, rows), zeros from the caller: the gain of B^-1 times the anticausal gain prod(-a);
+        n_pre and n_post (samples for the anti-stable and stable tails to fall below ``INFO_EPS``); n_ext
+        (the backward continuation to ``EXTENSION_EPS``, at most ``ext_cap``) and the relative size of
+        what it leaves out; 1.0 for an anti-stable pole; the status 0 (fine), 1 (a pole at z = infinity),
+        2 (a pole on the unit circle) or 3 (a non-finite pole) and the offending pole (re, im).
+
+    Returns
+    -------
+    tuple of int
+        The most causal and anticausal sections any row needs (at least 1).
+    """
+    mc = ma = 1
+    log_info_eps, log_ext_eps = math.log(INFO_EPS), math.log(EXTENSION_EPS)
+    for i, (roots, n, g_re) in enumerate(zip(xi.tolist(), count.tolist(), lead.tolist(), strict=True)):
+        g_im = 0.0
+        status = 0
+        poles = []
+        n_real_c = n_real_a = n_cplx_c = n_cplx_a = 0
+        for root in roots[:n]:  # the poles, their gain product and the bad ones
+            w_re = 1.0 - tau * root.real
+            w_im = -tau * root.imag
+            w2 = w_re * w_re + w_im * w_im
+            if math.sqrt(w2) < 1e-12:
+                status = 1
+                continue
+            g_re, g_im = (g_re * w_re - g_im * w_im) / tau, (g_re * w_im + g_im * w_re) / tau
+            p_re = w_re / w2
+            p_im = -w_im / w2
+            mag = math.sqrt(p_re * p_re + p_im * p_im)
+            if not (math.isfinite(p_re) and math.isfinite(p_im)):
+                status = 3
+                info[7, i], info[8, i] = p_re, p_im
+                continue
+            poles.append((p_re, p_im))
+            if abs(mag - 1.0) < UNIT_CIRCLE_TOL and status == 0:
+                status = 2
+                info[7, i], info[8, i] = p_re, p_im
+            is_real = abs(p_im) <= REAL_TOL * (mag if mag > 1.0 else 1.0)
+            if mag > 1.0:
+                info[5, i] = 1.0
+            if stable_inversion and mag > 1.0:
+                n_real_a += is_real
+                n_cplx_a += not is_real and p_im > 0
+            else:
+                n_real_c += is_real
+                n_cplx_c += not is_real and p_im > 0
+        info[6, i] = status
+        gain = 1.0 / g_re if n > 0 else 1.0
+        mc = max(mc, n_cplx_c + (n_real_c + 1) // 2)
+        ma = max(ma, n_cplx_a + (n_real_a + 1) // 2)
+        info[0, i] = gain
+        if status != 0:
+            continue
+        real_c, real_a = [], []
+        nc = na = 0
+        rho_out = rho_in = rho_anti = 0.0  # largest 1/|p| anti-stable, |p| stable, 1/|p| anticausal
+        for p_re, p_im in poles:
+            mag2 = p_re * p_re + p_im * p_im
+            mag = math.sqrt(mag2)
+            is_real = abs(p_im) <= REAL_TOL * (mag if mag > 1.0 else 1.0)
+            if mag > 1.0 and 1.0 / mag > rho_out:
+                rho_out = 1.0 / mag
+            elif mag <= 1.0 and mag > rho_in:
+                rho_in = mag
+            if stable_inversion and mag > 1.0:
+                ar = p_re / mag2  # a = 1/p = conj(p)/|p|^2
+                ai = -p_im / mag2
+                rho_anti = max(rho_anti, 1.0 / mag)
+                if is_real:
+                    real_a.append(ar)
+                    gain *= -ar
+                elif ai < 0:  # p in the upper half plane
+                    sections[1, i, na, :] = (0.0, 0.0, 1.0, -2.0 * ar, ar * ar + ai * ai)
+                    gain *= ar * ar + ai * ai  # (-a)(-conj a) = |a|^2
+                    na += 1
+            elif is_real:
+                real_c.append(p_re)
+            elif p_im > 0:
+                sections[0, i, nc, 3:] = (-2.0 * p_re, mag2)
+                nc += 1
+        real_c.sort()
+        real_a.sort()
+        for j in range(0, len(real_c) - 1, 2):
+            sections[0, i, nc, 3:] = (-(real_c[j] + real_c[j + 1]), real_c[j] * real_c[j + 1])
+            nc += 1
+        if len(real_c) % 2 == 1:
+            sections[0, i, nc, 3] = -real_c[-1]
+        for j in range(0, len(real_a) - 1, 2):
+            sections[1, i, na, :] = (0.0, 0.0, 1.0, -(real_a[j] + real_a[j + 1]), real_a[j] * real_a[j + 1])
+            na += 1
+        if len(real_a) % 2 == 1:
+            sections[1, i, na, :] = (0.0, 1.0, 0.0, -real_a[-1], 0.0)
+        info[0, i] = gain
+        # samples for a geometric tail with ratio rho to fall below eps (as inversion.decay_samples)
+        info[1, i] = math.ceil(log_info_eps / math.log(rho_out)) if rho_out > 0 else 0.0
+        info[2, i] = math.ceil(log_info_eps / math.log(rho_in)) if rho_in > 0 else 0.0
+        n_ext = min(math.ceil(log_ext_eps / math.log(rho_anti)), ext_cap) if rho_anti > 0 else 0
+        info[3, i] = n_ext
+        info[4, i] = math.exp(n_ext * math.log(rho_anti)) if rho_anti > 0 else 0.0
+    return mc, ma
+
+
 def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: int) -> InverseDenominators:
     """B(theta)^-1 for each row of ``thetas`` (rows, n_params) of a rational basis. Raises
     :class:`UnitCircleRootError` for a pole on the unit circle and ValueError for a pole at infinity, as
@@ -172,11 +304,11 @@ def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: i
     """
     xi, count, lead = _roots_xi(_denominator_coefficients(basis, thetas[:, basis.n_a:]))
     rows, m = xi.shape
-    sections = np.empty((2, rows, max((m + 1) // 2, 1), 5))
-    info = np.empty((9, rows))
-    mc, ma = kernel_module().binv_sections(
-        xi, count, lead, float(basis.time_scale), bool(stable_inversion), REAL_TOL, UNIT_CIRCLE_TOL, INFO_EPS,
-        EXTENSION_EPS, max_extension(N), sections, info, np.empty((2, rows, 2 * max(m, 1))))
+    sections = np.zeros((2, rows, max((m + 1) // 2, 1), 5))
+    sections[..., 0] = 1.0
+    info = np.zeros((9, rows))
+    mc, ma = _binv_sections(xi, count, lead, float(basis.time_scale), bool(stable_inversion), max_extension(N),
+                            sections, info)
     status = info[6]
     if status.any():
         row = int(np.flatnonzero(status)[0])

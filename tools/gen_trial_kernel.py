@@ -18,174 +18,149 @@ TARGET = Path(__file__).resolve().parents[1] / "ratff_gym" / "_trial_kernel.py"
 
 
 MODE_NAMES = {0: "rational", 1: "linear", 2: "free"}
+DECORATOR = '@njit(cache=True, error_model="numpy")'
 
 
-def load(prefix: str, arr: str, n: int, count: str, ind: str) -> list[str]:
-    """Coefficients of sections 0..n-1 into locals; sections beyond ``count`` are not read (zeros).
+def cascade(L: int) -> list[str]:
+    """The helper ``_cascade{L}``: one sample through at most L second-order sections (transposed direct
+    form II). Coefficients and states are tuples, so that the
+    states live in registers once LLVM has inlined the helper into the kernel (an ordinary compiled
+    function: typed once for every call site, not re-typed per site as an ``inline="always"`` one).
 
     Parameters
     ----------
-    prefix : str
-        Prefix of the local names (``{prefix}{s}b0`` .. ``{prefix}{s}a2`` for section s).
-    arr : str
-        Name of the kernel's (sections, 5) array of b0, b1, b2, a1, a2 per section.
-    n : int
-        Sections written out.
-    count : str
-        Name of the kernel variable holding the number of sections in use.
-    ind : str
-        Indentation of the lines.
+    L : int
+        Sections of the tuples (coefficients c[5 s .. 5 s + 4] = b0, b1, b2, a1, a2 of section s; states
+        z[2 s], z[2 s + 1]).
 
     Returns
     -------
     list of str
-        Source lines.
+        Source lines of the ``@njit`` function.
     """
-    out = []
-    for s in range(n):
-        names = ", ".join(f"{prefix}{s}{c}" for c in ("b0", "b1", "b2", "a1", "a2"))
-        values = ", ".join(f"{arr}[{s}, {j}]" for j in range(5))
+    states = ", ".join(f"z{j}" for j in range(2 * L))
+    src = [DECORATOR, f"def _cascade{L}(c, n, z, x):",
+           f'    """x through the first n (1 <= n <= {L}) sections (coefficients c, states z); returns the output',
+           '    and the new states."""',
+           f"    {states} = z"]
+    for s in range(L):
+        b = 5 * s
+        body = [f"y = c[{b}] * x + z{2 * s}", f"z{2 * s} = c[{b + 1}] * x - c[{b + 3}] * y + z{2 * s + 1}",
+                f"z{2 * s + 1} = c[{b + 2}] * x - c[{b + 4}] * y", "x = y"]
         if s == 0:
-            out.append(f"{ind}{names} = {values}")
+            src += ["    " + line for line in body]
         else:
-            out += [f"{ind}{names} = 0.0, 0.0, 0.0, 0.0, 0.0", f"{ind}if {count} > {s}:",
-                    f"{ind}    {names} = {values}"]
-    return out
+            src += [f"    if n > {s}:"] + ["        " + line for line in body]
+    src += [f"    return x, ({states})"]
+    return src
 
 
-def zero(prefix: str, n: int, ind: str) -> list[str]:
-    """The two states (z0, z1) of sections 0..n-1 set to zero, in one statement.
+def flush_helper(L: int) -> list[str]:
+    """The helper ``_flush{L}``: the states with every magnitude below FLUSH_THRESHOLD set to zero.
 
     Parameters
     ----------
-    prefix : str
-        Prefix of the local names.
-    n : int
-        Sections.
-    ind : str
-        Indentation of the lines.
+    L : int
+        Sections of the state tuple (2 L states).
 
     Returns
     -------
     list of str
-        Source lines (one).
+        Source lines of the ``@njit`` function.
     """
-    names = [f"{prefix}{s}z{j}" for s in range(n) for j in range(2)]
-    return [f"{ind}{' = '.join(names)} = 0.0"]
+    items = [f"0.0 if abs(z[{j}]) < FLUSH_THRESHOLD else z[{j}]" for j in range(2 * L)]
+    src = [DECORATOR, f"def _flush{L}(z):",
+           '    """z with states below FLUSH_THRESHOLD set to zero (NaN and infinities kept)."""',
+           "    return (" + items[0] + ","]
+    src += [" " * 12 + item + "," for item in items[1:-1]]
+    src += [" " * 12 + items[-1] + ")"]
+    return src
 
 
-def sections_in_use(bodies: list[list[str]], count: str, ind: str) -> list[str]:
-    """The statements of each section's body; section s > 0 only runs when ``count`` > s.
+def tuple_helper(n: int) -> list[str]:
+    """The helper ``_tuple{n}``: the n entries of a 1-d array as a tuple (typed once for every filter).
 
     Parameters
     ----------
-    bodies : list of list of str
-        Statements per section, unindented.
-    count : str
-        Name of the kernel variable holding the number of sections in use.
+    n : int
+        Entries.
+
+    Returns
+    -------
+    list of str
+        Source lines of the ``@njit`` function.
+    """
+    return [DECORATOR, f"def _tuple{n}(a):", f'    """a[0], ..., a[{n - 1}] as a tuple."""',
+            *as_tuple("t", "a", n, "    "), "    return t"]
+
+
+def as_tuple(name: str, expr: str, n: int, ind: str) -> list[str]:
+    """``name = (expr[0], ..., expr[n - 1])``, wrapped at 120 characters.
+
+    Parameters
+    ----------
+    name : str
+        Target.
+    expr : str
+        The indexed array expression (a 1-d array).
+    n : int
+        Entries.
     ind : str
-        Indentation of the lines.
+        Indentation.
 
     Returns
     -------
     list of str
         Source lines.
     """
-    out = []
-    for s, body in enumerate(bodies):
-        if s == 0:
-            out += [ind + b for b in body]
-        else:
-            out.append(f"{ind}if {count} > {s}:")
-            out += [ind + "    " + b for b in body]
-    return out
+    lines, line = [], f"{ind}{name} = ("
+    cont = ind + " " * (len(name) + 4)
+    for j in range(n):
+        item = f"{expr}[{j}]" + (", " if j < n - 1 else ")")
+        if len(line) + len(item.rstrip()) > 116:
+            lines.append(line.rstrip())
+            line = cont
+        line += item
+    return lines + [line]
 
 
-def chain(prefix: str, n: int, count: str, src: str, dst: str, ind: str) -> list[str]:
-    """One sample through the cascade of second-order sections (transposed direct form II).
-
-    ``v = src``, then each section in use turns v into its output and updates its states, then ``dst = v``.
+def steady(L: int, row: str, count: str, c: str, ind: str) -> list[str]:
+    """The states (tuple ``zA``) of the cascade at rest under the constant input ``c``: each section in
+    use passes c on times its DC gain (b0 + b1 + b2) / (1 + a1 + a2) and holds the states of that steady
+    state; the states are built in the scratch ``ext`` (at least 2 L samples), outside any sample loop.
 
     Parameters
     ----------
-    prefix : str
-        Prefix of the sections' local names.
-    n : int
-        Sections written out.
+    L : int
+        Sections of the tuples.
+    row : str
+        The row's padded coefficient array (5 L entries).
     count : str
-        Name of the kernel variable holding the number of sections in use.
-    src : str
-        Expression of the input sample.
-    dst : str
-        Target of the output sample.
-    ind : str
-        Indentation of the lines.
-
-    Returns
-    -------
-    list of str
-        Source lines.
-    """
-    bodies = [[f"y = {prefix}{s}b0 * v + {prefix}{s}z0",
-               f"{prefix}{s}z0 = {prefix}{s}b1 * v - {prefix}{s}a1 * y + {prefix}{s}z1",
-               f"{prefix}{s}z1 = {prefix}{s}b2 * v - {prefix}{s}a2 * y",
-               "v = y"] for s in range(n)]
-    return [f"{ind}v = {src}", *sections_in_use(bodies, count, ind), f"{ind}{dst} = v"]
-
-
-def flush(prefix: str, n: int, ind: str) -> list[str]:
-    """States below FLUSH_THRESHOLD set to zero (one helper call per state: fewer blocks to compile).
-
-    Parameters
-    ----------
-    prefix : str
-        Prefix of the sections' local names.
-    n : int
-        Sections.
-    ind : str
-        Indentation of the lines.
-
-    Returns
-    -------
-    list of str
-        Source lines, one per state.
-    """
-    names = [f"{prefix}{s}z{j}" for s in range(n) for j in range(2)]
-    return [f"{ind}{name} = _ftz({name})" for name in names]
-
-
-def steady(prefix: str, n: int, count: str, c: str, ind: str) -> list[str]:
-    """The states of the cascade at rest under a constant input: each section in use passes c on times
-    its DC gain (b0 + b1 + b2) / (1 + a1 + a2) and holds the states of that steady state.
-
-    Parameters
-    ----------
-    prefix : str
-        Prefix of the sections' local names.
-    n : int
-        Sections written out.
-    count : str
-        Name of the kernel variable holding the number of sections in use.
+        Name of the variable holding the sections in use.
     c : str
         Expression of the constant input.
     ind : str
-        Indentation of the lines.
+        Indentation.
 
     Returns
     -------
     list of str
         Source lines.
     """
-    bodies = [[f"y = c * ({prefix}{s}b0 + {prefix}{s}b1 + {prefix}{s}b2) / (1.0 + {prefix}{s}a1 + {prefix}{s}a2)",
-               f"{prefix}{s}z0 = y - {prefix}{s}b0 * c",
-               f"{prefix}{s}z1 = {prefix}{s}b2 * c - {prefix}{s}a2 * y",
-               "c = y"] for s in range(n)]
-    return [f"{ind}c = {c}", *sections_in_use(bodies, count, ind)]
+    return [f"{ind}for j in range({2 * L}):", f"{ind}    ext[j] = 0.0", f"{ind}c = {c}",
+            f"{ind}for s in range({count}):",
+            f"{ind}    b0, b1, b2, a1, a2 = {row}[5 * s], {row}[5 * s + 1], {row}[5 * s + 2], {row}[5 * s + 3], "
+            f"{row}[5 * s + 4]",
+            f"{ind}    y = c * (b0 + b1 + b2) / (1.0 + a1 + a2)", f"{ind}    ext[2 * s] = y - b0 * c",
+            f"{ind}    ext[2 * s + 1] = b2 * c - a2 * y", f"{ind}    c = y",
+            *as_tuple("zA", "ext", 2 * L, ind)]
 
 
 def generate_mode(mode: int, L: int) -> list[str]:
     """The register kernel of one mode (0 rational, 1 linear, 2 free) for at most L sections of S and of
-    SP: each is compiled on its first use, so a process compiles only the kernels it runs.
+    SP: each is compiled on its first use, so a process compiles only the kernels it runs. Coefficients
+    come padded to L sections (5 L entries per filter) with the counts in use in ``counts`` = (sections of
+    S, of SP, of the causal and of the anticausal part of B^-1, delay of S, delay of SP).
 
     Parameters
     ----------
@@ -199,25 +174,29 @@ def generate_mode(mode: int, L: int) -> list[str]:
     list of str
         Source lines of the ``@njit`` function ``_fast_{mode name}_{L}``.
     """
-    B = MAX_BINV
     rational, linear = mode == 0, mode == 1
-    i1, i2, i3, i4 = " " * 4, " " * 8, " " * 12, " " * 16
+    i2 = " " * 8
     name = f"_fast_{MODE_NAMES[mode]}_{L}"
+    casc = f"_cascade{L}"
+    fl = f"_flush{L}"
     src = [
-        "@njit(cache=True, error_model=\"numpy\")",
-        f"def {name}(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,",
-        " " * (len(name) + 5) + "weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):",
+        DECORATOR,
+        f"def {name}(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, counts, weight, noise,",
+        " " * (len(name) + 5) + "noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):",
         f'    """``run_block_fast`` for mode {MODE_NAMES[mode]}, at most {L} sections of S and of SP."""',
         "    rows, N = E.shape",
         "    has_noise = noise.shape[1] > 0",
         "    has_dist = dist.shape[1] > 0",
         "    per_sample_w = weight.shape[0] > 1",
-        "    nS = S.shape[0]",
-        "    nP = SP.shape[0]",
+        "    nS = counts[0]",
+        "    nP = counts[1]",
+        "    delay_S = counts[4]",
+        "    delay_SP = counts[5]",
     ]
     if rational:
-        src += ["    nC = causal.shape[1]", "    nA = anti.shape[1]"]
-    src += load("s", "S", L, "nS", i1) + load("p", "SP", L, "nP", i1)
+        src += ["    nC = counts[2]", "    nA = counts[3]"]
+    src += [f"    cS = _tuple{5 * L}(S)", f"    cP = _tuple{5 * L}(SP)"]
+    src += ["    zero = (" + ", ".join(["0.0"] * (2 * L)) + ")"]
     src += ["    for i in range(rows):", "        th = theta[i]", "        f = F[i]", "        e_row = E[i]",
             "        y_row = Y[i]", "        ti = i if r.shape[0] > 1 else 0", "        r_row = r[ti]",
             "        sr_row = Sr[ti]"]
@@ -225,11 +204,10 @@ def generate_mode(mode: int, L: int) -> list[str]:
         src += ["        n_cols = psi.shape[2]", "        psi_row = psi[i if psi.shape[0] > 1 else 0]"]
     if linear:
         src += ["        sp_row = sp_psi[i if sp_psi.shape[0] > 1 else 0]"]
-    src += zero("s", L, i2) + zero("p", L, i2)
+    src += ["        zS = zero", "        zP = zero"]
     if rational:
         src += ["        g = gain[i]", "        sec_c = causal[i]", "        sec_a = anti[i]"]
-        src += load("c", "sec_c", B, "nC", i2) + load("a", "sec_a", B, "nA", i2)
-        src += zero("c", B, i2) + zero("a", B, i2)
+        src += [f"        cC = _tuple{5 * L}(sec_c)", f"        cA = _tuple{5 * L}(sec_a)"]
         src += [
             "        # backward: the anticausal part of B^-1 on x = (Psi_A r) theta_A, the input held at its last",
             "        # value beyond the window, then continued with zero input before it",
@@ -237,23 +215,26 @@ def generate_mode(mode: int, L: int) -> list[str]:
             "        for j in range(n_cols):",
             "            x_end += psi_row[N - 1, j] * th[j]",
         ]
-        src += steady("a", B, "nA", "x_end", i2)
+        src += steady(L, "sec_a", "nA", "x_end", i2)
         src += [
             "        countdown = FLUSH_EVERY",
             "        for k in range(N - 1, -1, -1):",
             "            x = 0.0",
             "            for j in range(n_cols):",
             "                x += psi_row[k, j] * th[j]",
+            f"            f[k], zA = {casc}(cA, nA, zA, x)",
+            "            countdown -= 1",
+            "            if countdown == 0:",
+            "                countdown = FLUSH_EVERY",
+            f"                zA = {fl}(zA)",
+            "        m = n_ext[i]",
+            "        for j in range(m):",
+            f"            ext[j], zA = {casc}(cA, nA, zA, 0.0)",
+            "        zC = zero",
+            "        for j in range(m - 1, -1, -1):  # the causal part from rest, long before the window",
+            f"            ext[j], zC = {casc}(cC, nC, zC, g * ext[j])",
+            f"        zC = {fl}(zC)",
         ]
-        src += chain("a", B, "nA", "x", "f[k]", i3)
-        src += ["            countdown -= 1", "            if countdown == 0:",
-                "                countdown = FLUSH_EVERY"]
-        src += flush("a", B, i4)
-        src += ["        m = n_ext[i]", "        for j in range(m):"]
-        src += chain("a", B, "nA", "0.0", "ext[j]", i3)
-        src += ["        for j in range(m - 1, -1, -1):  # the causal part from rest, long before the window"]
-        src += chain("c", B, "nC", "g * ext[j]", "ext[j]", i3)  # (the output is not needed)
-        src += flush("c", B, i2)
     src += [
         "        acc = 0.0",
         "        peak = 0.0",
@@ -262,7 +243,7 @@ def generate_mode(mode: int, L: int) -> list[str]:
         "        for k in range(N):",
     ]
     if rational:
-        src += chain("c", B, "nC", "g * f[k]", "fk", i3)
+        src += [f"            fk, zC = {casc}(cC, nC, zC, g * f[k])"]
     elif linear:
         src += ["            fk = 0.0", "            for j in range(n_cols):",
                 "                fk += psi_row[k, j] * th[j]"]
@@ -271,16 +252,16 @@ def generate_mode(mode: int, L: int) -> list[str]:
     src += ["            f[k] = fk", "            if fk - fk != 0.0:", "                finite = False",
             "            loop = 0.0"]
     if linear:  # SP f from the task's cached SP Psi r; only a disturbance is filtered
-        src += ["            if has_dist and k >= delay_SP:"]
-        src += chain("p", L, "nP", "dist[i, k - delay_SP]", "loop", i4)
-        src += ["            for j in range(n_cols):", "                loop += sp_row[k, j] * th[j]"]
+        src += ["            if has_dist and k >= delay_SP:",
+                f"                loop, zP = {casc}(cP, nP, zP, dist[i, k - delay_SP])",
+                "            for j in range(n_cols):", "                loop += sp_row[k, j] * th[j]"]
     else:
         src += ["            if k >= delay_SP:", "                force = f[k - delay_SP]",
-                "                if has_dist:", "                    force += dist[i, k - delay_SP]"]
-        src += chain("p", L, "nP", "force", "loop", i4)
-    src += ["            if has_noise and k >= delay_S:"]
-    src += chain("s", L, "nS", "noise_std * noise[i, k - delay_S]", "sv", i4)
+                "                if has_dist:", "                    force += dist[i, k - delay_SP]",
+                f"                loop, zP = {casc}(cP, nP, zP, force)"]
     src += [
+        "            if has_noise and k >= delay_S:",
+        f"                sv, zS = {casc}(cS, nS, zS, noise_std * noise[i, k - delay_S])",
         "                loop += sv",
         "            ek = sr_row[k] - loop",
         "            e_row[k] = ek",
@@ -293,8 +274,11 @@ def generate_mode(mode: int, L: int) -> list[str]:
         "            countdown -= 1",
         "            if countdown == 0:",
         "                countdown = FLUSH_EVERY",
+        f"                zS = {fl}(zS)",
+        f"                zP = {fl}(zP)",
     ]
-    src += flush("s", L, i4) + flush("p", L, i4) + (flush("c", B, i4) if rational else [])
+    if rational:
+        src += [f"                zC = {fl}(zC)"]
     src += ["        cost[i] = acc", "        max_abs[i] = peak", "        f_finite[i] = finite"]
     return src
 
@@ -302,6 +286,8 @@ def generate_mode(mode: int, L: int) -> list[str]:
 def generate() -> str:
     L, B = MAX_LOOP, MAX_BINV
     src = []
+    for size in LOOP_SIZES:
+        src += cascade(size) + ["", ""] + flush_helper(size) + ["", ""] + tuple_helper(5 * size) + ["", ""]
     for size in LOOP_SIZES:
         for mode in MODE_NAMES:
             src += generate_mode(mode, size) + ["", ""]
@@ -313,15 +299,30 @@ def generate() -> str:
         f"_LOOP_SIZES = {LOOP_SIZES}",
         "",
         "",
+        "def _padded(sections: np.ndarray, width: int) -> np.ndarray:",
+        '    """(..., m, 5) sections as (..., width) rows of coefficients, zeros after the m sections."""',
+        "    flat = sections.reshape(sections.shape[:-2] + (-1,))",
+        "    out = np.zeros(sections.shape[:-2] + (width,))",
+        "    out[..., :flat.shape[-1]] = flat",
+        "    return out",
+        "",
+        "",
         "def run_block_fast(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,",
         "                   weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext):",
         f'    """``run_block`` with the filter states in local variables: for at most {L} sections of S and of SP',
         f'    and {B} of each part of B^-1 (``fits_fast``); one compiled function per mode and loop size (the',
-        '    smallest that holds S and SP). Generated by tools/gen_trial_kernel.py."""',
+        '    smallest that holds S and SP), the coefficients padded to that size. Generated by',
+        '    tools/gen_trial_kernel.py."""',
         "    need = max(S.shape[0], SP.shape[0])",
         "    size = next(n for n in _LOOP_SIZES if n >= need)",
-        "    _FAST[mode, size](psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, delay_S, SP, delay_SP,",
-        "                      weight, noise, noise_std, dist, E, Y, F, cost, max_abs, f_finite, ext)",
+        "    width = 5 * size",
+        "    counts = np.array([S.shape[0], SP.shape[0], causal.shape[1], anti.shape[1], delay_S, delay_SP],",
+        "                      dtype=np.int64)",
+        "    if ext.shape[0] < 2 * size:",
+        "        ext = np.empty(2 * size)",
+        "    _FAST[mode, size](psi, sp_psi, r, Sr, theta, _padded(causal, width), _padded(anti, width), gain, n_ext,",
+        "                      _padded(S, width), _padded(SP, width), counts, weight, noise, float(noise_std), dist,",
+        "                      E, Y, F, cost, max_abs, f_finite, ext)",
         "",
         "",
         "def fits_fast(S, SP, causal, anti):",
