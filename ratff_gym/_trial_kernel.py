@@ -179,9 +179,10 @@ def run_block(mode, psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, del
 
 # --- GENERATED (tools/gen_trial_kernel.py) ---
 @njit(cache=True, error_model="numpy")
-def _cascade4(c, n, z, x):
+def _cascade4(c, n, z, x, flush):
     """x through the first n (1 <= n <= 4) sections (coefficients c, states z); returns the output
-    and the new states."""
+    and the new states, those below FLUSH_THRESHOLD set to zero when ``flush`` (NaN and infinities
+    kept; z * (|z| >= T) + 0.0 is that select without a branch, -0.0 included)."""
     z0, z1, z2, z3, z4, z5, z6, z7 = z
     y = c[0] * x + z0
     z0 = c[1] * x - c[3] * y + z1
@@ -202,20 +203,16 @@ def _cascade4(c, n, z, x):
         z6 = c[16] * x - c[18] * y + z7
         z7 = c[17] * x - c[19] * y
         x = y
+    if flush:
+        z0 = z0 * (abs(z0) >= FLUSH_THRESHOLD) + 0.0
+        z1 = z1 * (abs(z1) >= FLUSH_THRESHOLD) + 0.0
+        z2 = z2 * (abs(z2) >= FLUSH_THRESHOLD) + 0.0
+        z3 = z3 * (abs(z3) >= FLUSH_THRESHOLD) + 0.0
+        z4 = z4 * (abs(z4) >= FLUSH_THRESHOLD) + 0.0
+        z5 = z5 * (abs(z5) >= FLUSH_THRESHOLD) + 0.0
+        z6 = z6 * (abs(z6) >= FLUSH_THRESHOLD) + 0.0
+        z7 = z7 * (abs(z7) >= FLUSH_THRESHOLD) + 0.0
     return x, (z0, z1, z2, z3, z4, z5, z6, z7)
-
-
-@njit(cache=True, error_model="numpy")
-def _flush4(z):
-    """z with states below FLUSH_THRESHOLD set to zero (NaN and infinities kept)."""
-    return (0.0 if abs(z[0]) < FLUSH_THRESHOLD else z[0],
-            0.0 if abs(z[1]) < FLUSH_THRESHOLD else z[1],
-            0.0 if abs(z[2]) < FLUSH_THRESHOLD else z[2],
-            0.0 if abs(z[3]) < FLUSH_THRESHOLD else z[3],
-            0.0 if abs(z[4]) < FLUSH_THRESHOLD else z[4],
-            0.0 if abs(z[5]) < FLUSH_THRESHOLD else z[5],
-            0.0 if abs(z[6]) < FLUSH_THRESHOLD else z[6],
-            0.0 if abs(z[7]) < FLUSH_THRESHOLD else z[7])
 
 
 @njit(cache=True, error_model="numpy")
@@ -227,9 +224,10 @@ def _tuple20(a):
 
 
 @njit(cache=True, error_model="numpy")
-def _cascade6(c, n, z, x):
+def _cascade6(c, n, z, x, flush):
     """x through the first n (1 <= n <= 6) sections (coefficients c, states z); returns the output
-    and the new states."""
+    and the new states, those below FLUSH_THRESHOLD set to zero when ``flush`` (NaN and infinities
+    kept; z * (|z| >= T) + 0.0 is that select without a branch, -0.0 included)."""
     z0, z1, z2, z3, z4, z5, z6, z7, z8, z9, z10, z11 = z
     y = c[0] * x + z0
     z0 = c[1] * x - c[3] * y + z1
@@ -260,24 +258,20 @@ def _cascade6(c, n, z, x):
         z10 = c[26] * x - c[28] * y + z11
         z11 = c[27] * x - c[29] * y
         x = y
+    if flush:
+        z0 = z0 * (abs(z0) >= FLUSH_THRESHOLD) + 0.0
+        z1 = z1 * (abs(z1) >= FLUSH_THRESHOLD) + 0.0
+        z2 = z2 * (abs(z2) >= FLUSH_THRESHOLD) + 0.0
+        z3 = z3 * (abs(z3) >= FLUSH_THRESHOLD) + 0.0
+        z4 = z4 * (abs(z4) >= FLUSH_THRESHOLD) + 0.0
+        z5 = z5 * (abs(z5) >= FLUSH_THRESHOLD) + 0.0
+        z6 = z6 * (abs(z6) >= FLUSH_THRESHOLD) + 0.0
+        z7 = z7 * (abs(z7) >= FLUSH_THRESHOLD) + 0.0
+        z8 = z8 * (abs(z8) >= FLUSH_THRESHOLD) + 0.0
+        z9 = z9 * (abs(z9) >= FLUSH_THRESHOLD) + 0.0
+        z10 = z10 * (abs(z10) >= FLUSH_THRESHOLD) + 0.0
+        z11 = z11 * (abs(z11) >= FLUSH_THRESHOLD) + 0.0
     return x, (z0, z1, z2, z3, z4, z5, z6, z7, z8, z9, z10, z11)
-
-
-@njit(cache=True, error_model="numpy")
-def _flush6(z):
-    """z with states below FLUSH_THRESHOLD set to zero (NaN and infinities kept)."""
-    return (0.0 if abs(z[0]) < FLUSH_THRESHOLD else z[0],
-            0.0 if abs(z[1]) < FLUSH_THRESHOLD else z[1],
-            0.0 if abs(z[2]) < FLUSH_THRESHOLD else z[2],
-            0.0 if abs(z[3]) < FLUSH_THRESHOLD else z[3],
-            0.0 if abs(z[4]) < FLUSH_THRESHOLD else z[4],
-            0.0 if abs(z[5]) < FLUSH_THRESHOLD else z[5],
-            0.0 if abs(z[6]) < FLUSH_THRESHOLD else z[6],
-            0.0 if abs(z[7]) < FLUSH_THRESHOLD else z[7],
-            0.0 if abs(z[8]) < FLUSH_THRESHOLD else z[8],
-            0.0 if abs(z[9]) < FLUSH_THRESHOLD else z[9],
-            0.0 if abs(z[10]) < FLUSH_THRESHOLD else z[10],
-            0.0 if abs(z[11]) < FLUSH_THRESHOLD else z[11])
 
 
 @njit(cache=True, error_model="numpy")
@@ -342,24 +336,27 @@ def _fast_rational_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP
             x = 0.0
             for j in range(n_cols):
                 x += psi_row[k, j] * th[j]
-            f[k], zA = _cascade4(cA, nA, zA, x)
             countdown -= 1
-            if countdown == 0:
+            flush = countdown == 0
+            if flush:
                 countdown = FLUSH_EVERY
-                zA = _flush4(zA)
+            f[k], zA = _cascade4(cA, nA, zA, x, flush)
         m = n_ext[i]
         for j in range(m):
-            ext[j], zA = _cascade4(cA, nA, zA, 0.0)
+            ext[j], zA = _cascade4(cA, nA, zA, 0.0, False)
         zC = zero
         for j in range(m - 1, -1, -1):  # the causal part from rest, long before the window
-            ext[j], zC = _cascade4(cC, nC, zC, g * ext[j])
-        zC = _flush4(zC)
+            ext[j], zC = _cascade4(cC, nC, zC, g * ext[j], j == 0)  # flushed after the last
         acc = 0.0
         peak = 0.0
         finite = True
         countdown = FLUSH_EVERY
         for k in range(N):
-            fk, zC = _cascade4(cC, nC, zC, g * f[k])
+            countdown -= 1
+            flush = countdown == 0
+            if flush:
+                countdown = FLUSH_EVERY
+            fk, zC = _cascade4(cC, nC, zC, g * f[k], flush)
             f[k] = fk
             if fk - fk != 0.0:
                 finite = False
@@ -368,9 +365,9 @@ def _fast_rational_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP
                 force = f[k - delay_SP]
                 if has_dist:
                     force += dist[i, k - delay_SP]
-                loop, zP = _cascade4(cP, nP, zP, force)
+                loop, zP = _cascade4(cP, nP, zP, force, flush)
             if has_noise and k >= delay_S:
-                sv, zS = _cascade4(cS, nS, zS, noise_std * noise[i, k - delay_S])
+                sv, zS = _cascade4(cS, nS, zS, noise_std * noise[i, k - delay_S], flush)
                 loop += sv
             ek = sr_row[k] - loop
             e_row[k] = ek
@@ -380,12 +377,6 @@ def _fast_rational_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP
             a = abs(ek)
             if a > peak:
                 peak = a
-            countdown -= 1
-            if countdown == 0:
-                countdown = FLUSH_EVERY
-                zS = _flush4(zS)
-                zP = _flush4(zP)
-                zC = _flush4(zC)
         cost[i] = acc
         max_abs[i] = peak
         f_finite[i] = finite
@@ -424,6 +415,10 @@ def _fast_linear_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, 
         finite = True
         countdown = FLUSH_EVERY
         for k in range(N):
+            countdown -= 1
+            flush = countdown == 0
+            if flush:
+                countdown = FLUSH_EVERY
             fk = 0.0
             for j in range(n_cols):
                 fk += psi_row[k, j] * th[j]
@@ -432,11 +427,11 @@ def _fast_linear_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, 
                 finite = False
             loop = 0.0
             if has_dist and k >= delay_SP:
-                loop, zP = _cascade4(cP, nP, zP, dist[i, k - delay_SP])
+                loop, zP = _cascade4(cP, nP, zP, dist[i, k - delay_SP], flush)
             for j in range(n_cols):
                 loop += sp_row[k, j] * th[j]
             if has_noise and k >= delay_S:
-                sv, zS = _cascade4(cS, nS, zS, noise_std * noise[i, k - delay_S])
+                sv, zS = _cascade4(cS, nS, zS, noise_std * noise[i, k - delay_S], flush)
                 loop += sv
             ek = sr_row[k] - loop
             e_row[k] = ek
@@ -446,11 +441,6 @@ def _fast_linear_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, 
             a = abs(ek)
             if a > peak:
                 peak = a
-            countdown -= 1
-            if countdown == 0:
-                countdown = FLUSH_EVERY
-                zS = _flush4(zS)
-                zP = _flush4(zP)
         cost[i] = acc
         max_abs[i] = peak
         f_finite[i] = finite
@@ -486,6 +476,10 @@ def _fast_free_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, co
         finite = True
         countdown = FLUSH_EVERY
         for k in range(N):
+            countdown -= 1
+            flush = countdown == 0
+            if flush:
+                countdown = FLUSH_EVERY
             fk = th[k]
             f[k] = fk
             if fk - fk != 0.0:
@@ -495,9 +489,9 @@ def _fast_free_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, co
                 force = f[k - delay_SP]
                 if has_dist:
                     force += dist[i, k - delay_SP]
-                loop, zP = _cascade4(cP, nP, zP, force)
+                loop, zP = _cascade4(cP, nP, zP, force, flush)
             if has_noise and k >= delay_S:
-                sv, zS = _cascade4(cS, nS, zS, noise_std * noise[i, k - delay_S])
+                sv, zS = _cascade4(cS, nS, zS, noise_std * noise[i, k - delay_S], flush)
                 loop += sv
             ek = sr_row[k] - loop
             e_row[k] = ek
@@ -507,11 +501,6 @@ def _fast_free_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, co
             a = abs(ek)
             if a > peak:
                 peak = a
-            countdown -= 1
-            if countdown == 0:
-                countdown = FLUSH_EVERY
-                zS = _flush4(zS)
-                zP = _flush4(zP)
         cost[i] = acc
         max_abs[i] = peak
         f_finite[i] = finite
@@ -571,24 +560,27 @@ def _fast_rational_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP
             x = 0.0
             for j in range(n_cols):
                 x += psi_row[k, j] * th[j]
-            f[k], zA = _cascade6(cA, nA, zA, x)
             countdown -= 1
-            if countdown == 0:
+            flush = countdown == 0
+            if flush:
                 countdown = FLUSH_EVERY
-                zA = _flush6(zA)
+            f[k], zA = _cascade6(cA, nA, zA, x, flush)
         m = n_ext[i]
         for j in range(m):
-            ext[j], zA = _cascade6(cA, nA, zA, 0.0)
+            ext[j], zA = _cascade6(cA, nA, zA, 0.0, False)
         zC = zero
         for j in range(m - 1, -1, -1):  # the causal part from rest, long before the window
-            ext[j], zC = _cascade6(cC, nC, zC, g * ext[j])
-        zC = _flush6(zC)
+            ext[j], zC = _cascade6(cC, nC, zC, g * ext[j], j == 0)  # flushed after the last
         acc = 0.0
         peak = 0.0
         finite = True
         countdown = FLUSH_EVERY
         for k in range(N):
-            fk, zC = _cascade6(cC, nC, zC, g * f[k])
+            countdown -= 1
+            flush = countdown == 0
+            if flush:
+                countdown = FLUSH_EVERY
+            fk, zC = _cascade6(cC, nC, zC, g * f[k], flush)
             f[k] = fk
             if fk - fk != 0.0:
                 finite = False
@@ -597,9 +589,9 @@ def _fast_rational_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP
                 force = f[k - delay_SP]
                 if has_dist:
                     force += dist[i, k - delay_SP]
-                loop, zP = _cascade6(cP, nP, zP, force)
+                loop, zP = _cascade6(cP, nP, zP, force, flush)
             if has_noise and k >= delay_S:
-                sv, zS = _cascade6(cS, nS, zS, noise_std * noise[i, k - delay_S])
+                sv, zS = _cascade6(cS, nS, zS, noise_std * noise[i, k - delay_S], flush)
                 loop += sv
             ek = sr_row[k] - loop
             e_row[k] = ek
@@ -609,12 +601,6 @@ def _fast_rational_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP
             a = abs(ek)
             if a > peak:
                 peak = a
-            countdown -= 1
-            if countdown == 0:
-                countdown = FLUSH_EVERY
-                zS = _flush6(zS)
-                zP = _flush6(zP)
-                zC = _flush6(zC)
         cost[i] = acc
         max_abs[i] = peak
         f_finite[i] = finite
@@ -653,6 +639,10 @@ def _fast_linear_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, 
         finite = True
         countdown = FLUSH_EVERY
         for k in range(N):
+            countdown -= 1
+            flush = countdown == 0
+            if flush:
+                countdown = FLUSH_EVERY
             fk = 0.0
             for j in range(n_cols):
                 fk += psi_row[k, j] * th[j]
@@ -661,11 +651,11 @@ def _fast_linear_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, 
                 finite = False
             loop = 0.0
             if has_dist and k >= delay_SP:
-                loop, zP = _cascade6(cP, nP, zP, dist[i, k - delay_SP])
+                loop, zP = _cascade6(cP, nP, zP, dist[i, k - delay_SP], flush)
             for j in range(n_cols):
                 loop += sp_row[k, j] * th[j]
             if has_noise and k >= delay_S:
-                sv, zS = _cascade6(cS, nS, zS, noise_std * noise[i, k - delay_S])
+                sv, zS = _cascade6(cS, nS, zS, noise_std * noise[i, k - delay_S], flush)
                 loop += sv
             ek = sr_row[k] - loop
             e_row[k] = ek
@@ -675,11 +665,6 @@ def _fast_linear_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, 
             a = abs(ek)
             if a > peak:
                 peak = a
-            countdown -= 1
-            if countdown == 0:
-                countdown = FLUSH_EVERY
-                zS = _flush6(zS)
-                zP = _flush6(zP)
         cost[i] = acc
         max_abs[i] = peak
         f_finite[i] = finite
@@ -715,6 +700,10 @@ def _fast_free_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, co
         finite = True
         countdown = FLUSH_EVERY
         for k in range(N):
+            countdown -= 1
+            flush = countdown == 0
+            if flush:
+                countdown = FLUSH_EVERY
             fk = th[k]
             f[k] = fk
             if fk - fk != 0.0:
@@ -724,9 +713,9 @@ def _fast_free_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, co
                 force = f[k - delay_SP]
                 if has_dist:
                     force += dist[i, k - delay_SP]
-                loop, zP = _cascade6(cP, nP, zP, force)
+                loop, zP = _cascade6(cP, nP, zP, force, flush)
             if has_noise and k >= delay_S:
-                sv, zS = _cascade6(cS, nS, zS, noise_std * noise[i, k - delay_S])
+                sv, zS = _cascade6(cS, nS, zS, noise_std * noise[i, k - delay_S], flush)
                 loop += sv
             ek = sr_row[k] - loop
             e_row[k] = ek
@@ -736,11 +725,6 @@ def _fast_free_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, co
             a = abs(ek)
             if a > peak:
                 peak = a
-            countdown -= 1
-            if countdown == 0:
-                countdown = FLUSH_EVERY
-                zS = _flush6(zS)
-                zP = _flush6(zP)
         cost[i] = acc
         max_abs[i] = peak
         f_finite[i] = finite

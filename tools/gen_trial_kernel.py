@@ -23,7 +23,7 @@ DECORATOR = '@njit(cache=True, error_model="numpy")'
 
 def cascade(L: int) -> list[str]:
     """The helper ``_cascade{L}``: one sample through at most L second-order sections (transposed direct
-    form II). Coefficients and states are tuples, so that the
+    form II), then the flush of tiny states when asked. Coefficients and states are tuples, so that the
     states live in registers once LLVM has inlined the helper into the kernel (an ordinary compiled
     function: typed once for every call site, not re-typed per site as an ``inline="always"`` one).
 
@@ -39,9 +39,10 @@ def cascade(L: int) -> list[str]:
         Source lines of the ``@njit`` function.
     """
     states = ", ".join(f"z{j}" for j in range(2 * L))
-    src = [DECORATOR, f"def _cascade{L}(c, n, z, x):",
+    src = [DECORATOR, f"def _cascade{L}(c, n, z, x, flush):",
            f'    """x through the first n (1 <= n <= {L}) sections (coefficients c, states z); returns the output',
-           '    and the new states."""',
+           '    and the new states, those below FLUSH_THRESHOLD set to zero when ``flush`` (NaN and infinities',
+           '    kept; z * (|z| >= T) + 0.0 is that select without a branch, -0.0 included)."""',
            f"    {states} = z"]
     for s in range(L):
         b = 5 * s
@@ -51,29 +52,9 @@ def cascade(L: int) -> list[str]:
             src += ["    " + line for line in body]
         else:
             src += [f"    if n > {s}:"] + ["        " + line for line in body]
+    src += ["    if flush:"]
+    src += [f"        z{j} = z{j} * (abs(z{j}) >= FLUSH_THRESHOLD) + 0.0" for j in range(2 * L)]
     src += [f"    return x, ({states})"]
-    return src
-
-
-def flush_helper(L: int) -> list[str]:
-    """The helper ``_flush{L}``: the states with every magnitude below FLUSH_THRESHOLD set to zero.
-
-    Parameters
-    ----------
-    L : int
-        Sections of the state tuple (2 L states).
-
-    Returns
-    -------
-    list of str
-        Source lines of the ``@njit`` function.
-    """
-    items = [f"0.0 if abs(z[{j}]) < FLUSH_THRESHOLD else z[{j}]" for j in range(2 * L)]
-    src = [DECORATOR, f"def _flush{L}(z):",
-           '    """z with states below FLUSH_THRESHOLD set to zero (NaN and infinities kept)."""',
-           "    return (" + items[0] + ","]
-    src += [" " * 12 + item + "," for item in items[1:-1]]
-    src += [" " * 12 + items[-1] + ")"]
     return src
 
 
@@ -178,7 +159,6 @@ def generate_mode(mode: int, L: int) -> list[str]:
     i2 = " " * 8
     name = f"_fast_{MODE_NAMES[mode]}_{L}"
     casc = f"_cascade{L}"
-    fl = f"_flush{L}"
     src = [
         DECORATOR,
         f"def {name}(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP, counts, weight, noise,",
@@ -222,18 +202,17 @@ def generate_mode(mode: int, L: int) -> list[str]:
             "            x = 0.0",
             "            for j in range(n_cols):",
             "                x += psi_row[k, j] * th[j]",
-            f"            f[k], zA = {casc}(cA, nA, zA, x)",
             "            countdown -= 1",
-            "            if countdown == 0:",
+            "            flush = countdown == 0",
+            "            if flush:",
             "                countdown = FLUSH_EVERY",
-            f"                zA = {fl}(zA)",
+            f"            f[k], zA = {casc}(cA, nA, zA, x, flush)",
             "        m = n_ext[i]",
             "        for j in range(m):",
-            f"            ext[j], zA = {casc}(cA, nA, zA, 0.0)",
+            f"            ext[j], zA = {casc}(cA, nA, zA, 0.0, False)",
             "        zC = zero",
             "        for j in range(m - 1, -1, -1):  # the causal part from rest, long before the window",
-            f"            ext[j], zC = {casc}(cC, nC, zC, g * ext[j])",
-            f"        zC = {fl}(zC)",
+            f"            ext[j], zC = {casc}(cC, nC, zC, g * ext[j], j == 0)  # flushed after the last",
         ]
     src += [
         "        acc = 0.0",
@@ -241,9 +220,13 @@ def generate_mode(mode: int, L: int) -> list[str]:
         "        finite = True",
         "        countdown = FLUSH_EVERY",
         "        for k in range(N):",
+        "            countdown -= 1",
+        "            flush = countdown == 0",
+        "            if flush:",
+        "                countdown = FLUSH_EVERY",
     ]
     if rational:
-        src += [f"            fk, zC = {casc}(cC, nC, zC, g * f[k])"]
+        src += [f"            fk, zC = {casc}(cC, nC, zC, g * f[k], flush)"]
     elif linear:
         src += ["            fk = 0.0", "            for j in range(n_cols):",
                 "                fk += psi_row[k, j] * th[j]"]
@@ -253,15 +236,15 @@ def generate_mode(mode: int, L: int) -> list[str]:
             "            loop = 0.0"]
     if linear:  # SP f from the task's cached SP Psi r; only a disturbance is filtered
         src += ["            if has_dist and k >= delay_SP:",
-                f"                loop, zP = {casc}(cP, nP, zP, dist[i, k - delay_SP])",
+                f"                loop, zP = {casc}(cP, nP, zP, dist[i, k - delay_SP], flush)",
                 "            for j in range(n_cols):", "                loop += sp_row[k, j] * th[j]"]
     else:
         src += ["            if k >= delay_SP:", "                force = f[k - delay_SP]",
                 "                if has_dist:", "                    force += dist[i, k - delay_SP]",
-                f"                loop, zP = {casc}(cP, nP, zP, force)"]
+                f"                loop, zP = {casc}(cP, nP, zP, force, flush)"]
     src += [
         "            if has_noise and k >= delay_S:",
-        f"                sv, zS = {casc}(cS, nS, zS, noise_std * noise[i, k - delay_S])",
+        f"                sv, zS = {casc}(cS, nS, zS, noise_std * noise[i, k - delay_S], flush)",
         "                loop += sv",
         "            ek = sr_row[k] - loop",
         "            e_row[k] = ek",
@@ -271,14 +254,7 @@ def generate_mode(mode: int, L: int) -> list[str]:
         "            a = abs(ek)",
         "            if a > peak:",
         "                peak = a",
-        "            countdown -= 1",
-        "            if countdown == 0:",
-        "                countdown = FLUSH_EVERY",
-        f"                zS = {fl}(zS)",
-        f"                zP = {fl}(zP)",
     ]
-    if rational:
-        src += [f"                zC = {fl}(zC)"]
     src += ["        cost[i] = acc", "        max_abs[i] = peak", "        f_finite[i] = finite"]
     return src
 
@@ -287,7 +263,7 @@ def generate() -> str:
     L, B = MAX_LOOP, MAX_BINV
     src = []
     for size in LOOP_SIZES:
-        src += cascade(size) + ["", ""] + flush_helper(size) + ["", ""] + tuple_helper(5 * size) + ["", ""]
+        src += cascade(size) + ["", ""] + tuple_helper(5 * size) + ["", ""]
     for size in LOOP_SIZES:
         for mode in MODE_NAMES:
             src += generate_mode(mode, size) + ["", ""]
