@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -402,22 +402,33 @@ def run_trials(mode: int, thetas: np.ndarray, r: np.ndarray, Sr: np.ndarray, psi
         causal, anti, gain, n_ext = binv.causal, binv.anti, binv.gain, binv.n_ext
     if not (isinstance(weight, np.ndarray) and weight.ndim == 1 and weight.dtype == np.float64):
         weight = np.ascontiguousarray(np.atleast_1d(np.asarray(weight, dtype=float)))
-    ext = np.empty(max(int(n_ext.max(initial=0)), 1))
+    # scratch: the backward continuation, and the states of a steady state (2 per section)
+    ext = np.empty(max(int(n_ext.max(initial=0)), 2 * k.FAST_LOOP_SECTIONS))
     cost, peak = np.empty(rows), np.empty(rows)
     finite = np.empty(rows, dtype=np.bool_)
     thetas = np.ascontiguousarray(thetas, dtype=float)
     block = max(1, min(rows, BLOCK_SAMPLES // max(N, 1)))
-    run_block = k.run_block_fast if k.fits_fast(S.sections, SP.sections, causal, anti) else k.run_block
+    fast = k.fits_fast(S.sections, SP.sections, causal, anti)
+    if fast:  # the register kernel: coefficients padded to its loop size once for all blocks
+        kernel, width = k.fast_kernel(mode, S.sections.shape[0], SP.sections.shape[0])
+        counts = np.array([S.sections.shape[0], SP.sections.shape[0], causal.shape[1], anti.shape[1], S.delay,
+                           SP.delay], dtype=np.int64)
+        causal, anti = k.padded(causal, width), k.padded(anti, width)
+        loop = (S.padded(width), SP.padded(width), counts)
     per_row_task = r.shape[0] > 1
     for start in range(0, rows, block):
         stop = min(start + block, rows)
         noise, dist = draw_rows(start, stop)
         sl = slice(start, stop)
         task_sl = sl if per_row_task else slice(0, 1)
-        run_block(mode, psi[task_sl] if psi.shape[0] > 1 else psi,
-                    sp_psi[task_sl] if sp_psi.shape[0] > 1 else sp_psi, r[task_sl], Sr[task_sl], thetas[sl],
-                    causal[sl], anti[sl], gain[sl], n_ext[sl], S.sections, S.delay, SP.sections, SP.delay, weight,
-                    noise, float(noise_std), dist, E[sl], Y[sl], F[sl], cost[sl], peak[sl], finite[sl], ext)
+        task = (psi[task_sl] if psi.shape[0] > 1 else psi, sp_psi[task_sl] if sp_psi.shape[0] > 1 else sp_psi,
+                r[task_sl], Sr[task_sl], thetas[sl], causal[sl], anti[sl], gain[sl], n_ext[sl])
+        outputs = (E[sl], Y[sl], F[sl], cost[sl], peak[sl], finite[sl], ext)
+        if fast:
+            kernel(*task, *loop, weight, noise, float(noise_std), dist, *outputs)
+        else:
+            k.run_block(mode, *task, S.sections, S.delay, SP.sections, SP.delay, weight, noise, float(noise_std),
+                        dist, *outputs)
     return cost, peak, finite
 
 
@@ -427,6 +438,25 @@ class LoopSections:
 
     sections: np.ndarray
     delay: int
+    _padded: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def padded(self, width: int) -> np.ndarray:
+        """The sections as one row of ``width`` coefficients (b0, b1, b2, a1, a2 per section, then zeros),
+        as the register kernels take them; made once per width.
+
+        Parameters
+        ----------
+        width : int
+            Coefficients of the row (5 per section of the kernel's loop size).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (width,).
+        """
+        if width not in self._padded:
+            self._padded[width] = kernel_module().padded(self.sections, width)
+        return self._padded[width]
 
     @classmethod
     def of(cls, filt) -> LoopSections:
