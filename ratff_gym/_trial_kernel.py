@@ -296,6 +296,7 @@ def _fast_rational_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP
     delay_SP = counts[5]
     nC = counts[2]
     nA = counts[3]
+    no_flush = rows < 0
     cS = _tuple20(S)
     cP = _tuple20(SP)
     zero = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -343,7 +344,7 @@ def _fast_rational_4(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP
             f[k], zA = _cascade4(cA, nA, zA, x, flush)
         m = n_ext[i]
         for j in range(m):
-            ext[j], zA = _cascade4(cA, nA, zA, 0.0, False)
+            ext[j], zA = _cascade4(cA, nA, zA, 0.0, no_flush)
         zC = zero
         for j in range(m - 1, -1, -1):  # the causal part from rest, long before the window
             ext[j], zC = _cascade4(cC, nC, zC, g * ext[j], j == 0)  # flushed after the last
@@ -520,6 +521,7 @@ def _fast_rational_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP
     delay_SP = counts[5]
     nC = counts[2]
     nA = counts[3]
+    no_flush = rows < 0
     cS = _tuple30(S)
     cP = _tuple30(SP)
     zero = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -567,7 +569,7 @@ def _fast_rational_6(psi, sp_psi, r, Sr, theta, causal, anti, gain, n_ext, S, SP
             f[k], zA = _cascade6(cA, nA, zA, x, flush)
         m = n_ext[i]
         for j in range(m):
-            ext[j], zA = _cascade6(cA, nA, zA, 0.0, False)
+            ext[j], zA = _cascade6(cA, nA, zA, 0.0, no_flush)
         zC = zero
         for j in range(m - 1, -1, -1):  # the causal part from rest, long before the window
             ext[j], zC = _cascade6(cC, nC, zC, g * ext[j], j == 0)  # flushed after the last

@@ -173,8 +173,8 @@ def generate_mode(mode: int, L: int) -> list[str]:
         "    delay_S = counts[4]",
         "    delay_SP = counts[5]",
     ]
-    if rational:
-        src += ["    nC = counts[2]", "    nA = counts[3]"]
+    if rational:  # no_flush: False as a plain bool (a literal False would compile the helper a second time)
+        src += ["    nC = counts[2]", "    nA = counts[3]", "    no_flush = rows < 0"]
     src += [f"    cS = _tuple{5 * L}(S)", f"    cP = _tuple{5 * L}(SP)"]
     src += ["    zero = (" + ", ".join(["0.0"] * (2 * L)) + ")"]
     src += ["    for i in range(rows):", "        th = theta[i]", "        f = F[i]", "        e_row = E[i]",
@@ -209,7 +209,7 @@ def generate_mode(mode: int, L: int) -> list[str]:
             f"            f[k], zA = {casc}(cA, nA, zA, x, flush)",
             "        m = n_ext[i]",
             "        for j in range(m):",
-            f"            ext[j], zA = {casc}(cA, nA, zA, 0.0, False)",
+            f"            ext[j], zA = {casc}(cA, nA, zA, 0.0, no_flush)",
             "        zC = zero",
             "        for j in range(m - 1, -1, -1):  # the causal part from rest, long before the window",
             f"            ext[j], zC = {casc}(cC, nC, zC, g * ext[j], j == 0)  # flushed after the last",
