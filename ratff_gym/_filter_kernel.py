@@ -32,6 +32,16 @@ def sosfilt_rows(sos, x, z0, z1, out):
             out[i, k] = cur[i]
 
 
+@njit(cache=True, error_model="numpy")
+def sosfilt_row(sos, x, z0, z1, out):
+    """One row: filter ``x`` (n,) through ``sos`` (n_sections, 6) with a0 = 1 from the states ``z0``, ``z1``
+    (n_sections,), which are left at the final states; writes ``out`` (n,). Short signals are the point:
+    no per-call set-up beyond the dispatch (scipy's sosfilt spends more on its set-up than on a few
+    thousand samples)."""
+    out[:] = x
+    _cascade_pass(sos, z0, z1, out, 0, x.shape[0], 1)
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _cascade_step(sos, z0, z1, cur):
     """Advance every row's cascade by one sample: ``cur`` (rows,) in, the cascade's output out."""

@@ -86,8 +86,10 @@ def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None
     if zi is None:
         zi = np.zeros((sos.shape[0],) + x.shape[:-1] + (2,))
     with flush_denormals() as flushing:
-        if flushing and _use_compiled(x):
-            return _sosfilt_compiled(sos, x, zi)
+        if flushing and _compiled_allowed() and x.size:
+            out = _sosfilt_compiled(sos, x, zi)
+            if out is not None:
+                return out
         if flushing or n <= CHUNK:
             return signal.sosfilt(sos, x, axis=-1, zi=zi)[0]
     out = np.empty_like(x)
@@ -103,26 +105,26 @@ def _compiled_allowed() -> bool:
     return os.environ.get("RATFF_GYM_KERNEL", "1") != "0"
 
 
-def _use_compiled(x: np.ndarray) -> bool:
-    """Whether ``x`` goes through the compiled cascade: at least ``COMPILED_ROWS`` rows and
-    ``COMPILED_SAMPLES`` samples in all (with fewer rows the rows' recursions leave the SIMD lanes idle and
-    scipy's loop is as fast)."""
-    return x.size >= COMPILED_SAMPLES and x.size >= COMPILED_ROWS * x.shape[-1] and _compiled_allowed()
-
-
-def _sosfilt_compiled(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
-    """``scipy.signal.sosfilt(sos, x, axis=-1, zi=zi)[0]`` (the same numbers) in the compiled kernel of
-    :mod:`ratff_gym._filter_kernel`, all rows of ``x`` (..., N) advanced together."""
-    from ._filter_kernel import sosfilt_rows
+def _sosfilt_compiled(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray | None:
+    """``scipy.signal.sosfilt(sos, x, axis=-1, zi=zi)[0]`` (the same numbers) in the compiled kernels of
+    :mod:`ratff_gym._filter_kernel`: with at least ``COMPILED_ROWS`` rows and ``COMPILED_SAMPLES`` samples in
+    all, the rows advanced together (SIMD lanes); otherwise one row at a time (no per-call set-up, which
+    dominates scipy's sosfilt on short signals). None for sections with a0 != 1 (scipy normalises them)."""
+    from ._filter_kernel import sosfilt_row, sosfilt_rows
 
     sos = np.ascontiguousarray(sos, dtype=float)
-    if not np.all(sos[:, 3] == 1.0):
-        return signal.sosfilt(sos, x, axis=-1, zi=zi)[0]
-    rows = x.reshape(-1, x.shape[-1])
+    if sos.ndim != 2 or sos.shape[1] != 6 or not np.all(sos[:, 3] == 1.0):
+        return None
+    rows = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))
     states = np.asarray(zi, dtype=float).reshape(sos.shape[0], rows.shape[0], 2)
-    z0, z1 = np.ascontiguousarray(states[..., 0]), np.ascontiguousarray(states[..., 1])
     out = np.empty(rows.shape)
-    sosfilt_rows(sos, rows, z0, z1, out)
+    if rows.size >= COMPILED_SAMPLES and rows.shape[0] >= COMPILED_ROWS:
+        z0, z1 = np.ascontiguousarray(states[..., 0]), np.ascontiguousarray(states[..., 1])
+        sosfilt_rows(sos, rows, z0, z1, out)
+    else:
+        for i in range(rows.shape[0]):
+            z0, z1 = np.ascontiguousarray(states[:, i, 0]), np.ascontiguousarray(states[:, i, 1])
+            sosfilt_row(sos, rows[i], z0, z1, out[i])
     return out.reshape(x.shape)
 
 

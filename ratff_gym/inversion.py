@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .filters import ZpkFilter, shift, zpk_response
+from .filters import ZpkFilter, shift, two_sided_apply, zpk_response
 
 #: Poles with | |p| - 1 | below this are treated as lying on the unit circle.
 UNIT_CIRCLE_TOL = 1e-9
@@ -199,6 +199,31 @@ class NoncausalFilter:
         -------
         numpy.ndarray
             The filtered signal on the window, shape of ``x`` (units of u times the filter's).
+        """
+        x = np.asarray(x, dtype=float)
+        if x.ndim in (1, 2):
+            out = two_sided_apply(self.causal, self.anticausal, self.delay, self.extension(x.shape[-1])[0], x,
+                                  hold_end)
+            if out is not None:
+                return out
+        return self.apply_reference(x, hold_end)
+
+    def apply_reference(self, x: np.ndarray, hold_end: bool = True) -> np.ndarray:
+        """``apply`` by the timeline of copies, reversals and causal ``ZpkFilter`` passes: the reference the
+        one-pass compiled filter (``filters.two_sided_apply``, the same numbers) is checked against, and
+        the path taken where the CPU cannot flush subnormals or ``RATFF_GYM_KERNEL=0``.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Input, samples along the last axis (any unit u).
+        hold_end : bool, optional
+            Whether the input beyond the window holds its last value (True) or is zero.
+
+        Returns
+        -------
+        numpy.ndarray
+            The filtered signal on the window, shape of ``x``.
         """
         x = np.asarray(x, dtype=float)
         # an advance moves the first samples before the window, where the causal part still sees them

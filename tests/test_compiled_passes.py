@@ -36,6 +36,13 @@ def _compiled(filt: NoncausalFilter, x: np.ndarray, hold_end: bool) -> np.ndarra
     return out
 
 
+def _scipy(filt: NoncausalFilter, x: np.ndarray, hold_end: bool = True) -> np.ndarray:
+    """The reference timeline of ``NoncausalFilter.apply_reference`` with scipy's sosfilt in every pass."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("RATFF_GYM_KERNEL", "0")
+        return filt.apply(x, hold_end=hold_end)
+
+
 @pytest.mark.parametrize("seed", range(40))
 def test_two_sided_pass_equals_noncausal_apply_bit_for_bit(seed):
     rng = np.random.default_rng(seed)
@@ -47,9 +54,10 @@ def test_two_sided_pass_equals_noncausal_apply_bit_for_bit(seed):
     shape = (n,) if seed % 2 else (int(rng.choice([2, 5, 15])), n)
     x = np.cumsum(rng.standard_normal(shape), axis=-1)
     for hold_end in (True, False):
-        expected = filt.apply(x, hold_end=hold_end)
+        expected = _scipy(filt, x, hold_end)
         got = _compiled(filt, x, hold_end)
         assert got.shape == expected.shape and got.flags.c_contiguous
+        np.testing.assert_array_equal(filt.apply(x, hold_end=hold_end), expected)
         np.testing.assert_array_equal(got, expected)
 
 
@@ -59,8 +67,8 @@ def test_two_sided_pass_on_the_learner_filters():
                            np.array([0.99, 0.8 + 0.1j, 0.8 - 0.1j, 1.001, 1.5]), 2.0, -2)
     assert filt.extension(20_000)[0] > 20_000
     x = np.cumsum(np.random.default_rng(3).standard_normal((15, 20_000)), axis=-1)
-    np.testing.assert_array_equal(_compiled(filt, x, True), filt.apply(x))
-    np.testing.assert_array_equal(_compiled(filt, x[0], True), filt.apply(x[0]))
+    np.testing.assert_array_equal(_compiled(filt, x, True), _scipy(filt, x))
+    np.testing.assert_array_equal(_compiled(filt, x[0], True), _scipy(filt, x[0]))
 
 
 def test_two_sided_pass_is_off_with_the_kernel_switch(monkeypatch):

@@ -55,7 +55,8 @@ def test_empty_filter_sections():
     assert np.array_equal(nearest_pairing_sos(np.zeros(0), np.zeros(0), 2.5), signal.zpk2sos([], [], 2.5))
 
 
-@pytest.mark.parametrize("shape", [(4, COMPILED_SAMPLES // 4), (2, 4, COMPILED_SAMPLES // 8 + 7), (15, 40_000)])
+@pytest.mark.parametrize("shape", [(4, COMPILED_SAMPLES // 4), (2, 4, COMPILED_SAMPLES // 8 + 7), (15, 40_000),
+                                   (1,), (930,), (3, 930), (20_000,), (2, 5, 17)])
 def test_compiled_cascade_equals_sosfilt_bit_for_bit(shape):
     rng = np.random.default_rng(sum(shape))
     poles = 0.999 * np.sqrt(rng.uniform(0, 1, 7)) * np.exp(1j * rng.uniform(0, np.pi, 7))
@@ -72,12 +73,20 @@ def test_compiled_cascade_equals_sosfilt_bit_for_bit(shape):
 
 
 def test_compiled_cascade_is_off_with_the_kernel_switch(monkeypatch):
-    x = np.zeros((filters.COMPILED_ROWS, COMPILED_SAMPLES))
+    """With ``RATFF_GYM_KERNEL=0`` scipy filters (the compiled kernel is never called)."""
+    from ratff_gym import _filter_kernel
+
+    def refuse(*args):
+        raise AssertionError("compiled kernel called")
+
+    sos = np.array([[1.0, 0.5, 0.0, 1.0, -0.5, 0.0]])
+    x = np.random.default_rng(0).normal(size=(filters.COMPILED_ROWS, COMPILED_SAMPLES // 4))
+    expected = signal.sosfilt(sos, x, axis=-1)
     monkeypatch.setenv("RATFF_GYM_KERNEL", "0")
-    assert not filters._use_compiled(x)
-    monkeypatch.setenv("RATFF_GYM_KERNEL", "1")
-    assert filters._use_compiled(x)
-    assert not filters._use_compiled(x[:1])  # one row: scipy's loop
+    monkeypatch.setattr(_filter_kernel, "sosfilt_rows", refuse)
+    monkeypatch.setattr(_filter_kernel, "sosfilt_row", refuse)
+    assert np.array_equal(sosfilt_flushed(sos, x), expected)
+    assert np.array_equal(sosfilt_flushed(sos, x[0]), expected[0])
 
 
 @pytest.mark.parametrize("seed", range(20))
