@@ -65,7 +65,7 @@ from typing import TypeVar
 import numpy as np
 
 from ratff_gym.basis import Rational
-from ratff_gym.filters import ZpkFilter, two_sided_apply
+from ratff_gym.filters import ZpkFilter, two_sided_apply, zpk_power_response
 from ratff_gym.inversion import NoncausalFilter, UnitCircleRootError, inverse
 from ratff_gym.lti import add_filters, zpk_of
 
@@ -703,7 +703,7 @@ class IVFeedforward(Agent):
         C_k = _formed(lambda: self.controller_sum(earlier.theta))
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             d = (latest.e - (earlier.e_tilde - self._feedforward(theta_j, earlier.w)))[:valid]
-            gain = np.abs(_ratio_response(C_j, C_k, z)) ** 2 if C_k is not None else np.full(m, np.inf)
+            gain = _ratio_power(C_j, C_k, z) if C_k is not None else np.full(m, np.inf)
             taper = np.sin(np.pi * (np.arange(valid) + 0.5) / valid) ** 2  # Hann: |G| spans decades
             periodogram = np.abs(np.fft.fft(taper * d, m)) ** 2 * (valid / np.sum(taper**2))
             spectrum = periodogram / (1.0 + gain) / m  # Phi_n / M at the DFT frequencies
@@ -716,7 +716,7 @@ class IVFeedforward(Agent):
             if C is None or not _invertible(self.basis, theta):
                 return np.inf
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                nu = float(np.sum(np.abs(_ratio_response(C, C_j, z)) ** 2 * spectrum))
+                nu = float(np.sum(_ratio_power(C, C_j, z) * spectrum))
                 e_hat = (latest.e_tilde - self._feedforward(theta, latest.w))[:valid]
                 J = float(np.sum(weight * e_hat**2)) - mean_weight * nu
             return J if np.isfinite(J) else np.inf
@@ -949,11 +949,12 @@ def _two_sided(filt: NoncausalFilter, x: np.ndarray) -> np.ndarray:
     return filt.apply(x) if out is None else out
 
 
-def _ratio_response(num: ZpkFilter, den: ZpkFilter, z: np.ndarray) -> np.ndarray:
-    """num(z) / den(z) with the roots the two share cancelled first (e.g. the controller's integrator,
-    whose pole at z = 1 would give inf / inf)."""
+def _ratio_power(num: ZpkFilter, den: ZpkFilter, z: np.ndarray) -> np.ndarray:
+    """|num(z) / den(z)|^2 with the roots the two share cancelled first (e.g. the controller's integrator,
+    whose pole at z = 1 would give inf / inf), in one pass over the points (``filters.zpk_power_response``)."""
     zeros, poles = _cancel_common(np.concatenate([num.zeros, den.poles]), np.concatenate([num.poles, den.zeros]))
-    return ZpkFilter(zeros, poles, num.gain / den.gain, num.delay - den.delay).freqresp(z)
+    ratio = ZpkFilter(zeros, poles, num.gain / den.gain, num.delay - den.delay)
+    return zpk_power_response(ratio.zeros, ratio.poles, ratio.gain, ratio.delay, z)
 
 
 def _cancel_common(a: np.ndarray, b: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:

@@ -219,3 +219,38 @@ def derivative_levels(x, tau, slot, out, as_rows):
                     out[j, k] = cur
                 else:
                     out[k, j] = cur
+
+
+@njit(cache=True, error_model="numpy")
+def power_response(zinv, zeros, poles, scale, delay, out):
+    """|H(z)|^2 of H = gain z^-delay prod(1 - z_i/z) / prod(1 - p_i/z) at the points with 1/z = ``zinv``,
+    written to ``out``, with ``scale`` = gain^2: each factor's squared magnitude multiplied in as a real
+    number (no (points, roots) tables, no complex division), the points in blocks that stay in L1 with
+    the loop over a block's points innermost (independent products: SIMD lanes)."""
+    n = zinv.shape[0]
+    block = 512
+    zr = np.empty(block)
+    zi = np.empty(block)
+    num = np.empty(block)
+    den = np.empty(block)
+    for start in range(0, n, block):
+        m = min(block, n - start)
+        for i in range(m):
+            zr[i] = zinv[start + i].real
+            zi[i] = zinv[start + i].imag
+            num[i] = 1.0
+            den[i] = 1.0
+        for j in range(zeros.shape[0]):
+            rr, ri = zeros[j].real, zeros[j].imag
+            for i in range(m):
+                fr = 1.0 - (zr[i] * rr - zi[i] * ri)
+                fi = zr[i] * ri + zi[i] * rr
+                num[i] *= fr * fr + fi * fi
+        for j in range(poles.shape[0]):
+            rr, ri = poles[j].real, poles[j].imag
+            for i in range(m):
+                fr = 1.0 - (zr[i] * rr - zi[i] * ri)
+                fi = zr[i] * ri + zi[i] * rr
+                den[i] *= fr * fr + fi * fi
+        for i in range(m):
+            out[start + i] = scale * (num[i] / den[i]) * (zr[i] * zr[i] + zi[i] * zi[i]) ** delay

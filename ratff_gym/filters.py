@@ -348,6 +348,63 @@ def zpk_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, 
         Complex response, shape of ``z``.
     """
     z = np.asarray(z, dtype=complex)
+    if z.size <= RESPONSE_BLOCK:
+        return _zpk_response_block(zeros, poles, gain, delay, z)
+    out = np.empty(z.shape, dtype=complex)
+    flat_z, flat_out = z.reshape(-1), out.reshape(-1)
+    for start in range(0, flat_z.size, RESPONSE_BLOCK):
+        flat_out[start : start + RESPONSE_BLOCK] = _zpk_response_block(zeros, poles, gain, delay,
+                                                                       flat_z[start : start + RESPONSE_BLOCK])
+    return out
+
+
+def zpk_power_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, z) -> np.ndarray:
+    """|H(z)|^2 of H = gain z^-delay prod(1 - z_i/z) / prod(1 - p_i/z) at complex points z: the squared
+    magnitude of ``zpk_response`` (equal to it to rounding), in one compiled pass over the points for
+    grids of at least ``RESPONSE_BLOCK`` points (``_filter_kernel.power_response``: each factor's squared
+    magnitude as a real number, no (points, roots) tables).
+
+    Parameters
+    ----------
+    zeros : numpy.ndarray
+        Complex zeros z_i.
+    poles : numpy.ndarray
+        Complex poles p_i.
+    gain : float
+        Gain.
+    delay : int
+        Delay (samples); negative for an advance.
+    z : complex or numpy.ndarray
+        Complex points of evaluation.
+
+    Returns
+    -------
+    numpy.ndarray
+        |H(z)|^2 (real, >= 0, inf where a pole is hit), shape of ``z``.
+    """
+    z = np.asarray(z, dtype=complex)
+    if z.size < RESPONSE_BLOCK or not _compiled_allowed():
+        return np.abs(zpk_response(zeros, poles, gain, delay, z)) ** 2
+    from ._filter_kernel import power_response
+
+    out = np.empty(z.shape)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        zinv = np.ascontiguousarray((1.0 / z).reshape(-1))
+    power_response(zinv, np.ascontiguousarray(np.ravel(zeros), dtype=complex),
+                   np.ascontiguousarray(np.ravel(poles), dtype=complex), float(gain) ** 2, int(delay),
+                   out.reshape(-1))
+    return out
+
+
+#: Points of evaluation per block in ``zpk_response``: the (points, roots) factor tables of one block stay
+#: in cache (on the 2^18-point grids of the IV step check a single table is hundreds of MB).
+RESPONSE_BLOCK = 4096
+
+
+def _zpk_response_block(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, z: np.ndarray) -> np.ndarray:
+    """``zpk_response`` at the points z (complex array) in one set of numpy operations; the blocks of
+    ``zpk_response`` give every point the same operations as one call on all of them (elementwise), so
+    the same numbers."""
     zinv = 1.0 / z
     num = np.prod(1.0 - np.multiply.outer(zinv, zeros), axis=-1) if np.size(zeros) else 1.0
     den = np.prod(1.0 - np.multiply.outer(zinv, poles), axis=-1) if np.size(poles) else 1.0
