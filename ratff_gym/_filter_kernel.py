@@ -126,13 +126,8 @@ def two_sided_rows(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, cau
             _cascade_step(anti_sos, z0, z1, cur)
             for i in range(rows):
                 t[k, i] = cur[i]
-        for k in range(length):  # the delay in reversed time: an advance here, read ahead of k
-            j = k + anti_delay
-            for i in range(rows):
-                if j <= length - 1:
-                    t[k, i] = t[j, i]
-                else:
-                    t[k, i] = t[length - 1, i] if hold_end else 0.0
+    else:
+        anti_delay = 0
     for m in range(min(max(causal_delay - base, 0), n)):
         for i in range(rows):
             out[i, m] = 0.0
@@ -140,8 +135,14 @@ def two_sided_rows(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, cau
     z0 = np.zeros((n_causal, rows))
     z1 = np.zeros((n_causal, rows))
     for k in range(length):
-        for i in range(rows):
-            cur[i] = t[k, i]
+        # the delay in reversed time (an advance here) read ahead of k: the last sample held beyond the end
+        j = k + anti_delay
+        if j <= length - 1:
+            for i in range(rows):
+                cur[i] = t[j, i]
+        else:
+            for i in range(rows):
+                cur[i] = t[length - 1, i] if hold_end else 0.0
         _cascade_step(causal_sos, z0, z1, cur)
         m = k + causal_delay - base
         if 0 <= m < n:
@@ -185,17 +186,26 @@ def two_sided_row(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, caus
                 z0[s] = anti_unit[s, 0] * t[length - 1]
                 z1[s] = anti_unit[s, 1] * t[length - 1]
         _cascade_pass(anti_sos, z0, z1, t, length - 1, -1, -1)
-        last = t[length - 1] if hold_end else 0.0
-        for k in range(length):
-            j = k + anti_delay
-            t[k] = t[j] if j <= length - 1 else last
+    else:
+        anti_delay = 0
+    last = t[length - 1] if hold_end else 0.0
     n_causal = causal_sos.shape[0]
     z0 = np.zeros(n_causal)
     z1 = np.zeros(n_causal)
-    _cascade_pass(causal_sos, z0, z1, t, 0, length, 1)
-    for m in range(n):
-        k = base + m - causal_delay
-        out[m] = t[k] if k >= 0 else 0.0
+    for m in range(min(max(causal_delay - base, 0), n)):
+        out[m] = 0.0
+    for k in range(length):
+        # the delay in reversed time (an advance here) read ahead of k: the last sample held beyond the end
+        j = k + anti_delay
+        c = t[j] if j <= length - 1 else last
+        for s in range(n_causal):
+            y = causal_sos[s, 0] * c + z0[s]
+            z0[s] = causal_sos[s, 1] * c - causal_sos[s, 4] * y + z1[s]
+            z1[s] = causal_sos[s, 2] * c - causal_sos[s, 5] * y
+            c = y
+        m = k + causal_delay - base
+        if 0 <= m < n:
+            out[m] = c
 
 
 @njit(cache=True, error_model="numpy")

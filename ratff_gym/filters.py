@@ -14,6 +14,7 @@ i.e. the usual zero-pole-gain form with the relative degree made explicit as a d
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 
@@ -39,6 +40,10 @@ def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:
     """Return roots as complex with exact conjugate symmetry (needed to form real sections): each root
     above the real axis is matched with the nearest conjugate of a root below it."""
     roots = np.asarray(roots, dtype=complex).ravel()
+    if roots.size <= _FEW_ROOTS:
+        paired = _pair_exact_conjugates(roots)
+        if paired is not None:
+            return paired
     if roots.size and not np.all(np.isfinite(roots)):
         raise ValueError(f"{what} contain non-finite values: {roots}")
     is_real = np.abs(roots.imag) <= 1e-12 * np.maximum(1.0, np.abs(roots))
@@ -61,6 +66,34 @@ def _pair_conjugates(roots: np.ndarray, what: str) -> np.ndarray:
         pairs.append(0.5 * (u + v))
     pairs = np.asarray(pairs, dtype=complex)
     return np.concatenate([real.astype(complex), pairs, np.conj(pairs)])
+
+
+#: Up to this many roots ``_pair_conjugates`` first tries ``_pair_exact_conjugates`` (Python scalars).
+_FEW_ROOTS = 32
+
+
+def _pair_exact_conjugates(roots: np.ndarray) -> np.ndarray | None:
+    """``_pair_conjugates(roots)`` for finite roots whose complex ones come as exact conjugates in the same
+    order (as the roots of real matrices do), by the same tests and with the same result, in Python
+    scalars (the numpy calls on a handful of roots cost more than the work, for every filter built per
+    theta); None for any other input (then the general path decides, and raises)."""
+    real, upper, lower = [], [], []
+    for v in roots.tolist():
+        re, im = v.real, v.imag
+        if not (math.isfinite(re) and math.isfinite(im)):
+            return None
+        size = abs(v)
+        if abs(im) <= 1e-12 * (size if size > 1.0 else 1.0):
+            real.append(complex(re, 0.0))
+        elif im > 0:
+            if re == 0 or not size < 1e300:
+                return None
+            upper.append(v)
+        else:
+            lower.append(v.conjugate())
+    if upper != lower:
+        return None
+    return np.array(real + upper + [u.conjugate() for u in upper], dtype=complex)
 
 
 def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None) -> np.ndarray:
@@ -145,15 +178,21 @@ def unit_step_states(sos: np.ndarray) -> np.ndarray:
         Initial states for a unit-step input at rest, shape (n_sections, 2).
     """
     sos = np.asarray(sos, dtype=float)
-    if sos.ndim != 2 or sos.shape[1] != 6 or not np.all(sos[:, 3] == 1.0):
+    if sos.ndim != 2 or sos.shape[1] != 6 or not (sos[:, 3] == 1.0).all():
         return signal.sosfilt_zi(sos)
+    # every section's 2 x 2 system in one batched solve (LAPACK's gesv per matrix, as one solve each)
+    systems = np.zeros((sos.shape[0], 2, 2))
+    systems[:, 0, 0] = 1.0 - (-sos[:, 4] / 1.0)  # I - companion(a)^T, companion(a) = [[-a1, -a2], [1, 0]]
+    systems[:, 0, 1] = -1.0
+    systems[:, 1, 0] = 0.0 - (-sos[:, 5] / 1.0)
+    systems[:, 1, 1] = 1.0
+    rhs = sos[:, 1:3] - sos[:, 4:6] * sos[:, :1]
+    solved = np.linalg.solve(systems, rhs[..., None])[..., 0]
     zi = np.empty((sos.shape[0], 2))
     scale = 1.0
     for section in range(sos.shape[0]):
-        b, a = sos[section, :3], sos[section, 3:]
-        companion = np.array([[-a[1] / 1.0, -a[2] / 1.0], [1.0, 0.0]])  # scipy.linalg.companion(a)
-        zi[section] = scale * np.linalg.solve(np.eye(2) - companion.T, b[1:] - a[1:] * b[0])
-        scale *= np.sum(b) / np.sum(a)
+        zi[section] = scale * solved[section]
+        scale *= sos[section, :3].sum() / sos[section, 3:].sum()
     return zi
 
 
@@ -424,6 +463,7 @@ class ZpkFilter:
     gain: float
     delay: int = 0
     _sos: list = field(default_factory=list, init=False, repr=False, compare=False)  # [sos, unit zi] cache
+    _plan: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # the kernels' arrays
 
     def __post_init__(self) -> None:
         z = _pair_conjugates(self.zeros, "zeros")
@@ -578,17 +618,17 @@ def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int,
     x = np.asarray(x, dtype=float)
     if x.ndim not in (1, 2) or x.shape[-1] == 0 or not _compiled_allowed():
         return None
-    sections = [causal.sos] + ([anticausal.sos] if anticausal is not None else [])
-    if any(not np.all(s[:, 3] == 1.0) for s in sections):
+    causal_sos = _kernel_sections(causal)
+    if causal_sos is None:
         return None
     if anticausal is not None:
-        if hold_end and len(anticausal._sos) < 2:
-            anticausal._sos.append(unit_step_states(anticausal.sos))
-        anti_sos = np.ascontiguousarray(anticausal.sos)
-        anti_unit = anticausal._sos[1] if hold_end else np.zeros((anti_sos.shape[0], 2))
+        anti_sos = _kernel_sections(anticausal)
+        if anti_sos is None:
+            return None
+        anti_unit = _kernel_unit_states(anticausal) if hold_end else np.zeros((anti_sos.shape[0], 2))
         anti_delay = anticausal.delay
     else:
-        anti_sos, anti_unit, anti_delay = np.zeros((0, 6)), np.zeros((0, 2)), 0
+        anti_sos, anti_unit, anti_delay = _NO_SECTIONS, _NO_STATES, 0
     from ._filter_kernel import two_sided_row, two_sided_rows
 
     rows = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))  # one compiled signature (a cold cache compiles each)
@@ -597,6 +637,30 @@ def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int,
     with flush_denormals() as flushing:
         if not flushing:
             return None
-        kernel(args[0], int(delay), bool(hold_end), int(ext), anti_sos, np.ascontiguousarray(anti_unit),
-               int(anti_delay), np.ascontiguousarray(causal.sos), int(causal.delay), args[1])
+        kernel(args[0], int(delay), bool(hold_end), int(ext), anti_sos, anti_unit, int(anti_delay), causal_sos,
+               int(causal.delay), args[1])
     return out.reshape(x.shape)
+
+
+_NO_SECTIONS = np.zeros((0, 6))
+_NO_STATES = np.zeros((0, 2))
+
+
+def _kernel_sections(filt: ZpkFilter) -> np.ndarray | None:
+    """The filter's sections as the compiled kernels take them (C-contiguous float), None if a section
+    has a0 != 1; kept with the filter (the same filter is applied many times per theta)."""
+    plan = filt._plan
+    if "sos" not in plan:
+        sos = np.ascontiguousarray(filt.sos, dtype=float)
+        plan["sos"] = sos if (sos[:, 3] == 1.0).all() else None
+    return plan["sos"]
+
+
+def _kernel_unit_states(filt: ZpkFilter) -> np.ndarray:
+    """``unit_step_states(filt.sos)``, C-contiguous, kept with the filter."""
+    if len(filt._sos) < 2:
+        filt._sos.append(unit_step_states(filt.sos))
+    plan = filt._plan
+    if "unit" not in plan:
+        plan["unit"] = np.ascontiguousarray(filt._sos[1], dtype=float)
+    return plan["unit"]

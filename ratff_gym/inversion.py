@@ -120,14 +120,15 @@ class NoncausalFilter:
     eps: float = 1e-10
     causal: ZpkFilter = field(init=False, repr=False, compare=False)
     anticausal: ZpkFilter | None = field(init=False, repr=False, compare=False)
+    _extensions: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # N -> extension(N)
 
     def __post_init__(self) -> None:
         poles = np.asarray(self.poles, dtype=complex).ravel()
-        if poles.size and not np.all(np.isfinite(poles)):
+        if poles.size and not np.isfinite(poles).all():
             raise ValueError(f"poles must be finite, got {poles}")
         mag = np.abs(poles)
         on_circle = np.abs(mag - 1.0) < UNIT_CIRCLE_TOL
-        if np.any(on_circle):
+        if on_circle.any():
             bad = poles[on_circle][0]
             raise UnitCircleRootError(
                 f"pole at z = {bad:.12g} (|z| = {abs(bad):.12g}) lies on the unit circle; such a filter "
@@ -178,7 +179,10 @@ class NoncausalFilter:
         """
         if self.anticausal is None:
             return 0, 0.0
-        return extension_samples(float(np.max(np.abs(self.anticausal.poles))), N)
+        known = self._extensions.get(N)
+        if known is None:
+            known = self._extensions[N] = extension_samples(float(np.max(np.abs(self.anticausal.poles))), N)
+        return known
 
     def apply(self, x: np.ndarray, hold_end: bool = True) -> np.ndarray:
         """Filter ``x`` along its last axis, exactly as the two-sided filter on the window with the

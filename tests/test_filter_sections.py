@@ -107,3 +107,33 @@ def test_split_roots_keeps_the_order_and_the_numbers():
     real, upper = lti._split_roots(roots)
     assert real == [0.3, -1.0] and upper == [0.5 + 0.2j, 2.0 + 1j]
     assert all(type(x) is float for x in real) and all(type(x) is complex for x in upper)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_scalar_conjugate_pairing_equals_the_general_path_bit_for_bit(seed, monkeypatch):
+    """The Python-scalar path of ``_pair_conjugates`` (few roots, exact conjugates) returns the general
+    path's array to the bit (signed zeros included) wherever it answers."""
+    rng = np.random.default_rng(seed)
+    cases = []
+    for t in range(500):
+        k = int(rng.integers(0, 6))
+        reals = rng.normal(size=int(rng.integers(0, 4))) * rng.choice([1e-3, 1.0, 1e3])
+        cplx = (rng.normal(size=k) + 1j * rng.normal(size=k)) * rng.choice([1e-3, 1.0, 1e3])
+        if t % 7 == 0:
+            cplx = cplx.real + 1e-13j * rng.normal(size=k)  # numerically real
+        if t % 11 == 0:
+            cplx = 1j * cplx.imag  # zero real part: the general path
+        cases.append(np.concatenate([cplx, reals, np.conj(cplx)]) if t % 2 else
+                     np.concatenate([reals, cplx, np.conj(cplx)[::-1]]))  # reversed pairs: the general path
+        cases.append(np.linalg.eigvals(rng.normal(size=(6, 6))))
+    answered = 0
+    for roots in cases:
+        fast = filters._pair_exact_conjugates(roots.astype(complex))
+        if fast is None:
+            continue
+        answered += 1
+        monkeypatch.setattr(filters, "_FEW_ROOTS", -1)
+        general = _pair_conjugates(roots, "roots")
+        monkeypatch.undo()
+        assert np.array_equal(fast.view(float), general.view(float))
+    assert answered > len(cases) // 2
