@@ -80,7 +80,11 @@ class Prediction:
             Predicted error e_hat (N,) in m, feedforward f (N,) in N, and the criterion J (m^2).
         """
         with np.errstate(over="ignore", invalid="ignore"):
-            f = self.feedforward(theta)
+            return self._residuals_of(self.feedforward(theta))
+
+    def _residuals_of(self, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """(e_hat, f, J) for the feedforward f = f(theta) (``residuals``, with f formed elsewhere)."""
+        with np.errstate(over="ignore", invalid="ignore"):
             e_hat = self.e_tilde - self.G.apply(f)
             J = float(np.sum(self.weight * e_hat**2) + self.wf * np.sum(f**2)
                       + self.wdf * np.sum((f - self.f_prev) ** 2))
@@ -179,15 +183,41 @@ class Prediction:
         tuple of (numpy.ndarray, numpy.ndarray)
             d e_hat / d theta and d f / d theta, each shape (N, n_params) (m and N per unit of each parameter).
         """
-        b = self.basis
-        inv = b.inverse_denominator(theta) if b.is_rational else None
-        df_a = self.psi_a_r if inv is None else inv.apply(self.psi_a_r.T).T
-        cols_f = [df_a]
-        if b.is_rational:
-            cols_f.append(-inv.apply(b.denominator_regressors(f).T).T)
-        df = np.hstack(cols_f)
-        de = -self.G.apply(df.T).T
-        return de, df
+        return _jacobians([self], theta, [f])[0]
+
+
+def _jacobians(preds: list[Prediction], theta: np.ndarray, fs: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``Prediction.jacobian`` of several predictions with one basis at one theta: the columns of all of
+    them filtered by B(theta)^-1 in one pass (rows filter independently, so each column is the one its
+    own pass would give; one pass over many rows costs far less than a pass per few rows)."""
+    b = preds[0].basis
+    if not b.is_rational:
+        out = []
+        for pred in preds:
+            df = np.hstack([pred.psi_a_r])
+            out.append((-pred.G.apply(df.T).T, df))
+        return out
+    inv = b.inverse_denominator(theta)
+    rows = np.concatenate([block for pred, f in zip(preds, fs, strict=True)
+                           for block in (pred.psi_a_r.T, b.denominator_regressors(f).T)])
+    filtered = inv.apply(rows)
+    out, at = [], 0
+    for pred in preds:
+        df_a = filtered[at : at + b.n_a].T
+        df_b = -filtered[at + b.n_a : at + b.n_params].T
+        at += b.n_params
+        df = np.hstack([df_a, df_b])
+        out.append((-pred.G.apply(df.T).T, df))
+    return out
+
+
+def _feedforwards(preds: list[Prediction], theta: np.ndarray) -> list[np.ndarray]:
+    """``Prediction.feedforward`` of several predictions with one basis at one theta, B(theta)^-1 applied
+    to all of them in one pass (the same numbers as one pass each)."""
+    b = preds[0].basis
+    ta, _ = b.split(theta)
+    filtered = b.inverse_denominator_apply(theta, np.stack([pred.psi_a_r @ ta for pred in preds]))
+    return list(filtered)
 
 
 def sm_iterations(pred: Prediction, theta_start: np.ndarray, max_iter: int = 30, tol: float = 1e-10,
@@ -354,7 +384,11 @@ def _cross_residuals(pred_a: Prediction, pred_b: Prediction, theta: np.ndarray):
     """(cross cost, (e_a, f_a, e_b, f_b)) at theta; (inf, None) where B(theta) cannot be inverted."""
     try:
         with np.errstate(over="ignore", invalid="ignore"):
-            (e_a, f_a, _), (e_b, f_b, _) = pred_a.residuals(theta), pred_b.residuals(theta)
+            if pred_a.basis is pred_b.basis:
+                f_a, f_b = _feedforwards([pred_a, pred_b], theta)
+                (e_a, f_a, _), (e_b, f_b, _) = pred_a._residuals_of(f_a), pred_b._residuals_of(f_b)
+            else:
+                (e_a, f_a, _), (e_b, f_b, _) = pred_a.residuals(theta), pred_b.residuals(theta)
             J = float(np.sum(pred_a.weight * e_a * e_b))
     except UnitCircleRootError:
         return np.inf, None
@@ -394,7 +428,10 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
 
     def linearise(theta, state):
         e_a, f_a, e_b, f_b = state
-        D_a, D_b = pred_a.jacobian(theta, f_a)[0], pred_b.jacobian(theta, f_b)[0]
+        if pred_a.basis is pred_b.basis:
+            (D_a, _), (D_b, _) = _jacobians([pred_a, pred_b], theta, [f_a, f_b])
+        else:
+            D_a, D_b = pred_a.jacobian(theta, f_a)[0], pred_b.jacobian(theta, f_b)[0]
         s = np.sqrt(np.linalg.norm(D_a, axis=0) * np.linalg.norm(D_b, axis=0))
         s[s == 0] = 1.0
         D_a, D_b = D_a / s, D_b / s
