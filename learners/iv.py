@@ -67,6 +67,7 @@ import numpy as np
 from ratff_gym.basis import Rational
 from ratff_gym.filters import ZpkFilter, two_sided_apply, zpk_power_response
 from ratff_gym.inversion import NoncausalFilter, UnitCircleRootError, inverse
+from ratff_gym.kernels import single_threaded_blas
 from ratff_gym.lti import add_filters, zpk_of
 
 from .agent import Agent
@@ -774,6 +775,11 @@ class IVFeedforward(Agent):
 
         X holds the unfiltered regressors [Psi_A w, -Psi_B e_tilde] and e_tilde as its rows (n_params
         + 1, N); regressors and instruments are prefiltered together, in one pass over contiguous rows."""
+        with single_threaded_blas():  # (N, n) products and solves: threads only contend for the cores
+            return self._iteration_step(theta, r, X)
+
+    def _iteration_step(self, theta, r, X):
+        """The body of ``_iteration``."""
         n = self.basis.n_params
         Z = None if self.method == "ls" else self._instruments(theta, r, self.controller_inverse(theta))
         rows = X if Z is None else self._stacked(X, Z)

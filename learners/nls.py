@@ -23,6 +23,7 @@ import numpy as np
 from ratff_gym.basis import Rational
 from ratff_gym.filters import ZpkFilter
 from ratff_gym.inversion import UnitCircleRootError
+from ratff_gym.kernels import single_threaded_blas
 
 from .linalg import scaled_lstsq
 
@@ -246,6 +247,13 @@ def sm_iterations(pred: Prediction, theta_start: np.ndarray, max_iter: int = 30,
     tuple of (numpy.ndarray, dict)
         The best iterate and a record with ``iterations``, ``status`` and ``predicted_cost`` (m^2).
     """
+    with single_threaded_blas():  # tall, thin least squares: threads only contend for the cores
+        return _sm_iterations(pred, theta_start, max_iter, tol, prefilter, rise_factor)
+
+
+def _sm_iterations(pred: Prediction, theta_start: np.ndarray, max_iter: int, tol: float, prefilter: bool,
+                   rise_factor: float) -> tuple[np.ndarray, dict]:
+    """The loop of ``sm_iterations``."""
     theta = np.array(theta_start, dtype=float)
     best_theta, best_J = theta.copy(), pred.cost(theta)
     status, k = "max_iter", 0
@@ -357,8 +365,9 @@ def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int
         return damped_step
 
     theta = np.array(theta_start, dtype=float)
-    e_hat, f, J = pred.residuals(theta)
-    return _damped_descent(theta, J, (e_hat, f), linearise, evaluate, max_iter, tol)
+    with single_threaded_blas():  # tall, thin products and solves: threads only contend for the cores
+        e_hat, f, J = pred.residuals(theta)
+        return _damped_descent(theta, J, (e_hat, f), linearise, evaluate, max_iter, tol)
 
 
 def cross_cost(pred_a: Prediction, pred_b: Prediction, theta: np.ndarray) -> float:
@@ -449,8 +458,9 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
         return damped_step
 
     theta = np.array(theta_start, dtype=float)
-    J, state = evaluate(theta)
-    return _damped_descent(theta, J, state, linearise, evaluate, max_iter, tol)
+    with single_threaded_blas():  # tall, thin products and solves: threads only contend for the cores
+        J, state = evaluate(theta)
+        return _damped_descent(theta, J, state, linearise, evaluate, max_iter, tol)
 
 
 class TrialTrustRegion:
