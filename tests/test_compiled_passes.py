@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from learners import IVFeedforward
-from ratff_gym import FlexibleStageEnv, Polynomial, Rational, basis, plants
+from ratff_gym import FlexibleStageEnv, Polynomial, Rational, basis, filters, plants
 from ratff_gym.filters import two_sided_apply
 from ratff_gym.inversion import NoncausalFilter
 from ratff_gym.references import default_move, fourth_order_reference
@@ -114,3 +114,37 @@ def test_iv_update_with_compiled_passes_equals_the_scipy_path(kind, monkeypatch)
     assert fresh.last_update["iterations"] >= 2
     np.testing.assert_array_equal(thetas[0][0], thetas[1][0])
     np.testing.assert_array_equal(thetas[0][1], thetas[1][1])  # Procedure 2's theta, before the step check
+
+
+def _random_zpk(rng: np.random.Generator):
+    zeros = _roots(int(rng.integers(0, 12)), 0.05, 2.5, rng)
+    poles = _roots(int(rng.integers(1, 12)), 0.05, 0.999, rng)
+    return zeros, poles, float(rng.uniform(0.1, 10.0)), int(rng.integers(-3, 4))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_blocked_frequency_response_equals_one_block_bit_for_bit(seed, monkeypatch):
+    """``zpk_response`` in blocks of points gives every point the numbers of one evaluation of them all."""
+    rng = np.random.default_rng(seed)
+    zeros, poles, gain, delay = _random_zpk(rng)
+    m = int(rng.choice([filters.RESPONSE_BLOCK - 1, filters.RESPONSE_BLOCK + 1, 3 * filters.RESPONSE_BLOCK + 17]))
+    z = np.exp(2j * np.pi * np.arange(m) / m)
+    blocked = filters.zpk_response(zeros, poles, gain, delay, z)
+    monkeypatch.setattr(filters, "RESPONSE_BLOCK", 10**9)
+    whole = filters.zpk_response(zeros, poles, gain, delay, z)
+    assert np.array_equal(blocked.view(float), whole.view(float))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_power_response_equals_the_squared_response(seed):
+    """``zpk_power_response`` (one compiled pass) against |``zpk_response``|^2, to rounding, on grids as the
+    IV step check uses them (off the unit circle too)."""
+    rng = np.random.default_rng(seed)
+    zeros, poles, gain, delay = _random_zpk(rng)
+    m = 1 << 15
+    z = np.exp(2j * np.pi * np.arange(m) / m) * (1.0 if seed % 2 else 1.05)
+    got = filters.zpk_power_response(zeros, poles, gain, delay, z)
+    expected = np.abs(filters.zpk_response(zeros, poles, gain, delay, z)) ** 2
+    assert got.shape == expected.shape and got.dtype == float
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=0)
+    assert filters.zpk_power_response(zeros, poles, gain, delay, z[:10]).shape == (10,)  # short: numpy
