@@ -32,6 +32,16 @@ def sosfilt_rows(sos, x, z0, z1, out):
             out[i, k] = cur[i]
 
 
+@njit(cache=True, error_model="numpy")
+def sosfilt_row(sos, x, z0, z1, out):
+    """One row: filter ``x`` (n,) through ``sos`` (n_sections, 6) with a0 = 1 from the states ``z0``, ``z1``
+    (n_sections,), which are left at the final states; writes ``out`` (n,). Short signals are the point:
+    no per-call set-up beyond the dispatch (scipy's sosfilt spends more on its set-up than on a few
+    thousand samples)."""
+    out[:] = x
+    _cascade_pass(sos, z0, z1, out, 0, x.shape[0], 1)
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _cascade_step(sos, z0, z1, cur):
     """Advance every row's cascade by one sample: ``cur`` (rows,) in, the cascade's output out."""
@@ -116,13 +126,8 @@ def two_sided_rows(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, cau
             _cascade_step(anti_sos, z0, z1, cur)
             for i in range(rows):
                 t[k, i] = cur[i]
-        for k in range(length):  # the delay in reversed time: an advance here, read ahead of k
-            j = k + anti_delay
-            for i in range(rows):
-                if j <= length - 1:
-                    t[k, i] = t[j, i]
-                else:
-                    t[k, i] = t[length - 1, i] if hold_end else 0.0
+    else:
+        anti_delay = 0
     for m in range(min(max(causal_delay - base, 0), n)):
         for i in range(rows):
             out[i, m] = 0.0
@@ -130,8 +135,14 @@ def two_sided_rows(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, cau
     z0 = np.zeros((n_causal, rows))
     z1 = np.zeros((n_causal, rows))
     for k in range(length):
-        for i in range(rows):
-            cur[i] = t[k, i]
+        # the delay in reversed time (an advance here) read ahead of k: the last sample held beyond the end
+        j = k + anti_delay
+        if j <= length - 1:
+            for i in range(rows):
+                cur[i] = t[j, i]
+        else:
+            for i in range(rows):
+                cur[i] = t[length - 1, i] if hold_end else 0.0
         _cascade_step(causal_sos, z0, z1, cur)
         m = k + causal_delay - base
         if 0 <= m < n:
@@ -175,17 +186,26 @@ def two_sided_row(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, caus
                 z0[s] = anti_unit[s, 0] * t[length - 1]
                 z1[s] = anti_unit[s, 1] * t[length - 1]
         _cascade_pass(anti_sos, z0, z1, t, length - 1, -1, -1)
-        last = t[length - 1] if hold_end else 0.0
-        for k in range(length):
-            j = k + anti_delay
-            t[k] = t[j] if j <= length - 1 else last
+    else:
+        anti_delay = 0
+    last = t[length - 1] if hold_end else 0.0
     n_causal = causal_sos.shape[0]
     z0 = np.zeros(n_causal)
     z1 = np.zeros(n_causal)
-    _cascade_pass(causal_sos, z0, z1, t, 0, length, 1)
-    for m in range(n):
-        k = base + m - causal_delay
-        out[m] = t[k] if k >= 0 else 0.0
+    for m in range(min(max(causal_delay - base, 0), n)):
+        out[m] = 0.0
+    for k in range(length):
+        # the delay in reversed time (an advance here) read ahead of k: the last sample held beyond the end
+        j = k + anti_delay
+        c = t[j] if j <= length - 1 else last
+        for s in range(n_causal):
+            y = causal_sos[s, 0] * c + z0[s]
+            z0[s] = causal_sos[s, 1] * c - causal_sos[s, 4] * y + z1[s]
+            z1[s] = causal_sos[s, 2] * c - causal_sos[s, 5] * y
+            c = y
+        m = k + causal_delay - base
+        if 0 <= m < n:
+            out[m] = c
 
 
 @njit(cache=True, error_model="numpy")
@@ -209,3 +229,38 @@ def derivative_levels(x, tau, slot, out, as_rows):
                     out[j, k] = cur
                 else:
                     out[k, j] = cur
+
+
+@njit(cache=True, error_model="numpy")
+def power_response(zinv, zeros, poles, scale, delay, out):
+    """|H(z)|^2 of H = gain z^-delay prod(1 - z_i/z) / prod(1 - p_i/z) at the points with 1/z = ``zinv``,
+    written to ``out``, with ``scale`` = gain^2: each factor's squared magnitude multiplied in as a real
+    number (no (points, roots) tables, no complex division), the points in blocks that stay in L1 with
+    the loop over a block's points innermost (independent products: SIMD lanes)."""
+    n = zinv.shape[0]
+    block = 512
+    zr = np.empty(block)
+    zi = np.empty(block)
+    num = np.empty(block)
+    den = np.empty(block)
+    for start in range(0, n, block):
+        m = min(block, n - start)
+        for i in range(m):
+            zr[i] = zinv[start + i].real
+            zi[i] = zinv[start + i].imag
+            num[i] = 1.0
+            den[i] = 1.0
+        for j in range(zeros.shape[0]):
+            rr, ri = zeros[j].real, zeros[j].imag
+            for i in range(m):
+                fr = 1.0 - (zr[i] * rr - zi[i] * ri)
+                fi = zr[i] * ri + zi[i] * rr
+                num[i] *= fr * fr + fi * fi
+        for j in range(poles.shape[0]):
+            rr, ri = poles[j].real, poles[j].imag
+            for i in range(m):
+                fr = 1.0 - (zr[i] * rr - zi[i] * ri)
+                fi = zr[i] * ri + zi[i] * rr
+                den[i] *= fr * fr + fi * fi
+        for i in range(m):
+            out[start + i] = scale * (num[i] / den[i]) * (zr[i] * zr[i] + zi[i] * zi[i]) ** delay

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .filters import ZpkFilter, shift, zpk_response
+from .filters import ZpkFilter, shift, two_sided_apply, zpk_response
 
 #: Poles with | |p| - 1 | below this are treated as lying on the unit circle.
 UNIT_CIRCLE_TOL = 1e-9
@@ -120,14 +120,15 @@ class NoncausalFilter:
     eps: float = 1e-10
     causal: ZpkFilter = field(init=False, repr=False, compare=False)
     anticausal: ZpkFilter | None = field(init=False, repr=False, compare=False)
+    _extensions: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # N -> extension(N)
 
     def __post_init__(self) -> None:
         poles = np.asarray(self.poles, dtype=complex).ravel()
-        if poles.size and not np.all(np.isfinite(poles)):
+        if poles.size and not np.isfinite(poles).all():
             raise ValueError(f"poles must be finite, got {poles}")
         mag = np.abs(poles)
         on_circle = np.abs(mag - 1.0) < UNIT_CIRCLE_TOL
-        if np.any(on_circle):
+        if on_circle.any():
             bad = poles[on_circle][0]
             raise UnitCircleRootError(
                 f"pole at z = {bad:.12g} (|z| = {abs(bad):.12g}) lies on the unit circle; such a filter "
@@ -178,7 +179,10 @@ class NoncausalFilter:
         """
         if self.anticausal is None:
             return 0, 0.0
-        return extension_samples(float(np.max(np.abs(self.anticausal.poles))), N)
+        known = self._extensions.get(N)
+        if known is None:
+            known = self._extensions[N] = extension_samples(float(np.max(np.abs(self.anticausal.poles))), N)
+        return known
 
     def apply(self, x: np.ndarray, hold_end: bool = True) -> np.ndarray:
         """Filter ``x`` along its last axis, exactly as the two-sided filter on the window with the
@@ -199,6 +203,31 @@ class NoncausalFilter:
         -------
         numpy.ndarray
             The filtered signal on the window, shape of ``x`` (units of u times the filter's).
+        """
+        x = np.asarray(x, dtype=float)
+        if x.ndim in (1, 2):
+            out = two_sided_apply(self.causal, self.anticausal, self.delay, self.extension(x.shape[-1])[0], x,
+                                  hold_end)
+            if out is not None:
+                return out
+        return self.apply_reference(x, hold_end)
+
+    def apply_reference(self, x: np.ndarray, hold_end: bool = True) -> np.ndarray:
+        """``apply`` by the timeline of copies, reversals and causal ``ZpkFilter`` passes: the reference the
+        one-pass compiled filter (``filters.two_sided_apply``, the same numbers) is checked against, and
+        the path taken where the CPU cannot flush subnormals or ``RATFF_GYM_KERNEL=0``.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Input, samples along the last axis (any unit u).
+        hold_end : bool, optional
+            Whether the input beyond the window holds its last value (True) or is zero.
+
+        Returns
+        -------
+        numpy.ndarray
+            The filtered signal on the window, shape of ``x``.
         """
         x = np.asarray(x, dtype=float)
         # an advance moves the first samples before the window, where the causal part still sees them
