@@ -96,7 +96,7 @@ def _pair_exact_conjugates(roots: np.ndarray) -> np.ndarray | None:
     return np.array(real + upper + [u.conjugate() for u in upper], dtype=complex)
 
 
-def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None) -> np.ndarray:
+def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None, compiled: bool = True) -> np.ndarray:
     """``scipy.signal.sosfilt`` along the last axis, from state ``zi`` (zero by default), with the state
     flushed of near-zero entries every ``CHUNK`` samples (see ``FLUSH_THRESHOLD``).
 
@@ -108,6 +108,9 @@ def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None
         Input, samples along the last axis.
     zi : numpy.ndarray or None, optional
         Initial state, shape (n_sections,) + x.shape[:-1] + (2,).
+    compiled : bool, optional
+        Use the compiled kernels (the same numbers as scipy; False for one-off filtering, which then
+        compiles nothing: e.g. a task's set-up before the first trial).
 
     Returns
     -------
@@ -119,7 +122,7 @@ def sosfilt_flushed(sos: np.ndarray, x: np.ndarray, zi: np.ndarray | None = None
     if zi is None:
         zi = np.zeros((sos.shape[0],) + x.shape[:-1] + (2,))
     with flush_denormals() as flushing:
-        if flushing and _compiled_allowed() and x.size:
+        if flushing and compiled and _compiled_allowed() and x.size:
             out = _sosfilt_compiled(sos, x, zi)
             if out is not None:
                 return out
@@ -494,7 +497,7 @@ class ZpkFilter:
         """Number of poles."""
         return int(self.poles.size)
 
-    def apply(self, x: np.ndarray, at_rest: bool = False) -> np.ndarray:
+    def apply(self, x: np.ndarray, at_rest: bool = False, compiled: bool = True) -> np.ndarray:
         """Filter ``x`` along its last axis. Shape is preserved.
 
         By default the filter starts from zero state (the input was zero before the window); with
@@ -507,6 +510,9 @@ class ZpkFilter:
             Input, samples along the last axis.
         at_rest : bool, optional
             Start in the steady state of the first sample (True) or from zero state.
+        compiled : bool, optional
+            Filter in the compiled kernels (True) or with scipy (the same numbers; see
+            :func:`sosfilt_flushed`).
 
         Returns
         -------
@@ -520,7 +526,7 @@ class ZpkFilter:
                 self._sos.append(unit_step_states(self.sos))
             unit = self._sos[1].reshape((self.sos.shape[0],) + (1,) * (x.ndim - 1) + (2,))
             zi = unit * x[..., 0][None, ..., None]
-        return shift(sosfilt_flushed(self.sos, x, zi), self.delay, hold_start=at_rest)
+        return shift(sosfilt_flushed(self.sos, x, zi, compiled), self.delay, hold_start=at_rest)
 
     def freqresp(self, z: complex | np.ndarray) -> np.ndarray:
         """Evaluate H at complex points z (e.g. exp(1j*w*Ts)).

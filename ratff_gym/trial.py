@@ -162,7 +162,9 @@ class TrialRunner:
             If a row of ``r`` gives zero (or non-finite) feedback-only cost, i.e. does not move.
         """
         r = np.asarray(r, dtype=float)
-        Sr = self.loop.S.apply(r)
+        # once per task, so scipy's sosfilt (the same numbers as the compiled one): a first trial then
+        # compiles only the trial kernel
+        Sr = self.loop.S.apply(r, compiled=False)
         cost = weighted_cost(Sr, self.weight)
         if np.any(~(cost > 0)):
             raise ValueError("the reference gives zero feedback-only error (does it move?)")
@@ -174,7 +176,8 @@ class TrialRunner:
             return Task(r, Sr, cost, np.ascontiguousarray(self.basis.numerator_regressors(r)), window=window)
         # C-contiguous once here, so that the kernel does not copy the (N, n) columns on every trial
         Psi_r = np.ascontiguousarray(self.basis.regressors(r))
-        SP_Psi_r = np.ascontiguousarray(np.moveaxis(self.loop.SP.apply(np.moveaxis(Psi_r, -1, -2)), -2, -1))
+        SP_Psi_r = np.ascontiguousarray(np.moveaxis(self.loop.SP.apply(np.moveaxis(Psi_r, -1, -2), compiled=False),
+                                                   -2, -1))
         return Task(r, Sr, cost, Psi_r, SP_Psi_r, window)
 
     # ------------------------------------------------------------------ the compiled path

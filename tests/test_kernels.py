@@ -267,3 +267,36 @@ def test_building_a_long_env_leaves_no_blas_thread_spinning():
     time.sleep(0.2)
     spent = (_other_threads_cpu_ticks() - before) / os.sysconf("SC_CLK_TCK")
     assert spent <= 0.02, f"other threads ran {spent:.3f} s of CPU while the env was built"
+
+
+_FIRST_TRIAL = """
+import sys
+from pathlib import Path
+import numpy as np
+from ratff_gym import FlexibleStageEnv, Polynomial
+cache = Path(sys.argv[1])
+basis = Polynomial() if sys.argv[2] == "polynomial" else None
+env = FlexibleStageEnv(noise_std=1e-8) if basis is None else FlexibleStageEnv(basis=basis, noise_std=1e-8)
+print("built", sorted(p.name.split("-")[0] for p in cache.rglob("*.nbi")))
+env.reset(seed=0)
+env.step(np.zeros(env.basis.n_params))
+print("stepped", sorted(p.name.split("-")[0] for p in cache.rglob("*.nbi")))
+"""
+
+
+@pytest.mark.parametrize("basis", ["rational", "polynomial"])
+def test_a_first_trial_compiles_only_the_trial_kernel(tmp_path, basis):
+    """What a fresh install's first trial waits for is what numba compiles: building the env compiles
+    nothing (its one-off filtering runs in scipy, the same numbers) and the first step only the trial
+    kernel's functions (each compiled function leaves an index file in the empty cache)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    env.pop("RATFF_GYM_KERNEL", None)
+    out = subprocess.run([sys.executable, "-c", _FIRST_TRIAL, str(tmp_path), basis], env=env, capture_output=True,
+                         text=True, timeout=600, check=True).stdout.splitlines()
+    built, stepped = (eval(line.split(" ", 1)[1]) for line in out[-2:])  # noqa: S307 (a list of names we printed)
+    assert built == []
+    assert stepped and all(name.startswith("_trial_kernel.") for name in stepped), stepped
