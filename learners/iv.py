@@ -18,11 +18,14 @@ start) and the IV iterations take over from its theta.
 
 Safeguard (beyond the papers; for every IV variant): from the second update of a task on, the next
 theta is the candidate of lowest estimated cost among the proposals (Procedure 2's estimate and, with
-``optimal``, its polished step) and their halved steps from the theta just applied, or that theta when
-no candidate is estimated cheaper (``step`` in the record: 1 = a full step, 0 = refused; ``accepted``:
-the proposal it lies on). Near the noise floor the IV estimate scatters around a fixed point that is no
-minimiser, so without this a new estimate can be worse than the last. The cost estimate keeps the
-measurement noise from favouring one candidate over another (see ``_checked_step``).
+``optimal``, its polished step and the cross-fitted minimiser) and their halved steps from the theta just
+applied, or that theta when no candidate is estimated cheaper (``step`` in the record: 1 = a full step,
+0 = refused; ``accepted``: the proposal it lies on). Costs that rounding cannot tell apart are equal, and
+an iteration that does not converge returns its best early iterate, so a change of the filters at the
+level of rounding does not change the path (``_checked_step``, ``_lowest_iterate``). Near the noise
+floor the IV estimate scatters around a fixed point that is no minimiser, so without this a new
+estimate can be worse than the last. The cost estimate keeps the measurement noise from favouring one
+candidate over another (see ``_checked_step``).
 
 Near the noise floor the check may refuse every step after the first update: when the first estimate
 already sits at IV's fixed point, later estimates only scatter around it. The averaging then shows in
@@ -97,6 +100,18 @@ FILTER_CACHE_SIZE = 64
 
 #: Signals whose Psi_A x an IV learner keeps (the data of the latest update: w, w_j, the earlier w).
 NUMERATOR_CACHE_SIZE = 4
+
+#: Relative error that rounding may leave in a filtered signal of the update (C_ff(theta) w, w = C^-1 y):
+#: the filters' roots and gains are formed to about 1e-15, and poles near the unit circle amplify that;
+#: 1e-12 leaves a factor of ~1000. Estimated costs closer than the resolution this gives them
+#: (``_cost_resolution``) are equal: the choice between them goes by a fixed preference.
+ROUNDING = 1e-12
+
+#: Proposals of the step check that may not shorten the samples it compares (``_unpredicted_end``): their
+#: candidates are compared only where the data predict them on the samples the others leave. The
+#: cross-fitted minimiser can land far from the data (slow anti-stable poles of B^-1: measured, half the
+#: window unpredicted), and shortening the compared samples for it would blur the other candidates' costs.
+UNSHORTENING = ("cross-fitted",)
 
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
@@ -384,7 +399,8 @@ class IVFeedforward(Agent):
                       unreliable_w=sum(not d.reliable for d in data))
         proposals = {"estimate": theta}
         if self.optimal and len(with_feedforward) >= 2 and not trial.feedback_only:
-            proposals = {"polished": self._polished_step(theta, theta_j, data, record), **proposals}
+            polished = self._polished_steps(theta, theta_j, data, record)
+            proposals = {"polished": polished.pop("polished"), **proposals, **polished}  # the order of preference
         lead_in = _lead_in(r, info)
         projected = {key: self._within_lead_in(p, w, e_tilde, lead_in) for key, p in proposals.items()}
         record["preactuation_projected"] = next(iter(projected.values()))[1]
@@ -432,6 +448,7 @@ class IVFeedforward(Agent):
         theta_k = theta_j.copy()  # theta_<0>^{j+1} = theta^j
         result, result_J = theta_k.copy(), self.predicted_cost(theta_k, w, e_tilde)
         status, ls_start, k, accel, formable = "max_iter", False, 0, None, theta_j.copy()
+        visited: list[np.ndarray] = []  # the iterates theta_<1>, theta_<2>, ...
         for k in range(1, self.max_iter + 1):  # noqa: B007 (k is reported after the loop)
             try:  # steps 1) - 2)
                 theta_next, used_iv = self._iteration(theta_k, r, X)
@@ -447,16 +464,40 @@ class IVFeedforward(Agent):
             if not np.all(np.isfinite(theta_next)) or not np.isfinite(J):
                 status = "stopped: the step gave a non-finite prediction"
                 break
-            change = float(np.max(np.abs(theta_next - theta_k) / (np.abs(theta_next) + 1e-300)))
+            change = _relative_change(theta_k, theta_next)
             result, result_J = theta_next.copy(), J
+            visited.append(result)
             if change < self.tol and (used_iv or self.method == "ls"):  # the convergence condition
                 status = "converged"
                 break
             theta_k, accel = self._accelerated(theta_k, theta_next, used_iv, change, accel)  # step 3)
+        if status == "max_iter" and visited:  # no fixed point reached: the iterate the data rank first
+            result = self._lowest_iterate(visited, theta_j, w, e_tilde)
+            result_J = self.predicted_cost(result, w, e_tilde)
         if not self._formable(result):  # the last step left the set where C_fb + C_ff can be formed
             result, result_J = formable, self.predicted_cost(formable, w, e_tilde)
         return result, {"iterations": k, "status": status, "predicted_cost": result_J, "ls_start": ls_start,
                         "instruments": "regressors (ls)" if self.method == "ls" else "eq. 14"}
+
+    def _lowest_iterate(self, visited: list[np.ndarray], theta_j, w, e_tilde) -> np.ndarray:
+        """Safeguard for an iteration that reached ``max_iter`` without converging: the first of the
+        iterates whose whitened predicted cost (``whitened_cost`` with C_j = C_fb + C_ff(theta_j)) is
+        lowest to the cost's resolution (``_cost_resolution``).
+
+        Such an iteration can wander chaotically (measured: random stage 18 without noise, the first
+        update's iterates alternating between 2 and 5 oracle costs for 40 iterations), so its last
+        iterate is decided by rounding: filters equal to 1e-15 gave a first update at 2.1 or 2.6
+        oracle costs and trial 5 at 1.00 or 1.97. The early iterates agree however the filters round and
+        the lowest cost among them does not move with rounding, and the earliest of near-equal costs
+        is taken. The whitened cost is the ranking: its noise term is the trial's noise itself whatever
+        theta, where the plain predicted cost of feedback-only data carries the noise
+        amplified by |C(theta) / C_fb| and would favour iterates with little feedforward at high
+        frequencies."""
+        C_j = self.controller_sum(theta_j)
+        scored = [(theta, J) for theta in visited if np.isfinite(J := self.whitened_cost(theta, C_j, w, e_tilde))]
+        if not scored:
+            return visited[-1]
+        return _first_lowest(scored, _cost_resolution(e_tilde, self.weight, self.tol))[0]
 
     def _accelerated(self, theta_k, theta_next, used_iv: bool, change: float, accel: Anderson | None):
         """Safeguard/speed-up: the next iterate, Anderson-accelerated once the plain IV iteration changes
@@ -510,14 +551,21 @@ class IVFeedforward(Agent):
         return [d if d.reliable else replace(d, w=w_good, e_tilde=d.e + self.basis.apply(d.theta, w_good))
                 for d in self._data]
 
-    def _polished_step(self, theta_iv, theta_j, data: list[TrialData], record: dict) -> np.ndarray:
-        """``optimal``: the IV solution polished by ``_polish`` (kept only if C_fb + C_ff can be formed)."""
-        polished, lm = self._polish(theta_iv, theta_j, data)
+    def _polished_steps(self, theta_iv, theta_j, data: list[TrialData], record: dict) -> dict[str, np.ndarray]:
+        """``optimal``: the IV solution polished by ``_polish`` (``"polished"``, kept only if C_fb + C_ff
+        can be formed; else the IV solution), and the cross-fitted minimiser when the polish did not keep
+        it (``"cross-fitted"``, if C_fb + C_ff can be formed there): the step check's estimate, not the
+        polish's biased squares, then decides whether it is cheaper."""
+        polished, lm, cross = self._polish(theta_iv, theta_j, data)
+        proposals = {"polished": theta_iv}
         if self._formable(polished):
             record.update(lm)
-            return polished
-        record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
-        return theta_iv
+            proposals["polished"] = polished
+        else:
+            record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
+        if cross is not None and np.all(np.isfinite(cross)) and self._formable(cross):
+            proposals["cross-fitted"] = cross
+        return proposals
 
     def _within_lead_in(self, theta, w, e_tilde, lead_in: int | None) -> tuple[np.ndarray, bool]:
         """Safeguard: theta with a pre-actuation that fits in the ``lead_in`` samples before the move;
@@ -572,14 +620,27 @@ class IVFeedforward(Agent):
         the key of the proposal it lies on, None for no step).
 
         The candidates are theta_j + 2^-i (p - theta_j), i = 0 .. ``halvings``, for every proposal p: the
-        polished step of ``optimal`` (``_polished_step``) and Procedure 2's estimate (both after
-        ``_within_lead_in``). The estimate is a candidate also when a polished step exists: near the noise
-        floor the polish (fitted to averaged data whose own noise pulls its minimiser off) can land far
-        above the estimate (measured: stage 13 of the random family at a floor of 1e-8, polished steps at
-        14 to 31 oracle costs beside estimates at 3.2 to 4.4). Taking the lowest of the estimated
+        polished step of ``optimal`` and the cross-fitted minimiser where the polish did not keep it
+        (``_polished_steps``), and Procedure 2's estimate (all after ``_within_lead_in``). The estimate is
+        a candidate also when a polished step exists: near the noise floor the polish (fitted to averaged
+        data whose own noise pulls its minimiser off) can land far above the estimate (measured: stage 13
+        of the random family at a floor of 1e-8, polished steps at 14 to 31 oracle costs beside estimates
+        at 3.2 to 4.4, and the cross-fitted minimiser at 1.4). Taking the lowest of the estimated
         costs, rather than the longest step that does not rise, lets the rule choose between proposals.
         No margin on the estimate's scatter (tried, see docs/robustness.md): near the floor it refused
         most of the steps that reach the optimum.
+
+        Rounding does not choose (a change of the filters equal to 1e-15 must not change the path):
+
+        - a proposal within Procedure 2's tolerance of theta_j (relative change below ``tol``, its
+          convergence test) is theta_j: the iteration resolves its fixed point only to that, and such a
+          "step" went one way or the other with a 1e-13 change of the measured error;
+        - estimated costs within their resolution (``_cost_resolution``: rounding, and the tolerance of
+          Procedure 2) of the lowest are equal, and the first of them in the order of preference is
+          taken: the proposals in the order polished, estimate, cross-fitted, and the longer step first;
+        - a step is taken only if its estimated cost is below that of theta_j by more than the resolution
+          (measured: random stages 1 and 3 without noise, a converged estimate 1e-6 of the cost below or
+          above theta_j's depending on a 1e-13 change of the measured error).
 
         The IV fixed point is not a minimiser of the cost (module doc): near the noise floor the estimate
         scatters around it, and a new estimate can be worse than the theta just applied. The predicted
@@ -615,25 +676,34 @@ class IVFeedforward(Agent):
         """
         candidates = []
         for key, p in proposals.items():
+            if _relative_change(theta_j, p) < self.tol:  # theta_j to the tolerance Procedure 2 resolves
+                continue
             for i in range(halvings + 1):
                 theta = theta_j + 0.5**i * (p - theta_j)
                 if not any(np.array_equal(theta, c) for _, _, c in candidates):
                     candidates.append((key, 0.5**i, theta))
         earlier = _reference_trial(data)
+        n = valid = data[-1].e.size
         if earlier is not None:
-            n = data[-1].e.size
-            valid = n - self._unpredicted_end([theta_j, earlier.theta, *(c for _, _, c in candidates)], n)
+            judged = [c for c in candidates if c[0] not in UNSHORTENING]
+            unpredicted = self._unpredicted_end([theta_j, earlier.theta, *(c for _, _, c in judged)], n)
+            candidates = judged + [c for c in candidates if c[0] in UNSHORTENING
+                                   and self._unpredicted_end([c[2]], n) <= unpredicted]
+            valid = n - unpredicted
             cost = self.latest_trial_cost(theta_j, data[-1], earlier, valid)
         else:
             w_j, e_tilde_j = data[-1].w, data[-1].e_tilde
             C_j = self.controller_sum(theta_j)
             cost = lambda theta: self.whitened_cost(theta, C_j, w_j, e_tilde_j)  # noqa: E731
-        best, best_J = (None, 0.0, theta_j.copy()), cost(theta_j)
-        for candidate in candidates:
-            J = cost(candidate[2])
-            if J < best_J:
-                best, best_J = candidate, J
-        key, step, theta = best
+        weight = np.broadcast_to(np.asarray(self.weight, dtype=float), (n,))[:valid]
+        resolution = _cost_resolution(data[-1].e_tilde[:valid], weight, self.tol)
+        J_j = cost(theta_j)
+        scored = [(c, J) for c in candidates if np.isfinite(J := cost(c[2]))]
+        if not scored:
+            return theta_j.copy(), 0.0, None
+        (key, step, theta), J = _first_lowest(scored, resolution)
+        if not J < J_j - resolution(J_j):  # not lower than theta_j's beyond the resolution (nan: no step)
+            return theta_j.copy(), 0.0, None
         return theta, step, key
 
     def _unpredicted_end(self, thetas: list[np.ndarray], n: int) -> int:
@@ -811,6 +881,8 @@ class IVFeedforward(Agent):
            result is kept if it lowers the cross cost and its stage-1 objective is at most twice that of
            stage 1 (the cross cost is no sum of squares: far from the data's support the noise cross
            terms can make it look low).
+
+        Returns (theta, record, the cross-fitted result where it was not kept, else None).
         """
         w_j, e_tilde_j = data[-1].w, data[-1].e_tilde
         earlier = [d for d in data[:-1] if not d.feedback_only]
@@ -826,8 +898,8 @@ class IVFeedforward(Agent):
         theta_x, rec_x = cross_levenberg_marquardt(pred_j, pred_prev, theta_sq)
         if rec_x["predicted_cost"] < cross_cost(pred_j, pred_prev, theta_sq) and \
                 squares.cost(theta_x) <= 2.0 * rec_sq["predicted_cost"]:
-            return theta_x, {**rec_x, "instruments": "eq. 14 + LM + cross-fitted LM"}
-        return theta_sq, {**rec_sq, "instruments": "eq. 14 + LM on averaged data"}
+            return theta_x, {**rec_x, "instruments": "eq. 14 + LM + cross-fitted LM"}, None
+        return theta_sq, {**rec_sq, "instruments": "eq. 14 + LM on averaged data"}, theta_x
 
     def _instruments(self, theta, r, C_inv):
         """Unfiltered instruments of eq. (14) at iterate theta, or None when they would be singular
@@ -921,6 +993,40 @@ def _reference_trial(data: list[TrialData]) -> TrialData | None:
     earlier = data[:-1]
     with_feedforward = [d for d in earlier if not d.feedback_only]
     return (with_feedforward or earlier or [None])[-1]
+
+
+def _relative_change(old: np.ndarray, new: np.ndarray) -> float:
+    """max_i |new_i - old_i| / |new_i|: the change of theta that Procedure 2's convergence test compares
+    with ``tol``."""
+    return float(np.max(np.abs(new - old) / (np.abs(new) + 1e-300)))
+
+
+def _cost_resolution(e_tilde: np.ndarray, weight, relative: float) -> Callable[[float], float]:
+    """J -> the resolution of an estimated cost J = ||e_tilde - C_ff(theta) w||_W^2 (less a noise energy),
+    m^2: differences below it are not the data's.
+
+    - Rounding: e_hat is the difference of e_tilde and C_ff(theta) w, both of the size of e_tilde (the
+      error without feedforward, often 1e4 times e_hat), so a relative error ``ROUNDING`` in
+      C_ff(theta) w moves J by up to 2 ROUNDING ||e_hat||_W ||e_tilde||_W, and by ROUNDING |J| in J itself.
+    - The iteration: Procedure 2 stops at a relative change of theta below ``tol``, so it resolves its
+      fixed point, and the cost there, only to about ``relative`` = tol of |J| (measured: proposals that
+      changed the estimated cost by 1e-6 of it, one way or the other with a 1e-13 change of the data).
+    """
+    energy = float(np.sum(np.broadcast_to(np.asarray(weight, dtype=float), e_tilde.shape) * e_tilde**2))
+
+    def resolution(J: float) -> float:
+        if not np.isfinite(J):
+            return 0.0
+        return ROUNDING * (2.0 * np.sqrt(abs(J) * energy) + abs(J)) + relative * abs(J)
+
+    return resolution
+
+
+def _first_lowest(items: list[tuple[T, float]], resolution: Callable[[float], float]) -> tuple[T, float]:
+    """The first (item, J) whose J is within ``resolution`` of the lowest J of the list: costs that
+    rounding cannot tell apart are equal, and the order of the list decides between them."""
+    lowest = min(J for _, J in items)
+    return next((item, J) for item, J in items if J <= lowest + resolution(lowest))
 
 
 def _formed(build: Callable[[], T]) -> T | None:

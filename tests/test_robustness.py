@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -51,6 +52,54 @@ def test_model_based_learners_never_get_worse_than_feedback():
 def test_rational_iv_holds_on_random_stages_slow(stage):
     _check("IV rational", stage, 0.0, 20.0)
     _check("IV-optimal rational", stage, 0.0, 1.1)
+
+
+class _PerturbedError(gym.ObservationWrapper):
+    """The env's measured error times 1 + rel * (a fixed pattern of signs): a change of the size rounding
+    makes (a filter formed another way, equal to 1e-15, moves e by ~1e-15 relative; 1e-13 leaves a margin)."""
+
+    def __init__(self, env, rel: float):
+        super().__init__(env)
+        self.rel = rel
+
+    def observation(self, obs):
+        e = np.asarray(obs["e"], dtype=float)
+        signs = np.random.default_rng(7).choice([-1.0, 1.0], e.size)
+        return {**obs, "e": e * (1.0 + self.rel * signs)}
+
+
+def _same_path_under_rounding(stage: int, within: float) -> None:
+    """IV-optimal rational's run on ``stage`` without noise, with the measured error as measured and
+    perturbed by 1e-13 (relative): every update takes the same proposal and step, and the feedforward
+    force C_ff(theta) r of every applied theta agrees to ``within`` (relative; theta's own components span
+    10 decades, and the smallest are determined only through the others)."""
+    _, env = R._envs(stage, "rational", 0.0)
+    r = np.asarray(env.reset(seed=0)[0]["r"], dtype=float)
+    basis = env.unwrapped.basis
+    runs = [learners.run(_PerturbedError(env, rel), R.LEARNERS["IV-optimal rational"][2](env, None), 6, seed=0)
+            for rel in (0.0, 1e-13)]
+    for a, b in zip(*runs, strict=True):
+        assert (a.get("accepted"), a.get("step")) == (b.get("accepted"), b.get("step")), (stage, a["trial"])
+        f_a, f_b = basis.apply(a["theta"], r), basis.apply(b["theta"], r)
+        assert np.linalg.norm(f_a - f_b) <= within * np.linalg.norm(f_a), (stage, a["trial"], a["theta"], b["theta"])
+
+
+def test_rounding_does_not_decide_on_stage_18():
+    """Random stage 18 without noise: the first update's IV iteration does not converge (its iterates
+    wander between 2 and 5 oracle costs), and its last iterate moved with a change of ``zpk_response``
+    equal to 1e-15 (trial 5 at 1.00 or 1.97 oracle costs). Rounding must not choose the path (measured
+    agreement of the feedforward 4e-10)."""
+    _same_path_under_rounding(18, 2e-8)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stage", [1, 3, 5])
+def test_rounding_does_not_decide_on_random_stages(stage):
+    """As above; here the step check's decision at the second update went either way with a 1e-13 change
+    (stages 1 and 3: a converged estimate 1e-6 of the cost from theta_j; stage 5: the first update's
+    iteration does not converge). The first update's theta itself moves by up to 4e-7 (measured 7e-9,
+    1e-7, 4e-7): the IV fixed point is that ill-conditioned; the decisions after it do not move."""
+    _same_path_under_rounding(stage, 1e-6)
 
 
 def test_step_check_refuses_noise_driven_rises():
