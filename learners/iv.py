@@ -698,7 +698,10 @@ class IVFeedforward(Agent):
         weight = np.broadcast_to(np.asarray(self.weight, dtype=float), (n,))[:valid]
         resolution = _cost_resolution(data[-1].e_tilde[:valid], weight, self.tol)
         J_j = cost(theta_j)
-        scored = [(c, J) for c in candidates if np.isfinite(J := cost(c[2]))]
+        # A cost is a sum of squares: an estimate below zero is the error of the noise energy nu, which
+        # grows with |C(theta) / C_j|^2 (measured: random stage 8 at a floor of 1e-8, a cross-fitted
+        # candidate estimated at -1e28 oracle costs whose trial cost +6e26), so the data cannot judge it.
+        scored = [(c, J) for c in candidates if np.isfinite(J := cost(c[2])) and J >= 0.0]
         if not scored:
             return theta_j.copy(), 0.0, None
         (key, step, theta), J = _first_lowest(scored, resolution)
