@@ -18,11 +18,11 @@ start) and the IV iterations take over from its theta.
 
 Safeguard (beyond the papers; for every IV variant): from the second update of a task on, the next
 theta is the candidate of lowest estimated cost among the proposals (Procedure 2's estimate and, with
-``optimal``, its polished step and the cross-fitted minimiser) and their halved steps from the theta just
-applied, or that theta when no candidate is estimated cheaper (``step`` in the record: 1 = a full step,
-0 = refused; ``accepted``: the proposal it lies on). Costs that rounding cannot tell apart are equal, and
-an iteration that does not converge returns its best early iterate, so a change of the filters at the
-level of rounding does not change the path (``_checked_step``, ``_lowest_iterate``). Near the noise
+``optimal``, its polished step) and their halved steps from the theta just applied, or that theta when
+no candidate is estimated cheaper (``step`` in the record: 1 = a full step, 0 = refused; ``accepted``:
+the proposal it lies on). Costs that rounding cannot tell apart are equal, and an iteration that does
+not converge returns its best early iterate, so a change of the filters at the level of rounding does
+not change the path (``_checked_step``, ``_lowest_iterate``). Near the noise
 floor the IV estimate scatters around a fixed point that is no minimiser, so without this a new
 estimate can be worse than the last. The cost estimate keeps the measurement noise from favouring one
 candidate over another (see ``_checked_step``).
@@ -106,12 +106,6 @@ NUMERATOR_CACHE_SIZE = 4
 #: 1e-12 leaves a factor of ~1000. Estimated costs closer than the resolution this gives them
 #: (``_cost_resolution``) are equal: the choice between them goes by a fixed preference.
 ROUNDING = 1e-12
-
-#: Proposals of the step check that may not shorten the samples it compares (``_unpredicted_end``): their
-#: candidates are compared only where the data predict them on the samples the others leave. The
-#: cross-fitted minimiser can land far from the data (slow anti-stable poles of B^-1: measured, half the
-#: window unpredicted), and shortening the compared samples for it would blur the other candidates' costs.
-UNSHORTENING = ("cross-fitted",)
 
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
@@ -399,8 +393,7 @@ class IVFeedforward(Agent):
                       unreliable_w=sum(not d.reliable for d in data))
         proposals = {"estimate": theta}
         if self.optimal and len(with_feedforward) >= 2 and not trial.feedback_only:
-            polished = self._polished_steps(theta, theta_j, data, record)
-            proposals = {"polished": polished.pop("polished"), **proposals, **polished}  # the order of preference
+            proposals = {"polished": self._polished_step(theta, theta_j, data, record), **proposals}
         lead_in = _lead_in(r, info)
         projected = {key: self._within_lead_in(p, w, e_tilde, lead_in) for key, p in proposals.items()}
         record["preactuation_projected"] = next(iter(projected.values()))[1]
@@ -551,21 +544,14 @@ class IVFeedforward(Agent):
         return [d if d.reliable else replace(d, w=w_good, e_tilde=d.e + self.basis.apply(d.theta, w_good))
                 for d in self._data]
 
-    def _polished_steps(self, theta_iv, theta_j, data: list[TrialData], record: dict) -> dict[str, np.ndarray]:
-        """``optimal``: the IV solution polished by ``_polish`` (``"polished"``, kept only if C_fb + C_ff
-        can be formed; else the IV solution), and the cross-fitted minimiser when the polish did not keep
-        it (``"cross-fitted"``, if C_fb + C_ff can be formed there): the step check's estimate, not the
-        polish's biased squares, then decides whether it is cheaper."""
-        polished, lm, cross = self._polish(theta_iv, theta_j, data)
-        proposals = {"polished": theta_iv}
+    def _polished_step(self, theta_iv, theta_j, data: list[TrialData], record: dict) -> np.ndarray:
+        """``optimal``: the IV solution polished by ``_polish`` (kept only if C_fb + C_ff can be formed)."""
+        polished, lm = self._polish(theta_iv, theta_j, data)
         if self._formable(polished):
             record.update(lm)
-            proposals["polished"] = polished
-        else:
-            record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
-        if cross is not None and np.all(np.isfinite(cross)) and self._formable(cross):
-            proposals["cross-fitted"] = cross
-        return proposals
+            return polished
+        record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
+        return theta_iv
 
     def _within_lead_in(self, theta, w, e_tilde, lead_in: int | None) -> tuple[np.ndarray, bool]:
         """Safeguard: theta with a pre-actuation that fits in the ``lead_in`` samples before the move;
@@ -620,12 +606,11 @@ class IVFeedforward(Agent):
         the key of the proposal it lies on, None for no step).
 
         The candidates are theta_j + 2^-i (p - theta_j), i = 0 .. ``halvings``, for every proposal p: the
-        polished step of ``optimal`` and the cross-fitted minimiser where the polish did not keep it
-        (``_polished_steps``), and Procedure 2's estimate (all after ``_within_lead_in``). The estimate is
-        a candidate also when a polished step exists: near the noise floor the polish (fitted to averaged
-        data whose own noise pulls its minimiser off) can land far above the estimate (measured: stage 13
-        of the random family at a floor of 1e-8, polished steps at 14 to 31 oracle costs beside estimates
-        at 3.2 to 4.4, and the cross-fitted minimiser at 1.4). Taking the lowest of the estimated
+        polished step of ``optimal`` (``_polished_step``) and Procedure 2's estimate (both after
+        ``_within_lead_in``). The estimate is a candidate also when a polished step exists: near the noise
+        floor the polish (fitted to averaged data whose own noise pulls its minimiser off) can land far
+        above the estimate (measured: stage 13 of the random family at a floor of 1e-8, polished steps at
+        14 to 31 oracle costs beside estimates at 3.2 to 4.4). Taking the lowest of the estimated
         costs, rather than the longest step that does not rise, lets the rule choose between proposals.
         No margin on the estimate's scatter (tried, see docs/robustness.md): near the floor it refused
         most of the steps that reach the optimum.
@@ -637,7 +622,7 @@ class IVFeedforward(Agent):
           "step" went one way or the other with a 1e-13 change of the measured error;
         - estimated costs within their resolution (``_cost_resolution``: rounding, and the tolerance of
           Procedure 2) of the lowest are equal, and the first of them in the order of preference is
-          taken: the proposals in the order polished, estimate, cross-fitted, and the longer step first;
+          taken: the polished step before the estimate, and the longer step first;
         - a step is taken only if its estimated cost is below that of theta_j by more than the resolution
           (measured: random stages 1 and 3 without noise, a converged estimate 1e-6 of the cost below or
           above theta_j's depending on a 1e-13 change of the measured error).
@@ -685,11 +670,7 @@ class IVFeedforward(Agent):
         earlier = _reference_trial(data)
         n = valid = data[-1].e.size
         if earlier is not None:
-            judged = [c for c in candidates if c[0] not in UNSHORTENING]
-            unpredicted = self._unpredicted_end([theta_j, earlier.theta, *(c for _, _, c in judged)], n)
-            candidates = judged + [c for c in candidates if c[0] in UNSHORTENING
-                                   and self._unpredicted_end([c[2]], n) <= unpredicted]
-            valid = n - unpredicted
+            valid = n - self._unpredicted_end([theta_j, earlier.theta, *(c for _, _, c in candidates)], n)
             cost = self.latest_trial_cost(theta_j, data[-1], earlier, valid)
         else:
             w_j, e_tilde_j = data[-1].w, data[-1].e_tilde
@@ -698,10 +679,7 @@ class IVFeedforward(Agent):
         weight = np.broadcast_to(np.asarray(self.weight, dtype=float), (n,))[:valid]
         resolution = _cost_resolution(data[-1].e_tilde[:valid], weight, self.tol)
         J_j = cost(theta_j)
-        # A cost is a sum of squares: an estimate below zero is the error of the noise energy nu, which
-        # grows with |C(theta) / C_j|^2 (measured: random stage 8 at a floor of 1e-8, a cross-fitted
-        # candidate estimated at -1e28 oracle costs whose trial cost +6e26), so the data cannot judge it.
-        scored = [(c, J) for c in candidates if np.isfinite(J := cost(c[2])) and J >= 0.0]
+        scored = [(c, J) for c in candidates if np.isfinite(J := cost(c[2]))]
         if not scored:
             return theta_j.copy(), 0.0, None
         (key, step, theta), J = _first_lowest(scored, resolution)
@@ -884,8 +862,6 @@ class IVFeedforward(Agent):
            result is kept if it lowers the cross cost and its stage-1 objective is at most twice that of
            stage 1 (the cross cost is no sum of squares: far from the data's support the noise cross
            terms can make it look low).
-
-        Returns (theta, record, the cross-fitted result where it was not kept, else None).
         """
         w_j, e_tilde_j = data[-1].w, data[-1].e_tilde
         earlier = [d for d in data[:-1] if not d.feedback_only]
@@ -901,8 +877,8 @@ class IVFeedforward(Agent):
         theta_x, rec_x = cross_levenberg_marquardt(pred_j, pred_prev, theta_sq)
         if rec_x["predicted_cost"] < cross_cost(pred_j, pred_prev, theta_sq) and \
                 squares.cost(theta_x) <= 2.0 * rec_sq["predicted_cost"]:
-            return theta_x, {**rec_x, "instruments": "eq. 14 + LM + cross-fitted LM"}, None
-        return theta_sq, {**rec_sq, "instruments": "eq. 14 + LM on averaged data"}, theta_x
+            return theta_x, {**rec_x, "instruments": "eq. 14 + LM + cross-fitted LM"}
+        return theta_sq, {**rec_sq, "instruments": "eq. 14 + LM on averaged data"}
 
     def _instruments(self, theta, r, C_inv):
         """Unfiltered instruments of eq. (14) at iterate theta, or None when they would be singular
