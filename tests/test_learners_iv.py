@@ -331,8 +331,8 @@ def test_iv_sees_only_controller_basis_and_data(iv_theta_sequences, name):
 def test_cross_cost_removes_the_noise_energy():
     """At noise 1e-7 the squared predicted error of one trial's data carries ||(C(theta)/C_j) S v||^2
     (measured 1.6e-8 m^2 at the oracle theta, whose true cost is 2.9e-11); the cross product of two
-    trials' data is unbiased (measured -5.2e-10): at least 20x closer to the true cost at every theta
-    (measured 29x, 26x and 3800x; the margin depends on the thetas the two trials were taken at, which
+    trials' data is unbiased (measured -2.1e-10): at least 20x closer to the true cost at every theta
+    (measured 66x, 47x and 5700x; the margin depends on the thetas the two trials were taken at, which
     the learner chose)."""
     from learners import nls
     from learners.iv import IDENTITY
