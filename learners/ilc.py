@@ -121,6 +121,22 @@ class _TrialTrustRegionMixin:
         e_hat = self._predicted_error(r, e_base, theta_base, theta)
         return np.inf if e_hat is None else self._measured_cost(e_hat)
 
+    #: Bound a step's worst case by the relative error of its predicted response (``_robust_cost``)
+    #: instead of by the largest gain of SP_hat.
+    response_bound = False
+
+    def _robust_cost(self, r, e_base, theta_base, theta, energy) -> tuple[float, float]:
+        """(J_pred, worst case) of the step from the base to theta, whose ||f - f_base||^2 / max(weight)
+        is ``energy`` (``nls.TrialTrustRegion.robust_cost``; by its response with ``response_bound``)."""
+        e_hat = self._predicted_error(r, e_base, theta_base, theta)
+        if e_hat is None:
+            return np.inf, np.inf
+        J_pred = self._measured_cost(e_hat)
+        response = None
+        if self.response_bound:  # e_base - e_hat = SP_hat df: the step's predicted response
+            response = float(np.max(self.weight)) * float(np.sum((e_base - e_hat) ** 2))
+        return J_pred, self.trust.robust_cost(J_pred, energy, response)
+
     def _tr_update(self, r, e, theta_j) -> tuple[np.ndarray, dict]:
         J = self._measured_cost(e)
         if self._noise_var is None:
@@ -144,7 +160,8 @@ class _TrialTrustRegionMixin:
                 # an averaged base has a lower noise floor than the single trial it is compared with
                 J_base, J_pred = self._base[2] + self._floor_offset, self._proposal[1] + self._floor_offset
                 verdict = self.trust.judge(J_base, J_pred, J, self._tolerance(J_base, e.size),
-                                           extra.get("eps2", np.nan), extra.get("step_energy", np.nan))
+                                           extra.get("eps2", np.nan), extra.get("step_energy", np.nan),
+                                           extra.get("eps2_response", np.nan))
             else:
                 verdict = "restart: the applied theta is not the one proposed"
         if verdict != "step back" and not same:
@@ -157,16 +174,15 @@ class _TrialTrustRegionMixin:
             desired, record = self._propose(r, e_b, theta_b, wdf)
             if self.gain != 1.0:  # the agent moves gain x (target - applied): aim at theta_b + gain (desired - theta_b)
                 desired = theta_b + self.gain * (desired - theta_b)
-            J_pred = self._predicted_error_cost(r, e_b, theta_b, desired)
-            if previous is not None and not J_pred < J_b:  # narrowed until nothing is predicted: one back
-                desired, record, J_pred, robust, wdf, self.trust.mu = previous
-                break
             try:
                 step = float(np.sum((self._feedforward(desired, r) - f_b) ** 2))
             except UnitCircleRootError:
                 step = np.inf
             energy = step / float(np.max(self.weight))
-            robust = self.trust.robust_cost(J_pred, energy)
+            J_pred, robust = self._robust_cost(r, e_b, theta_b, desired, energy)
+            if previous is not None and not J_pred < J_b:  # narrowed until nothing is predicted: one back
+                desired, record, J_pred, robust, wdf, self.trust.mu = previous
+                break
             # a step whose worst case (with the model error measured at its size) could raise the cost is
             # shortened: re-solved straight at that model-error floor
             if robust <= J_b or not self.trust.can_narrow(energy):
@@ -207,7 +223,9 @@ class _TrialTrustRegionMixin:
         d2 = float(np.sum((e - e_hat) ** 2)) - q2 * (e.size + 5 * np.sqrt(2 * e.size))
         energy = float(np.sum(df * df)) / float(np.max(self.weight))
         den = self.trust.scale * energy
-        return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan, "step_energy": energy}
+        response = float(np.sum((e_b - e_hat) ** 2))  # ||SP_hat df||^2
+        return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan, "step_energy": energy,
+                "eps2_response": max(d2, 0.0) / response if response > 0 else np.nan}
 
     def observe(self, obs, reward, terminated, truncated, info) -> None:
         super().observe(obs, reward, terminated, truncated, info)
@@ -220,7 +238,7 @@ class _TrialTrustRegionMixin:
                 r, e = np.asarray(obs["r"], dtype=float), np.asarray(obs["e"], dtype=float)
                 with single_threaded_blas():
                     extra = self._discrepancy(r, e, applied)
-                self.trust.failed(extra.get("eps2", np.nan))
+                self.trust.failed(extra.get("eps2", np.nan), extra.get("eps2_response", np.nan))
             self.trust.narrow()
             self.trust.mu = max(self.trust.mu, self.trust.model_floor * self.trust.eps2)
             self._proposal = None
@@ -333,6 +351,8 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
 
     name = "ILC"
     average_repeats = True
+    response_bound = True
+    search_when_stalled = True
 
     def __init__(self, basis: Rational, controller, Ts: float, model, weight: float | np.ndarray | None = None,
                  wf: float = 0.0, wdf: float | None = None, gain: float = 1.0, optimal: bool = False,
@@ -405,7 +425,7 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
         psi = self.basis.numerator_regressors(r)
         self._cache = (r, psi, self.model_loop.SP.apply(psi.T).T)
         self._base, self._proposal, self._noise_var = None, None, None
-        self._searched = False
+        self._searched, self._searched_at = False, None
 
     def _feedforward(self, theta: np.ndarray, r: np.ndarray) -> np.ndarray:
         return self.basis.apply(theta, r)
@@ -447,12 +467,19 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
 
     def _worst_case(self, r, e_base, theta_base, theta) -> float:
         """The robust cost (``nls.TrialTrustRegion.robust_cost``) of moving from the base to ``theta``."""
-        J_pred = self._predicted_error_cost(r, e_base, theta_base, theta)
         try:
             df = self._feedforward(theta, r) - self._feedforward(theta_base, r)
         except UnitCircleRootError:
             return np.inf
-        return self.trust.robust_cost(J_pred, float(np.sum(df * df)) / float(np.max(self.weight)))
+        return self._robust_cost(r, e_base, theta_base, theta, float(np.sum(df * df)) / float(np.max(self.weight)))[1]
+
+    #: Search the grid of denominators again when the step from a new base predicts no gain beyond the noise.
+    search_when_stalled = False
+
+    def _stalled(self, r, e_base, theta_base, theta) -> bool:
+        """Whether the step from the base to theta predicts no gain beyond the noise tolerance."""
+        J_b = self._measured_cost(e_base)
+        return not J_b - self._predicted_error_cost(r, e_base, theta_base, theta) > self._tolerance(J_b, e_base.size)
 
     def _propose(self, r, e_base, theta_base, wdf):
         pred = self._prediction(r, e_base, theta_base, wdf)
@@ -465,8 +492,9 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
             # the linear least squares of the numerator), are polished on J and kept if their worst case
             # under the model error measured so far is lower than that of the step from the base
             starts = [("zero", np.zeros_like(theta_base))] if self.trust.mu <= self.trust.floor else []
-            if not self._searched:
-                self._searched = True
+            if not self._searched or (self.search_when_stalled and self._stalled(r, e_base, theta_base, theta)
+                                      and not np.array_equal(theta_base, self._searched_at)):
+                self._searched, self._searched_at = True, np.array(theta_base, dtype=float)
                 starts += [("grid", t) for _, t in grid_candidates(pred, points=4)[:4]]
             best = self._worst_case(r, e_base, theta_base, theta)
             for label, start in starts:

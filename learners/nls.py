@@ -454,7 +454,9 @@ class TrialTrustRegion:
         self.mu = self.start
         self.eps2 = 0.0
         self.eps2_failed = 0.0
-        self._measured: list[tuple[float, float]] = []
+        self.eps2_response = 0.0
+        self.eps2_response_failed = 0.0
+        self._measured: list[tuple[float, float, float]] = []
 
     @property
     def wdf(self) -> float:
@@ -472,7 +474,7 @@ class TrialTrustRegion:
             self.mu = 0.0
 
     def judge(self, J_base: float, J_pred: float, J_meas: float, tol: float, eps2: float = np.nan,
-              step_energy: float = np.nan) -> str:
+              step_energy: float = np.nan, eps2_response: float = np.nan) -> str:
         """Update mu (and the model-error estimates) from one trial; returns the verdict (see ``_judge``).
 
         ``eps2`` is the squared relative model error measured along the step just tried, of energy
@@ -494,6 +496,9 @@ class TrialTrustRegion:
             Squared relative model error along the step (dimensionless); nan if not measured.
         step_energy : float
             ||f - f_base||^2 / max(weight), N^2; nan if not measured.
+        eps2_response : float
+            The squared relative error of the step's response, ||e_meas - e_hat||^2 / ||SP_hat (f - f_base)||^2
+            (dimensionless; ``response_error``); nan if not measured.
 
         Returns
         -------
@@ -502,12 +507,16 @@ class TrialTrustRegion:
         """
         verdict = self._judge(J_base, J_pred, J_meas, tol)
         if self.adaptive and np.isfinite(eps2):
+            response = float(eps2_response) if np.isfinite(eps2_response) else np.nan
             if verdict == "step back":
-                self.failed(eps2)
+                self.failed(eps2, response)
             else:
                 self.eps2 = max(eps2, self.eps2_failed if self.follow_latest else self.eps2)
+                if np.isfinite(response):
+                    self.eps2_response = max(response, self.eps2_response_failed if self.follow_latest
+                                             else self.eps2_response)
                 if np.isfinite(step_energy):
-                    self._measured.append((float(step_energy), float(eps2)))
+                    self._measured.append((float(step_energy), float(eps2), response))
         if self.adaptive and verdict == "loosen" and self.model_floor > 0 and np.isfinite(eps2):
             # a step that agreed with its prediction and measured the model error along itself: the
             # floor W_df = eps2 scale covers that error, so loosen straight to it (the robust check
@@ -517,7 +526,7 @@ class TrialTrustRegion:
             self.mu = max(self.mu, self.model_floor * self.eps2)
         return verdict
 
-    def failed(self, eps2: float) -> None:
+    def failed(self, eps2: float, eps2_response: float = np.nan) -> None:
         """A step with squared relative model error ``eps2`` raised the cost: from now on no step of the
         task is judged with a smaller model error.
 
@@ -525,10 +534,15 @@ class TrialTrustRegion:
         ----------
         eps2 : float
             Squared relative model error of the failed step (dimensionless); nan is ignored.
+        eps2_response : float
+            The squared relative error of its response (``judge``); nan is ignored.
         """
         if np.isfinite(eps2):
             self.eps2_failed = max(self.eps2_failed, float(eps2))
             self.eps2 = max(self.eps2, self.eps2_failed)
+        if np.isfinite(eps2_response):
+            self.eps2_response_failed = max(self.eps2_response_failed, float(eps2_response))
+            self.eps2_response = max(self.eps2_response, self.eps2_response_failed)
 
     def model_error(self, step_energy: float) -> float:
         """The squared relative model error a step of energy ``step_energy`` (N^2) is judged with: the
@@ -548,13 +562,34 @@ class TrialTrustRegion:
         float
             Squared relative model error (dimensionless).
         """
-        same_size = [e for E, e in self._measured if E <= step_energy]
+        same_size = [e for E, e, _ in self._measured if E <= step_energy]
         return max([self.eps2, *same_size])
 
-    def robust_cost(self, J_pred: float, step_energy: float) -> float:
+    def response_error(self, step_energy: float) -> float:
+        """As ``model_error``, for the relative error of the response: the largest
+        ||e_meas - e_hat||^2 / ||SP_hat df||^2 measured along any step of the task no larger than
+        ``step_energy`` (N^2), at least the latest (and that of any failed step).
+
+        Parameters
+        ----------
+        step_energy : float
+            ||f - f_base||^2 / max(weight) of the step, N^2.
+
+        Returns
+        -------
+        float
+            Squared relative error of the response (dimensionless).
+        """
+        same_size = [e for E, _, e in self._measured if E <= step_energy and np.isfinite(e)]
+        return max([self.eps2_response, *same_size])
+
+    def robust_cost(self, J_pred: float, step_energy: float, response_energy: float | None = None) -> float:
         """(sqrt(J_pred) + eps sqrt(scale ||f - f_base||^2))^2: the predicted cost plus the largest effect a
         relative model error eps (``model_error(step_energy)``) can have on the step (triangle
-        inequality); ``step_energy`` is ||f - f_base||^2 / max(weight) (N^2).
+        inequality); ``step_energy`` is ||f - f_base||^2 / max(weight) (N^2). Given the step's predicted
+        response ``response_energy`` = max(weight) ||SP_hat df||^2 (m^2), the bound is that of a relative
+        error of the response instead: (sqrt(J_pred) + eps_r sqrt(response_energy))^2 with eps_r^2 =
+        ``response_error(step_energy)``.
 
         Parameters
         ----------
@@ -562,12 +597,17 @@ class TrialTrustRegion:
             Predicted cost of the step, m^2.
         step_energy : float
             ||f - f_base||^2 / max(weight), N^2.
+        response_energy : float or None
+            max(weight) ||SP_hat (f - f_base)||^2, m^2; None: the bound by the largest gain of SP_hat.
 
         Returns
         -------
         float
             The bounded cost, m^2.
         """
+        if response_energy is not None:
+            eps2 = self.response_error(step_energy)
+            return float((np.sqrt(J_pred) + np.sqrt(eps2 * response_energy)) ** 2)
         eps2 = self.model_error(step_energy)
         return float((np.sqrt(J_pred) + np.sqrt(eps2 * self.scale * step_energy)) ** 2)
 
