@@ -121,8 +121,8 @@ class _TrialTrustRegionMixin:
         e_hat = self._predicted_error(r, e_base, theta_base, theta)
         return np.inf if e_hat is None else self._measured_cost(e_hat)
 
-    #: Bound a step's worst case by the relative error of its predicted response (``_robust_cost``)
-    #: instead of by the largest gain of SP_hat.
+    #: Bound a step's worst case by the relative error of its predicted response (``_robust_cost``, see the
+    #: BasisILC class doc) instead of by the largest gain of SP_hat.
     response_bound = False
 
     def _robust_cost(self, r, e_base, theta_base, theta, energy) -> tuple[float, float]:
@@ -282,9 +282,17 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
       step covers the worst effect of the model error on it. mu never goes below the eps2 of the latest
       step that agreed with its prediction, nor below that of any step that failed (a step back, or the
       agent's safeguard). A proposal is checked with the error measured at its own size: its worst case
-      (sqrt(J_pred) + eps ||SP_hat|| ||df||)^2, with eps2 the largest measured along any step of the task
-      no larger than it (``nls.TrialTrustRegion.model_error``), must not exceed J_base, else it is
-      re-solved at that floor. Why by size: the relative model error grows with the step. The first
+      must not exceed J_base, else it is re-solved at that floor. The worst case (``response_bound``,
+      BasisILC) is that of a relative error of the step's response: (sqrt(J_pred) + eps_r ||SP_hat
+      df||)^2, with eps_r^2 = ||e_meas - e_hat||^2 / ||SP_hat df||^2 the largest measured along any step
+      of the task no larger than it (``nls.TrialTrustRegion.response_error``). Reason: a relative plant
+      error P = P_hat (1 + delta) gives SP - SP_hat = SP_hat delta S_hat / (1 + T_hat delta), a relative
+      error of SP, so ||(SP - SP_hat) df|| <= eps_r ||SP_hat df||; ||SP_hat df|| = ||e_base - e_hat|| is
+      known for every proposal. The bound by the largest gain, (sqrt(J_pred) + eps ||SP_hat|| ||df||)^2
+      (LiftedILC, ``model_error``), counts a step at its largest gain whatever its frequencies: on random
+      stage 4 with a 2 % model it put the worst case of a start whose noise-free cost was a fifth of the
+      base's at 9.6 x the base's, and the iteration stopped at 1.3e5 x the oracle.
+      Why by size: the relative model error grows with the step. The first
       steps from feedback only are large and measure an eps2 one to three decades above the small
       steps near convergence; holding W_df at the largest error seen slowed convergence by decades
       (BolderMotion, 10 % model error: 2.8e4 instead of 28 x the oracle by trial 10), while following
@@ -299,12 +307,15 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
       expected noise energy of the two trials and five standard deviations of it, so a small step on a
       noisy trial does not read the noise as model error (which held W_df at 1e-6 with an exact model).
     - *other basins* (rational basis, Procedure 5): J(theta) has local minima and iterations from the
-      base stay in its basin. Once per task (the first update after trial 0) the best denominators of
+      base stay in its basin. At the first update after trial 0, and again whenever the step from a new
+      base predicts no gain beyond the noise tolerance (``search_when_stalled``: the iteration has
+      reached the bottom of its basin, so only another basin can still gain), the best denominators of
       ``oracle.denominator_grid`` on four frequencies, each with its least-squares numerator and
       polished by Levenberg-Marquardt on J, and, while mu is at most ``floor``, a start from theta = 0
       in every update, compete with the step from the base; the lowest *worst case* (the robust cost
       above, with the error measured so far) wins, so a jump to another basin is taken only when the
-      model error measured on the task cannot undo its predicted gain.
+      model error measured on the task cannot undo its predicted gain. The grid is searched at most
+      once per base theta (a repeat keeps the base).
     - *repeats* (``average_repeats``, BasisILC): J_base - J_pred = 2 <e_base, SP_hat df> - ||SP_hat
       df||^2 carries the noise of the base trial as 2 <n, SP_hat df>, of standard deviation 2 sqrt(q)
       ||SP_hat df|| (q: noise variance per sample). When the best step predicts a gain below three of
