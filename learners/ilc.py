@@ -363,6 +363,7 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
     name = "ILC"
     average_repeats = True
     response_bound = True
+    #: Search the grid of denominators again when the step from a new base predicts no gain beyond the noise.
     search_when_stalled = True
 
     def __init__(self, basis: Rational, controller, Ts: float, model, weight: float | np.ndarray | None = None,
@@ -483,9 +484,6 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
         except UnitCircleRootError:
             return np.inf
         return self._robust_cost(r, e_base, theta_base, theta, float(np.sum(df * df)) / float(np.max(self.weight)))[1]
-
-    #: Search the grid of denominators again when the step from a new base predicts no gain beyond the noise.
-    search_when_stalled = False
 
     def _stalled(self, r, e_base, theta_base, theta) -> bool:
         """Whether the step from the base to theta predicts no gain beyond the noise tolerance."""
