@@ -121,19 +121,20 @@ class _TrialTrustRegionMixin:
         e_hat = self._predicted_error(r, e_base, theta_base, theta)
         return np.inf if e_hat is None else self._measured_cost(e_hat)
 
-    #: Bound a step's worst case by the relative error of its predicted response (``_robust_cost``, see the
-    #: BasisILC class doc) instead of by the largest gain of SP_hat.
+    #: Rank the starts of an update (``_worst_case``) by the worst case of a relative error of their predicted
+    #: response instead of by the largest gain of SP_hat (see the BasisILC class doc).
     response_bound = False
 
-    def _robust_cost(self, r, e_base, theta_base, theta, energy) -> tuple[float, float]:
+    def _robust_cost(self, r, e_base, theta_base, theta, energy, response: bool) -> tuple[float, float]:
         """(J_pred, worst case) of the step from the base to theta, whose ||f - f_base||^2 / max(weight)
-        is ``energy`` (``nls.TrialTrustRegion.robust_cost``; by its response with ``response_bound``)."""
+        is ``energy`` (``nls.TrialTrustRegion.robust_cost``: by the step's predicted response if
+        ``response``, else by the largest gain of SP_hat)."""
         e_hat = self._predicted_error(r, e_base, theta_base, theta)
         if e_hat is None:
             return np.inf, np.inf
         J_pred = self._measured_cost(e_hat)
         response = None
-        if self.response_bound:  # e_base - e_hat = SP_hat df: the step's predicted response
+        if response:  # e_base - e_hat = SP_hat df: the step's predicted response
             response = float(np.max(self.weight)) * float(np.sum((e_base - e_hat) ** 2))
         return J_pred, self.trust.robust_cost(J_pred, energy, response)
 
@@ -179,7 +180,9 @@ class _TrialTrustRegionMixin:
             except UnitCircleRootError:
                 step = np.inf
             energy = step / float(np.max(self.weight))
-            J_pred, robust = self._robust_cost(r, e_b, theta_b, desired, energy)
+            # the step applied is checked by the largest gain of SP_hat: a step into frequencies where the
+            # model is worse than along the steps measured so far is still covered
+            J_pred, robust = self._robust_cost(r, e_b, theta_b, desired, energy, response=False)
             if previous is not None and not J_pred < J_b:  # narrowed until nothing is predicted: one back
                 desired, record, J_pred, robust, wdf, self.trust.mu = previous
                 break
@@ -483,7 +486,8 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
             df = self._feedforward(theta, r) - self._feedforward(theta_base, r)
         except UnitCircleRootError:
             return np.inf
-        return self._robust_cost(r, e_base, theta_base, theta, float(np.sum(df * df)) / float(np.max(self.weight)))[1]
+        energy = float(np.sum(df * df)) / float(np.max(self.weight))
+        return self._robust_cost(r, e_base, theta_base, theta, energy, self.response_bound)[1]
 
     def _stalled(self, r, e_base, theta_base, theta) -> bool:
         """Whether the step from the base to theta predicts no gain beyond the noise tolerance."""
