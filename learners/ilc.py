@@ -133,10 +133,9 @@ class _TrialTrustRegionMixin:
         if e_hat is None:
             return np.inf, np.inf
         J_pred = self._measured_cost(e_hat)
-        response = None
-        if response:  # e_base - e_hat = SP_hat df: the step's predicted response
-            response = float(np.max(self.weight)) * float(np.sum((e_base - e_hat) ** 2))
-        return J_pred, self.trust.robust_cost(J_pred, energy, response)
+        # e_base - e_hat = SP_hat df: the step's predicted response
+        response_energy = float(np.max(self.weight)) * float(np.sum((e_base - e_hat) ** 2)) if response else None
+        return J_pred, self.trust.robust_cost(J_pred, energy, response_energy)
 
     def _tr_update(self, r, e, theta_j) -> tuple[np.ndarray, dict]:
         J = self._measured_cost(e)
