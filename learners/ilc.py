@@ -124,6 +124,7 @@ class _TrialTrustRegionMixin:
     #: Rank the starts of an update (``_worst_case``) by the worst case of a relative error of their predicted
     #: response instead of by the largest gain of SP_hat (see the BasisILC class doc).
     response_bound = False
+    response_bound_at_stalls_only = False
 
     def _robust_cost(self, r, e_base, theta_base, theta, energy, response: bool) -> tuple[float, float]:
         """(J_pred, worst case) of the step from the base to theta, whose ||f - f_base||^2 / max(weight)
@@ -365,6 +366,9 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
     name = "ILC"
     average_repeats = True
     response_bound = True
+    #: Use ``response_bound`` only where the step from the base is stalled (elsewhere it let the default stage
+    #: with a 5 % model end at 13.1 instead of 8.2 x the oracle).
+    response_bound_at_stalls_only = True
     #: Search the grid of denominators again when the step from a new base predicts no gain beyond the noise.
     search_when_stalled = True
 
@@ -479,14 +483,15 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
                     theta, record = levenberg_marquardt(pred, again)[0], {**rec, "fallback": "sm after lm"}
         return theta, record
 
-    def _worst_case(self, r, e_base, theta_base, theta) -> float:
-        """The robust cost (``nls.TrialTrustRegion.robust_cost``) of moving from the base to ``theta``."""
+    def _worst_case(self, r, e_base, theta_base, theta, response: bool) -> float:
+        """The robust cost (``nls.TrialTrustRegion.robust_cost``) of moving from the base to ``theta``, by the
+        step's predicted response if ``response``, else by the largest gain of SP_hat."""
         try:
             df = self._feedforward(theta, r) - self._feedforward(theta_base, r)
         except UnitCircleRootError:
             return np.inf
         energy = float(np.sum(df * df)) / float(np.max(self.weight))
-        return self._robust_cost(r, e_base, theta_base, theta, energy, self.response_bound)[1]
+        return self._robust_cost(r, e_base, theta_base, theta, energy, response)[1]
 
     def _stalled(self, r, e_base, theta_base, theta) -> bool:
         """Whether the step from the base to theta predicts no gain beyond the noise tolerance."""
@@ -504,17 +509,21 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
             # the linear least squares of the numerator), are polished on J and kept if their worst case
             # under the model error measured so far is lower than that of the step from the base
             starts = [("zero", np.zeros_like(theta_base))] if self.trust.mu <= self.trust.floor else []
-            if not self._searched or (self.search_when_stalled and self._stalled(r, e_base, theta_base, theta)
-                                      and not np.array_equal(theta_base, self._searched_at)):
+            # at a stall (the step from a new base predicts no gain beyond the noise) only another basin can
+            # gain: the grid is searched again, and the starts are ranked by the worst case of their response
+            stalled = self.search_when_stalled and self._stalled(r, e_base, theta_base, theta) \
+                and not np.array_equal(theta_base, self._searched_at)
+            if not self._searched or stalled:
                 self._searched, self._searched_at = True, np.array(theta_base, dtype=float)
                 starts += [("grid", t) for _, t in grid_candidates(pred, points=4)[:4]]
-            best = self._worst_case(r, e_base, theta_base, theta)
+            response = self.response_bound and (stalled or not self.response_bound_at_stalls_only)
+            best = self._worst_case(r, e_base, theta_base, theta, response)
             for label, start in starts:
                 if label == "grid":
                     other, rec = levenberg_marquardt(pred, start)
                 else:
                     other, rec = self._solve_from(pred, start, theta_base)
-                worst = self._worst_case(r, e_base, theta_base, other)
+                worst = self._worst_case(r, e_base, theta_base, other, response)
                 if worst < best:  # the record keeps the Procedure-5 iterations of the step from the base
                     theta, record, best = other, {**record, **rec, "start": label}, worst
         return theta, record
