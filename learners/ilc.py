@@ -285,17 +285,9 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
       step covers the worst effect of the model error on it. mu never goes below the eps2 of the latest
       step that agreed with its prediction, nor below that of any step that failed (a step back, or the
       agent's safeguard). A proposal is checked with the error measured at its own size: its worst case
-      must not exceed J_base, else it is re-solved at that floor. The worst case (``response_bound``,
-      BasisILC) is that of a relative error of the step's response: (sqrt(J_pred) + eps_r ||SP_hat
-      df||)^2, with eps_r^2 = ||e_meas - e_hat||^2 / ||SP_hat df||^2 the largest measured along any step
-      of the task no larger than it (``nls.TrialTrustRegion.response_error``). Reason: a relative plant
-      error P = P_hat (1 + delta) gives SP - SP_hat = SP_hat delta S_hat / (1 + T_hat delta), a relative
-      error of SP, so ||(SP - SP_hat) df|| <= eps_r ||SP_hat df||; ||SP_hat df|| = ||e_base - e_hat|| is
-      known for every proposal. The bound by the largest gain, (sqrt(J_pred) + eps ||SP_hat|| ||df||)^2
-      (LiftedILC, ``model_error``), counts a step at its largest gain whatever its frequencies: on random
-      stage 4 with a 2 % model it put the worst case of a start whose noise-free cost was a fifth of the
-      base's at 9.6 x the base's, and the iteration stopped at 1.3e5 x the oracle.
-      Why by size: the relative model error grows with the step. The first
+      must not exceed J_base, else it is re-solved at that floor. The worst case is (sqrt(J_pred) + eps
+      ||SP_hat|| ||df||)^2, with eps2 the largest measured along any step of the task no larger than it
+      (``nls.TrialTrustRegion.model_error``). Why by size: the relative model error grows with the step. The first
       steps from feedback only are large and measure an eps2 one to three decades above the small
       steps near convergence; holding W_df at the largest error seen slowed convergence by decades
       (BolderMotion, 10 % model error: 2.8e4 instead of 28 x the oracle by trial 10), while following
@@ -318,7 +310,19 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
       in every update, compete with the step from the base; the lowest *worst case* (the robust cost
       above, with the error measured so far) wins, so a jump to another basin is taken only when the
       model error measured on the task cannot undo its predicted gain. The grid is searched at most
-      once per base theta (a repeat keeps the base).
+      once per base theta (a repeat keeps the base). At a stall the starts are ranked by the worst case
+      of a relative error of their response (``response_bound``): (sqrt(J_pred) + eps_r ||SP_hat
+      df||)^2, with eps_r^2 = ||e_meas - e_hat||^2 / ||SP_hat df||^2 the largest measured along any step
+      of the task no larger than it (``nls.TrialTrustRegion.response_error``). Reason: a relative plant
+      error P = P_hat (1 + delta) gives SP - SP_hat = SP_hat delta S_hat / (1 + T_hat delta), a relative
+      error of SP, so ||(SP - SP_hat) df|| <= eps_r ||SP_hat df||, and ||SP_hat df|| = ||e_base -
+      e_hat|| is known for every start; the bound by the largest gain counts a step at that gain
+      whatever its frequencies (random stage 48, 2 % model, at its stall: a start of noise-free cost
+      1.5 x the oracle against the base's 9.3 had a worst case of 18.9 and was refused). Only at a stall:
+      ranking every update's starts so let the default stage with a 5 % model end at 13.1 instead of 8.2
+      x the oracle, and checking the step applied so let the wafer stage with a 10 % model rise 30x in
+      one trial (a step into the frequencies where the model is worst; small steps near convergence
+      measured eps_r^2 up to 1.9 there). The step applied is always checked at the largest gain.
     - *repeats* (``average_repeats``, BasisILC): J_base - J_pred = 2 <e_base, SP_hat df> - ||SP_hat
       df||^2 carries the noise of the base trial as 2 <n, SP_hat df>, of standard deviation 2 sqrt(q)
       ||SP_hat df|| (q: noise variance per sample). When the best step predicts a gain below three of

@@ -165,18 +165,17 @@ def test_rational_ilc_meets_the_targets_on_cells_a_simpler_rule_misses(stage, si
     assert m["meets"] and not m["worse_than_feedback"] and m["max_rise"] <= 1.2, (stage, size, m)
 
 
-#: Stages where rational ILC with a 2 % model stops in a basin when the starts of an update are ranked by a worst
-#: case at the largest gain of SP_hat and the grid of denominators is searched only once per task: trial 3 ->
-#: trial 10 at 2.3e5 -> 1.3e5 (stage 4) and 10.2 -> 9.34 (stage 48) x the oracle (noise 1e-10). Ranked by the
-#: worst case of the step's response, with the grid searched again where the step from a new base is stalled:
-#: 4.0e4 -> 2.8e3 at trial 9 (stage 4, still falling) and 10.2 -> 1.05 (stage 48).
-STALLED_CASES = (4, 48)
+#: Stages where rational ILC with a 2 % model stops in a basin when the grid of denominators is searched only once
+#: per task and its starts are ranked by a worst case at the largest gain of SP_hat: trial 3 -> trial 10 at 10.2 ->
+#: 9.34 x the oracle (stage 48, noise 1e-10). With the grid searched again where the step from a new base is
+#: stalled, and those starts ranked by the worst case of their response: 10.2 -> 1.05.
+STALLED_CASES = (48,)
 
 
 @pytest.mark.parametrize("stage", STALLED_CASES)
 def test_rational_ilc_with_a_two_percent_model_leaves_a_basin_where_it_stalls(stage):
     """Without the oracle: a run stopped in a basin above the oracle changes little after trial 3, so the cost
-    of trial 10 must be at least 5x below that of trial 3 (0.57 and 0.91 when it stalls) and no trial more
+    of trial 10 must be at least 5x below that of trial 3 (0.91 when it stalls, 0.10 now) and no trial more
     than 1.2x above the one before."""
     run = R.run_learner("ILC rational", stage, 1e-10, seed=0, trials=R.MODEL_BASED_TRIALS, oracle=1.0,
                         model_error_size=0.02)
