@@ -121,6 +121,23 @@ class _TrialTrustRegionMixin:
         e_hat = self._predicted_error(r, e_base, theta_base, theta)
         return np.inf if e_hat is None else self._measured_cost(e_hat)
 
+    #: Rank the starts of an update (``_worst_case``) by the worst case of a relative error of their predicted
+    #: response instead of by the largest gain of SP_hat (see the BasisILC class doc).
+    response_bound = False
+    response_bound_at_stalls_only = False
+
+    def _robust_cost(self, r, e_base, theta_base, theta, energy, response: bool) -> tuple[float, float]:
+        """(J_pred, worst case) of the step from the base to theta, whose ||f - f_base||^2 / max(weight)
+        is ``energy`` (``nls.TrialTrustRegion.robust_cost``: by the step's predicted response if
+        ``response``, else by the largest gain of SP_hat)."""
+        e_hat = self._predicted_error(r, e_base, theta_base, theta)
+        if e_hat is None:
+            return np.inf, np.inf
+        J_pred = self._measured_cost(e_hat)
+        # e_base - e_hat = SP_hat df: the step's predicted response
+        response_energy = float(np.max(self.weight)) * float(np.sum((e_base - e_hat) ** 2)) if response else None
+        return J_pred, self.trust.robust_cost(J_pred, energy, response_energy)
+
     def _tr_update(self, r, e, theta_j) -> tuple[np.ndarray, dict]:
         J = self._measured_cost(e)
         if self._noise_var is None:
@@ -144,7 +161,8 @@ class _TrialTrustRegionMixin:
                 # an averaged base has a lower noise floor than the single trial it is compared with
                 J_base, J_pred = self._base[2] + self._floor_offset, self._proposal[1] + self._floor_offset
                 verdict = self.trust.judge(J_base, J_pred, J, self._tolerance(J_base, e.size),
-                                           extra.get("eps2", np.nan), extra.get("step_energy", np.nan))
+                                           extra.get("eps2", np.nan), extra.get("step_energy", np.nan),
+                                           extra.get("eps2_response", np.nan))
             else:
                 verdict = "restart: the applied theta is not the one proposed"
         if verdict != "step back" and not same:
@@ -157,16 +175,17 @@ class _TrialTrustRegionMixin:
             desired, record = self._propose(r, e_b, theta_b, wdf)
             if self.gain != 1.0:  # the agent moves gain x (target - applied): aim at theta_b + gain (desired - theta_b)
                 desired = theta_b + self.gain * (desired - theta_b)
-            J_pred = self._predicted_error_cost(r, e_b, theta_b, desired)
-            if previous is not None and not J_pred < J_b:  # narrowed until nothing is predicted: one back
-                desired, record, J_pred, robust, wdf, self.trust.mu = previous
-                break
             try:
                 step = float(np.sum((self._feedforward(desired, r) - f_b) ** 2))
             except UnitCircleRootError:
                 step = np.inf
             energy = step / float(np.max(self.weight))
-            robust = self.trust.robust_cost(J_pred, energy)
+            # the step applied is checked by the largest gain of SP_hat: a step into frequencies where the
+            # model is worse than along the steps measured so far is still covered
+            J_pred, robust = self._robust_cost(r, e_b, theta_b, desired, energy, response=False)
+            if previous is not None and not J_pred < J_b:  # narrowed until nothing is predicted: one back
+                desired, record, J_pred, robust, wdf, self.trust.mu = previous
+                break
             # a step whose worst case (with the model error measured at its size) could raise the cost is
             # shortened: re-solved straight at that model-error floor
             if robust <= J_b or not self.trust.can_narrow(energy):
@@ -207,7 +226,9 @@ class _TrialTrustRegionMixin:
         d2 = float(np.sum((e - e_hat) ** 2)) - q2 * (e.size + 5 * np.sqrt(2 * e.size))
         energy = float(np.sum(df * df)) / float(np.max(self.weight))
         den = self.trust.scale * energy
-        return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan, "step_energy": energy}
+        response = float(np.sum((e_b - e_hat) ** 2))  # ||SP_hat df||^2
+        return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan, "step_energy": energy,
+                "eps2_response": max(d2, 0.0) / response if response > 0 else np.nan}
 
     def observe(self, obs, reward, terminated, truncated, info) -> None:
         super().observe(obs, reward, terminated, truncated, info)
@@ -220,7 +241,7 @@ class _TrialTrustRegionMixin:
                 r, e = np.asarray(obs["r"], dtype=float), np.asarray(obs["e"], dtype=float)
                 with single_threaded_blas():
                     extra = self._discrepancy(r, e, applied)
-                self.trust.failed(extra.get("eps2", np.nan))
+                self.trust.failed(extra.get("eps2", np.nan), extra.get("eps2_response", np.nan))
             self.trust.narrow()
             self.trust.mu = max(self.trust.mu, self.trust.model_floor * self.trust.eps2)
             self._proposal = None
@@ -264,9 +285,9 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
       step covers the worst effect of the model error on it. mu never goes below the eps2 of the latest
       step that agreed with its prediction, nor below that of any step that failed (a step back, or the
       agent's safeguard). A proposal is checked with the error measured at its own size: its worst case
-      (sqrt(J_pred) + eps ||SP_hat|| ||df||)^2, with eps2 the largest measured along any step of the task
-      no larger than it (``nls.TrialTrustRegion.model_error``), must not exceed J_base, else it is
-      re-solved at that floor. Why by size: the relative model error grows with the step. The first
+      must not exceed J_base, else it is re-solved at that floor. The worst case is (sqrt(J_pred) + eps
+      ||SP_hat|| ||df||)^2, with eps2 the largest measured along any step of the task no larger than it
+      (``nls.TrialTrustRegion.model_error``). Why by size: the relative model error grows with the step. The first
       steps from feedback only are large and measure an eps2 one to three decades above the small
       steps near convergence; holding W_df at the largest error seen slowed convergence by decades
       (BolderMotion, 10 % model error: 2.8e4 instead of 28 x the oracle by trial 10), while following
@@ -281,12 +302,27 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
       expected noise energy of the two trials and five standard deviations of it, so a small step on a
       noisy trial does not read the noise as model error (which held W_df at 1e-6 with an exact model).
     - *other basins* (rational basis, Procedure 5): J(theta) has local minima and iterations from the
-      base stay in its basin. Once per task (the first update after trial 0) the best denominators of
+      base stay in its basin. At the first update after trial 0, and again whenever the step from a new
+      base predicts no gain beyond the noise tolerance (``search_when_stalled``: the iteration has
+      reached the bottom of its basin, so only another basin can still gain), the best denominators of
       ``oracle.denominator_grid`` on four frequencies, each with its least-squares numerator and
       polished by Levenberg-Marquardt on J, and, while mu is at most ``floor``, a start from theta = 0
       in every update, compete with the step from the base; the lowest *worst case* (the robust cost
       above, with the error measured so far) wins, so a jump to another basin is taken only when the
-      model error measured on the task cannot undo its predicted gain.
+      model error measured on the task cannot undo its predicted gain. The grid is searched at most
+      once per base theta (a repeat keeps the base). At a stall the starts are ranked by the worst case
+      of a relative error of their response (``response_bound``): (sqrt(J_pred) + eps_r ||SP_hat
+      df||)^2, with eps_r^2 = ||e_meas - e_hat||^2 / ||SP_hat df||^2 the largest measured along any step
+      of the task no larger than it (``nls.TrialTrustRegion.response_error``). Reason: a relative plant
+      error P = P_hat (1 + delta) gives SP - SP_hat = SP_hat delta S_hat / (1 + T_hat delta), a relative
+      error of SP, so ||(SP - SP_hat) df|| <= eps_r ||SP_hat df||, and ||SP_hat df|| = ||e_base -
+      e_hat|| is known for every start; the bound by the largest gain counts a step at that gain
+      whatever its frequencies (random stage 48, 2 % model, at its stall: a start of noise-free cost
+      1.5 x the oracle against the base's 9.3 had a worst case of 18.9 and was refused). Only at a stall:
+      ranking every update's starts so let the default stage with a 5 % model end at 13.1 instead of 8.2
+      x the oracle, and checking the step applied so let the wafer stage with a 10 % model rise 30x in
+      one trial (a step into the frequencies where the model is worst; small steps near convergence
+      measured eps_r^2 up to 1.9 there). The step applied is always checked at the largest gain.
     - *repeats* (``average_repeats``, BasisILC): J_base - J_pred = 2 <e_base, SP_hat df> - ||SP_hat
       df||^2 carries the noise of the base trial as 2 <n, SP_hat df>, of standard deviation 2 sqrt(q)
       ||SP_hat df|| (q: noise variance per sample). When the best step predicts a gain below three of
@@ -333,6 +369,12 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
 
     name = "ILC"
     average_repeats = True
+    response_bound = True
+    #: Use ``response_bound`` only where the step from the base is stalled (elsewhere it let the default stage
+    #: with a 5 % model end at 13.1 instead of 8.2 x the oracle).
+    response_bound_at_stalls_only = True
+    #: Search the grid of denominators again when the step from a new base predicts no gain beyond the noise.
+    search_when_stalled = True
 
     def __init__(self, basis: Rational, controller, Ts: float, model, weight: float | np.ndarray | None = None,
                  wf: float = 0.0, wdf: float | None = None, gain: float = 1.0, optimal: bool = False,
@@ -405,7 +447,7 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
         psi = self.basis.numerator_regressors(r)
         self._cache = (r, psi, self.model_loop.SP.apply(psi.T).T)
         self._base, self._proposal, self._noise_var = None, None, None
-        self._searched = False
+        self._searched, self._searched_at = False, None
 
     def _feedforward(self, theta: np.ndarray, r: np.ndarray) -> np.ndarray:
         return self.basis.apply(theta, r)
@@ -445,14 +487,20 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
                     theta, record = levenberg_marquardt(pred, again)[0], {**rec, "fallback": "sm after lm"}
         return theta, record
 
-    def _worst_case(self, r, e_base, theta_base, theta) -> float:
-        """The robust cost (``nls.TrialTrustRegion.robust_cost``) of moving from the base to ``theta``."""
-        J_pred = self._predicted_error_cost(r, e_base, theta_base, theta)
+    def _worst_case(self, r, e_base, theta_base, theta, response: bool) -> float:
+        """The robust cost (``nls.TrialTrustRegion.robust_cost``) of moving from the base to ``theta``, by the
+        step's predicted response if ``response``, else by the largest gain of SP_hat."""
         try:
             df = self._feedforward(theta, r) - self._feedforward(theta_base, r)
         except UnitCircleRootError:
             return np.inf
-        return self.trust.robust_cost(J_pred, float(np.sum(df * df)) / float(np.max(self.weight)))
+        energy = float(np.sum(df * df)) / float(np.max(self.weight))
+        return self._robust_cost(r, e_base, theta_base, theta, energy, response)[1]
+
+    def _stalled(self, r, e_base, theta_base, theta) -> bool:
+        """Whether the step from the base to theta predicts no gain beyond the noise tolerance."""
+        J_b = self._measured_cost(e_base)
+        return not J_b - self._predicted_error_cost(r, e_base, theta_base, theta) > self._tolerance(J_b, e_base.size)
 
     def _propose(self, r, e_base, theta_base, wdf):
         pred = self._prediction(r, e_base, theta_base, wdf)
@@ -465,16 +513,21 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
             # the linear least squares of the numerator), are polished on J and kept if their worst case
             # under the model error measured so far is lower than that of the step from the base
             starts = [("zero", np.zeros_like(theta_base))] if self.trust.mu <= self.trust.floor else []
-            if not self._searched:
-                self._searched = True
+            # at a stall (the step from a new base predicts no gain beyond the noise) only another basin can
+            # gain: the grid is searched again, and the starts are ranked by the worst case of their response
+            stalled = self.search_when_stalled and self._stalled(r, e_base, theta_base, theta) \
+                and not np.array_equal(theta_base, self._searched_at)
+            if not self._searched or stalled:
+                self._searched, self._searched_at = True, np.array(theta_base, dtype=float)
                 starts += [("grid", t) for _, t in grid_candidates(pred, points=4)[:4]]
-            best = self._worst_case(r, e_base, theta_base, theta)
+            response = self.response_bound and (stalled or not self.response_bound_at_stalls_only)
+            best = self._worst_case(r, e_base, theta_base, theta, response)
             for label, start in starts:
                 if label == "grid":
                     other, rec = levenberg_marquardt(pred, start)
                 else:
                     other, rec = self._solve_from(pred, start, theta_base)
-                worst = self._worst_case(r, e_base, theta_base, other)
+                worst = self._worst_case(r, e_base, theta_base, other, response)
                 if worst < best:  # the record keeps the Procedure-5 iterations of the step from the base
                     theta, record, best = other, {**record, **rec, "start": label}, worst
         return theta, record
