@@ -438,7 +438,7 @@ def cells_for(stages, noise_levels=NOISE_LEVELS, seeds=(0,), names=tuple(LEARNER
 
 def main(out: str = "results/robustness", quick: bool = False, resume: bool = False, backend: str = "loky",
          jobs: int = 2, progress: bool = True, stages: int | None = None,
-         names: tuple[str, ...] = tuple(LEARNERS)) -> str:
+         names: tuple[str, ...] = tuple(LEARNERS), oracle_cache: str | None = None) -> str:
     """Run the sweep (quick: 6 stages, full: 200; ``names``: the learners, keys of LEARNERS) and write
     summary.csv, worst.csv and robustness.png.
 
@@ -460,6 +460,9 @@ def main(out: str = "results/robustness", quick: bool = False, resume: bool = Fa
         Number of stages, overriding ``quick``.
     names : tuple of str
         The learners, keys of ``LEARNERS``.
+    oracle_cache : str, optional
+        A folder of oracle costs shared with earlier sweeps on the same stages and code (see
+        :func:`stage_oracle`); None computes every oracle in its cell.
 
     Returns
     -------
@@ -477,6 +480,9 @@ def main(out: str = "results/robustness", quick: bool = False, resume: bool = Fa
     folder = out_dir(out)
     n_stages = stages if stages is not None else (6 if quick else 200)
     cells = cells_for(range(n_stages), names=tuple(names))
+    if oracle_cache is not None:
+        for c in cells:
+            c["oracle_cache"] = str(oracle_cache)
     rows = run_sweep(cells, cell, folder / "cells", resume, backend, jobs, progress)
     refused = [r for r in rows if "error" in r]
     rows = flatten(rows)
@@ -752,8 +758,8 @@ def _cli(argv: list[str] | None = None) -> int:
     p.add_argument("--first-stage", type=int, default=0, help="(--model-based) first plant seed")
     p.add_argument("--trials", type=int, default=MODEL_BASED_TRIALS, help="(--model-based) trials incl. trial 0")
     p.add_argument("--out", default=None, help="output folder")
-    p.add_argument("--oracle-cache", default=None, help="(--model-based) folder of oracle costs shared between "
-                   "sweeps on the same stages and code")
+    p.add_argument("--oracle-cache", default=None, help="folder of oracle costs shared between sweeps on the "
+                   "same stages and code")
     p.add_argument("--jobs", type=int, default=2, help="cells run at once")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
     p.add_argument("--no-progress", action="store_true")
@@ -768,7 +774,7 @@ def _cli(argv: list[str] | None = None) -> int:
             if a.noise is not None:
                 raise ValueError("--noise is for --model-based; the full sweep runs every NOISE_LEVELS")
             text = main(a.out or "results/robustness", resume=a.resume, jobs=a.jobs, progress=not a.no_progress,
-                        stages=a.stages, names=tuple(a.learners or LEARNERS))
+                        stages=a.stages, names=tuple(a.learners or LEARNERS), oracle_cache=a.oracle_cache)
     except (ValueError, OSError) as exc:
         print(f"robustness: error: {exc}", file=sys.stderr)
         return 2

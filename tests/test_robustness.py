@@ -4,6 +4,7 @@ sweep (``ratff experiment robustness``, docs/robustness.md) shows for it, so a r
 from __future__ import annotations
 
 import functools
+import json
 
 import gymnasium as gym
 import numpy as np
@@ -273,3 +274,16 @@ def test_model_based_command_refuses_bad_arguments(capsys):
     assert "model-based learners" in capsys.readouterr().err
     assert R._cli(["--model-based", "--model-errors", "1.5"]) == 2
     assert "size must be a relative model error" in capsys.readouterr().err
+
+
+def test_full_sweep_reads_and_writes_the_oracle_cache(tmp_path, capsys):
+    """`--oracle-cache` also serves the full sweep: its cells read the oracles of earlier sweeps from the
+    folder and write the ones they compute there (the same value as computing it in the cell)."""
+    cache = tmp_path / "oracles"
+    assert R._cli(["--stages", "1", "--learners", "IV polynomial", "--jobs", "1", "--no-progress",
+                   "--out", str(tmp_path / "sweep"), "--oracle-cache", str(cache)]) == 0
+    assert "IV polynomial" in capsys.readouterr().out
+    stored = json.loads((cache / "polynomial-0.json").read_text())
+    assert stored["oracle"] == R.stage_oracle(0, "polynomial")
+    cells = [json.loads(line) for line in (tmp_path / "sweep" / "cells" / "results.jsonl").read_text().splitlines()]
+    assert {run["learners"]["IV polynomial"]["oracle"] for c in cells for run in c["runs"]} == {stored["oracle"]}
