@@ -121,11 +121,6 @@ class _TrialTrustRegionMixin:
         e_hat = self._predicted_error(r, e_base, theta_base, theta)
         return np.inf if e_hat is None else self._measured_cost(e_hat)
 
-    #: Rank the starts of an update (``_worst_case``) by the worst case of a relative error of their predicted
-    #: response instead of by the largest gain of SP_hat (see the BasisILC class doc).
-    response_bound = False
-    response_bound_at_stalls_only = False
-
     def _robust_cost(self, r, e_base, theta_base, theta, energy, response: bool) -> tuple[float, float]:
         """(J_pred, worst case) of the step from the base to theta, whose ||f - f_base||^2 / max(weight)
         is ``energy`` (``nls.TrialTrustRegion.robust_cost``: by the step's predicted response if
@@ -369,6 +364,8 @@ class BasisILC(_TrialTrustRegionMixin, Agent):
 
     name = "ILC"
     average_repeats = True
+    #: Rank the starts of an update (``_worst_case``) by the worst case of a relative error of their predicted
+    #: response instead of by the largest gain of SP_hat (see the class doc).
     response_bound = True
     #: Use ``response_bound`` only where the step from the base is stalled (elsewhere it let the default stage
     #: with a 5 % model end at 13.1 instead of 8.2 x the oracle).

@@ -663,10 +663,7 @@ def _kernel_sections(filt: ZpkFilter) -> np.ndarray | None:
 
 
 def _kernel_unit_states(filt: ZpkFilter) -> np.ndarray:
-    """``unit_step_states(filt.sos)``, C-contiguous, kept with the filter."""
+    """``unit_step_states(filt.sos)`` (C-contiguous float64 as built), kept with the filter."""
     if len(filt._sos) < 2:
         filt._sos.append(unit_step_states(filt.sos))
-    plan = filt._plan
-    if "unit" not in plan:
-        plan["unit"] = np.ascontiguousarray(filt._sos[1], dtype=float)
-    return plan["unit"]
+    return filt._sos[1]
