@@ -142,6 +142,7 @@ class FlexibleStageEnv(gym.Env):
                 raise ValueError("basis must be a ratff_gym.basis.Rational, Polynomial or FreeSignal, "
                                  f"got {type(basis).__name__}")
             self.basis = basis.bind(self.Ts).for_length(self.N)
+            self._n_params = int(self.basis.n_params)
             self.noise_std = float(noise_std)
             self._runner = TrialRunner(loop, self.basis, _check_weight(weight, self.N), self.noise_std,
                                        as_disturbance(disturbance), bool(stable_inversion))
@@ -297,7 +298,7 @@ class FlexibleStageEnv(gym.Env):
         ValueError
             For an action of the wrong shape or with non-finite entries.
         """
-        theta = self.basis.check_theta(action)
+        theta = action if _is_valid_vector(action, self._n_params) else self.basis.check_theta(action)
         try:
             e, y, cost, reward, info = self._runner.run(theta, self._task, self.np_random)
         except UnitCircleRootError as exc:
@@ -403,6 +404,14 @@ def _check_arguments(stage, noise_std, stable_inversion, Ts) -> None:
                          f"got {noise_std!r}")
     if not isinstance(stable_inversion, bool | np.bool_):
         raise ValueError(f"stable_inversion must be True or False, got {stable_inversion!r}")
+
+
+def _is_valid_vector(action, n: int) -> bool:
+    """True for a finite float64 numpy vector of n entries: what ``basis.check_theta`` accepts unchanged,
+    checked in ~1 us instead of its ~8 us (anything else goes through ``check_theta``, which converts it
+    or names what is wrong)."""
+    return (type(action) is np.ndarray and action.dtype == np.float64 and action.shape == (n,)
+            and bool(np.isfinite(action).all()))
 
 
 def _check_basis_range(basis, r: np.ndarray) -> None:

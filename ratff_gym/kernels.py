@@ -143,14 +143,135 @@ def _roots_xi(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return roots, degree, lead
 
 
-def _binv_sections(xi: np.ndarray, count: np.ndarray, lead: np.ndarray, tau: float, stable_inversion: bool,
-                   ext_cap: int, sections: np.ndarray, info: np.ndarray) -> tuple[int, int]:
-    """Sections of B(theta)^-1 for each row from the roots of B in xi, built straight from the paired
-    roots (plain Python on a handful of roots per row: no compile on the first trial).
+def _row_sections(roots: list, n: int, g_re: float, tau: float, stable_inversion: bool, ext_cap: int) -> tuple:
+    """B(theta)^-1 of one row from the roots of its B in xi, built straight from the paired roots (plain
+    Python on a handful of roots: nothing to compile for the first trial, and cheaper than numpy calls).
 
     Poles p = 1/(1 - tau xi) (a root counts as real when |imag| <= REAL_TOL max(1, |p|)); gain of B^-1 =
     1/(lead prod((1 - tau xi)/tau)). Complex pairs give one section each (in the order of their roots),
     real poles are sorted and paired (an odd one last, as a first-order section).
+
+    Parameters
+    ----------
+    roots : list of complex
+        Roots of B in xi (closed under conjugation); the first ``n`` are used.
+    n : int
+        Roots in use.
+    g_re : float
+        Leading coefficient of B.
+    tau : float
+        Time scale of the basis (s): xi = (1 - 1/z) / tau.
+    stable_inversion : bool
+        Whether anti-stable poles go to the anticausal part (else every pole is causal).
+    ext_cap : int
+        Most samples the backward continuation before the window may take.
+
+    Returns
+    -------
+    tuple
+        ``(status, bad_pole, gain, n_pre, n_post, n_ext, tail, unstable, causal, anti)``: the status 0
+        (fine), 1 (a pole at z = infinity), 2 (a pole on the unit circle) or 3 (a non-finite pole) and the
+        offending pole (complex, else 0); the gain of B^-1 times the anticausal gain prod(-a); n_pre and
+        n_post (samples for the anti-stable and stable tails to fall below ``INFO_EPS``); n_ext (the
+        backward continuation to ``EXTENSION_EPS``, at most ``ext_cap``) and the relative size of what it
+        leaves out; whether a pole is anti-stable; the sections [b0, b1, b2, a1, a2] of the causal part of
+        the stable poles (each [1, 0, 0, a1, a2]) and of the anticausal part of the anti-stable poles in
+        reversed time (a = 1/p, each a strictly causal rho/(1 - a rho) or rho^2/((1 - a rho)(1 - conj(a)
+        rho))), as lists of 5-tuples, at least one identity section [1, 0, 0, 0, 0] each.
+    """
+    g_im = 0.0
+    status = 0
+    bad = 0j
+    unstable = False
+    poles = []
+    n_real_c = n_real_a = n_cplx_c = n_cplx_a = 0
+    for root in roots[:n]:  # the poles, their gain product and the bad ones
+        w_re = 1.0 - tau * root.real
+        w_im = -tau * root.imag
+        w2 = w_re * w_re + w_im * w_im
+        if math.sqrt(w2) < 1e-12:
+            status = 1
+            continue
+        g_re, g_im = (g_re * w_re - g_im * w_im) / tau, (g_re * w_im + g_im * w_re) / tau
+        p_re = w_re / w2
+        p_im = -w_im / w2
+        mag = math.sqrt(p_re * p_re + p_im * p_im)
+        if not (math.isfinite(p_re) and math.isfinite(p_im)):
+            status = 3
+            bad = complex(p_re, p_im)
+            continue
+        poles.append((p_re, p_im))
+        if abs(mag - 1.0) < UNIT_CIRCLE_TOL and status == 0:
+            status = 2
+            bad = complex(p_re, p_im)
+        is_real = abs(p_im) <= REAL_TOL * (mag if mag > 1.0 else 1.0)
+        if mag > 1.0:
+            unstable = True
+        if stable_inversion and mag > 1.0:
+            n_real_a += is_real
+            n_cplx_a += not is_real and p_im > 0
+        else:
+            n_real_c += is_real
+            n_cplx_c += not is_real and p_im > 0
+    gain = 1.0 / g_re if n > 0 else 1.0
+    identity = (1.0, 0.0, 0.0, 0.0, 0.0)
+    causal = [identity] * max(1, n_cplx_c + (n_real_c + 1) // 2)
+    anti = [identity] * max(1, n_cplx_a + (n_real_a + 1) // 2)
+    if status != 0:
+        return status, bad, gain, 0, 0, 0, 0.0, unstable, causal, anti
+    real_c, real_a = [], []
+    nc = na = 0
+    rho_out = rho_in = rho_anti = 0.0  # largest 1/|p| anti-stable, |p| stable, 1/|p| anticausal
+    for p_re, p_im in poles:
+        mag2 = p_re * p_re + p_im * p_im
+        mag = math.sqrt(mag2)
+        is_real = abs(p_im) <= REAL_TOL * (mag if mag > 1.0 else 1.0)
+        if mag > 1.0 and 1.0 / mag > rho_out:
+            rho_out = 1.0 / mag
+        elif mag <= 1.0 and mag > rho_in:
+            rho_in = mag
+        if stable_inversion and mag > 1.0:
+            ar = p_re / mag2  # a = 1/p = conj(p)/|p|^2
+            ai = -p_im / mag2
+            rho_anti = max(rho_anti, 1.0 / mag)
+            if is_real:
+                real_a.append(ar)
+                gain *= -ar
+            elif ai < 0:  # p in the upper half plane
+                anti[na] = (0.0, 0.0, 1.0, -2.0 * ar, ar * ar + ai * ai)
+                gain *= ar * ar + ai * ai  # (-a)(-conj a) = |a|^2
+                na += 1
+        elif is_real:
+            real_c.append(p_re)
+        elif p_im > 0:
+            causal[nc] = (1.0, 0.0, 0.0, -2.0 * p_re, mag2)
+            nc += 1
+    real_c.sort()
+    real_a.sort()
+    for j in range(0, len(real_c) - 1, 2):
+        causal[nc] = (1.0, 0.0, 0.0, -(real_c[j] + real_c[j + 1]), real_c[j] * real_c[j + 1])
+        nc += 1
+    if len(real_c) % 2 == 1:
+        causal[nc] = (1.0, 0.0, 0.0, -real_c[-1], 0.0)
+    for j in range(0, len(real_a) - 1, 2):
+        anti[na] = (0.0, 0.0, 1.0, -(real_a[j] + real_a[j + 1]), real_a[j] * real_a[j + 1])
+        na += 1
+    if len(real_a) % 2 == 1:
+        anti[na] = (0.0, 1.0, 0.0, -real_a[-1], 0.0)
+    # samples for a geometric tail with ratio rho to fall below eps (as inversion.decay_samples)
+    n_pre = math.ceil(_LOG_INFO_EPS / math.log(rho_out)) if rho_out > 0 else 0
+    n_post = math.ceil(_LOG_INFO_EPS / math.log(rho_in)) if rho_in > 0 else 0
+    n_ext = min(math.ceil(_LOG_EXT_EPS / math.log(rho_anti)), ext_cap) if rho_anti > 0 else 0
+    tail = math.exp(n_ext * math.log(rho_anti)) if rho_anti > 0 else 0.0
+    return status, bad, gain, n_pre, n_post, n_ext, tail, unstable, causal, anti
+
+
+_LOG_INFO_EPS, _LOG_EXT_EPS = math.log(INFO_EPS), math.log(EXTENSION_EPS)
+
+
+def _binv_sections(xi: np.ndarray, count: np.ndarray, lead: np.ndarray, tau: float, stable_inversion: bool,
+                   ext_cap: int, sections: np.ndarray, info: np.ndarray) -> tuple[int, int]:
+    """Sections of B(theta)^-1 for each row from the roots of B in xi (:func:`_row_sections` per row).
 
     Parameters
     ----------
@@ -168,15 +289,11 @@ def _binv_sections(xi: np.ndarray, count: np.ndarray, lead: np.ndarray, tau: flo
         Most samples the backward continuation before the window may take.
     sections : numpy.ndarray
         Output, (2, rows, M, 5), filled with identity sections [1, 0, 0, 0, 0] by the caller: [0] the
-        causal sections of the stable poles, each [1, 0, 0, a1, a2]; [1] the anticausal sections of the
-        anti-stable poles in reversed time, a = 1/p, each a strictly causal rho/(1 - a rho) or
-        rho^2/((1 - a rho)(1 - conj(a) rho)). M >= (max(count) + 1) // 2 and >= 1.
+        causal, [1] the anticausal sections of each row (:func:`_row_sections`); M >= (max(count) + 1) // 2
+        and >= 1.
     info : numpy.ndarray
-        Output, (9, rows), zeros from the caller: the gain of B^-1 times the anticausal gain prod(-a);
-        n_pre and n_post (samples for the anti-stable and stable tails to fall below ``INFO_EPS``); n_ext
-        (the backward continuation to ``EXTENSION_EPS``, at most ``ext_cap``) and the relative size of
-        what it leaves out; 1.0 for an anti-stable pole; the status 0 (fine), 1 (a pole at z = infinity),
-        2 (a pole on the unit circle) or 3 (a non-finite pole) and the offending pole (re, im).
+        Output, (9, rows), zeros from the caller: the gain, n_pre, n_post, n_ext, tail, 1.0 for an
+        anti-stable pole, the status and the offending pole (re, im) of :func:`_row_sections`.
 
     Returns
     -------
@@ -184,93 +301,14 @@ def _binv_sections(xi: np.ndarray, count: np.ndarray, lead: np.ndarray, tau: flo
         The most causal and anticausal sections any row needs (at least 1).
     """
     mc = ma = 1
-    log_info_eps, log_ext_eps = math.log(INFO_EPS), math.log(EXTENSION_EPS)
     for i, (roots, n, g_re) in enumerate(zip(xi.tolist(), count.tolist(), lead.tolist(), strict=True)):
-        g_im = 0.0
-        status = 0
-        poles = []
-        n_real_c = n_real_a = n_cplx_c = n_cplx_a = 0
-        for root in roots[:n]:  # the poles, their gain product and the bad ones
-            w_re = 1.0 - tau * root.real
-            w_im = -tau * root.imag
-            w2 = w_re * w_re + w_im * w_im
-            if math.sqrt(w2) < 1e-12:
-                status = 1
-                continue
-            g_re, g_im = (g_re * w_re - g_im * w_im) / tau, (g_re * w_im + g_im * w_re) / tau
-            p_re = w_re / w2
-            p_im = -w_im / w2
-            mag = math.sqrt(p_re * p_re + p_im * p_im)
-            if not (math.isfinite(p_re) and math.isfinite(p_im)):
-                status = 3
-                info[7, i], info[8, i] = p_re, p_im
-                continue
-            poles.append((p_re, p_im))
-            if abs(mag - 1.0) < UNIT_CIRCLE_TOL and status == 0:
-                status = 2
-                info[7, i], info[8, i] = p_re, p_im
-            is_real = abs(p_im) <= REAL_TOL * (mag if mag > 1.0 else 1.0)
-            if mag > 1.0:
-                info[5, i] = 1.0
-            if stable_inversion and mag > 1.0:
-                n_real_a += is_real
-                n_cplx_a += not is_real and p_im > 0
-            else:
-                n_real_c += is_real
-                n_cplx_c += not is_real and p_im > 0
-        info[6, i] = status
-        gain = 1.0 / g_re if n > 0 else 1.0
-        mc = max(mc, n_cplx_c + (n_real_c + 1) // 2)
-        ma = max(ma, n_cplx_a + (n_real_a + 1) // 2)
-        info[0, i] = gain
-        if status != 0:
-            continue
-        real_c, real_a = [], []
-        nc = na = 0
-        rho_out = rho_in = rho_anti = 0.0  # largest 1/|p| anti-stable, |p| stable, 1/|p| anticausal
-        for p_re, p_im in poles:
-            mag2 = p_re * p_re + p_im * p_im
-            mag = math.sqrt(mag2)
-            is_real = abs(p_im) <= REAL_TOL * (mag if mag > 1.0 else 1.0)
-            if mag > 1.0 and 1.0 / mag > rho_out:
-                rho_out = 1.0 / mag
-            elif mag <= 1.0 and mag > rho_in:
-                rho_in = mag
-            if stable_inversion and mag > 1.0:
-                ar = p_re / mag2  # a = 1/p = conj(p)/|p|^2
-                ai = -p_im / mag2
-                rho_anti = max(rho_anti, 1.0 / mag)
-                if is_real:
-                    real_a.append(ar)
-                    gain *= -ar
-                elif ai < 0:  # p in the upper half plane
-                    sections[1, i, na, :] = (0.0, 0.0, 1.0, -2.0 * ar, ar * ar + ai * ai)
-                    gain *= ar * ar + ai * ai  # (-a)(-conj a) = |a|^2
-                    na += 1
-            elif is_real:
-                real_c.append(p_re)
-            elif p_im > 0:
-                sections[0, i, nc, 3:] = (-2.0 * p_re, mag2)
-                nc += 1
-        real_c.sort()
-        real_a.sort()
-        for j in range(0, len(real_c) - 1, 2):
-            sections[0, i, nc, 3:] = (-(real_c[j] + real_c[j + 1]), real_c[j] * real_c[j + 1])
-            nc += 1
-        if len(real_c) % 2 == 1:
-            sections[0, i, nc, 3] = -real_c[-1]
-        for j in range(0, len(real_a) - 1, 2):
-            sections[1, i, na, :] = (0.0, 0.0, 1.0, -(real_a[j] + real_a[j + 1]), real_a[j] * real_a[j + 1])
-            na += 1
-        if len(real_a) % 2 == 1:
-            sections[1, i, na, :] = (0.0, 1.0, 0.0, -real_a[-1], 0.0)
-        info[0, i] = gain
-        # samples for a geometric tail with ratio rho to fall below eps (as inversion.decay_samples)
-        info[1, i] = math.ceil(log_info_eps / math.log(rho_out)) if rho_out > 0 else 0.0
-        info[2, i] = math.ceil(log_info_eps / math.log(rho_in)) if rho_in > 0 else 0.0
-        n_ext = min(math.ceil(log_ext_eps / math.log(rho_anti)), ext_cap) if rho_anti > 0 else 0
-        info[3, i] = n_ext
-        info[4, i] = math.exp(n_ext * math.log(rho_anti)) if rho_anti > 0 else 0.0
+        status, bad, gain, n_pre, n_post, n_ext, tail, unstable, causal, anti = _row_sections(
+            roots, n, g_re, tau, stable_inversion, ext_cap)
+        mc, ma = max(mc, len(causal)), max(ma, len(anti))
+        info[:, i] = (gain, n_pre, n_post, n_ext, tail, 1.0 if unstable else 0.0, status, bad.real, bad.imag)
+        if status == 0:
+            sections[0, i, : len(causal)] = causal
+            sections[1, i, : len(anti)] = anti
     return mc, ma
 
 
@@ -312,17 +350,7 @@ def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: i
     status = info[6]
     if status.any():
         row = int(np.flatnonzero(status)[0])
-        code = int(status[row])
-        p = complex(info[7, row], info[8, row])
-        if code == 1:
-            raise ValueError("B(theta) has a root at xi = 1/tau (a pole at z = infinity): C_ff would be "
-                             "improper; change theta_B")
-        if code == 3:
-            raise ValueError(f"poles must be finite, got {p}")
-        raise UnitCircleRootError(
-            f"pole at z = {p:.12g} (|z| = {abs(p):.12g}) lies on the unit circle; such a filter "
-            f"has no bounded inverse (stable inversion needs | |z| - 1 | > {UNIT_CIRCLE_TOL:g}); "
-            "regularise or change the parameters")
+        _raise_bad_pole(int(status[row]), complex(info[7, row], info[8, row]))
     whole = info.astype(np.int64)
     causal, anti = sections[0, :, :mc], sections[1, :, :ma]
     if not causal.flags.c_contiguous:
@@ -333,6 +361,188 @@ def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: i
 
 
 _NONE_3D = np.zeros((1, 1, 1))
+
+
+def _row_roots_xi(basis, theta_b: list) -> tuple[list, int, float]:
+    """Roots in xi of one row's B (as :func:`_roots_xi` finds them: numpy.roots' companion matrix, the
+    same LAPACK call, the same drop rule), with their count and B's leading coefficient, in plain Python."""
+    key = (basis.denominator, basis.time_scale)
+    if key not in _POWERS:
+        _denominator_coefficients(basis, np.zeros((1, len(basis.denominator))))
+    q, nyquist_gain, width = _POWERS[key]
+    coeffs = [0.0] * width
+    coeffs[0] = 1.0
+    for power, gain, value in zip(q.tolist(), nyquist_gain.tolist(), theta_b, strict=True):
+        coeffs[power] = 0.0 if abs(value) * gain < 1e-9 else value
+    degree = width - 1
+    while degree > 0 and coeffs[degree] == 0.0:
+        degree -= 1
+    lead = coeffs[degree]
+    if degree == 0:
+        return [], 0, lead
+    comp = _COMPANIONS.get(degree)
+    if comp is None:
+        comp = _COMPANIONS[degree] = np.eye(degree, k=-1)
+    comp = comp.copy()
+    comp[0] = [-coeffs[degree - 1 - j] / lead for j in range(degree)]
+    return _eigvals(comp).tolist(), degree, lead
+
+
+def row_inverse_denominator(basis, theta: np.ndarray, stable_inversion: bool, N: int) -> tuple:
+    """B(theta)^-1 of one parameter vector of a rational basis, as :func:`_row_sections` gives it (the
+    same numbers as row 0 of :func:`inverse_denominators`, without its batch arrays). Raises as
+    :func:`inverse_denominators` does.
+
+    Parameters
+    ----------
+    basis : Rational
+        A bound rational basis.
+    theta : numpy.ndarray
+        Parameters, shape (n_params,).
+    stable_inversion : bool
+        Whether anti-stable poles are applied backward in time (two-sided) or forward.
+    N : int
+        Trial length (samples), which caps the backward continuation.
+
+    Returns
+    -------
+    tuple
+        ``_row_sections``' tuple (status 0).
+
+    Raises
+    ------
+    UnitCircleRootError
+        If a pole lies on the unit circle.
+    ValueError
+        If a pole lies at z = infinity or is not finite.
+    """
+    roots, count, lead = _row_roots_xi(basis, theta[basis.n_a:].tolist())
+    row = _row_sections(roots, count, lead, float(basis.time_scale), bool(stable_inversion), max_extension(N))
+    if row[0] != 0:
+        _raise_bad_pole(row[0], row[1])
+    return row
+
+
+def _raise_bad_pole(code: int, p: complex) -> None:
+    """The error of a status of :func:`_row_sections` (1: pole at infinity, 3: not finite, 2: unit circle)."""
+    if code == 1:
+        raise ValueError("B(theta) has a root at xi = 1/tau (a pole at z = infinity): C_ff would be "
+                         "improper; change theta_B")
+    if code == 3:
+        raise ValueError(f"poles must be finite, got {p}")
+    raise UnitCircleRootError(
+        f"pole at z = {p:.12g} (|z| = {abs(p):.12g}) lies on the unit circle; such a filter "
+        f"has no bounded inverse (stable inversion needs | |z| - 1 | > {UNIT_CIRCLE_TOL:g}); "
+        "regularise or change the parameters")
+
+
+class RowTrial:
+    """One trial (a single row) through the register kernel, with every argument that depends only on
+    the task, the loop, the weight and the noise level packed once: per trial only theta, B(theta)^-1,
+    the noise draw and the outputs change. For the single env, whose trials are otherwise dominated by
+    Python set-up at N ~ 1e4; :func:`run_trials` is the general path (blocks of rows, any filter size),
+    and both give the same numbers (the same kernel on the same inputs).
+
+    Parameters
+    ----------
+    mode : int
+        ``MODE_FREE``, ``MODE_LINEAR`` or ``MODE_RATIONAL``.
+    r, Sr : numpy.ndarray
+        Reference and feedback-only error (m) of one task, shape (N,).
+    psi, sp_psi : numpy.ndarray or None
+        The task's regressors Psi r (N, n) (numerator only in the rational mode) and SP Psi r (linear mode).
+    S, SP : LoopSections
+        Sensitivity and process sensitivity; at most 6 sections each (:meth:`fits`).
+    weight : numpy.ndarray
+        Cost weight, contiguous float64 of one or N entries.
+    noise_std : float
+        Standard deviation of the measurement noise (m).
+    """
+
+    def __init__(self, mode: int, r: np.ndarray, Sr: np.ndarray, psi: np.ndarray | None, sp_psi: np.ndarray | None,
+                 S: LoopSections, SP: LoopSections, weight: np.ndarray, noise_std: float):
+        k = kernel_module()
+        self.mode = mode
+        self.N = N = r.shape[-1]
+        self.kernel, width = k.fast_kernel(mode, S.sections.shape[0], SP.sections.shape[0])
+        self.counts = np.array([S.sections.shape[0], SP.sections.shape[0], 1, 1, S.delay, SP.delay],
+                               dtype=np.int64)
+        ident = np.zeros((1, 1, 5))
+        ident[..., 0] = 1.0
+        self.causal, self.anti = k.padded(ident, width), k.padded(ident, width)
+        self.gain, self.n_ext = np.ones(1), np.zeros(1, dtype=np.int64)
+        self.noise = np.empty((1, N if noise_std > 0 else 0))
+        self.noise_std = float(noise_std)
+        self.ext = np.empty(2 * k.FAST_LOOP_SECTIONS)
+        self.cost, self.peak, self.finite = np.empty(1), np.empty(1), np.empty(1, dtype=np.bool_)
+        self.task = (_NONE_3D if psi is None else _as_rows(psi, N, (psi.shape[-1],)),
+                     _NONE_3D if sp_psi is None else _as_rows(sp_psi, N, (sp_psi.shape[-1],)),
+                     _as_rows(r, N), _as_rows(Sr, N))
+        self.loop = (S.padded(width), SP.padded(width), self.counts, weight)
+        self.width = width
+
+    @staticmethod
+    def fits(S: LoopSections, SP: LoopSections) -> bool:
+        """True when the register kernels hold the loop (at most 6 sections of S and of SP).
+
+        Parameters
+        ----------
+        S, SP : LoopSections
+            Sensitivity and process sensitivity.
+
+        Returns
+        -------
+        bool
+        """
+        return kernel_module().fits_fast(S.sections, SP.sections, np.empty((1, 2, 5)), np.empty((1, 2, 5)))
+
+    def set_inverse_denominator(self, causal: list, anti: list, gain: float, n_ext: int) -> None:
+        """Load B(theta)^-1 of this trial (sections of :func:`_row_sections`: at most 2 per part).
+
+        Parameters
+        ----------
+        causal, anti : list of tuple
+            Sections [b0, b1, b2, a1, a2] of the causal and of the anticausal part.
+        gain : float
+            Gain of B^-1 times the anticausal gain.
+        n_ext : int
+            Samples of the backward continuation before the window.
+        """
+        width = self.width
+        flat_c = [c for section in causal for c in section]
+        flat_a = [c for section in anti for c in section]
+        self.causal[0, : len(flat_c)] = flat_c
+        self.causal[0, len(flat_c):] = 0.0
+        self.anti[0, : len(flat_a)] = flat_a
+        self.anti[0, len(flat_a):] = 0.0
+        counts = self.counts
+        counts[2], counts[3] = len(causal), len(anti)
+        self.gain[0], self.n_ext[0] = gain, n_ext
+        if self.ext.shape[0] < n_ext:
+            self.ext = np.empty(max(n_ext, 2 * width // 5))
+
+    def run(self, theta: np.ndarray, E: np.ndarray, Y: np.ndarray, F: np.ndarray) -> tuple[float, float, bool]:
+        """The trial with kernel parameters ``theta`` (1, n) (theta_A in the rational mode) and the noise
+        already drawn into ``self.noise``; fills E, Y, F (1, N).
+
+        Parameters
+        ----------
+        theta : numpy.ndarray
+            Kernel parameters, C-contiguous float64 of shape (1, n).
+        E, Y, F : numpy.ndarray
+            Outputs: e (m), y (m) and f (N), C-contiguous float64 of shape (1, N).
+
+        Returns
+        -------
+        tuple
+            The cost (m^2 times the weight's unit), max|e| (m) and whether f is finite.
+        """
+        self.kernel(*self.task, theta, self.causal, self.anti, self.gain, self.n_ext, *self.loop, self.noise,
+                    self.noise_std, _NO_DIST, E, Y, F, self.cost, self.peak, self.finite, self.ext)
+        return float(self.cost[0]), float(self.peak[0]), bool(self.finite[0])
+
+
+_NO_DIST = np.empty((1, 0))
 
 
 def _as_rows(a: np.ndarray, N: int, tail: tuple[int, ...] = ()) -> np.ndarray:

@@ -202,8 +202,57 @@ class TrialRunner:
         """
         if not kernels.enabled():
             return self.run_reference(theta, task, rng)
-        thetas = np.asarray(theta, dtype=float)[None, :]
-        return self._finish_single(*self._kernel_trials(thetas, task, [rng], None), thetas, task)
+        plan = self._row_trial(task)
+        if plan is None:
+            thetas = np.asarray(theta, dtype=float)[None, :]
+            E, Y, F, cost, peak, f_finite, binv = self._kernel_trials(thetas, task, [rng], None)
+            if binv is None:
+                stable = (False, 0, 0, 0.0)
+            else:
+                stable = (bool(binv.needs_stable_inversion[0]), int(binv.n_pre[0]), int(binv.n_post[0]),
+                          float(binv.tail[0]))
+            return self._finish_single(E[0], Y[0], F[0], float(cost[0]), float(peak[0]), bool(f_finite[0]), stable,
+                                       thetas[0].copy(), task)
+        theta = np.array(theta, dtype=float)
+        stable = (False, 0, 0, 0.0)
+        if plan.mode == kernels.MODE_RATIONAL:
+            _, _, gain, n_pre, n_post, n_ext, tail, unstable, causal, anti = kernels.row_inverse_denominator(
+                self.basis, theta, self.stable_inversion, plan.N)
+            plan.set_inverse_denominator(causal, anti, gain, n_ext)
+            stable = (unstable, n_pre, n_post, tail)
+            kernel_theta = theta[None, : self.basis.n_a]
+        else:
+            kernel_theta = theta[None, :]
+        if self.noise_std > 0:
+            rng.standard_normal(plan.N, out=plan.noise[0])
+        N = plan.N
+        E, Y, F = np.empty((1, N)), np.empty((1, N)), np.empty((1, N))
+        cost, peak, f_finite = plan.run(kernel_theta, E, Y, F)
+        return self._finish_single(E[0], Y[0], F[0], cost, peak, f_finite, stable, theta, task)
+
+    def _row_trial(self, task: Task) -> kernels.RowTrial | None:
+        """The packed single-row kernel call of ``task`` (made on its first trial), or None where the
+        general path runs (a disturbance, a batched task, a loop or B^-1 beyond the register kernels)."""
+        plan = self.__dict__.get("_row_plan")
+        if plan is not None and plan.source is task:
+            return plan
+        S, SP = self._loop_sections()
+        if self.disturbance is not None or task.r.ndim != 1 or not kernels.RowTrial.fits(S, SP):
+            return None
+        if isinstance(self.basis, FreeSignal):
+            mode, psi, sp_psi = kernels.MODE_FREE, None, None
+        elif self.basis.is_rational:
+            if max(self.basis.denominator) > 2 * kernels.kernel_module().FAST_BINV_SECTIONS:
+                return None  # more than 2 sections per part of B^-1
+            mode, psi, sp_psi = kernels.MODE_RATIONAL, task.Psi_r, None
+        else:
+            mode, psi, sp_psi = kernels.MODE_LINEAR, task.Psi_r, task.SP_Psi_r
+        if self.__dict__.get("_weight_row") is None:
+            self.__dict__["_weight_row"] = np.ascontiguousarray(np.atleast_1d(np.asarray(self.weight, float)))
+        plan = kernels.RowTrial(mode, task.r, task.Sr, psi, sp_psi, S, SP, self._weight_row, self.noise_std)
+        plan.source = task  # the plan holds views of this task's arrays
+        self.__dict__["_row_plan"] = plan
+        return plan
 
     def _loop_sections(self) -> tuple[kernels.LoopSections, kernels.LoopSections]:
         cached = self.__dict__.get("_sections")
@@ -303,14 +352,15 @@ class TrialRunner:
     def __getstate__(self):
         state = self.__dict__.copy()
         state.pop("_buffers", None)  # scratch, rebuilt on the next trial
+        state.pop("_row_plan", None)  # holds a compiled kernel: rebuilt on the next trial
         return state
 
-    def _finish_single(self, E, Y, F, cost, peak, f_finite, binv, thetas, task):
-        """Row 0 as the single env's (e, y, cost, reward, info), with Python scalars (the same values as
-        ``run_batch(...).single()``, without the batch's array bookkeeping)."""
-        c, feedback_cost = float(cost[0]), float(task.feedback_cost)
-        diverged = not (math.isfinite(c) and bool(f_finite[0]) and float(peak[0]) <= DIVERGED_VALUE)
-        e, y, f = E[0], Y[0], F[0]
+    def _finish_single(self, e, y, f, c, peak, f_finite, stable, theta, task):
+        """One trial as the single env's (e, y, cost, reward, info), with Python scalars (the same values
+        as ``run_batch(...).single()``, without the batch's array bookkeeping). ``stable``: (needs stable
+        inversion, n_pre, n_post, inversion tail) of B^-1."""
+        feedback_cost = float(task.feedback_cost)
+        diverged = not (math.isfinite(c) and f_finite and peak <= DIVERGED_VALUE)
         if diverged:
             e[:] = np.clip(np.nan_to_num(e, nan=DIVERGED_VALUE), -DIVERGED_VALUE, DIVERGED_VALUE)
             f[:] = np.clip(np.nan_to_num(f, nan=DIVERGED_VALUE), -DIVERGED_VALUE, DIVERGED_VALUE)
@@ -318,18 +368,16 @@ class TrialRunner:
             c, reward = math.inf, -DIVERGED_VALUE
         else:
             reward = max(-c / feedback_cost, -DIVERGED_VALUE)
-        start, end = (int(x) for x in task.window)
+        start, end = task.window.tolist()
         si = bool(self.stable_inversion)
-        if binv is None:
-            needs, n_pre, n_post, tail = False, 0, 0, 0.0
-        else:
-            needs, n_post = bool(binv.needs_stable_inversion[0]), int(binv.n_post[0])
-            n_pre, tail = (int(binv.n_pre[0]), float(binv.tail[0])) if si else (0, 0.0)
+        needs, n_pre, n_post, tail = stable
+        if not si:
+            n_pre, tail = 0, 0.0
         info = {
             "needs_stable_inversion": needs, "stable_inversion_used": needs and si, "n_pre_needed": n_pre,
             "n_post_needed": n_post, "n_pre_available": start, "n_post_available": e.size - 1 - end,
             "preactuation_truncated": n_pre > start, "inversion_tail": tail, "cost": c,
-            "normalized_cost": c / feedback_cost, "feedback_cost": feedback_cost, "f": f, "theta": thetas[0].copy(),
+            "normalized_cost": c / feedback_cost, "feedback_cost": feedback_cost, "f": f, "theta": theta,
             "diverged": diverged,
         }
         return e, y, c, float(reward), info
