@@ -203,6 +203,61 @@ def test_batch_rows_equal_single_trials():
         assert batch.info["n_pre_needed"][i] == info["n_pre_needed"]
 
 
+@pytest.mark.parametrize("stable_inversion", [True, False])
+def test_the_single_env_path_equals_the_batch_path_on_random_stages(stable_inversion):
+    """The single env's packed kernel call (B^-1 of one row in plain Python, arguments packed once per
+    task) and the batch path (run_batch, row 0) give the same trial bit for bit: e, y, f and every info
+    entry, on random stages, with B of full and of lower degree (terms dropped), and B = 1."""
+    rng = np.random.default_rng(11)
+    for seed in range(4):
+        env = FlexibleStageEnv(stage="random", plant_seed=seed, noise_std=1e-8, stable_inversion=stable_inversion)
+        env.reset(seed=seed)
+        runner, task = env._runner, env._task
+        n_a = env.basis.n_a
+        mass = env.stage_info["mass_kg"]
+        for j, poles in enumerate(POLE_SETS.values()):
+            theta = _rational_theta(mass, env.Ts, poles)
+            theta[:n_a] *= 1 + 0.1 * rng.standard_normal(n_a)
+            if j == 3:
+                theta[-1] = 0.0  # B of lower degree
+            if j == 4:
+                theta[n_a:] = 0.0  # B = 1
+            single = runner.run(theta, task, np.random.default_rng(j))
+            batch = runner.run_batch(theta[None], task, [np.random.default_rng(j)]).single()
+            for a, b in zip(single[:2], batch[:2], strict=True):
+                np.testing.assert_array_equal(a, b)
+            assert single[2:4] == batch[2:4]
+            assert set(single[4]) == set(batch[4]) == set(INFO_KEYS)
+            for key in INFO_KEYS:
+                a, b = single[4][key], batch[4][key]
+                if isinstance(a, np.ndarray):
+                    np.testing.assert_array_equal(a, b)
+                else:
+                    assert a == b and type(a) is type(b), key
+            if j < 3:
+                binv = kernels.inverse_denominators(env.basis, theta[None], stable_inversion, env.N)
+                row = kernels.row_inverse_denominator(env.basis, theta, stable_inversion, env.N)
+                assert row[2] == binv.gain[0] and row[5] == binv.n_ext[0] and row[6] == binv.tail[0]
+                np.testing.assert_array_equal(np.array(row[8]), binv.causal[0, : len(row[8])])
+                np.testing.assert_array_equal(np.array(row[9]), binv.anti[0, : len(row[9])])
+
+
+def test_the_single_env_path_refuses_bad_poles_as_the_batch_path_does():
+    env = FlexibleStageEnv()
+    env.reset(seed=0)
+    runner, task = env._runner, env._task
+    on_circle = _rational_theta(plants.WAFER.mass, env.Ts, [1.0 + 1e-12, 0.5, 0.2])
+    at_infinity = np.array([0.0, plants.WAFER.mass, 0.0, 0.0, -env.Ts, 0.0, 0.0])  # B = 1 - tau xi
+    for theta, error in ((on_circle, UnitCircleRootError), (at_infinity, ValueError)):
+        messages = []
+        for run in (lambda th: runner.run(th, task, np.random.default_rng(0)),
+                    lambda th: runner.run_batch(th[None], task, [np.random.default_rng(0)])):
+            with pytest.raises(error) as exc:
+                run(theta)
+            messages.append(str(exc.value))
+        assert messages[0] == messages[1]
+
+
 def test_generated_kernel_is_in_sync_with_its_generator():
     """The register kernels in ratff_gym/_trial_kernel.py are what tools/gen_trial_kernel.py generates."""
     import importlib.util
