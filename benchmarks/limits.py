@@ -2,15 +2,29 @@
 
 Ratios against "today's code" compare this tree with another version of the project (``--reference
 PATH``: a worktree of an older commit, e.g. ``git worktree add /tmp/ratff-ref e69e9ad``). Both are timed
-in fresh processes by ``benchmarks/limits_worker.py``, alternately, ``rounds`` times; medians are
-taken per side. Without a reference tree the issue's own figures (measured on e69e9ad) are quoted
-beside the new ones and the ratio is against them.
+in fresh processes by ``benchmarks/limits_worker.py``, alternately (ours, reference, ours, ...),
+``rounds`` times (``trial_rounds`` for the trial case); medians are taken per side over every timed
+call, and the note of a trial row gives the spread of the per-round ratios. Both sides time the same
+thing: ``env.step`` of ``FlexibleStageEnv`` with a fresh theta per call, after the same untimed warm-up
+calls. Without a reference tree the issue's own figures (measured on e69e9ad) are quoted beside the new
+ones and the ratio is against them.
 
 Cases: one rational trial (fresh theta, noise on) at N = 1e4 and 1e5; a noise-free trial against
 ``control.forced_response`` like for like (same theta, same samples); the vector env at batch 256 against
-sequential steps (N = 2433 and 1e5) and its peak memory (tracemalloc) in (batch, N) float64 arrays; a
-trial at N = 1e5 beside two busy BLAS processes against the same trial without them; ``import
-ratff_gym`` beyond its dependencies; the first trial of a process with a cold and a warm JIT cache.
+sequential steps (N = 2433 and 1e5) and its peak memory (tracemalloc) in (batch, N) float64 arrays;
+trials at N = 1e5 under load; ``import ratff_gym`` beyond its dependencies; the first trial of a process
+with a cold and a warm JIT cache.
+
+Under load, wall time is shared: on C cores, k busy processes beside the trial make k + 1 runnable
+processes, and with k + 1 > C each gets at most C / (k + 1) of a core, so beside two busy processes on
+two cores a trial (or anything else) takes at least 1.5x its idle wall time from fair sharing alone,
+and other users of a shared machine add to that. The load test therefore measures (see
+:meth:`Limits.under_load`): the one-process-per-core case (C - 1 busy processes: the cores are not
+oversubscribed; goal 1.5x in wall time); beside two busy processes, the trial's wall slow-down divided
+by that of a single-threaded control computation of the same CPU time run the same way (what any
+CPU-bound process gets; goal 1.5x); the CPU-time slow-down beside two busy processes (the trial's own
+cost; goal 1.5x); default BLAS threads against one; and the raw wall slow-down beside two busy
+processes as measured.
 """
 
 from __future__ import annotations
@@ -55,6 +69,9 @@ class LimitsConfig:
     """What to run (``reference``: path of the tree to compare with, or None)."""
 
     trial_sizes: tuple[int, ...] = (10_000, 100_000)
+    #: timed env.step calls per process for each trial size (distinct thetas) and rounds of the trial case
+    trial_repeats: tuple[int, ...] = (60, 20)
+    trial_rounds: int = 5
     vector_n: int = 2433
     big_n: int | None = 100_000
     batch: int = 256
@@ -62,18 +79,28 @@ class LimitsConfig:
     repeats: int = 9
     forced_sizes: tuple[int, ...] = (10_000, 100_000)
     load_test: bool = True
+    #: timed trials (and control calls) per process in the load test
+    load_repeats: int = 15
     cold_jit: bool = True
     reference: Path | None = None
     seed: int = 0
 
 
 FULL_LIMITS = LimitsConfig()
-QUICK_LIMITS = LimitsConfig(trial_sizes=(2433,), big_n=None, batch=8, rounds=1, repeats=2, forced_sizes=(2433,),
-                            load_test=False, cold_jit=False)
+QUICK_LIMITS = LimitsConfig(trial_sizes=(2433,), trial_repeats=(4,), trial_rounds=1, big_n=None, batch=8, rounds=1,
+                            repeats=2, forced_sizes=(2433,), load_test=False, cold_jit=False)
 
 
 def _median(values) -> float:
     return float(np.median(np.asarray(values, dtype=float)))
+
+
+def _cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS tells it, else the CPU count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
 
 
 def run_worker(tree: Path, tasks: list[dict], extra_env: dict | None = None) -> list[dict]:
@@ -135,6 +162,30 @@ class BusyProcesses:
         self.procs = []
 
 
+@dataclass
+class _Timings:
+    """What ``Limits.compare`` measured for a list of tasks under one condition, over several calls:
+    wall times per task (ours, reference), CPU times per side and task, and the worker's extras per side."""
+
+    ours: list
+    ref: list
+    cpu: tuple
+    extras: tuple
+
+    @classmethod
+    def empty(cls, n: int) -> _Timings:
+        return cls([[] for _ in range(n)], [[] for _ in range(n)], ([[] for _ in range(n)], [[] for _ in range(n)]),
+                   ([{} for _ in range(n)], [{} for _ in range(n)]))
+
+    def add(self, ours: list, ref: list, cpu: tuple, extras: tuple) -> None:
+        for i in range(len(ours)):
+            self.ours[i].extend(ours[i])
+            self.ref[i].extend(ref[i])
+            for side in (0, 1):
+                self.cpu[side][i].extend(cpu[side][i])
+                self.extras[side][i].update(extras[side][i])
+
+
 def _row(**values) -> dict:
     row = dict.fromkeys(COLUMNS)
     row.update(values)
@@ -189,10 +240,12 @@ class Limits:
         """
         return self.problem(N).thetas(kind, count, self.rng).tolist()
 
-    def compare(self, tasks: list[dict], extra_env: dict | None = None, busy: bool = False) -> tuple[list, list]:
+    def compare(self, tasks: list[dict], extra_env: dict | None = None, busy: bool | int = False,
+                rounds: int | None = None) -> tuple[list, list]:
         """Per task: (our times, reference times), alternating the two trees ``rounds`` times.
 
-        Also sets ``cpu`` (process CPU times per task, s) and ``extras`` (thread count, numba pool) per side.
+        Also sets ``cpu`` (process CPU times per task, s), ``extras`` (thread count, numba pool) per side and
+        ``per_round`` (the median wall time of each round, per side and task).
 
         Parameters
         ----------
@@ -200,8 +253,10 @@ class Limits:
             Tasks of ``benchmarks/limits_worker.py``.
         extra_env : dict or None
             Environment variables added for the worker processes.
-        busy : bool
-            Run every worker beside two busy BLAS processes.
+        busy : bool or int
+            Run every worker beside that many busy BLAS processes (True: two).
+        rounds : int or None
+            Rounds per tree (default ``config.rounds``).
 
         Returns
         -------
@@ -213,16 +268,20 @@ class Limits:
         ref = [[] for _ in tasks]
         self.cpu = ([[] for _ in tasks], [[] for _ in tasks])
         self.extras = ([{} for _ in tasks], [{} for _ in tasks])
+        self.per_round = ([[] for _ in tasks], [[] for _ in tasks])
         trees = [(HERE, ours, 0)] + ([(self.config.reference, ref, 1)] if self.config.reference else [])
-        for _ in range(self.config.rounds):
+        count = 2 if busy is True else int(busy)
+        for _ in range(self.config.rounds if rounds is None else rounds):
             for tree, sink, side in trees:
-                if busy:
-                    with BusyProcesses(2):
+                if count:
+                    with BusyProcesses(count):
                         results = run_worker(tree, tasks, extra_env)
                 else:
                     results = run_worker(tree, tasks, extra_env)
                 for i, res in enumerate(results):
-                    sink[i].extend(res.get("times", [res.get("seconds")]))
+                    times = res.get("times", [res.get("seconds")])
+                    sink[i].extend(times)
+                    self.per_round[side][i].append(_median(times))
                     self.cpu[side][i].extend(res.get("cpu_times", []))
                     self.extras[side][i].update({k: res[k] for k in ("threads", "numba_pool") if k in res})
         return ours, ref
@@ -256,16 +315,22 @@ class Limits:
     def trials_and_vector(self) -> None:
         cfg = self.config
         goals = {10_000: 4.0, 100_000: 2.5}
-        tasks = [{"kind": "trial", "N": N, "basis": "rational", "noise": NOISE_STD, "repeats": cfg.repeats,
-                  "thetas": self.thetas(N, cfg.repeats)} for N in cfg.trial_sizes]
+        repeats = dict(zip(cfg.trial_sizes, cfg.trial_repeats, strict=False))
+        tasks = [{"kind": "trial", "N": N, "basis": "rational", "noise": NOISE_STD,
+                  "repeats": repeats.get(N, cfg.repeats), "thetas": self.thetas(N, repeats.get(N, cfg.repeats))}
+                 for N in cfg.trial_sizes]
         batch = self.thetas(cfg.vector_n, cfg.batch)
         tasks.append({"kind": "sequential", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
         tasks.append({"kind": "vector", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
-        self.log(f"limits: trials and vector env ({cfg.rounds} rounds per tree)")
-        ours, ref = self.compare(tasks)
-        cpu = self.cpu
+        rounds = max(cfg.rounds, cfg.trial_rounds)
+        self.log(f"limits: trials and vector env ({rounds} rounds per tree)")
+        ours, ref = self.compare(tasks, rounds=rounds)
+        cpu, per_round = self.cpu, self.per_round
         for i, N in enumerate(cfg.trial_sizes):
-            note = "median env.step"
+            note = f"median env.step ({len(ours[i])} calls in {rounds} processes per tree, alternating)"
+            if per_round[1][i]:
+                ratios = [b / a for a, b in zip(per_round[0][i], per_round[1][i], strict=True)]
+                note += f"; per round {min(ratios):.2f}-{max(ratios):.2f}x"
             if cpu[0][i] and cpu[1][i]:
                 ours_cpu, ref_cpu = _median(cpu[0][i]), _median(cpu[1][i])
                 note += f"; in process CPU time {ours_cpu * 1e6:.0f} us vs {ref_cpu * 1e6:.0f} us " \
@@ -294,32 +359,39 @@ class Limits:
                 ratio=_median(ref[n + 1]) / vec_ours, goal=None, holds=None, note="reference tree"))
 
     def forced_response(self) -> None:
-        """Like for like: a noise-free env.step at a fixed theta against forced_response of the same loop."""
+        """Like for like: a noise-free env.step at a fixed theta against forced_response of the same loop.
+
+        Both in this process, interleaved (a block of env.step calls, then one forced_response call, three
+        times), with BLAS on one thread throughout: building the problem (the IV learner's theta) makes
+        BLAS calls whose worker threads would otherwise spin beside the first timed calls."""
+        from ratff_gym.kernels import single_threaded_blas
+
         for N in self.config.forced_sizes:
             self.log(f"limits: forced_response at N = {N}")
-            p = self.problem(N)
-            env = make_env(p.r, "rational", noise_std=0.0)
-            env.reset(seed=0)
-            theta = p.theta("rational")
-            f = env.step(theta)[4]["f"]
-            sys_ = closed_loop_system(env)
-            for _ in range(3):  # warm up (first calls of the process)
-                env.step(theta)
-            ours = []
-            for _ in range(3 * self.config.repeats):  # cheap: many calls, so that a preempted one does not count
-                gc.disable()
-                t = time.perf_counter()
-                env.step(theta)
-                ours.append(time.perf_counter() - t)
-                gc.enable()
-            ref = []
-            for _ in range(3):
-                t = time.perf_counter()
+            with single_threaded_blas():
+                p = self.problem(N)
+                env = make_env(p.r, "rational", noise_std=0.0)
+                env.reset(seed=0)
+                theta = p.theta("rational")
+                f = env.step(theta)[4]["f"]
+                sys_ = closed_loop_system(env)
+                for _ in range(3):  # warm up (first calls of the process)
+                    env.step(theta)
                 forced_response_error(sys_, p.r, f, p.Ts)
-                ref.append(time.perf_counter() - t)
-            self._vs("trial like for like vs control.forced_response", "forced_response", N, ours, ref, None, 150.0,
-                     note="noise off, same theta, same samples; both in this process")
-            self.rows[-1]["note"] = "reference: control.forced_response; noise off, same theta, same samples"
+                ours, ref = [], []
+                for _ in range(3):
+                    for _ in range(self.config.repeats):  # cheap: many calls, so a preempted one does not count
+                        gc.disable()
+                        t = time.perf_counter()
+                        env.step(theta)
+                        ours.append(time.perf_counter() - t)
+                        gc.enable()
+                    t = time.perf_counter()
+                    forced_response_error(sys_, p.r, f, p.Ts)
+                    ref.append(time.perf_counter() - t)
+            self._vs("trial like for like vs control.forced_response", "forced_response", N, ours, ref, None, 150.0)
+            self.rows[-1]["note"] = "reference: control.forced_response; noise off, same theta, same samples; " \
+                                    "interleaved in this process, BLAS on one thread"
 
     def big_vector(self, N: int) -> None:
         """Batched vs sequential at a long trial (never slower), in this process; appends one row.
@@ -399,26 +471,84 @@ class Limits:
                  f"({cfg.batch}, N) array is {array_bytes / 1e6:.0f} MB; goal: 3 arrays + at most 16 MB of buffers"))
 
     def under_load(self) -> None:
-        """Trials at N = 1e5 idle, beside two busy processes, and beside them with BLAS on one thread.
+        """Trials at N = 1e5 idle, beside busy processes, and beside them with BLAS on one thread.
 
-        Wall time beside busy processes measures how the OS shares the cores (three runnable processes on
-        two cores give each 2/3 of a core, and other jobs on a shared machine take more); the trial's own
-        cost is its process CPU time. CPU / wall is the share of a core the trial got: above 1 it ran more
-        than one thread (oversubscription), below 1 it waited for a core (starved)."""
-        N = self.config.big_n or max(self.config.trial_sizes)
-        self.log(f"limits: trials at N = {N} beside two busy BLAS processes")
+        Wall time beside busy processes measures how the OS shares the cores as much as the trial: on C
+        cores, k busy processes and the trial are k + 1 runnable processes, so with k >= C each gets at
+        most C / (k + 1) of a core (2/3 for two beside a trial on two cores: 1.5x wall from fair sharing
+        alone), and other jobs on a shared machine take more. So the rows are:
+
+        - **one process per core** (issue 12, point 3): beside C - 1 busy processes (C processes in all,
+          as a sweep or vector env with one worker per core), the trial's wall time against idle, goal
+          1.5x; the cores are not oversubscribed, so this is what the code itself adds under load;
+        - **beside two busy processes, relative to a control**: the trial's wall slow-down divided by
+          that of a single-threaded control computation of about the same length (the worker's
+          "control": a recursive filter in scipy, no BLAS) timed in the same processes the same way,
+          goal 1.5x: what the trial loses beyond what any CPU-bound process gets;
+        - the CPU-time slow-down beside two busy processes (the trial's own cost, goal 1.5x);
+        - the default BLAS threads against one BLAS thread (oversubscription would show here);
+        - the raw wall-time slow-down beside two busy processes (the literal target; fair sharing alone
+          makes it 1.5x on two cores, so it cannot be met there and is reported as measured).
+
+        CPU / wall is the share of a core the trial got: above 1 it ran more than one thread
+        (oversubscription), below 1 it waited for a core (starved)."""
+        cfg = self.config
+        N = cfg.big_n or max(cfg.trial_sizes)
+        cores = _cores()
+        beside = max(1, cores - 1)
         kinds = ("polynomial", "rational")
-        tasks = [{"kind": "trial", "N": N, "basis": kind, "noise": NOISE_STD, "repeats": self.config.repeats,
-                  "thetas": self.thetas(N, self.config.repeats, kind)} for kind in kinds]
-        idle_ours, idle_ref = self.compare(tasks)
-        idle_cpu = self.cpu
-        busy_ours, busy_ref = self.compare(tasks, busy=True)
-        busy_cpu, busy_extras = self.cpu, self.extras
-        one_ours, one_ref = self.compare(tasks, extra_env=BUSY_ENV, busy=True)
+        tasks = [{"kind": "trial", "N": N, "basis": kind, "noise": NOISE_STD, "repeats": cfg.load_repeats,
+                  "thetas": self.thetas(N, cfg.load_repeats, kind)} for kind in kinds]
+        # one control per trial, of its CPU time (calibrated in the worker): time slicing treats a call
+        # by its length
+        tasks += [{"kind": "control", "N": N, "repeats": cfg.load_repeats, "match": i} for i in range(len(kinds))]
+        ctl = len(kinds)
+        self.log(f"limits: trials at N = {N} idle, beside {beside} and beside two busy BLAS processes "
+                 f"({cores} cores)")
+        # the conditions alternate within each round, so that other jobs on the machine weigh on all alike
+        conditions = {"idle": (None, 0), "core": (None, beside), "busy": (None, 2), "one": (BUSY_ENV, 2)}
+        got = {name: _Timings.empty(len(tasks)) for name in conditions}
+        for _ in range(cfg.rounds):
+            for name, (extra_env, busy) in conditions.items():
+                got[name].add(*self.compare(tasks, extra_env=extra_env, busy=busy, rounds=1), self.cpu, self.extras)
+        idle_ours, idle_ref, idle_cpu = got["idle"].ours, got["idle"].ref, got["idle"].cpu
+        core_ours, core_ref = got["core"].ours, got["core"].ref
+        busy_ours, busy_ref, busy_cpu, busy_extras = got["busy"].ours, got["busy"].ref, got["busy"].cpu, \
+            got["busy"].extras
+        one_ours, one_ref = got["one"].ours, got["one"].ref
 
         def share(cpu, wall):
             return _median(cpu) / _median(wall) if cpu and wall else float("nan")
 
+        def slow(loaded, idle, i):
+            return _median(loaded[i]) / _median(idle[i])
+
+        for i, kind in enumerate(kinds):  # (a) one process per core
+            ratio = slow(core_ours, idle_ours, i)
+            note = f"ours {_median(idle_ours[i]) * 1e3:.2f} ms idle, {_median(core_ours[i]) * 1e3:.2f} ms beside " \
+                   f"{beside} busy process(es) ({cores} cores: one process per core); a single-threaded control " \
+                   f"of the same CPU time {slow(core_ours, idle_ours, ctl + i):.2f}x (trial / control " \
+                   f"{ratio / slow(core_ours, idle_ours, ctl + i):.2f}x)"
+            if idle_ref[i]:
+                note += f"; reference tree {slow(core_ref, idle_ref, i):.2f}x"
+            self.rows.append(_row(
+                target=f"{kind} trial, one process per core (beside {beside} busy): wall-time slow-down (at most "
+                       "1.5x)", case="under load", N=N, ours=_median(core_ours[i]), reference=_median(idle_ours[i]),
+                ratio=ratio, goal=1.5, holds=ratio <= 1.5, note=note))
+        for i, kind in enumerate(kinds):  # (b) beside two busy processes, relative to the control
+            control_slow = slow(busy_ours, idle_ours, ctl + i)
+            trial_slow = slow(busy_ours, idle_ours, i)
+            ratio = trial_slow / control_slow
+            note = f"trial {trial_slow:.2f}x ({_median(idle_ours[i]) * 1e3:.2f} -> " \
+                   f"{_median(busy_ours[i]) * 1e3:.2f} ms), single-threaded control {control_slow:.2f}x " \
+                   f"({_median(idle_ours[ctl + i]) * 1e3:.2f} -> {_median(busy_ours[ctl + i]) * 1e3:.2f} ms) in the " \
+                   "same processes, of the trial's CPU time"
+            if idle_ref[i]:
+                note += f"; reference tree {slow(busy_ref, idle_ref, i) / slow(busy_ref, idle_ref, ctl + i):.2f}x"
+            self.rows.append(_row(
+                target=f"{kind} trial beside two busy processes: wall-time slow-down / a control's (at most 1.5x)",
+                case="under load", N=N, ours=_median(busy_ours[i]), reference=_median(idle_ours[i]), ratio=ratio,
+                goal=1.5, holds=ratio <= 1.5, note=note))
         for i, kind in enumerate(kinds):
             threads = _median(busy_ours[i]) / _median(one_ours[i])
             note = f"ours {_median(one_ours[i]) * 1e3:.2f} ms with BLAS on one thread, " \
@@ -434,7 +564,7 @@ class Limits:
                 goal=1.5, holds=threads <= 1.5, note=note))
         for i, kind in enumerate(kinds):
             cpu_idle, cpu_busy = _median(idle_cpu[0][i]), _median(busy_cpu[0][i])
-            slow = cpu_busy / cpu_idle
+            ratio = cpu_busy / cpu_idle
             extras = busy_extras[0][i]
             pool = {True: "started", False: "not started"}.get(extras.get("numba_pool"), "not loaded")
             note = f"process CPU time {cpu_idle * 1e3:.2f} ms idle, {cpu_busy * 1e3:.2f} ms beside the busy " \
@@ -445,23 +575,23 @@ class Limits:
                 note += f"; reference tree {_median(busy_cpu[1][i]) / _median(idle_cpu[1][i]):.2f}x in CPU time"
             self.rows.append(_row(
                 target=f"{kind} trial beside two busy BLAS processes: CPU-time slow-down (at most 1.5x)",
-                case="under load", N=N, ours=cpu_busy, reference=cpu_idle, ratio=slow, goal=1.5, holds=slow <= 1.5,
+                case="under load", N=N, ours=cpu_busy, reference=cpu_idle, ratio=ratio, goal=1.5, holds=ratio <= 1.5,
                 note=note))
         for i, kind in enumerate(kinds):
-            slow = _median(busy_ours[i]) / _median(idle_ours[i])
-            note = f"ours {_median(idle_ours[i]) * 1e3:.2f} ms without, {_median(busy_ours[i]) * 1e3:.2f} ms with " \
-                   "(wall: includes the share of the cores the OS gives the trial)"
+            ratio, control_slow = slow(busy_ours, idle_ours, i), slow(busy_ours, idle_ours, ctl + i)
+            note = f"ours {_median(idle_ours[i]) * 1e3:.2f} ms without, {_median(busy_ours[i]) * 1e3:.2f} ms with; " \
+                   f"{cores} cores: fair sharing alone gives {3 / min(cores, 3):.2f}x, the control got " \
+                   f"{control_slow:.2f}x"
             ref_note = ""
             if idle_ref[i]:
-                ref_slow = _median(busy_ref[i]) / _median(idle_ref[i])
-                ref_note = f"; reference tree {ref_slow:.2f}x ({_median(idle_ref[i]) * 1e3:.2f} -> " \
-                           f"{_median(busy_ref[i]) * 1e3:.2f} ms)"
+                ref_note = f"; reference tree {slow(busy_ref, idle_ref, i):.2f}x ({_median(idle_ref[i]) * 1e3:.2f} " \
+                           f"-> {_median(busy_ref[i]) * 1e3:.2f} ms)"
             elif ("loaded", kind) in ISSUE:
                 ref_note = f"; issue 12 measured {ISSUE[('loaded', kind)]:.0f}x on e69e9ad"
             self.rows.append(_row(
                 target=f"{kind} trial beside two busy BLAS processes: wall-time slow-down (at most 1.5x)",
-                case="under load", N=N, ours=_median(busy_ours[i]), reference=_median(idle_ours[i]), ratio=slow,
-                goal=1.5, holds=slow <= 1.5, note=note + ref_note))
+                case="under load", N=N, ours=_median(busy_ours[i]), reference=_median(idle_ours[i]), ratio=ratio,
+                goal=1.5, holds=ratio <= 1.5, note=note + ref_note))
 
     def import_and_first_trial(self) -> None:
         self.log("limits: import time and first trial")

@@ -11,7 +11,14 @@ thetas; ``{"kind": "vector", "N", "thetas"}`` one batched step of the vector ent
 the batch), three times; ``{"kind": "import"}`` the time of ``import ratff_gym`` after its
 dependencies; ``{"kind": "first_trial"}`` the wall time from nothing imported to the end of the first
 ``env.step`` and the process's CPU time by then (``cpu_s``: what the wall time is on an idle core).
-``repeats`` sets how many calls are timed (medians are taken by the caller).
+``{"kind": "control", "N", "repeats", "match"}`` a single-threaded control computation
+(``scipy.signal.sosfilt``: a recursive filter of 4 sections over N samples, no BLAS, no threads) of the
+same CPU time as the trial of task number ``match`` of the same list (passes of the filter calibrated
+in process CPU time, which the load does not change), timed like a trial: what any CPU-bound process
+of one thread and that length gets from the machine (under time slicing a call's wall time depends on
+its length, hence the same length).
+``repeats`` sets how many calls are timed (medians are taken by the caller); the first
+``WARM_UP`` calls of a trial (distinct thetas, like the timed ones) are not timed.
 """
 
 from __future__ import annotations
@@ -21,6 +28,11 @@ import json
 import os
 import sys
 import time
+
+#: Untimed trials after the env is built (first calls of the process: caches, lazy imports).
+WARM_UP = 3
+#: Untimed passes of the control filter that measure its CPU time per pass.
+CALIBRATION_PASSES = 9
 
 
 def _reference(N: int):
@@ -66,19 +78,23 @@ def _thread_count() -> int | None:
         return None
 
 
-def run_task(task: dict) -> dict:
+def run_task(task: dict, earlier: list[dict] | None = None) -> dict:
     """One task (see the module docstring), measured in this process.
 
     Parameters
     ----------
     task : dict
-        ``kind`` ("trial", "sequential", "vector", "import" or "first_trial") and, for the first three,
-        ``N`` (samples), ``thetas``, optionally ``basis``, ``noise`` (m) and ``repeats``.
+        ``kind`` ("trial", "sequential", "vector", "control", "import" or "first_trial") and, for the first
+        three, ``N`` (samples), ``thetas``, optionally ``basis``, ``noise`` (m) and ``repeats``; for
+        "control" ``N``, ``repeats`` and ``match``.
+    earlier : list of dict or None
+        Results of the tasks before this one in the same process ("control" reads its ``match``).
 
     Returns
     -------
     dict
         "trial": ``times``, ``cpu_times`` (s), ``threads`` and, with numba loaded, ``numba_pool``;
+        "control": ``times``, ``cpu_times`` (s), ``threads`` and ``passes``;
         "sequential", "vector": ``times`` (s); "import": ``deps_s`` and ``seconds`` (s); "first_trial":
         ``seconds`` and ``cpu_s`` (s).
 
@@ -113,6 +129,28 @@ def run_task(task: dict) -> dict:
         start = time.perf_counter()
         import ratff_gym  # noqa: F401
         return {"deps_s": deps, "seconds": time.perf_counter() - start}
+    if kind == "control":
+        import numpy as np
+        from scipy import signal
+
+        N, repeats = int(task["N"]), int(task.get("repeats", 5))
+        sos = signal.butter(8, 0.05, output="sos")
+        x = np.random.default_rng(0).standard_normal(N)
+        per_pass = []
+        for _ in range(CALIBRATION_PASSES):
+            start_cpu = time.process_time()
+            signal.sosfilt(sos, x)
+            per_pass.append(time.process_time() - start_cpu)
+        per_pass = sorted(per_pass)[len(per_pass) // 2]
+        target = sorted(earlier[int(task["match"])]["cpu_times"])[len(earlier[int(task["match"])]["cpu_times"]) // 2]
+        passes = max(1, round(target / max(per_pass, 1e-9)))
+
+        def control():
+            for _ in range(passes):
+                signal.sosfilt(sos, x)
+        result = _timed_cpu(control, [()] * repeats)
+        result["passes"] = passes
+        return result
     import gymnasium as gym
     import numpy as np
 
@@ -126,7 +164,8 @@ def run_task(task: dict) -> dict:
     if kind == "trial":
         env = FlexibleStageEnv(reference=r, basis=_basis(task.get("basis", "rational")), noise_std=noise)
         env.reset(seed=0)
-        env.step(thetas[0])
+        for i in range(WARM_UP):
+            env.step(thetas[-1 - i % len(thetas)])
         idx = np.arange(repeats) % len(thetas)
         result = _timed_cpu(env.step, [(thetas[i],) for i in idx])
         numba = sys.modules.get("numba")
@@ -169,7 +208,10 @@ def main(argv: list[str]) -> int:
         The exit status, 0.
     """
     tasks = json.loads(argv[0]) if argv else json.load(sys.stdin)
-    print(json.dumps([run_task(t) for t in tasks]))
+    results: list[dict] = []
+    for t in tasks:
+        results.append(run_task(t, results))
+    print(json.dumps(results))
     return 0
 
 

@@ -480,6 +480,7 @@ class RowTrial:
                      _as_rows(r, N), _as_rows(Sr, N))
         self.loop = (S.padded(width), SP.padded(width), self.counts, weight)
         self.width = width
+        self._zeros = [0.0] * width
 
     @staticmethod
     def fits(S: LoopSections, SP: LoopSections) -> bool:
@@ -508,18 +509,13 @@ class RowTrial:
         n_ext : int
             Samples of the backward continuation before the window.
         """
-        width = self.width
-        flat_c = [c for section in causal for c in section]
-        flat_a = [c for section in anti for c in section]
-        self.causal[0, : len(flat_c)] = flat_c
-        self.causal[0, len(flat_c):] = 0.0
-        self.anti[0, : len(flat_a)] = flat_a
-        self.anti[0, len(flat_a):] = 0.0
-        counts = self.counts
-        counts[2], counts[3] = len(causal), len(anti)
+        pad = self._zeros
+        self.causal[0] = [c for section in causal for c in section] + pad[: self.width - 5 * len(causal)]
+        self.anti[0] = [c for section in anti for c in section] + pad[: self.width - 5 * len(anti)]
+        self.counts[2:4] = (len(causal), len(anti))
         self.gain[0], self.n_ext[0] = gain, n_ext
         if self.ext.shape[0] < n_ext:
-            self.ext = np.empty(max(n_ext, 2 * width // 5))
+            self.ext = np.empty(max(n_ext, 2 * self.width // 5))
 
     def run(self, theta: np.ndarray, E: np.ndarray, Y: np.ndarray, F: np.ndarray) -> tuple[float, float, bool]:
         """The trial with kernel parameters ``theta`` (1, n) (theta_A in the rational mode) and the noise
