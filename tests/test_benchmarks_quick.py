@@ -11,6 +11,7 @@ import csv
 import json
 import math
 
+import numpy as np
 import pytest
 
 from benchmarks.__main__ import main
@@ -106,3 +107,35 @@ def test_an_unknown_case_is_refused_by_name():
 
     with pytest.raises(ValueError, match=r"case must be one of .*'trial'.*got 'trials'"):
         Runner(Config()).run_case(None, "trials")
+
+
+def test_the_load_tests_control_matches_the_trials_cpu_time():
+    """The worker's control computation is calibrated to the CPU time of the trial it is matched with
+    (time slicing treats a call by its length), and reports how many filter passes that took."""
+    from benchmarks.limits import HERE, run_worker
+    from benchmarks.problems import NOISE_STD, Problem
+
+    thetas = Problem(2433).thetas("rational", 6, np.random.default_rng(0)).tolist()
+    trial, control = run_worker(HERE, [
+        {"kind": "trial", "N": 2433, "basis": "rational", "noise": NOISE_STD, "repeats": 6, "thetas": thetas},
+        {"kind": "control", "N": 2433, "repeats": 6, "match": 0}])
+    assert control["passes"] >= 1
+    assert len(control["times"]) == len(control["cpu_times"]) == 6
+    trial_cpu, control_cpu = np.median(trial["cpu_times"]), np.median(control["cpu_times"])
+    assert 0.25 < control_cpu / trial_cpu < 4.0, (trial_cpu, control_cpu, control["passes"])
+
+
+@pytest.mark.slow
+def test_the_load_test_reports_every_condition():
+    """A small load test (one round, no reference tree): the one-process-per-core, control-relative,
+    CPU-time, BLAS-thread and raw wall rows for both bases, each with a finite positive ratio."""
+    from benchmarks.limits import Limits, LimitsConfig
+
+    limits = Limits(LimitsConfig(trial_sizes=(2433,), big_n=2433, rounds=1, load_repeats=3), log=lambda *a: None)
+    limits.under_load()
+    targets = [r["target"] for r in limits.rows]
+    for kind in ("polynomial", "rational"):
+        for part in ("one process per core", "a control's", "CPU-time slow-down", "BLAS threads vs one",
+                     "BLAS processes: wall-time slow-down"):
+            assert sum(kind in t and part in t for t in targets) == 1, (kind, part)
+    assert all(r["ratio"] > 0 and math.isfinite(r["ratio"]) for r in limits.rows)
