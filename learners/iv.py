@@ -68,7 +68,7 @@ from typing import TypeVar
 import numpy as np
 
 from ratff_gym.basis import Rational
-from ratff_gym.filters import ZpkFilter, two_sided_apply, zpk_power_response
+from ratff_gym.filters import ZpkFilter, two_sided_apply, unit_circle_grid, zpk_power_response
 from ratff_gym.inversion import NoncausalFilter, UnitCircleRootError, inverse
 from ratff_gym.kernels import single_threaded_blas
 from ratff_gym.lti import add_filters, zpk_of
@@ -750,12 +750,12 @@ class IVFeedforward(Agent):
         n = latest.e.size
         valid = n if valid is None else int(valid)
         m = 1 << int(np.ceil(np.log2(2 * n)))
-        z = np.exp(2j * np.pi * np.arange(m) / m)
+        z, zinv = unit_circle_grid(m)  # the DFT's points, formed once per grid size
         C_j = self.controller_sum(theta_j)
         C_k = _formed(lambda: self.controller_sum(earlier.theta))
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             d = (latest.e - (earlier.e_tilde - self._feedforward(theta_j, earlier.w)))[:valid]
-            gain = _ratio_power(C_j, C_k, z) if C_k is not None else np.full(m, np.inf)
+            gain = _ratio_power(C_j, C_k, z, zinv) if C_k is not None else np.full(m, np.inf)
             taper = np.sin(np.pi * (np.arange(valid) + 0.5) / valid) ** 2  # Hann: |G| spans decades
             periodogram = np.abs(np.fft.fft(taper * d, m)) ** 2 * (valid / np.sum(taper**2))
             spectrum = periodogram / (1.0 + gain) / m  # Phi_n / M at the DFT frequencies
@@ -768,7 +768,7 @@ class IVFeedforward(Agent):
             if C is None or not _invertible(self.basis, theta):
                 return np.inf
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                nu = float(np.sum(_ratio_power(C, C_j, z) * spectrum))
+                nu = float(np.sum(_ratio_power(C, C_j, z, zinv) * spectrum))
                 e_hat = (latest.e_tilde - self._feedforward(theta, latest.w))[:valid]
                 J = float(np.sum(weight * e_hat**2)) - mean_weight * nu
             return J if np.isfinite(J) else np.inf
@@ -832,8 +832,12 @@ class IVFeedforward(Agent):
     def _iteration_step(self, theta, r, X):
         """The body of ``_iteration``."""
         n = self.basis.n_params
-        Z = None if self.method == "ls" else self._instruments(theta, r, self.controller_inverse(theta))
-        rows = X if Z is None else self._stacked(X, Z)
+        rows = X
+        if self.method != "ls":  # the instruments straight into the rows below X (no copy of them)
+            stack = self._stacked(X, n)
+            if self._instruments(theta, r, self.controller_inverse(theta), out=stack[X.shape[0] :]) is not None:
+                rows = stack
+        Z = None if rows is X else rows[X.shape[0] :]
         filtered = _two_sided(self.prefilter(theta), rows)
         if Z is not None:
             try:
@@ -844,16 +848,16 @@ class IVFeedforward(Agent):
         Xf, yf = filtered[:n].T, filtered[n]
         return scaled_lstsq(self._weighted(Xf), self._weighted(yf)), False
 
-    def _stacked(self, X: np.ndarray, Z: np.ndarray) -> np.ndarray:
-        """The rows of X then Z in one array (``np.concatenate([X, Z])``), X copied in once per
-        ``procedure_2`` (its rows stay the same over the iterations) and only Z at each iteration."""
+    def _stacked(self, X: np.ndarray, n_instruments: int) -> np.ndarray:
+        """An array of the rows of X followed by ``n_instruments`` rows for Z (written by the caller: the
+        rows of ``np.concatenate([X, Z])``), X copied in once per ``procedure_2`` (its rows stay the same
+        over the iterations)."""
         kept = self._update_scratch()
         entry = kept.get("stack")
-        if entry is None or entry[0] is not X or entry[1].shape != (X.shape[0] + Z.shape[0], X.shape[1]):
-            buffer = np.empty((X.shape[0] + Z.shape[0], X.shape[1]))
+        if entry is None or entry[0] is not X or entry[1].shape != (X.shape[0] + n_instruments, X.shape[1]):
+            buffer = np.empty((X.shape[0] + n_instruments, X.shape[1]))
             buffer[: X.shape[0]] = X
             entry = kept["stack"] = (X, buffer)
-        entry[1][X.shape[0] :] = Z
         return entry[1]
 
     def _polish(self, theta_iv, theta_j, data: list[TrialData]):
@@ -886,21 +890,25 @@ class IVFeedforward(Agent):
             return theta_x, {**rec_x, "instruments": "eq. 14 + LM + cross-fitted LM"}
         return theta_sq, {**rec_sq, "instruments": "eq. 14 + LM on averaged data"}
 
-    def _instruments(self, theta, r, C_inv):
-        """Unfiltered instruments of eq. (14) at iterate theta, or None when they would be singular
-        (C_ff(theta) = 0): Z = [Psi_A w_k, -Psi_B C_ff(theta) w_k], w_k = C^-1 r."""
+    def _instruments(self, theta, r, C_inv, out: np.ndarray | None = None):
+        """Unfiltered instruments of eq. (14) at iterate theta as rows (n_params, N), written to ``out``
+        when given, or None when they would be singular (C_ff(theta) = 0): Z = [Psi_A w_k,
+        -Psi_B C_ff(theta) w_k], w_k = C^-1 r. Each block is formed in one pass straight into its rows
+        (``basis.derivatives_into``)."""
         b = self.basis
         ta, _ = b.split(theta)
         if not np.any(ta):
             return None
         w_k = _two_sided(C_inv, r)
+        rows = np.empty((b.n_params, w_k.size)) if out is None else out
         if not b.is_rational:
-            return b.derivative_rows(w_k, b.numerator)
-        columns = b.numerator_regressors(w_k)  # Psi_A w_k: the instruments' first block and A(theta) w_k
-        rows = np.empty((b.n_params, w_k.size))
-        rows[: b.n_a] = columns.T
+            b.derivatives_into(w_k, b.numerator, rows=rows)
+            return rows
+        # Psi_A w_k: the instruments' first block (rows) and, as columns, A(theta) w_k
+        columns = np.empty((w_k.size, b.n_a))
+        b.derivatives_into(w_k, b.numerator, columns=columns, rows=rows[: b.n_a])
         f_k = _two_sided(b.inverse_denominator(theta), columns @ ta)  # C_ff(theta) w_k as basis.apply forms it
-        np.negative(b.derivative_rows(f_k, b.denominator), out=rows[b.n_a :])
+        b.derivatives_into(f_k, b.denominator, rows=rows[b.n_a :], negate_rows=True)
         return rows
 
     def predicted_cost(self, theta, w, e_tilde) -> float:
@@ -1040,12 +1048,13 @@ def _two_sided(filt: NoncausalFilter, x: np.ndarray) -> np.ndarray:
     return filt.apply(x) if out is None else out
 
 
-def _ratio_power(num: ZpkFilter, den: ZpkFilter, z: np.ndarray) -> np.ndarray:
+def _ratio_power(num: ZpkFilter, den: ZpkFilter, z: np.ndarray, zinv: np.ndarray | None = None) -> np.ndarray:
     """|num(z) / den(z)|^2 with the roots the two share cancelled first (e.g. the controller's integrator,
-    whose pole at z = 1 would give inf / inf), in one pass over the points (``filters.zpk_power_response``)."""
+    whose pole at z = 1 would give inf / inf), in one pass over the points (``filters.zpk_power_response``;
+    ``zinv`` = 1 / z when the caller has it)."""
     zeros, poles = _cancel_common(np.concatenate([num.zeros, den.poles]), np.concatenate([num.poles, den.zeros]))
     ratio = ZpkFilter(zeros, poles, num.gain / den.gain, num.delay - den.delay)
-    return zpk_power_response(ratio.zeros, ratio.poles, ratio.gain, ratio.delay, z)
+    return zpk_power_response(ratio.zeros, ratio.poles, ratio.gain, ratio.delay, z, zinv)
 
 
 def _cancel_common(a: np.ndarray, b: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:

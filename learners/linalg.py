@@ -10,7 +10,9 @@ class SingularSystemError(ValueError):
 
 
 def _scales(X: np.ndarray) -> np.ndarray:
-    s = np.linalg.norm(X, axis=0)
+    """The 2-norms of the columns of X (1 for a zero column): ``np.linalg.norm(X, axis=0)``'s numbers (the
+    same squares summed by the same reduction), without its copy of X for the conjugate."""
+    s = np.sqrt(np.add.reduce(X * X, axis=0))
     s[s == 0] = 1.0
     return s
 
@@ -62,11 +64,12 @@ def scaled_iv(Z: np.ndarray, X: np.ndarray, y: np.ndarray, max_condition: float 
         (a ValueError) If the scaled system is singular or worse conditioned than ``max_condition``.
     """
     sx, sz = _scales(X), _scales(Z)
-    M = (Z / sz).T @ (X / sx)
+    Zs = Z / sz  # formed once for both products (the same numbers as forming it for each)
+    M = Zs.T @ (X / sx)
     cond = np.linalg.cond(M)
     if not np.isfinite(cond) or cond > max_condition:
         raise SingularSystemError(f"instrumental-variable system is singular (condition {cond:.3g})")
-    return np.linalg.solve(M, (Z / sz).T @ y) / sx
+    return np.linalg.solve(M, Zs.T @ y) / sx
 
 
 class Anderson:

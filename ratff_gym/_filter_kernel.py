@@ -9,7 +9,8 @@ time, with the state of each section stored row-contiguous: the rows' recursions
 the loop over them runs in SIMD lanes, where sosfilt runs one row after the other along a chain of
 dependent operations. ``two_sided_rows`` / ``two_sided_row`` run the whole two-sided filter of
 ``ratff_gym.inversion.NoncausalFilter.apply`` (backward pass, continuation before the window, shifts,
-forward pass) in one call; ``derivative_levels`` forms every power of xi in one pass.
+forward pass) in one call; ``derivative_levels`` (and ``derivative_levels_into``) forms every power of
+xi in one pass.
 """
 
 from __future__ import annotations
@@ -229,6 +230,32 @@ def derivative_levels(x, tau, slot, out, as_rows):
                     out[j, k] = cur
                 else:
                     out[k, j] = cur
+
+
+@njit(cache=True, error_model="numpy")
+def derivative_levels_into(x, tau, slot, cols, rows, negate):
+    """``derivative_levels`` (the same recursion, so the same numbers) writing level p both to column
+    ``slot[p]`` of ``cols`` (n, len) when it has columns and to row ``slot[p]`` of ``rows`` (len, n) when it
+    has rows, the rows negated when ``negate`` (negation is exact: ``numpy.negative``'s numbers): the IV
+    instruments need Psi x as columns (for A(theta) x) and as rows of the stacked prefilter input."""
+    top = slot.shape[0] - 1
+    old = np.zeros(top + 1)
+    to_cols = cols.shape[1] > 0
+    to_rows = rows.shape[0] > 0
+    sign = -1.0 if negate else 1.0
+    for k in range(x.shape[0]):
+        cur = x[k]
+        for p in range(top + 1):
+            if p:
+                new = (cur - old[p - 1]) / tau
+                old[p - 1] = cur
+                cur = new
+            j = slot[p]
+            if j >= 0:
+                if to_cols:
+                    cols[k, j] = cur
+                if to_rows:
+                    rows[j, k] = sign * cur
 
 
 @njit(cache=True, error_model="numpy")

@@ -310,6 +310,64 @@ class Rational:
                 out[idx] = derivative
         return out
 
+    def derivatives_into(self, x: np.ndarray, powers: tuple[int, ...], columns: np.ndarray | None = None,
+                         rows: np.ndarray | None = None, negate_rows: bool = False) -> None:
+        """Write xi^p x for p in powers of a signal x (N,) into ``columns`` (N, len(powers)) and/or ``rows``
+        (len(powers), N), the rows negated when ``negate_rows``: the numbers of ``_derivatives`` and
+        ``derivative_rows`` (negation is exact), in one pass for long signals and without a temporary
+        of either layout (the IV instruments need both: the columns for A(theta) x, the rows for the
+        prefilter's pass).
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Signal, shape (N,) (any unit u).
+        powers : tuple of int
+            Powers of xi (>= 0).
+        columns : numpy.ndarray or None
+            Output, shape (N, len(powers)), float64, written in place (u / s^p); None: not formed.
+        rows : numpy.ndarray or None
+            Output, shape (len(powers), N), float64, written in place (u / s^p, negated with
+            ``negate_rows``); None: not formed.
+        negate_rows : bool
+            Write -xi^p x to ``rows``.
+
+        Raises
+        ------
+        ValueError
+            If x is not one signal or an output has the wrong shape or type.
+        """
+        x = np.asarray(x, dtype=float)
+        if x.ndim != 1:
+            raise ValueError(f"x must be one signal of shape (N,), got shape {x.shape}")
+        for name, out, shape in (("columns", columns, (x.size, len(powers))), ("rows", rows, (len(powers), x.size))):
+            if out is not None and (out.shape != shape or out.dtype != np.float64):
+                raise ValueError(f"{name} must be a float64 array of shape {shape}, got {out.dtype} {out.shape}")
+        if not (columns is None and rows is None) and self._compiled_levels_into(x, powers, columns, rows, negate_rows):
+            return
+        for idx, derivative in self._ascending_derivatives(x, powers):
+            if columns is not None:
+                columns[:, idx] = derivative
+            if rows is not None:
+                if negate_rows:
+                    np.negative(derivative, out=rows[idx])
+                else:
+                    rows[idx] = derivative
+
+    def _compiled_levels_into(self, x, powers, columns, rows, negate_rows: bool) -> bool:
+        """``derivatives_into`` by ``_filter_kernel.derivative_levels_into`` for signals of at least
+        ``COMPILED_DERIVATIVE_SAMPLES`` samples (False, nothing written, otherwise)."""
+        if x.size < COMPILED_DERIVATIVE_SAMPLES or not powers or not _compiled_allowed():
+            return False
+        from ._filter_kernel import derivative_levels_into
+
+        slot = np.full(max(powers) + 1, -1, dtype=np.int64)
+        slot[list(powers)] = np.arange(len(powers))
+        cols = columns if columns is not None else np.empty((x.size, 0))
+        out_rows = rows if rows is not None else np.empty((0, x.size))
+        derivative_levels_into(x, float(self.time_scale), slot, cols, out_rows, bool(negate_rows))
+        return True
+
     def numerator_regressors(self, x: np.ndarray) -> np.ndarray:
         """Psi_A x: columns xi^p_i x, shape x.shape + (n_a,).
 

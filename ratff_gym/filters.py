@@ -400,7 +400,50 @@ def zpk_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, 
     return out
 
 
-def zpk_power_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, z) -> np.ndarray:
+def unit_circle_grid(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(z, 1/z) at the m points z_k = exp(2 pi i k / m), k = 0 .. m - 1, of an m-point DFT, formed as
+    ``np.exp(2j * np.pi * np.arange(m) / m)`` and ``1.0 / z`` (the same numbers) and kept for the last
+    few m: the complex exponential of a 2^18-point grid costs more than the power responses evaluated on it,
+    and the IV step check needs the same grid at every update. The arrays are read-only.
+
+    Parameters
+    ----------
+    m : int
+        Number of points (>= 1).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        z and 1/z, complex, shape (m,) each.
+
+    Raises
+    ------
+    ValueError
+        If m is not a positive integer.
+    """
+    if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
+        raise ValueError(f"m must be a positive integer number of grid points, got {m!r}")
+    m = int(m)
+    found = _GRIDS.get(m)
+    if found is None:
+        while len(_GRIDS) >= _GRIDS_KEPT:
+            _GRIDS.pop(next(iter(_GRIDS)))
+        z = np.exp(2j * np.pi * np.arange(m) / m)
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            zinv = 1.0 / z
+        z.flags.writeable = False
+        zinv.flags.writeable = False
+        found = _GRIDS[m] = (z, zinv)
+    return found
+
+
+#: Grids of ``unit_circle_grid`` kept (one per trial length in use; 2^18 points are 8 MB for the pair).
+_GRIDS_KEPT = 4
+_GRIDS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def zpk_power_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, z,
+                       zinv: np.ndarray | None = None) -> np.ndarray:
     """|H(z)|^2 of H = gain z^-delay prod(1 - z_i/z) / prod(1 - p_i/z) at complex points z: the squared
     magnitude of ``zpk_response`` (equal to it to rounding), in one compiled pass over the points for
     grids of at least ``RESPONSE_BLOCK`` points (``_filter_kernel.power_response``: each factor's squared
@@ -418,6 +461,9 @@ def zpk_power_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay:
         Delay (samples); negative for an advance.
     z : complex or numpy.ndarray
         Complex points of evaluation.
+    zinv : numpy.ndarray or None, optional
+        ``1.0 / z`` when the caller has it (e.g. from :func:`unit_circle_grid`), shape of ``z``; formed
+        here when None.
 
     Returns
     -------
@@ -430,8 +476,12 @@ def zpk_power_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay:
     from ._filter_kernel import power_response
 
     out = np.empty(z.shape)
-    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-        zinv = np.ascontiguousarray((1.0 / z).reshape(-1))
+    if zinv is None:
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            zinv = 1.0 / z
+    elif np.shape(zinv) != z.shape:
+        raise ValueError(f"zinv must have the shape of z {z.shape}, got {np.shape(zinv)}; pass 1 / z or None")
+    zinv = np.ascontiguousarray(np.asarray(zinv, dtype=complex).reshape(-1))
     power_response(zinv, np.ascontiguousarray(np.ravel(zeros), dtype=complex),
                    np.ascontiguousarray(np.ravel(poles), dtype=complex), float(gain) ** 2, int(delay),
                    out.reshape(-1))

@@ -148,3 +148,63 @@ def test_compiled_power_response_equals_the_squared_response(seed):
     assert got.shape == expected.shape and got.dtype == float
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=0)
     assert filters.zpk_power_response(zeros, poles, gain, delay, z[:10]).shape == (10,)  # short: numpy
+
+
+@pytest.mark.parametrize("make", [lambda: Rational(), lambda: Polynomial(),
+                                  lambda: Rational(numerator=[0, 2, 3], denominator=[1, 4], tau=1.0)])
+@pytest.mark.parametrize("n", [basis.COMPILED_DERIVATIVE_SAMPLES + 17, 300])  # the compiled pass, numpy's
+def test_derivatives_into_equal_columns_and_rows(make, n):
+    """``derivatives_into`` (one pass writing columns and rows, rows negated or not) gives the numbers of
+    ``_derivatives``, ``derivative_rows`` and ``numpy.negative`` of them."""
+    b = make().bind(plants.WAFER_TS)
+    rng = np.random.default_rng(1)
+    x = np.cumsum(rng.standard_normal(n)) * 1e-3
+    x[3] = -0.0
+    for p in [p for p in (b.numerator, b.denominator, (3, 1, 2)) if p]:
+        for negate in (False, True):
+            columns, rows = np.full((n, len(p)), np.nan), np.full((len(p), n), np.nan)
+            b.derivatives_into(x, p, columns=columns, rows=rows, negate_rows=negate)
+            np.testing.assert_array_equal(columns, b._derivatives(x, p))
+            expected = np.negative(b.derivative_rows(x, p)) if negate else b.derivative_rows(x, p)
+            assert np.array_equal(np.signbit(rows), np.signbit(expected))  # -0.0 stays -0.0
+            np.testing.assert_array_equal(rows, expected)
+        only_rows = np.empty((len(p), n))
+        b.derivatives_into(x, p, rows=only_rows)
+        np.testing.assert_array_equal(only_rows, b.derivative_rows(x, p))
+    with pytest.raises(ValueError, match="rows must be a float64 array of shape"):
+        b.derivatives_into(x, b.numerator, rows=np.empty((len(b.numerator), n + 1)))
+    with pytest.raises(ValueError, match="x must be one signal"):
+        b.derivatives_into(np.ones((2, n)), b.numerator, rows=np.empty((len(b.numerator), n)))
+
+
+@pytest.mark.parametrize("m", [1, 7, 1 << 15])
+def test_unit_circle_grid_is_the_dft_points_and_their_reciprocals(m):
+    """``unit_circle_grid`` keeps the numbers of the formulas it replaces, read-only, the same arrays on
+    a second call; ``zpk_power_response`` with the kept reciprocals equals it without them."""
+    z, zinv = filters.unit_circle_grid(m)
+    assert np.array_equal(z.view(float), np.exp(2j * np.pi * np.arange(m) / m).view(float))
+    assert np.array_equal(zinv.view(float), (1.0 / np.exp(2j * np.pi * np.arange(m) / m)).view(float))
+    assert not z.flags.writeable and not zinv.flags.writeable
+    again = filters.unit_circle_grid(m)
+    assert again[0] is z and again[1] is zinv
+    zeros, poles, gain, delay = _random_zpk(np.random.default_rng(m))
+    assert np.array_equal(filters.zpk_power_response(zeros, poles, gain, delay, z, zinv),
+                          filters.zpk_power_response(zeros, poles, gain, delay, z))
+    with pytest.raises(ValueError, match="zinv must have the shape of z"):
+        filters.zpk_power_response(zeros, poles, gain, delay, np.ones(1 << 13, dtype=complex), zinv[:1])
+    with pytest.raises(ValueError, match="m must be a positive integer"):
+        filters.unit_circle_grid(0)
+
+
+def test_column_scales_equal_numpys_norm():
+    """``linalg._scales`` (squares summed by the same reduction) equals ``np.linalg.norm(X, axis=0)`` to the
+    bit on the layouts the IV iteration passes (rows seen as columns, C and F order), zero columns as 1."""
+    from learners.linalg import _scales
+
+    rng = np.random.default_rng(2)
+    rows = rng.standard_normal((15, 20011)) * np.logspace(-12, 12, 15)[:, None]
+    rows[4] = 0.0
+    for X in (rows[:7].T, rows[8:].T, np.ascontiguousarray(rows.T), rows[::2].T):
+        expected = np.linalg.norm(X, axis=0)
+        expected[expected == 0] = 1.0
+        assert np.array_equal(_scales(X), expected)
