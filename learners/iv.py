@@ -60,6 +60,7 @@ is independent: an unbiased estimate of the noise-free cost (``_polish``).
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -756,10 +757,14 @@ class IVFeedforward(Agent):
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             d = (latest.e - (earlier.e_tilde - self._feedforward(theta_j, earlier.w)))[:valid]
             gain = _ratio_power(C_j, C_k, z, zinv) if C_k is not None else np.full(m, np.inf)
-            taper = np.sin(np.pi * (np.arange(valid) + 0.5) / valid) ** 2  # Hann: |G| spans decades
-            periodogram = np.abs(np.fft.fft(taper * d, m)) ** 2 * (valid / np.sum(taper**2))
-            spectrum = periodogram / (1.0 + gain) / m  # Phi_n / M at the DFT frequencies
-        spectrum = np.where(np.isfinite(spectrum), spectrum, 0.0)
+            taper, taper_energy = _hann(valid)  # Hann: |G| spans decades
+            periodogram = np.abs(np.fft.fft(taper * d, m))
+            np.square(periodogram, out=periodogram)
+            np.multiply(periodogram, valid / taper_energy, out=periodogram)
+            np.add(gain, 1.0, out=gain)
+            spectrum = np.divide(periodogram, gain, out=periodogram)
+            np.divide(spectrum, m, out=spectrum)  # Phi_n / M at the DFT frequencies
+        spectrum[~np.isfinite(spectrum)] = 0.0
         weight = np.broadcast_to(np.asarray(self.weight, dtype=float), (n,))[:valid]
         mean_weight = float(np.mean(weight))
 
@@ -768,9 +773,10 @@ class IVFeedforward(Agent):
             if C is None or not _invertible(self.basis, theta):
                 return np.inf
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                nu = float(np.sum(_ratio_power(C, C_j, z, zinv) * spectrum))
+                power = _ratio_power(C, C_j, z, zinv)
+                nu = float(np.sum(np.multiply(power, spectrum, out=power)))
                 e_hat = (latest.e_tilde - self._feedforward(theta, latest.w))[:valid]
-                J = float(np.sum(weight * e_hat**2)) - mean_weight * nu
+                J = _weighted_square_sum(weight, e_hat) - mean_weight * nu
             return J if np.isfinite(J) else np.inf
 
         return cost
@@ -805,7 +811,7 @@ class IVFeedforward(Agent):
             return np.inf
         with np.errstate(over="ignore", invalid="ignore"):
             e_hat = _two_sided(ratio, e_tilde_j - self._feedforward(theta, w_j))
-            J = float(np.sum(np.asarray(self.weight) * e_hat**2))
+            J = _weighted_square_sum(np.asarray(self.weight), e_hat)
         return J if np.isfinite(J) else np.inf
 
     def _formable(self, theta) -> bool:
@@ -838,11 +844,13 @@ class IVFeedforward(Agent):
             if self._instruments(theta, r, self.controller_inverse(theta), out=stack[X.shape[0] :]) is not None:
                 rows = stack
         Z = None if rows is X else rows[X.shape[0] :]
-        filtered = _two_sided(self.prefilter(theta), rows)
+        scratch = self._update_scratch()
+        filtered = _two_sided(self.prefilter(theta), rows, out=_kept_buffer(scratch, "filtered", rows.shape))
         if Z is not None:
             try:
                 Xf, yf, Zf = filtered[:n].T, filtered[n], filtered[n + 1 :].T
-                return scaled_iv(self._weighted(Zf), self._weighted(Xf), self._weighted(yf)), True
+                work = scratch.setdefault("scaled_iv", {})
+                return scaled_iv(self._weighted(Zf), self._weighted(Xf), self._weighted(yf), workspace=work), True
             except SingularSystemError:
                 pass  # e.g. B = 1: the denominator instruments repeat numerator ones; take an LS step
         Xf, yf = filtered[:n].T, filtered[n]
@@ -932,7 +940,7 @@ class IVFeedforward(Agent):
             return np.inf
         with np.errstate(over="ignore", invalid="ignore"):
             e_hat = e_tilde - self._feedforward(theta, w)
-            J = float(np.sum(np.asarray(self.weight) * e_hat**2))
+            J = _weighted_square_sum(np.asarray(self.weight), e_hat)
         return J if np.isfinite(J) else np.inf
 
 
@@ -1038,14 +1046,45 @@ def _invertible(basis: Rational, theta: np.ndarray) -> bool:
     return _formed(lambda: basis.inverse_denominator(theta)) is not None
 
 
-def _two_sided(filt: NoncausalFilter, x: np.ndarray) -> np.ndarray:
+def _two_sided(filt: NoncausalFilter, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``filt.apply(x)`` (the same numbers) in one compiled pass where the CPU allows it
-    (``filters.two_sided_apply``): the update applies a few filters per theta to (rows of) N samples,
-    and scipy's set-up and the timeline's copies in ``NoncausalFilter.apply`` dominated it."""
+    (``filters.two_sided_apply``, into ``out`` when given): the update applies a few filters per theta to
+    (rows of) N samples, and scipy's set-up and the timeline's copies in ``NoncausalFilter.apply``
+    dominated it."""
     if type(filt) is not NoncausalFilter:  # e.g. the lifted operators of the benchmarks
         return filt.apply(x)
-    out = two_sided_apply(filt.causal, filt.anticausal, filt.delay, filt.extension(np.shape(x)[-1])[0], x)
-    return filt.apply(x) if out is None else out
+    done = two_sided_apply(filt.causal, filt.anticausal, filt.delay, filt.extension(np.shape(x)[-1])[0], x, out=out)
+    return filt.apply(x) if done is None else done
+
+
+def _kept_buffer(scratch: dict, key: str, shape: tuple[int, ...]) -> np.ndarray:
+    """A float64 array of this shape kept in the update's scratch under ``key`` (made on first use): the
+    iterations of ``procedure_2`` write their (n, N) results into the same memory instead of new arrays."""
+    found = scratch.get(key)
+    if found is None or found.shape != tuple(shape):
+        found = scratch[key] = np.empty(shape)
+    return found
+
+
+def _weighted_square_sum(weight: np.ndarray, e_hat: np.ndarray) -> float:
+    """``np.sum(weight * e_hat**2)`` (the same numbers: the same squares and products, summed by the same
+    reduction), formed in the memory of ``e_hat``, which is overwritten (a fresh array of the caller's);
+    a unit scalar weight multiplies nothing (x * 1.0 is x)."""
+    if e_hat.ndim != 1 or not e_hat.flags.c_contiguous or not e_hat.flags.writeable:
+        return float(np.sum(weight * e_hat**2))
+    np.square(e_hat, out=e_hat)
+    if not (np.ndim(weight) == 0 and weight == 1.0):
+        np.multiply(weight, e_hat, out=e_hat)
+    return float(np.sum(e_hat))
+
+
+@functools.lru_cache(maxsize=4)
+def _hann(n: int) -> tuple[np.ndarray, float]:
+    """The n-sample Hann taper sin^2(pi (k + 1/2) / n) of ``latest_trial_cost`` (read-only) and the sum of
+    its squares, kept per length (the same n at every update of a task)."""
+    taper = np.sin(np.pi * (np.arange(n) + 0.5) / n) ** 2
+    taper.flags.writeable = False
+    return taper, float(np.sum(taper**2))
 
 
 def _ratio_power(num: ZpkFilter, den: ZpkFilter, z: np.ndarray, zinv: np.ndarray | None = None) -> np.ndarray:

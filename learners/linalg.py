@@ -9,12 +9,26 @@ class SingularSystemError(ValueError):
     """The (instrumental-variable) normal equations are numerically singular."""
 
 
-def _scales(X: np.ndarray) -> np.ndarray:
+def _scales(X: np.ndarray, squares: np.ndarray | None = None) -> np.ndarray:
     """The 2-norms of the columns of X (1 for a zero column): ``np.linalg.norm(X, axis=0)``'s numbers (the
-    same squares summed by the same reduction), without its copy of X for the conjugate."""
-    s = np.sqrt(np.add.reduce(X * X, axis=0))
+    same squares summed by the same reduction), without its copy of X for the conjugate; the squares go
+    to ``squares`` (an array of X's shape and memory layout) when given."""
+    s = np.sqrt(np.add.reduce(np.multiply(X, X, out=squares), axis=0))
     s[s == 0] = 1.0
     return s
+
+
+def _buffer_like(workspace: dict | None, key: str, A: np.ndarray) -> np.ndarray | None:
+    """``workspace[key]`` when it is a float64 array of A's shape and memory layout (C or F order: the
+    layout numpy gives A's elementwise results, so that products of it take the same BLAS path), else a
+    new such array kept there; None without a workspace or for an A in neither order."""
+    if workspace is None or not (A.flags.c_contiguous or A.flags.f_contiguous):
+        return None
+    order = "C" if A.flags.c_contiguous else "F"
+    found = workspace.get(key)
+    if found is None or found.shape != A.shape or not found.flags[f"{order}_CONTIGUOUS"] or found.dtype != np.float64:
+        found = workspace[key] = np.empty(A.shape, order=order)
+    return found
 
 
 def scaled_lstsq(X: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -37,7 +51,8 @@ def scaled_lstsq(X: np.ndarray, y: np.ndarray) -> np.ndarray:
     return sol / s
 
 
-def scaled_iv(Z: np.ndarray, X: np.ndarray, y: np.ndarray, max_condition: float = 1e13) -> np.ndarray:
+def scaled_iv(Z: np.ndarray, X: np.ndarray, y: np.ndarray, max_condition: float = 1e13,
+              workspace: dict | None = None) -> np.ndarray:
     """Solve the instrumental-variable equations Z^T (y - X theta) = 0 with both Z and X column-scaled.
 
     Raises SingularSystemError when the scaled system's condition number exceeds ``max_condition``.
@@ -52,6 +67,10 @@ def scaled_iv(Z: np.ndarray, X: np.ndarray, y: np.ndarray, max_condition: float 
         Target, shape (n_rows,).
     max_condition : float
         Largest condition number of the scaled system accepted.
+    workspace : dict or None
+        Arrays kept between calls of one shape (filled here; pass the same dict again): the scaled
+        copies of Z and X are written into them instead of new arrays (the same numbers); None: new
+        arrays.
 
     Returns
     -------
@@ -63,9 +82,9 @@ def scaled_iv(Z: np.ndarray, X: np.ndarray, y: np.ndarray, max_condition: float 
     SingularSystemError
         (a ValueError) If the scaled system is singular or worse conditioned than ``max_condition``.
     """
-    sx, sz = _scales(X), _scales(Z)
-    Zs = Z / sz  # formed once for both products (the same numbers as forming it for each)
-    M = Zs.T @ (X / sx)
+    sx, sz = _scales(X, _buffer_like(workspace, "squares", X)), _scales(Z, _buffer_like(workspace, "squares", Z))
+    Zs = np.divide(Z, sz, out=_buffer_like(workspace, "Z", Z))  # formed once for both products
+    M = Zs.T @ np.divide(X, sx, out=_buffer_like(workspace, "X", X))
     cond = np.linalg.cond(M)
     if not np.isfinite(cond) or cond > max_condition:
         raise SingularSystemError(f"instrumental-variable system is singular (condition {cond:.3g})")

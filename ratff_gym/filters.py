@@ -643,7 +643,7 @@ def zpk_from_roots(zeros: np.ndarray, poles: np.ndarray, gain_at: complex, value
 
 
 def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int, ext: int, x: np.ndarray,
-                    hold_end: bool = True) -> np.ndarray:
+                    hold_end: bool = True, out: np.ndarray | None = None) -> np.ndarray:
     """The two-sided application of ``ratff_gym.inversion.NoncausalFilter.apply`` in one compiled call,
     with the same numbers: the anticausal part backward (from the end of the window, continued ``ext``
     samples before it), then the causal part forward, without the timeline's copies, reversals and
@@ -665,11 +665,21 @@ def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int,
         Input, shape (N,) or (rows, N) (any unit u).
     hold_end : bool, optional
         Whether the input beyond the window holds its last value (True) or is zero.
+    out : numpy.ndarray or None, optional
+        Where to write the result: a C-contiguous float64 array of the shape of ``x`` that does not
+        overlap it (a buffer reused across calls keeps large outputs from being allocated afresh);
+        None: a new array.
 
     Returns
     -------
     numpy.ndarray or None
-        The filtered signal, shape of ``x`` (C-contiguous), or None where the compiled path is not used.
+        The filtered signal, shape of ``x`` (C-contiguous; ``out`` when given), or None where the compiled
+        path is not used (``out`` is then not written).
+
+    Raises
+    ------
+    ValueError
+        If ``out`` has another shape or type, is not C-contiguous or shares memory with ``x``.
     """
     x = np.asarray(x, dtype=float)
     if x.ndim not in (1, 2) or x.shape[-1] == 0 or not _compiled_allowed():
@@ -687,15 +697,19 @@ def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int,
         anti_sos, anti_unit, anti_delay = _NO_SECTIONS, _NO_STATES, 0
     from ._filter_kernel import two_sided_row, two_sided_rows
 
+    if out is not None and (out.shape != x.shape or out.dtype != np.float64 or not out.flags.c_contiguous
+                            or not out.flags.writeable or np.may_share_memory(out, x)):
+        raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {x.shape} apart from x, got "
+                         f"{out.dtype} {out.shape}; pass None for a new array")
     rows = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))  # one compiled signature (a cold cache compiles each)
-    out = np.empty(rows.shape)
+    given, out = out, (np.empty(rows.shape) if out is None else out.reshape(rows.shape))
     kernel, args = (two_sided_row, (rows[0], out[0])) if rows.shape[0] == 1 else (two_sided_rows, (rows, out))
     with flush_denormals() as flushing:
         if not flushing:
             return None
         kernel(args[0], int(delay), bool(hold_end), int(ext), anti_sos, anti_unit, int(anti_delay), causal_sos,
                int(causal.delay), args[1])
-    return out.reshape(x.shape)
+    return out.reshape(x.shape) if given is None else given
 
 
 _NO_SECTIONS = np.zeros((0, 6))

@@ -208,3 +208,39 @@ def test_column_scales_equal_numpys_norm():
         expected = np.linalg.norm(X, axis=0)
         expected[expected == 0] = 1.0
         assert np.array_equal(_scales(X), expected)
+
+
+def test_two_sided_apply_into_a_kept_buffer_gives_the_same_numbers():
+    """``two_sided_apply(..., out=buffer)`` writes the numbers of a new array into the buffer (rows and one
+    row, anti-stable poles or not) and refuses a buffer of another shape or one that overlaps x."""
+    rng = np.random.default_rng(5)
+    for poles in (np.array([0.5, 0.9, 1.3, 0.7 + 0.2j, 0.7 - 0.2j]), np.array([0.3, 0.95])):
+        filt = NoncausalFilter(np.array([0.2, -0.4]), poles, 1.7, -1)
+        for x in (rng.standard_normal((5, 3001)), rng.standard_normal(3001)):
+            ext = filt.extension(x.shape[-1])[0]
+            fresh = _compiled(filt, x, True)
+            buffer = np.full(x.shape, np.nan)
+            got = two_sided_apply(filt.causal, filt.anticausal, filt.delay, ext, x, True, out=buffer)
+            assert got is buffer
+            np.testing.assert_array_equal(buffer, fresh)
+            with pytest.raises(ValueError, match="out must be a writeable C-contiguous float64 array"):
+                two_sided_apply(filt.causal, filt.anticausal, filt.delay, ext, x, True, out=np.empty(x.size + 1))
+            with pytest.raises(ValueError, match="apart from x"):
+                two_sided_apply(filt.causal, filt.anticausal, filt.delay, ext, x, True, out=x)
+
+
+def test_scaled_iv_with_a_workspace_gives_the_same_numbers():
+    """``scaled_iv`` with its scaled copies written into a kept workspace equals the call without one, on
+    the layouts the IV iteration passes (rows of one array seen as columns), also on a second call with
+    other numbers (the workspace reused)."""
+    from learners.linalg import scaled_iv
+
+    rng = np.random.default_rng(6)
+    work: dict = {}
+    for _ in range(2):
+        rows = rng.standard_normal((15, 20011)) * np.logspace(-9, 9, 15)[:, None]
+        Z, X, y = rows[8:].T, rows[:7].T, rows[7]
+        np.testing.assert_array_equal(scaled_iv(Z, X, y, workspace=work), scaled_iv(Z, X, y))
+    assert {"Z", "X", "squares"} <= set(work) and work["Z"].flags.f_contiguous
+    C = np.ascontiguousarray(rows[8:].T)  # another layout: a C-ordered buffer of its own
+    np.testing.assert_array_equal(scaled_iv(C, X, y, workspace=work), scaled_iv(C, X, y))
