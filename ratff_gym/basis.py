@@ -501,6 +501,10 @@ class Rational:
         ValueError
             If B has a root at xi = 1/tau (a pole at z = infinity), or for an invalid theta.
         """
+        if type(theta) is np.ndarray and theta.dtype == np.float64 and theta.shape == (self.n_params,):
+            known = self._cache.get(("invB", theta.tobytes(), eps))  # a theta checked when it was stored
+            if known is not None:
+                return known
         theta = self.check_theta(theta)
         key = ("invB", theta.tobytes(), eps)
         if key in self._cache:

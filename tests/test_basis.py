@@ -335,3 +335,19 @@ def test_free_signal_basis():
         basis.for_length(60)
     with pytest.raises(ValueError, match="bound"):
         basis.bind(2e-3)
+
+
+def test_inverse_denominator_is_kept_per_theta_and_still_checks_its_input():
+    """A float64 theta seen before returns the kept filter without a new check; other input (a list, a
+    wrong shape, a non-finite entry) goes through ``check_theta`` and its errors as before."""
+    b = Rational().bind(1e-3)
+    theta = np.array([0.0, 1e-2, 1e-6, 1e-9, 1e-4, 1e-7, 1e-11])[: b.n_params]
+    first = b.inverse_denominator(theta)
+    assert b.inverse_denominator(theta.copy()) is first
+    assert b.inverse_denominator(list(theta)) is first
+    with pytest.raises(ValueError, match="theta must have shape"):
+        b.inverse_denominator(theta[:-1])
+    bad = theta.copy()
+    bad[-1] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        b.inverse_denominator(bad)
