@@ -777,6 +777,23 @@ def _realization_of(zeros: np.ndarray, poles: np.ndarray, gain: float) -> Realiz
     return found
 
 
+def _kept_response(filt: ZpkFilter, z: complex) -> complex:
+    """``complex(filt.freqresp(z))`` at one point, kept with the filter for the few points
+    :func:`add_filters` evaluates (the feedback controller is added to a new C_ff(theta) for every theta
+    of an IV update, always at the same points)."""
+    plan = getattr(filt, "_plan", None)
+    if not isinstance(plan, dict):
+        return complex(filt.freqresp(z))
+    kept = plan.setdefault("responses", {})
+    key = complex(z)
+    value = kept.get(key)
+    if value is None:
+        if len(kept) >= 8:
+            kept.clear()
+        value = kept[key] = complex(filt.freqresp(z))
+    return value
+
+
 def add_filters(f1: ZpkFilter, f2: ZpkFilter, Ts: float = 1.0) -> ZpkFilter:
     """The parallel connection f1 + f2 as an accurate zpk filter (causal filters): poles are those of
     both in standard form, zeros the transmission zeros of the summed minimal realisation; checked
@@ -812,7 +829,7 @@ def add_filters(f1: ZpkFilter, f2: ZpkFilter, Ts: float = 1.0) -> ZpkFilter:
     zeros = transmission_zeros(total)
 
     def response(z):
-        return complex(f1.freqresp(z)) + complex(f2.freqresp(z))
+        return _kept_response(f1, z) + _kept_response(f2, z)
 
     z0 = np.exp(0.37j)
     out = zpk_from_roots(zeros, poles, z0, response(z0))

@@ -406,3 +406,19 @@ def test_flush_to_zero_leaves_results_and_fpu_state_unchanged():
     with fpu.flush_denormals():
         pass
     assert np.float64(1e-310) * 1.0 != 0.0  # subnormals are back to normal behaviour outside the block
+
+
+def test_add_filters_gives_the_same_sum_with_its_responses_kept():
+    """The responses ``add_filters`` keeps with a filter (the controller, added to every theta's C_ff)
+    change nothing: a second sum with the same filter object equals the first, to the bit, and equals the
+    sum built from fresh copies of both filters."""
+    first = ZpkFilter([0.5, 0.2], [0.9, -0.3, 0.99], 2.0, 1)
+    second = ZpkFilter([-0.2, 0.4], [0.7, 0.1], -1.0)
+    once = lti.add_filters(first, second)
+    assert first._plan.get("responses")  # kept for the next sum
+    again = lti.add_filters(first, second)
+    fresh = lti.add_filters(ZpkFilter(first.zeros, first.poles, first.gain, first.delay),
+                            ZpkFilter(second.zeros, second.poles, second.gain, second.delay))
+    for other in (again, fresh):
+        assert np.array_equal(other.zeros, once.zeros) and np.array_equal(other.poles, once.poles)
+        assert other.gain == once.gain and other.delay == once.delay
