@@ -269,14 +269,20 @@ def _section(num: list, den: list) -> list:
     return row
 
 
+def _without(roots: np.ndarray, i: int) -> np.ndarray:
+    """``np.delete(roots, i)`` for a 1-D array (the same values in the same order), without its argument
+    handling (called for every section built)."""
+    return np.concatenate((roots[:i], roots[i + 1 :]))
+
+
 def _nearest(candidates: np.ndarray, target: complex, which: str = "any") -> int:
     """Index of the candidate nearest to ``target`` ("any", or only "real" or "complex" candidates),
-    found by the same sort zpk2sos uses, so that ties go the same way."""
-    order = np.argsort(np.abs(candidates - target))
+    found by the same sort zpk2sos uses (``argsort``), so that ties go the same way."""
+    order = np.abs(candidates - target).argsort()
     if which == "any":
         return int(order[0])
     real = candidates[order].imag == 0
-    return int(order[np.flatnonzero(real if which == "real" else ~real)[0]])
+    return int(order[(real if which == "real" else ~real).nonzero()[0][0]])
 
 
 def nearest_pairing_sos(zeros: np.ndarray, poles: np.ndarray, gain: float) -> np.ndarray:
@@ -319,12 +325,12 @@ def nearest_pairing_sos(zeros: np.ndarray, poles: np.ndarray, gain: float) -> np
         if p1.imag == 0 and n_real_p == 0:  # the last real pole: with the nearest real zero
             j = _nearest(z, p1, "real")
             num, den = [z[j], 0j], [p1, 0j]
-            z = np.delete(z, j)
+            z = _without(z, j)
         elif p1.imag != 0 and len(p_list) + 1 == z.size and n_real_p == 1 and np.count_nonzero(z.imag == 0) == 1:
             # one real pole and one real zero left besides this pair: the pair takes a complex zero
             j = _nearest(z, p1, "complex")
             num, den = [z[j], np.conj(z[j])], [p1, p1.conjugate()]
-            z = np.delete(z, j)
+            z = _without(z, j)
         else:
             if p1.imag == 0:  # a second real pole: the real one nearest the unit circle
                 k = min((m for m, x in enumerate(p_list) if x.imag == 0), key=p_worst.__getitem__)
@@ -337,13 +343,13 @@ def nearest_pairing_sos(zeros: np.ndarray, poles: np.ndarray, gain: float) -> np
             else:
                 j = _nearest(z, p1)
                 z1 = z[j]
-                z = np.delete(z, j)
+                z = _without(z, j)
                 if z1.imag != 0:
                     num = [z1, np.conj(z1)]
                 elif z.size:
                     k = _nearest(z, p1, "real")
                     num = [z1, z[k]]
-                    z = np.delete(z, k)
+                    z = _without(z, k)
                 else:
                     num = [z1]
         rows[si] = _section([complex(x) for x in num], [complex(x) for x in den])
