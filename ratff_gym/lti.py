@@ -756,9 +756,22 @@ def ss_from_roots(zeros: np.ndarray, poles: np.ndarray, gain: float) -> Realizat
         blocks.append(([rz.pop()] if rz else [], [rp.pop()]))
     sys = Realization(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[float(gain)]]))
     for bz, bp in blocks:
-        num = np.real(np.poly(bz)) if bz else np.array([1.0])
-        sys = sys.series(_block(num, np.real(np.poly(bp))))
+        sys = sys.series(_block(_monic(bz), _monic(bp)))
     return sys
+
+
+def _monic(roots: list) -> np.ndarray:
+    """``np.real(np.poly(roots))`` for no root, one root, two real roots or a conjugate pair (the blocks of
+    :func:`ss_from_roots`), with the same numbers: the products of ``numpy.convolve`` written out (as in
+    ``filters._section``), without np.poly's conversions and conjugate test for each block."""
+    if len(roots) == 0:
+        return np.array([1.0])
+    if len(roots) == 1:
+        return np.array([1.0, (-roots[0]).real])
+    if len(roots) != 2:
+        return np.real(np.poly(roots))
+    a, b = -roots[0], -roots[1]
+    return np.array([1.0, (b + a).real, (a * b).real])
 
 
 #: Realisations kept by ``_realization_of`` (the feedback controller's is asked for with every theta).

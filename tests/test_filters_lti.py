@@ -422,3 +422,27 @@ def test_add_filters_gives_the_same_sum_with_its_responses_kept():
     for other in (again, fresh):
         assert np.array_equal(other.zeros, once.zeros) and np.array_equal(other.poles, once.poles)
         assert other.gain == once.gain and other.delay == once.delay
+
+
+def test_realisation_blocks_take_numpys_polynomial_coefficients():
+    """``ss_from_roots``'s block polynomials (``lti._monic``) are ``np.real(np.poly(roots))`` to the bit for
+    the blocks it forms (a conjugate pair, two real roots, one root, none), so the realisation is too."""
+    rng = np.random.default_rng(12)
+    for _ in range(3000):
+        scale = 10 ** rng.uniform(-4, 4)
+        z = complex(*rng.standard_normal(2)) * scale
+        for roots in ([z, np.conj(z)], [float(v) for v in rng.standard_normal(2) * scale], [float(z.real)], []):
+            expected = np.real(np.poly(roots)) if roots else np.array([1.0])
+            got = lti._monic(roots)
+            assert np.array_equal(got, expected) and np.array_equal(np.signbit(got), np.signbit(expected))
+    zeros = np.concatenate([_conj_pair(0.4, 0.9), [0.3, -0.5]])
+    poles = np.concatenate([_conj_pair(0.7, 0.2), _conj_pair(0.95, 0.05), [0.1, 0.6]])
+    sys = lti.ss_from_roots(zeros, poles, 2.0)
+    original = lti._monic
+    try:
+        lti._monic = lambda roots: np.real(np.poly(roots)) if len(roots) else np.array([1.0])
+        reference = lti.ss_from_roots(zeros, poles, 2.0)
+    finally:
+        lti._monic = original
+    for name in "ABCD":
+        assert np.array_equal(getattr(sys, name), getattr(reference, name))
