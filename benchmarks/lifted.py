@@ -276,8 +276,8 @@ class LiftedIV(IVFeedforward):
     def _prefilter(self, C, theta):
         return LiftedOperator(super()._prefilter(C, theta), self.basis.N)
 
-    def _instruments(self, theta, r, C_inv):
-        return super()._instruments(theta, r, LiftedOperator(C_inv, self.basis.N))
+    def _instruments(self, theta, r, C_inv, out=None):
+        return super()._instruments(theta, r, LiftedOperator(C_inv, self.basis.N), out=out)
 
 
 def lifted_iv(learner: IVFeedforward, N: int, iterations: int | None = None) -> LiftedIV:

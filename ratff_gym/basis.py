@@ -343,7 +343,16 @@ class Rational:
         for name, out, shape in (("columns", columns, (x.size, len(powers))), ("rows", rows, (len(powers), x.size))):
             if out is not None and (out.shape != shape or out.dtype != np.float64):
                 raise ValueError(f"{name} must be a float64 array of shape {shape}, got {out.dtype} {out.shape}")
-        if not (columns is None and rows is None) and self._compiled_levels_into(x, powers, columns, rows, negate_rows):
+        if columns is None and rows is None:
+            return
+        if type(self)._derivatives is not Rational._derivatives:  # a subclass's own derivatives (e.g. lifted)
+            levels = self._derivatives(x, powers)
+            if columns is not None:
+                columns[...] = levels
+            if rows is not None:
+                rows[...] = -levels.T if negate_rows else levels.T
+            return
+        if self._compiled_levels_into(x, powers, columns, rows, negate_rows):
             return
         for idx, derivative in self._ascending_derivatives(x, powers):
             if columns is not None:
