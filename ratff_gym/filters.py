@@ -269,14 +269,20 @@ def _section(num: list, den: list) -> list:
     return row
 
 
+def _without(roots: np.ndarray, i: int) -> np.ndarray:
+    """``np.delete(roots, i)`` for a 1-D array (the same values in the same order), without its argument
+    handling (called for every section built)."""
+    return np.concatenate((roots[:i], roots[i + 1 :]))
+
+
 def _nearest(candidates: np.ndarray, target: complex, which: str = "any") -> int:
     """Index of the candidate nearest to ``target`` ("any", or only "real" or "complex" candidates),
-    found by the same sort zpk2sos uses, so that ties go the same way."""
-    order = np.argsort(np.abs(candidates - target))
+    found by the same sort zpk2sos uses (``argsort``), so that ties go the same way."""
+    order = np.abs(candidates - target).argsort()
     if which == "any":
         return int(order[0])
     real = candidates[order].imag == 0
-    return int(order[np.flatnonzero(real if which == "real" else ~real)[0]])
+    return int(order[(real if which == "real" else ~real).nonzero()[0][0]])
 
 
 def nearest_pairing_sos(zeros: np.ndarray, poles: np.ndarray, gain: float) -> np.ndarray:
@@ -319,12 +325,12 @@ def nearest_pairing_sos(zeros: np.ndarray, poles: np.ndarray, gain: float) -> np
         if p1.imag == 0 and n_real_p == 0:  # the last real pole: with the nearest real zero
             j = _nearest(z, p1, "real")
             num, den = [z[j], 0j], [p1, 0j]
-            z = np.delete(z, j)
+            z = _without(z, j)
         elif p1.imag != 0 and len(p_list) + 1 == z.size and n_real_p == 1 and np.count_nonzero(z.imag == 0) == 1:
             # one real pole and one real zero left besides this pair: the pair takes a complex zero
             j = _nearest(z, p1, "complex")
             num, den = [z[j], np.conj(z[j])], [p1, p1.conjugate()]
-            z = np.delete(z, j)
+            z = _without(z, j)
         else:
             if p1.imag == 0:  # a second real pole: the real one nearest the unit circle
                 k = min((m for m, x in enumerate(p_list) if x.imag == 0), key=p_worst.__getitem__)
@@ -337,13 +343,13 @@ def nearest_pairing_sos(zeros: np.ndarray, poles: np.ndarray, gain: float) -> np
             else:
                 j = _nearest(z, p1)
                 z1 = z[j]
-                z = np.delete(z, j)
+                z = _without(z, j)
                 if z1.imag != 0:
                     num = [z1, np.conj(z1)]
                 elif z.size:
                     k = _nearest(z, p1, "real")
                     num = [z1, z[k]]
-                    z = np.delete(z, k)
+                    z = _without(z, k)
                 else:
                     num = [z1]
         rows[si] = _section([complex(x) for x in num], [complex(x) for x in den])
@@ -400,7 +406,50 @@ def zpk_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, 
     return out
 
 
-def zpk_power_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, z) -> np.ndarray:
+def unit_circle_grid(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(z, 1/z) at the m points z_k = exp(2 pi i k / m), k = 0 .. m - 1, of an m-point DFT, formed as
+    ``np.exp(2j * np.pi * np.arange(m) / m)`` and ``1.0 / z`` (the same numbers) and kept for the last
+    few m: the complex exponential of a 2^18-point grid costs more than the power responses evaluated on it,
+    and the IV step check needs the same grid at every update. The arrays are read-only.
+
+    Parameters
+    ----------
+    m : int
+        Number of points (>= 1).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        z and 1/z, complex, shape (m,) each.
+
+    Raises
+    ------
+    ValueError
+        If m is not a positive integer.
+    """
+    if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
+        raise ValueError(f"m must be a positive integer number of grid points, got {m!r}")
+    m = int(m)
+    found = _GRIDS.get(m)
+    if found is None:
+        while len(_GRIDS) >= _GRIDS_KEPT:
+            _GRIDS.pop(next(iter(_GRIDS)))
+        z = np.exp(2j * np.pi * np.arange(m) / m)
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            zinv = 1.0 / z
+        z.flags.writeable = False
+        zinv.flags.writeable = False
+        found = _GRIDS[m] = (z, zinv)
+    return found
+
+
+#: Grids of ``unit_circle_grid`` kept (one per trial length in use; 2^18 points are 8 MB for the pair).
+_GRIDS_KEPT = 4
+_GRIDS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def zpk_power_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay: int, z,
+                       zinv: np.ndarray | None = None) -> np.ndarray:
     """|H(z)|^2 of H = gain z^-delay prod(1 - z_i/z) / prod(1 - p_i/z) at complex points z: the squared
     magnitude of ``zpk_response`` (equal to it to rounding), in one compiled pass over the points for
     grids of at least ``RESPONSE_BLOCK`` points (``_filter_kernel.power_response``: each factor's squared
@@ -418,6 +467,9 @@ def zpk_power_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay:
         Delay (samples); negative for an advance.
     z : complex or numpy.ndarray
         Complex points of evaluation.
+    zinv : numpy.ndarray or None, optional
+        ``1.0 / z`` when the caller has it (e.g. from :func:`unit_circle_grid`), shape of ``z``; formed
+        here when None.
 
     Returns
     -------
@@ -430,8 +482,12 @@ def zpk_power_response(zeros: np.ndarray, poles: np.ndarray, gain: float, delay:
     from ._filter_kernel import power_response
 
     out = np.empty(z.shape)
-    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-        zinv = np.ascontiguousarray((1.0 / z).reshape(-1))
+    if zinv is None:
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            zinv = 1.0 / z
+    elif np.shape(zinv) != z.shape:
+        raise ValueError(f"zinv must have the shape of z {z.shape}, got {np.shape(zinv)}; pass 1 / z or None")
+    zinv = np.ascontiguousarray(np.asarray(zinv, dtype=complex).reshape(-1))
     power_response(zinv, np.ascontiguousarray(np.ravel(zeros), dtype=complex),
                    np.ascontiguousarray(np.ravel(poles), dtype=complex), float(gain) ** 2, int(delay),
                    out.reshape(-1))
@@ -593,7 +649,7 @@ def zpk_from_roots(zeros: np.ndarray, poles: np.ndarray, gain_at: complex, value
 
 
 def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int, ext: int, x: np.ndarray,
-                    hold_end: bool = True) -> np.ndarray:
+                    hold_end: bool = True, out: np.ndarray | None = None) -> np.ndarray:
     """The two-sided application of ``ratff_gym.inversion.NoncausalFilter.apply`` in one compiled call,
     with the same numbers: the anticausal part backward (from the end of the window, continued ``ext``
     samples before it), then the causal part forward, without the timeline's copies, reversals and
@@ -615,11 +671,21 @@ def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int,
         Input, shape (N,) or (rows, N) (any unit u).
     hold_end : bool, optional
         Whether the input beyond the window holds its last value (True) or is zero.
+    out : numpy.ndarray or None, optional
+        Where to write the result: a C-contiguous float64 array of the shape of ``x`` that does not
+        overlap it (a buffer reused across calls keeps large outputs from being allocated afresh);
+        None: a new array.
 
     Returns
     -------
     numpy.ndarray or None
-        The filtered signal, shape of ``x`` (C-contiguous), or None where the compiled path is not used.
+        The filtered signal, shape of ``x`` (C-contiguous; ``out`` when given), or None where the compiled
+        path is not used (``out`` is then not written).
+
+    Raises
+    ------
+    ValueError
+        If ``out`` has another shape or type, is not C-contiguous or shares memory with ``x``.
     """
     x = np.asarray(x, dtype=float)
     if x.ndim not in (1, 2) or x.shape[-1] == 0 or not _compiled_allowed():
@@ -637,15 +703,19 @@ def two_sided_apply(causal: ZpkFilter, anticausal: ZpkFilter | None, delay: int,
         anti_sos, anti_unit, anti_delay = _NO_SECTIONS, _NO_STATES, 0
     from ._filter_kernel import two_sided_row, two_sided_rows
 
+    if out is not None and (out.shape != x.shape or out.dtype != np.float64 or not out.flags.c_contiguous
+                            or not out.flags.writeable or np.may_share_memory(out, x)):
+        raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {x.shape} apart from x, got "
+                         f"{out.dtype} {out.shape}; pass None for a new array")
     rows = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))  # one compiled signature (a cold cache compiles each)
-    out = np.empty(rows.shape)
+    given, out = out, (np.empty(rows.shape) if out is None else out.reshape(rows.shape))
     kernel, args = (two_sided_row, (rows[0], out[0])) if rows.shape[0] == 1 else (two_sided_rows, (rows, out))
     with flush_denormals() as flushing:
         if not flushing:
             return None
         kernel(args[0], int(delay), bool(hold_end), int(ext), anti_sos, anti_unit, int(anti_delay), causal_sos,
                int(causal.delay), args[1])
-    return out.reshape(x.shape)
+    return out.reshape(x.shape) if given is None else given
 
 
 _NO_SECTIONS = np.zeros((0, 6))

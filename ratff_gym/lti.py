@@ -756,9 +756,22 @@ def ss_from_roots(zeros: np.ndarray, poles: np.ndarray, gain: float) -> Realizat
         blocks.append(([rz.pop()] if rz else [], [rp.pop()]))
     sys = Realization(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[float(gain)]]))
     for bz, bp in blocks:
-        num = np.real(np.poly(bz)) if bz else np.array([1.0])
-        sys = sys.series(_block(num, np.real(np.poly(bp))))
+        sys = sys.series(_block(_monic(bz), _monic(bp)))
     return sys
+
+
+def _monic(roots: list) -> np.ndarray:
+    """``np.real(np.poly(roots))`` for no root, one root, two real roots or a conjugate pair (the blocks of
+    :func:`ss_from_roots`), with the same numbers: the products of ``numpy.convolve`` written out (as in
+    ``filters._section``), without np.poly's conversions and conjugate test for each block."""
+    if len(roots) == 0:
+        return np.array([1.0])
+    if len(roots) == 1:
+        return np.array([1.0, (-roots[0]).real])
+    if len(roots) != 2:
+        return np.real(np.poly(roots))
+    a, b = -roots[0], -roots[1]
+    return np.array([1.0, (b + a).real, (a * b).real])
 
 
 #: Realisations kept by ``_realization_of`` (the feedback controller's is asked for with every theta).
@@ -775,6 +788,23 @@ def _realization_of(zeros: np.ndarray, poles: np.ndarray, gain: float) -> Realiz
             _REALIZATIONS.pop(next(iter(_REALIZATIONS)))
         found = _REALIZATIONS[key] = ss_from_roots(zeros, poles, gain)
     return found
+
+
+def _kept_response(filt: ZpkFilter, z: complex) -> complex:
+    """``complex(filt.freqresp(z))`` at one point, kept with the filter for the few points
+    :func:`add_filters` evaluates (the feedback controller is added to a new C_ff(theta) for every theta
+    of an IV update, always at the same points)."""
+    plan = getattr(filt, "_plan", None)
+    if not isinstance(plan, dict):
+        return complex(filt.freqresp(z))
+    kept = plan.setdefault("responses", {})
+    key = complex(z)
+    value = kept.get(key)
+    if value is None:
+        if len(kept) >= 8:
+            kept.clear()
+        value = kept[key] = complex(filt.freqresp(z))
+    return value
 
 
 def add_filters(f1: ZpkFilter, f2: ZpkFilter, Ts: float = 1.0) -> ZpkFilter:
@@ -812,7 +842,7 @@ def add_filters(f1: ZpkFilter, f2: ZpkFilter, Ts: float = 1.0) -> ZpkFilter:
     zeros = transmission_zeros(total)
 
     def response(z):
-        return complex(f1.freqresp(z)) + complex(f2.freqresp(z))
+        return _kept_response(f1, z) + _kept_response(f2, z)
 
     z0 = np.exp(0.37j)
     out = zpk_from_roots(zeros, poles, z0, response(z0))

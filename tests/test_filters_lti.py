@@ -406,3 +406,43 @@ def test_flush_to_zero_leaves_results_and_fpu_state_unchanged():
     with fpu.flush_denormals():
         pass
     assert np.float64(1e-310) * 1.0 != 0.0  # subnormals are back to normal behaviour outside the block
+
+
+def test_add_filters_gives_the_same_sum_with_its_responses_kept():
+    """The responses ``add_filters`` keeps with a filter (the controller, added to every theta's C_ff)
+    change nothing: a second sum with the same filter object equals the first, to the bit, and equals the
+    sum built from fresh copies of both filters."""
+    first = ZpkFilter([0.5, 0.2], [0.9, -0.3, 0.99], 2.0, 1)
+    second = ZpkFilter([-0.2, 0.4], [0.7, 0.1], -1.0)
+    once = lti.add_filters(first, second)
+    assert first._plan.get("responses")  # kept for the next sum
+    again = lti.add_filters(first, second)
+    fresh = lti.add_filters(ZpkFilter(first.zeros, first.poles, first.gain, first.delay),
+                            ZpkFilter(second.zeros, second.poles, second.gain, second.delay))
+    for other in (again, fresh):
+        assert np.array_equal(other.zeros, once.zeros) and np.array_equal(other.poles, once.poles)
+        assert other.gain == once.gain and other.delay == once.delay
+
+
+def test_realisation_blocks_take_numpys_polynomial_coefficients():
+    """``ss_from_roots``'s block polynomials (``lti._monic``) are ``np.real(np.poly(roots))`` to the bit for
+    the blocks it forms (a conjugate pair, two real roots, one root, none), so the realisation is too."""
+    rng = np.random.default_rng(12)
+    for _ in range(3000):
+        scale = 10 ** rng.uniform(-4, 4)
+        z = complex(*rng.standard_normal(2)) * scale
+        for roots in ([z, np.conj(z)], [float(v) for v in rng.standard_normal(2) * scale], [float(z.real)], []):
+            expected = np.real(np.poly(roots)) if roots else np.array([1.0])
+            got = lti._monic(roots)
+            assert np.array_equal(got, expected) and np.array_equal(np.signbit(got), np.signbit(expected))
+    zeros = np.concatenate([_conj_pair(0.4, 0.9), [0.3, -0.5]])
+    poles = np.concatenate([_conj_pair(0.7, 0.2), _conj_pair(0.95, 0.05), [0.1, 0.6]])
+    sys = lti.ss_from_roots(zeros, poles, 2.0)
+    original = lti._monic
+    try:
+        lti._monic = lambda roots: np.real(np.poly(roots)) if len(roots) else np.array([1.0])
+        reference = lti.ss_from_roots(zeros, poles, 2.0)
+    finally:
+        lti._monic = original
+    for name in "ABCD":
+        assert np.array_equal(getattr(sys, name), getattr(reference, name))
