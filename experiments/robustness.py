@@ -16,10 +16,11 @@ rises more than 1.2x between consecutive trials after trial 1, the share ever wo
 after trial 1, and exceptions. ``docs/robustness.md`` holds the table of the last full run.
 
 ``python3 -m experiments.robustness --model-based`` (:func:`model_based_main`) runs only the model-based
-learners, at several model-error sizes (0: the exact model, 2 %, 10 %; the signs drawn per cell as for
-the full sweep), for 11 trials, and holds them to the targets of issue 15 (:func:`target`): per learner
-and size the share meeting its target, median and worst trial-10 cost over the oracle, rises, crossings
-of feedback-only, exceptions and wall time.
+learners (BasisILC polynomial and rational, extended FIR, lifted ILC), at several model-error sizes (0:
+the exact model, 2 %, 10 %; the signs drawn per cell as for the full sweep), for 11 trials, and holds
+them to the targets of issue 15 (:func:`target`): per learner and size the share meeting its target,
+median and worst trial-10 cost over the oracle, rises, crossings of feedback-only, exceptions and wall
+time, and per miss its cause (:func:`miss_cause`).
 """
 
 from __future__ import annotations
@@ -555,7 +556,7 @@ def _plot(rows: list[dict], path) -> None:
 
 
 #: Model-based learners of :func:`model_based_main`, by default.
-MODEL_BASED = ("ILC polynomial", "ILC rational")
+MODEL_BASED = ("ILC polynomial", "ILC rational", "extended FIR", "lifted ILC")
 #: Model errors of :func:`model_based_main` (issue 15's targets: exact, 2 % and 10 % models).
 MODEL_ERRORS = (0.0, 0.02, 0.1)
 #: Trials of :func:`model_based_main`: trial 0 (feedback only) ... trial 10.
@@ -564,30 +565,46 @@ MODEL_BASED_TRIALS = 11
 MODEL_BASED_NOISE = (1e-10,)
 
 
-def target(size: float) -> str:
-    """The property a model-based learner is held to with a model error of relative ``size``.
+def target(size: float, name: str | None = None) -> str:
+    """The property a model-based learner is held to with a model error of relative ``size`` (issue 15).
 
-    Exact model (0): within 1.05x the oracle of its basis by trial 3 (lifted ILC: below the rational
-    oracle by trial 3); up to 2 %: within 2x the oracle by trial 10; larger: no rise of more than 1.2x
-    between consecutive trials after trial 1.
+    BasisILC (polynomial and rational; ``name`` None or their keys): exact model (0) within 1.05x the
+    oracle of its basis by trial 3; up to 2 % within 2x the oracle by trial 10; larger: no rise of more
+    than 1.2x between consecutive trials after trial 1. Lifted ILC: exact model below the rational oracle
+    by trial 3, else no rise. Extended FIR: no rise at every size. The issue sets the accuracy targets
+    for BasisILC and (exact model) lifted ILC only; extended FIR's update is the equation-error fit, whose
+    fixed point is not the minimiser of the cost, so only the property it sets for every learner (no rise)
+    applies to it, and its cost over the rational oracle is reported beside it.
 
     Parameters
     ----------
     size : float
         Relative model error.
+    name : str, optional
+        A model-based key of ``LEARNERS`` (None: BasisILC's targets).
 
     Returns
     -------
     str
-        ``"1.05x by trial 3"``, ``"2x by trial 10"`` or ``"no rise > 1.2x"``.
+        ``"1.05x by trial 3"``, ``"below rational by trial 3"``, ``"2x by trial 10"`` or ``"no rise > 1.2x"``.
     """
+    if name == "extended FIR":
+        return "no rise > 1.2x"
+    if name == "lifted ILC":
+        return "below rational by trial 3" if size == 0 else "no rise > 1.2x"
     if size == 0:
         return "1.05x by trial 3"
     return "2x by trial 10" if size <= 0.02 else "no rise > 1.2x"
 
 
-def model_based_metrics(run: dict, size: float) -> dict:
-    """Ratios of one model-based run and whether it meets :func:`target` (size).
+def _reference(run: dict) -> float:
+    """The cost (m^2) a model-based run is divided by: its basis' oracle, the rational oracle for lifted
+    ILC, else feedback-only."""
+    return run["oracle"] if np.isfinite(run["oracle"]) else run.get("rational_oracle", run["feedback_cost"])
+
+
+def model_based_metrics(run: dict, size: float, name: str | None = None) -> dict:
+    """Ratios of one model-based run and whether it meets :func:`target` (size, name).
 
     Parameters
     ----------
@@ -595,6 +612,9 @@ def model_based_metrics(run: dict, size: float) -> dict:
         A result of :func:`run_learner` (lifted ILC: with ``rational_oracle``).
     size : float
         Relative model error of the run.
+    name : str, optional
+        The learner's key of ``LEARNERS`` (None: BasisILC's targets, or lifted ILC's for a run without an
+        oracle of its own).
 
     Returns
     -------
@@ -603,19 +623,68 @@ def model_based_metrics(run: dict, size: float) -> dict:
         ``ratio_3`` (trial 3), ``max_rise``, ``worse_than_feedback`` and ``meets`` (bool).
     """
     costs = np.asarray(run["costs"])
-    ref = run["oracle"] if np.isfinite(run["oracle"]) else run.get("rational_oracle", run["feedback_cost"])
-    ratio = costs / ref
+    ratio = costs / _reference(run)
     base = learner_metrics(run, True)
     r3, r10 = float(ratio[min(3, ratio.size - 1)]), float(ratio[min(10, ratio.size - 1)])
-    kind = target(size)
-    if kind == "1.05x by trial 3":
-        meets = r3 < 1.0 if not np.isfinite(run["oracle"]) else r3 <= 1.05
+    if name is None and not np.isfinite(run["oracle"]):
+        name = "lifted ILC"
+    kind = target(size, name)
+    if kind == "below rational by trial 3":
+        meets = r3 < 1.0
+    elif kind == "1.05x by trial 3":
+        meets = r3 <= 1.05
     elif kind == "2x by trial 10":
         meets = r10 <= 2.0
     else:
         meets = base["max_rise"] <= 1.2
     return {"ratio_3": r3, "ratio_final": r10, "max_rise": base["max_rise"],
             "worse_than_feedback": base["worse_than_feedback"], "meets": bool(meets)}
+
+
+#: Margin over the reference a target leaves for the excess cost of estimation (:func:`miss_cause`).
+TARGET_MARGIN = {"1.05x by trial 3": 0.05, "below rational by trial 3": 1.0, "2x by trial 10": 1.0}
+
+
+def miss_cause(run: dict, size: float, noise: float, name: str | None = None) -> tuple[str, float]:
+    """Why a model-based run misses :func:`target`: the least excess cost of a one-trial estimate and what
+    the costs of the last trials do.
+
+    Every update estimates the basis' n_params parameters (lifted ILC: all N samples of f) from one
+    trial, so its expected cost is at least the optimum plus n_params sigma^2 (``estimation_bound`` with
+    one trial; over the rational oracle for lifted ILC, whose own optimum is unknown but >= 0). Where
+    that bound exceeds the target's margin over the reference (``TARGET_MARGIN``: 0.05 for 1.05x, 1 for
+    2x and for "below the rational oracle") the target is out of reach of a one-trial update:
+    "noise-bound". Otherwise the last three trials say: "rise" (a rise > 1.2x after trial 1), "still
+    falling" (the last trial more than 10 % below the one two before it) or "stuck".
+
+    Parameters
+    ----------
+    run : dict
+        A result of :func:`run_learner`.
+    size : float
+        Relative model error of the run.
+    noise : float
+        Relative noise floor of the run (:func:`noise_std`).
+    name : str, optional
+        The learner's key of ``LEARNERS``.
+
+    Returns
+    -------
+    tuple of (str, float)
+        The cause and the bound (excess cost over the reference, dimensionless; nan without ``N``).
+    """
+    ref = _reference(run)
+    bound = estimation_bound(noise, {**run, "oracle": ref}, trials=1)
+    m = model_based_metrics(run, size, name)
+    kind = target(size, name if name is not None or np.isfinite(run["oracle"]) else "lifted ILC")
+    if kind in TARGET_MARGIN and bound > TARGET_MARGIN[kind]:
+        return "noise-bound", bound
+    costs = np.asarray(run["costs"], dtype=float)
+    if m["max_rise"] > 1.2:
+        return "rise", bound
+    if costs.size >= 3 and costs[-1] < 0.9 * costs[-3]:
+        return "still falling", bound
+    return "stuck", bound
 
 
 MODEL_BASED_COLUMNS = ["learner", "model_error", "noise", "runs", "target", "meets", "median", "worst",
@@ -638,7 +707,8 @@ def model_based_summary(rows: list[dict]) -> tuple[list[dict], list[dict]]:
     -------
     tuple of (list of dict, list of dict)
         The summary rows (``MODEL_BASED_COLUMNS``) and the failures (learner, model error, noise, stage,
-        seed, ratios; exceptions with their message).
+        seed, ratios, and the cause with the one-trial estimation bound of :func:`miss_cause`; exceptions
+        with their message).
     """
     groups: dict[tuple, list] = {}
     for r in rows:
@@ -654,13 +724,14 @@ def model_based_summary(rows: list[dict]) -> tuple[list[dict], list[dict]]:
             if "exception" in run:
                 failures.append({**where, "exception": run["exception"][:200]})
                 continue
-            x = model_based_metrics(run, size)
+            x = model_based_metrics(run, size, name)
             m.append(x)
             if not x["meets"] or x["worse_than_feedback"]:
-                failures.append({**where, **x})
+                cause, bound = miss_cause(run, size, noise, name)
+                failures.append({**where, **x, "cause": cause, "estimation_bound": bound})
         final = np.array([x["ratio_final"] for x in m]) if m else np.array([np.nan])
         summary.append({
-            "learner": name, "model_error": size, "noise": noise, "runs": len(runs), "target": target(size),
+            "learner": name, "model_error": size, "noise": noise, "runs": len(runs), "target": target(size, name),
             "meets": float(np.mean([x["meets"] for x in m])) if m else np.nan,
             "median": float(np.median(final)), "worst": float(np.max(final)),
             "rise_gt_1.2": float(np.mean([x["max_rise"] > 1.2 for x in m])) if m else np.nan,
@@ -737,7 +808,8 @@ def model_based_main(out: str = "results/robustness-model-based", stages: int = 
         lines.append(f"{len(refused)} stages refused by the env: {[r['error'][:80] for r in refused]}")
     for f in failures:
         what = f.get("exception") or (f"trial 3 {f['ratio_3']:.3g}, trial 10 {f['ratio_final']:.3g}, "
-                                      f"rise {f['max_rise']:.3g}, worse than feedback {f['worse_than_feedback']}")
+                                      f"rise {f['max_rise']:.3g}, worse than feedback {f['worse_than_feedback']}; "
+                                      f"{f['cause']} (one-trial estimation bound {f['estimation_bound']:.3g})")
         lines.append(f"miss: {f['learner']}, model error {f['model_error']:g}, noise {f['noise']:g}, "
                      f"stage {f['stage']}: {what}")
     return "\n".join(lines)
@@ -752,7 +824,7 @@ def _cli(argv: list[str] | None = None) -> int:
     p.add_argument("--noise", type=float, nargs="+", default=None,
                    help="relative noise floors (default: 1e-10 with --model-based, else all of NOISE_LEVELS)")
     p.add_argument("--learners", nargs="+", default=None, help="keys of LEARNERS (default: all, or "
-                   "with --model-based the polynomial and rational BasisILC)")
+                   "with --model-based the model-based ones)")
     p.add_argument("--stages", type=int, default=None, help="number of stages (default: 100, or 200 without "
                    "--model-based)")
     p.add_argument("--first-stage", type=int, default=0, help="(--model-based) first plant seed")

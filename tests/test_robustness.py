@@ -261,6 +261,45 @@ def test_model_based_targets_and_metrics():
     assert {f["learner"] for f in failures} == {"ILC rational", "ILC polynomial"}
 
 
+def test_model_based_targets_per_learner_and_miss_causes():
+    """Extended FIR is held to no rise at every size, lifted ILC below the rational oracle with an exact model and
+    to no rise otherwise; a miss is noise-bound where n_params sigma^2 from one trial exceeds the target's margin."""
+    assert [R.target(e, "extended FIR") for e in R.MODEL_ERRORS] == ["no rise > 1.2x"] * 3
+    assert [R.target(e, "lifted ILC") for e in R.MODEL_ERRORS] == ["below rational by trial 3"] + ["no rise > 1.2x"] * 2
+    assert [R.target(e, "ILC rational") for e in R.MODEL_ERRORS] == [R.target(e) for e in R.MODEL_ERRORS]
+    # noise 1e-10 of a feedback cost 1e6 x the oracle over N = 1000: sigma^2 = 1e-7 oracle, 10 parameters -> 1e-6
+    run = {"costs": [1e6, 30.0, 20.0, 10.0, 9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 3.0], "oracle": 1.0, "feedback_cost": 1e6,
+           "N": 1000, "n_params": 10}
+    assert R.model_based_metrics(run, 0.02, "extended FIR")["meets"]  # no rise: met
+    assert not R.model_based_metrics(run, 0.02, "ILC rational")["meets"]
+    assert R.miss_cause(run, 0.02, 1e-10, "ILC rational") == ("still falling", pytest.approx(1e-6))
+    assert R.miss_cause(run, 0.02, 1e-4, "ILC rational")[0] == "still falling"  # bound 1.0: not above 2x
+    assert R.miss_cause(run, 0.0, 1e-4, "ILC rational")[0] == "noise-bound"  # 1.0 > 0.05
+    flat = {**run, "costs": [1e6, 30.0, 20.0, 10.0, 9.0, 8.0, 7.0, 6.0, 5.0, 5.0, 5.0]}
+    assert R.miss_cause(flat, 0.02, 1e-10, "ILC rational")[0] == "stuck"
+    risen = {**run, "costs": [1e6, 30.0, 20.0, 10.0, 9.0, 8.0, 7.0, 6.0, 5.0, 9.0, 3.0]}
+    assert R.miss_cause(risen, 0.02, 1e-10, "ILC rational")[0] == "rise"
+    # lifted ILC estimates all N samples: the bound is the noise floor over the rational oracle
+    lifted = {**run, "oracle": np.nan, "rational_oracle": 1.0, "n_params": 1000}
+    assert R.miss_cause(lifted, 0.0, 1e-5, "lifted ILC") == ("noise-bound", pytest.approx(10.0))
+    rows = [{"stage": 0, "seed": 0, "noise": 1e-10, "model_error": 0.02, "learners": {"ILC rational": run}}]
+    assert R.model_based_summary(rows)[1][0]["cause"] == "still falling"
+
+
+#: Random stages with short trials for extended FIR and lifted ILC with a 10 % model: 0, 1 (non-collocated, one
+#: mode) and 7 (non-collocated). The targets are ratios of consecutive trials, so these run without an oracle.
+OTHER_MODEL_BASED_STAGES = (0, 1, 7)
+
+
+@pytest.mark.parametrize("stage", OTHER_MODEL_BASED_STAGES)
+@pytest.mark.parametrize("name", ["extended FIR", "lifted ILC"])
+def test_extended_fir_and_lifted_ilc_do_not_rise_with_a_ten_percent_model(name, stage):
+    run = R.run_learner(name, stage, 1e-10, seed=0, trials=R.MODEL_BASED_TRIALS, oracle=1.0, model_error_size=0.1)
+    m = R.model_based_metrics({**run, "oracle": 1.0}, 0.1, name)
+    assert m["meets"] and not m["worse_than_feedback"], (name, stage, run["costs"])
+    assert run["costs"][-1] < 1e-3 * run["feedback_cost"], run["costs"]  # it learns: far below feedback-only
+
+
 def test_stage_oracle_cache_round_trip(tmp_path):
     value = R.stage_oracle(18, "polynomial", str(tmp_path))
     assert (tmp_path / "polynomial-18.json").exists()
