@@ -646,21 +646,24 @@ TARGET_MARGIN = {"1.05x by trial 3": 0.05, "below rational by trial 3": 1.0, "2x
 
 
 def miss_cause(run: dict, size: float, noise: float, name: str | None = None) -> tuple[str, float]:
-    """Why a model-based run misses :func:`target`: the least excess cost of a one-trial estimate and what
-    the costs of the last trials do.
+    """Why a model-based run misses :func:`target`: the least excess cost of a one-trial estimate, the noise
+    of the trial comparisons, and what the costs of the last trials do.
 
     Every update estimates the basis' n_params parameters (lifted ILC: all N samples of f) from one
     trial, so its expected cost is at least the optimum plus n_params sigma^2 (``estimation_bound`` with
     one trial; over the rational oracle for lifted ILC, whose own optimum is unknown but >= 0). Where
     that bound exceeds the target's margin over the reference (``TARGET_MARGIN``: 0.05 for 1.05x, 1 for
     2x and for "below the rational oracle") the target is out of reach of a one-trial update:
-    "noise-bound". Otherwise the last three trials say: "rise" (a rise > 1.2x after trial 1), "still
-    falling" (the last trial more than 10 % below the one two before it) or "stuck".
+    "noise-bound". A rise > 1.2x after trial 1 is "rise within the noise" when every such rise of the
+    noise-free cost is below ``learners.nls.noise_tolerance`` at the noise variance sigma^2 (five standard
+    deviations of the difference of two trials' noise terms: the trial-level rule cannot see it), else
+    "rise". Otherwise: "by trial 10" (a trial-3 target met at the last trial), "still falling" (the last
+    trial more than 10 % below the one two before it) or "stuck".
 
     Parameters
     ----------
     run : dict
-        A result of :func:`run_learner`.
+        A result of :func:`run_learner` (``costs``, ``oracle``, ``feedback_cost``, ``N``, ``n_params``).
     size : float
         Relative model error of the run.
     noise : float
@@ -681,7 +684,14 @@ def miss_cause(run: dict, size: float, noise: float, name: str | None = None) ->
         return "noise-bound", bound
     costs = np.asarray(run["costs"], dtype=float)
     if m["max_rise"] > 1.2:
-        return "rise", bound
+        sigma2 = noise * run["feedback_cost"] / run["N"] if "N" in run else 0.0
+        rises = [k for k in range(1, costs.size - 1) if costs[k + 1] > 1.2 * costs[k]]
+        hidden = all(costs[k + 1] - costs[k] <= learners.nls.noise_tolerance(costs[k], sigma2, int(run.get("N", 0)))
+                     for k in rises)
+        return ("rise within the noise" if hidden and sigma2 > 0 else "rise"), bound
+    if kind in ("1.05x by trial 3", "below rational by trial 3") and \
+            m["ratio_final"] < (1.0 if kind.startswith("below") else 1.05):
+        return "by trial 10", bound
     if costs.size >= 3 and costs[-1] < 0.9 * costs[-3]:
         return "still falling", bound
     return "stuck", bound

@@ -263,7 +263,8 @@ def test_model_based_targets_and_metrics():
 
 def test_model_based_targets_per_learner_and_miss_causes():
     """Extended FIR is held to no rise at every size, lifted ILC below the rational oracle with an exact model and
-    to no rise otherwise; a miss is noise-bound where n_params sigma^2 from one trial exceeds the target's margin."""
+    to no rise otherwise; a miss is noise-bound where n_params sigma^2 from one trial exceeds the target's margin,
+    and a rise is within the noise where the trial comparison's tolerance exceeds it."""
     assert [R.target(e, "extended FIR") for e in R.MODEL_ERRORS] == ["no rise > 1.2x"] * 3
     assert [R.target(e, "lifted ILC") for e in R.MODEL_ERRORS] == ["below rational by trial 3"] + ["no rise > 1.2x"] * 2
     assert [R.target(e, "ILC rational") for e in R.MODEL_ERRORS] == [R.target(e) for e in R.MODEL_ERRORS]
@@ -279,6 +280,10 @@ def test_model_based_targets_per_learner_and_miss_causes():
     assert R.miss_cause(flat, 0.02, 1e-10, "ILC rational")[0] == "stuck"
     risen = {**run, "costs": [1e6, 30.0, 20.0, 10.0, 9.0, 8.0, 7.0, 6.0, 5.0, 9.0, 3.0]}
     assert R.miss_cause(risen, 0.02, 1e-10, "ILC rational")[0] == "rise"
+    # at sigma^2 = 0.1 oracle per sample the rise 5 -> 9 is below five standard deviations of two trials' noise (33)
+    assert R.miss_cause(risen, 0.02, 1e-4, "ILC rational")[0] == "rise within the noise"
+    late = {**run, "costs": [1e6, 30.0, 20.0, 10.0, 9.0, 8.0, 7.0, 6.0, 5.0, 2.0, 1.01]}
+    assert R.miss_cause(late, 0.0, 1e-10, "ILC rational")[0] == "by trial 10"
     # lifted ILC estimates all N samples: the bound is the noise floor over the rational oracle
     lifted = {**run, "oracle": np.nan, "rational_oracle": 1.0, "n_params": 1000}
     assert R.miss_cause(lifted, 0.0, 1e-5, "lifted ILC") == ("noise-bound", pytest.approx(10.0))
