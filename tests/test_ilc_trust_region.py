@@ -51,7 +51,8 @@ def test_exact_model_reaches_the_oracle_within_three_trials(basis):
 
 @pytest.mark.slow
 def test_lifted_ilc_with_an_exact_model_beats_the_rational_oracle_by_trial_3():
-    """Measured 0.057 x the rational oracle at trial 3 (the fixed W_df gave 4.5e3)."""
+    """Measured 0.0123 x the rational oracle at trial 3 (LSQR run to its tolerance at the plain update: 0.0089;
+    the fixed W_df gave 4.5e3)."""
     c = wafer_run("lifted", 0.0, 4)
     assert c[3] < 1.0, c
 

@@ -305,6 +305,25 @@ def test_extended_fir_and_lifted_ilc_do_not_rise_with_a_ten_percent_model(name, 
     assert run["costs"][-1] < 1e-3 * run["feedback_cost"], run["costs"]  # it learns: far below feedback-only
 
 
+#: Random stages where lifted ILC with an exact model runs the plain update (W_df = 0) at the noise floor 1e-10,
+#: and the noise floor N sigma^2 is 8.8 (stage 0) and 4.2 (stage 1) x the rational oracle.
+LIFTED_NOISE_STAGES = (0, 1)
+
+
+@pytest.mark.parametrize("stage", LIFTED_NOISE_STAGES)
+def test_lifted_ilc_stops_fitting_the_noise_at_the_plain_update(stage):
+    """LSQR stopped where its residual reaches the noise: trial 10 at 0.42 (stage 0) and 0.49 (stage 1) x the noise
+    floor N sigma^2, at most 111 LSQR iterations per update. Run to its tolerance it fitted the noise: 0.75 and 1.01
+    x the noise floor, with updates at the cap of 20 N iterations."""
+    clean, env = R._envs(stage, "lifted", 1e-10)
+    agent = learners.LiftedILC.for_env(env, model=R.stage_model(stage, 0, 0.0))
+    records = learners.run(env, agent, R.MODEL_BASED_TRIALS, seed=0)
+    costs = [float(clean.step(rec["theta"])[4]["cost"]) for rec in records]
+    floor = 1e-10 * clean.feedback_cost
+    assert costs[-1] <= 0.6 * floor, [c / floor for c in costs]
+    assert max(rec["iterations"] for rec in records) <= clean.N, [rec["iterations"] for rec in records]
+
+
 def test_stage_oracle_cache_round_trip(tmp_path):
     value = R.stage_oracle(18, "polynomial", str(tmp_path))
     assert (tmp_path / "polynomial-18.json").exists()
