@@ -122,6 +122,9 @@ class TrialData:
     e: np.ndarray  #: the measured error e_j, m
     theta: np.ndarray  #: theta_j, the parameters applied
     reliable: bool  #: C_j^-1 y_j could be formed within the window (``IVFeedforward._reliable``)
+    #: C_j^-1 y_j with y continued along its final slope beyond the window instead of at rest (m); None
+    #: where w does not depend on y beyond the window
+    w_sloped: np.ndarray | None = None
 
 
 def _averaging_set(data: list[TrialData]) -> list[TrialData]:
@@ -509,32 +512,53 @@ class IVFeedforward(Agent):
     def _trial_data(self, e, y, theta_j) -> TrialData:
         """This trial's w = C_j^-1 y (eq. 12) and e_tilde = e + C_ff(theta_j) w (eq. 10)."""
         w = self.measured_sp_r(theta_j, y)
+        sloped = self._sloped_w(theta_j, y)
         return TrialData(w, e + self.basis.apply(theta_j, w), not np.any(self.basis.split(theta_j)[0]),
-                         e, theta_j.copy(), self._reliable(theta_j, y, w))
+                         e, theta_j.copy(), self._reliable(theta_j, y, w, sloped), sloped)
 
-    def _reliable(self, theta_j, y: np.ndarray, w: np.ndarray) -> bool:
+    def _sloped_w(self, theta_j, y: np.ndarray) -> np.ndarray | None:
+        """C_j^-1 y_j (m) with y continued beyond the window along its final slope instead of at rest;
+        None when C_j^-1 needs no samples beyond the window (w does not depend on y's future)."""
+        C_inv = self.controller_inverse(theta_j)
+        if not C_inv.needs_stable_inversion:
+            return None
+        n_tail = min(C_inv.n_pre, 4 * y.size)
+        slope = y[-1] - y[-2] if y.size > 1 else 0.0
+        pad = max(-C_inv.delay, 0)
+        return C_inv.apply(np.concatenate([y, y[-1] + slope * np.arange(1, n_tail + pad + 1)]))[: y.size]
+
+    def _reliable(self, theta_j, y: np.ndarray, w: np.ndarray, sloped: np.ndarray | None = None) -> bool:
         """Whether w = C_j^-1 y_j does not depend on the unknown future of y beyond the window.
 
         C_j = C_fb + C_ff(theta_j) may have zeros outside the unit circle; their inverse runs backward
         from the end of the window, where y is taken at rest. On a slow loop y has not settled there
         (measured on the Bolder stage: a zero at |z| = 1.02, 1e-4 relative error in w, a 26x worse next
-        trial). The check recomputes w with y continued along its final slope instead of held: if the
-        two differ by more than ``RELIABLE_TOL`` (relative), w is unreliable."""
-        C_inv = self.controller_inverse(theta_j)
-        if not C_inv.needs_stable_inversion:
+        trial). The check recomputes w with y continued along its final slope instead of held
+        (``_sloped_w``; ``sloped`` if given): if the two differ by more than ``RELIABLE_TOL``
+        (relative), w is unreliable."""
+        sloped = self._sloped_w(theta_j, y) if sloped is None else sloped
+        if sloped is None:
             return True
-        n_tail = min(C_inv.n_pre, 4 * y.size)
-        slope = y[-1] - y[-2] if y.size > 1 else 0.0
-        pad = max(-C_inv.delay, 0)
-        sloped = C_inv.apply(np.concatenate([y, y[-1] + slope * np.arange(1, n_tail + pad + 1)]))[: y.size]
         scale = float(np.linalg.norm(w)) or 1.0
         return float(np.linalg.norm(sloped - w)) <= RELIABLE_TOL * scale
 
     def _remember(self, trial: TrialData) -> list[TrialData]:
         """Store the trial in the averaging window (the last ``average`` trials of the task) and return
         the window's data, with the w of unreliable trials replaced by the mean w of the reliable ones
-        (without noise w = S P r for every theta, so any accurate w serves; e_tilde is re-formed with
-        it so that it still carries the trial's own measured e)."""
+        where that is the more accurate (without noise w = S P r for every theta, so any accurate w
+        serves; e_tilde is re-formed with it so that it still carries the trial's own measured e).
+
+        The replacement is not exact under noise: w_good carries the noise of the reliable trials (often
+        only the feedback-only one, whose C_fb^-1 y is far noisier than C_j^-1 y). An unreliable trial's
+        own w is off by its future error, of which w_sloped - w (``_sloped_w``) is the estimate; w_good is
+        off from the truth by its noise, and so from w_sloped by that noise and the estimate's error.
+        w_good replaces w only when it lies closer to w_sloped than w does, ||w_good - w_sloped|| <
+        ||w - w_sloped||: without noise it then corrects the future error, and where its noise exceeds
+        that error the trial keeps its own w. Replacing it anyway made every trial of the task share the
+        noise of one w, amplified by C_ff(theta - theta_j) in the polish's squares and present in both
+        factors of its cross cost: on random stage 57 at a floor of 1e-12 (future error 1.6e-6 of w, the
+        feedback-only w's noise 2.6e-6) IV-optimal polynomial stayed at IV's fixed point, 8.56 oracle
+        costs, where it reaches the oracle without noise."""
         self._data.append(trial)
         self._data = self._data[-self.average :]
         good = [d for d in self._data if d.reliable]
@@ -542,15 +566,33 @@ class IVFeedforward(Agent):
         if not good or all(d.reliable for d in self._data):
             return list(self._data)
         w_good = np.mean([d.w for d in good], axis=0)
-        return [d if d.reliable else replace(d, w=w_good, e_tilde=d.e + self.basis.apply(d.theta, w_good))
-                for d in self._data]
+        return [d if d.reliable or not self._corrects(w_good, d) else
+                replace(d, w=w_good, e_tilde=d.e + self.basis.apply(d.theta, w_good)) for d in self._data]
+
+    @staticmethod
+    def _corrects(w_good: np.ndarray, trial: TrialData) -> bool:
+        """Whether w_good is nearer than the trial's own w to its w_sloped (``_remember``); True
+        without w_sloped."""
+        if trial.w_sloped is None:
+            return True
+        return float(np.linalg.norm(w_good - trial.w_sloped)) < float(np.linalg.norm(trial.w - trial.w_sloped))
 
     def _polished_step(self, theta_iv, theta_j, data: list[TrialData], record: dict) -> np.ndarray:
-        """``optimal``: the IV solution polished by ``_polish`` (kept only if C_fb + C_ff can be formed)."""
+        """``optimal``: the IV solution polished by ``_polish``, kept if C_fb + C_ff can be formed there;
+        else the longest of the steps theta_j + 2^-i (polished - theta_j), i = 1 .. 4, at which it can (the
+        next update needs C^-1 at the theta applied), else the IV solution. The minimiser can lie where the
+        sum's roots cannot be formed accurately while the way to it can: on random stage 138 without noise
+        every polish reached the oracle's cost at such a theta, and returning the IV solution kept the
+        learner at IV's fixed point (6.8 oracle costs); the half steps reach 1.10 by trial 5."""
         polished, lm = self._polish(theta_iv, theta_j, data)
         if self._formable(polished):
             record.update(lm)
             return polished
+        for i in range(1, 5):
+            theta = theta_j + 0.5**i * (polished - theta_j)
+            if self._formable(theta):
+                record.update(lm, lm_status=f"shortened to 2^-{i}: C_fb + C_ff cannot be formed at the LM result")
+                return theta
         record["lm_status"] = "refused: C_fb + C_ff cannot be formed at the LM result"
         return theta_iv
 

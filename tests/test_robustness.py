@@ -40,6 +40,19 @@ def test_rational_iv_holds_on_a_random_stage():
     _check("IV rational", 10, 0.0, 20.0)
 
 
+@pytest.mark.parametrize("stage", [57, 60])
+def test_iv_optimal_polynomial_leaves_ivs_fixed_point_under_noise(stage):
+    # Every trial with feedforward has a w that depends on y beyond the window here; replacing it by the
+    # feedback-only trial's far noisier w held the polish at IV's fixed point (8.56x, 8.91x on main).
+    _check("IV-optimal polynomial", stage, 1e-12, 1.1)
+
+
+def test_iv_optimal_rational_shortens_a_polished_step_it_cannot_form():
+    # The polish reaches the oracle's cost where C_fb + C_ff cannot be formed accurately; falling back to
+    # the IV solution kept the learner at 6.8x (main), its half steps reach 1.10x by trial 5.
+    _check("IV-optimal rational", 138, 0.0, 1.2)
+
+
 def test_model_based_learners_never_get_worse_than_feedback():
     for name in ("ILC polynomial", "lifted ILC"):
         run = R.run_learner(name, 18, 1e-10, seed=0)
