@@ -40,7 +40,9 @@ Trial data (``TrialData``): w = C_j^-1 y_j needs y beyond the window where C_j h
 (extrapolated) or zeros outside the unit circle (y taken at rest after the window). A trial whose w
 changes by more than ``RELIABLE_TOL`` when y is continued along its final slope instead is unreliable
 (a slow loop that has not settled, e.g. the Bolder stage); its w is replaced by the mean w of the
-reliable trials of the window (noise-free, w = S P r whatever theta was applied).
+reliable trials of the window (noise-free, w = S P r whatever theta was applied) where that mean is the
+nearer to the trial's w continued along the slope, i.e. where its noise is below the trial's own error
+(``_remember``).
 
 ``optimal=True`` (beyond the papers): the IV fixed point satisfies Z^T e_hat = 0, which is a stationary
 point of ||e||^2 only when Z is the gradient of e_hat, i.e. when w_k equals S P r: true only if the
