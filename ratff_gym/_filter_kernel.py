@@ -9,8 +9,8 @@ time, with the state of each section stored row-contiguous: the rows' recursions
 the loop over them runs in SIMD lanes, where sosfilt runs one row after the other along a chain of
 dependent operations. ``two_sided_rows`` / ``two_sided_row`` run the whole two-sided filter of
 ``ratff_gym.inversion.NoncausalFilter.apply`` (backward pass, continuation before the window, shifts,
-forward pass) in one call; ``derivative_levels`` (and ``derivative_levels_into``) forms every power of
-xi in one pass.
+forward pass) in one call; ``derivative_levels_into`` forms every power of xi in one pass, as
+columns, rows or both.
 """
 
 from __future__ import annotations
@@ -210,34 +210,14 @@ def two_sided_row(x, delay, hold_end, ext, anti_sos, anti_unit, anti_delay, caus
 
 
 @njit(cache=True, error_model="numpy")
-def derivative_levels(x, tau, slot, out, as_rows):
+def derivative_levels_into(x, tau, slot, cols, rows, negate):
     """xi^p x for p = 0 .. slot.size - 1 in one pass over x (n,), xi = (1 - z^-1) / tau from rest: level p
     at sample k is (level p-1 at k - level p-1 at k-1) / tau, the operations of
-    ``ratff_gym.basis.differentiate`` (so the same numbers). Level p goes to row (``as_rows``) or column
-    ``slot[p]`` of ``out`` ((len, n) or (n, len)); levels with a negative slot are not stored."""
-    top = slot.shape[0] - 1
-    old = np.zeros(top + 1)
-    for k in range(x.shape[0]):
-        cur = x[k]
-        for p in range(top + 1):
-            if p:
-                new = (cur - old[p - 1]) / tau
-                old[p - 1] = cur
-                cur = new
-            j = slot[p]
-            if j >= 0:
-                if as_rows:
-                    out[j, k] = cur
-                else:
-                    out[k, j] = cur
-
-
-@njit(cache=True, error_model="numpy")
-def derivative_levels_into(x, tau, slot, cols, rows, negate):
-    """``derivative_levels`` (the same recursion, so the same numbers) writing level p both to column
-    ``slot[p]`` of ``cols`` (n, len) when it has columns and to row ``slot[p]`` of ``rows`` (len, n) when it
-    has rows, the rows negated when ``negate`` (negation is exact: ``numpy.negative``'s numbers): the IV
-    instruments need Psi x as columns (for A(theta) x) and as rows of the stacked prefilter input."""
+    ``ratff_gym.basis.differentiate`` (so the same numbers). Level p goes to column ``slot[p]`` of ``cols``
+    (n, len) when it has columns and to row ``slot[p]`` of ``rows`` (len, n) when it has rows (levels with
+    a negative slot are not stored), the rows negated when ``negate`` (negation is exact:
+    ``numpy.negative``'s numbers): the IV instruments need Psi x as columns (for A(theta) x) and as rows
+    of the stacked prefilter input."""
     top = slot.shape[0] - 1
     old = np.zeros(top + 1)
     to_cols = cols.shape[1] > 0

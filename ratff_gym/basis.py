@@ -268,16 +268,10 @@ class Rational:
 
     def _compiled_derivatives(self, x: np.ndarray, powers: tuple[int, ...], out: np.ndarray, as_rows: bool) -> bool:
         """Fill ``out`` with xi^p x (rows or columns in the order of ``powers``) in one compiled pass over a
-        signal x (N,) of at least ``COMPILED_DERIVATIVE_SAMPLES`` samples (``_filter_kernel.derivative_levels``:
-        the numbers of ``differentiate``, without a temporary per power); False (nothing written) otherwise."""
-        if x.ndim != 1 or x.size < COMPILED_DERIVATIVE_SAMPLES or not powers or not _compiled_allowed():
+        signal x (N,) (``_compiled_levels_into``); False (nothing written) otherwise."""
+        if x.ndim != 1:
             return False
-        from ._filter_kernel import derivative_levels
-
-        slot = np.full(max(powers) + 1, -1, dtype=np.int64)
-        slot[list(powers)] = np.arange(len(powers))
-        derivative_levels(x, float(self.time_scale), slot, out, as_rows)
-        return True
+        return self._compiled_levels_into(x, powers, None if as_rows else out, out if as_rows else None, False)
 
     def _ascending_derivatives(self, x: np.ndarray, powers: tuple[int, ...]):
         """(i, xi^powers[i] x) in ascending powers, each derivative differentiated from the previous one."""
