@@ -163,9 +163,8 @@ def test_the_search_thread_ends_on_reset_and_when_the_agent_is_dropped():
         agent.reset()
     del agent
     gc.collect()
-    for _ in range(100):  # the threads end as soon as they read the stop
-        if searching() == before:
-            break
+    deadline = time.monotonic() + 30.0  # they end as soon as they read the stop; a loaded machine may
+    while searching() != before and time.monotonic() < deadline:  # take more than a second to run them
         time.sleep(0.01)
     assert searching() == before
 
