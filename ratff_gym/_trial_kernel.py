@@ -28,6 +28,16 @@ MODE_LINEAR = 1  # f = (Psi r) theta and SP f = (SP Psi r) theta from the task's
 MODE_FREE = 2  # f = theta (a signal of N samples)
 
 
+@njit(cache=True)
+def standard_normal_into(generator, out):
+    """``generator.standard_normal(out.size, out=out)`` compiled: numba runs NumPy's ziggurat on the
+    generator's own bit generator, so the numbers and the generator's state afterwards are NumPy's
+    (``tests/test_kernels.py`` checks both), at about half NumPy's time per sample (its C loop calls the
+    bit generator through a pointer per draw; here the draws are inlined)."""
+    for i in range(out.shape[0]):
+        out[i] = generator.standard_normal()
+
+
 @njit(cache=True, error_model="numpy")
 def _section_chain(sec, z, x):
     """Push one sample x through the cascade ``sec`` with states ``z`` (updated); return the output."""

@@ -70,6 +70,24 @@ def kernel_module():
     return _kernel
 
 
+def standard_normal_into(rng: np.random.Generator, out: np.ndarray) -> None:
+    """Fill ``out`` with ``rng.standard_normal(out.size)``: the same numbers and the same state of ``rng``
+    afterwards, drawn in compiled code (``_trial_kernel.standard_normal_into``, about twice NumPy's rate:
+    the draws were a third of a trial at N = 1e4) where the kernels run, by NumPy itself otherwise.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The generator to draw from (advanced by ``out.size`` standard normals).
+    out : numpy.ndarray
+        C-contiguous float64 array of one dimension, overwritten.
+    """
+    if enabled() and type(rng) is np.random.Generator:
+        kernel_module().standard_normal_into(rng, out)
+    else:
+        rng.standard_normal(out.shape[0], out=out)
+
+
 @dataclass(frozen=True)
 class InverseDenominators:
     """B(theta)^-1 of a batch of rows as kernel input, with what the info dict reports per row."""

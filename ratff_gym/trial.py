@@ -224,7 +224,7 @@ class TrialRunner:
         else:
             kernel_theta = theta[None, :]
         if self.noise_std > 0:
-            rng.standard_normal(plan.N, out=plan.noise[0])
+            kernels.standard_normal_into(rng, plan.noise[0])
         N = plan.N
         E, Y, F = np.empty((1, N)), np.empty((1, N)), np.empty((1, N))
         cost, peak, f_finite = plan.run(kernel_theta, E, Y, F)
@@ -330,7 +330,7 @@ class TrialRunner:
                 if self.disturbance is not None:
                     dist[j] = self.disturbance.sample(g, R[start + j] if per_row_task else R[0], self.loop.Ts)
                 if self.noise_std > 0:
-                    g.standard_normal(N, out=noise[j])
+                    kernels.standard_normal_into(g, noise[j])
             return noise, dist
 
         weight = self.__dict__.get("_weight_row")

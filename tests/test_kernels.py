@@ -355,3 +355,24 @@ def test_a_first_trial_compiles_only_the_trial_kernel(tmp_path, basis):
     built, stepped = (eval(line.split(" ", 1)[1]) for line in out[-2:])  # noqa: S307 (a list of names we printed)
     assert built == []
     assert stepped and all(name.startswith("_trial_kernel.") for name in stepped), stepped
+
+
+def _state(generator: np.random.Generator) -> str:
+    """The bit generator's state as a comparable string (some states hold arrays)."""
+    return repr({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in generator.bit_generator.state.items()})
+
+
+@pytest.mark.parametrize("bit_generator", [np.random.PCG64, np.random.PCG64DXSM, np.random.Philox, np.random.SFC64,
+                                           np.random.MT19937])
+@pytest.mark.parametrize("n", [0, 1, 7, 10_001])
+def test_compiled_noise_draws_are_numpys(bit_generator, n):
+    """The trials' measurement noise, drawn in compiled code, is ``Generator.standard_normal``'s: the same
+    numbers, and the generator left in the same state (the next draw agrees too), so every seed gives the
+    trial it gave before; for every bit generator a user may seed the env with."""
+    ours, numpys = np.random.Generator(bit_generator(7)), np.random.Generator(bit_generator(7))
+    ours.random(3), numpys.random(3)  # a state in mid-stream
+    drawn = np.full(n, np.nan)
+    kernels.kernel_module().standard_normal_into(ours, drawn)  # the compiled draw itself (no fallback)
+    assert np.array_equal(drawn, numpys.standard_normal(n))
+    assert _state(ours) == _state(numpys)
+    assert ours.standard_normal() == numpys.standard_normal()
