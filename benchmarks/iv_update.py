@@ -5,7 +5,8 @@ learns from the trial at the theta it proposed (``copy.deepcopy(learner).observe
 default wafer stage with the default move padded to N samples and 1e-8 m of measurement noise. Each
 tree runs in its own fresh process (``PYTHONPATH=tree``), alternately, ``rounds`` times; the median per
 side is reported, and the ratio reference / ours. The script also checks that both trees give the same
-theta (relative difference), so a faster update that changes the result shows.
+theta (relative difference), so a faster update that changes the result shows, and how far this tree's
+theta moves under one-ulp changes of the measured error (the resolution of that comparison).
 
 Run: ``python -m benchmarks.iv_update --reference PATH`` (PATH: a worktree of an older commit, e.g.
 ``git worktree add /tmp/ratff-ref e69e9ad``); ``--sizes 10000 100000``, ``--rounds 3``,
@@ -56,8 +57,15 @@ for task in json.loads(sys.stdin.read()):
         times.append(time.perf_counter() - start)
         theta = fresh.theta
         estimate = fresh.last_update.get("estimate", np.full(theta.size, np.nan))
+    # the resolution of "the same theta": the update with every sample of e moved by one ulp
+    up = np.random.default_rng(1).random(obs["e"].size) < 0.5
+    nudged = dict(obs, e=np.where(up, np.nextafter(obs["e"], np.inf), np.nextafter(obs["e"], -np.inf)))
+    fresh = copy.deepcopy(learner)
+    fresh.observe(nudged, reward, True, False, info)
+    nudged_estimate = fresh.last_update.get("estimate", np.full(theta.size, np.nan))
     out.append({**task, "seconds": float(np.median(times)), "cpu_seconds": float(np.median(cpu)),
-                "theta": list(map(float, theta)), "estimate": list(map(float, estimate))})
+                "theta": list(map(float, theta)), "estimate": list(map(float, estimate)),
+                "ulp_estimate": list(map(float, nudged_estimate))})
 print(json.dumps(out))
 '''
 
@@ -125,7 +133,10 @@ def measure(sizes=(10_000, 100_000), kinds=("rational",), reference: Path | None
         same in process CPU time (``ours_cpu_s``, ``reference_cpu_s``, ``cpu_speedup``) and
         ``theta_rel_diff`` (the applied theta) and ``estimate_rel_diff`` (Procedure 2's theta before the
         step check, ``record["estimate"]``: the check may refuse the step, and the applied theta is then
-        the trial's own); the reference's figures NaN without a reference.
+        the trial's own); the reference's figures NaN without a reference. ``ulp_rel_diff``: how far this
+        tree's estimate moves when every sample of the measured error is moved by one ulp (random signs),
+        the resolution of "the same theta" (the IV iteration's fixed point is determined by its
+        rounding to about 1e-6: only the same arithmetic gives the same theta to 1e-10).
     """
     tasks = [{"kind": k, "N": int(n), "repeats": int(repeats)} for k in kinds for n in sizes]
     trees = {"ours": HERE} | ({"reference": Path(reference)} if reference else {})
@@ -133,6 +144,7 @@ def measure(sizes=(10_000, 100_000), kinds=("rational",), reference: Path | None
     cpu: dict[tuple[str, str, int], list[float]] = {}
     thetas: dict[tuple[str, str, int], np.ndarray] = {}
     estimates: dict[tuple[str, str, int], np.ndarray] = {}
+    nudged: dict[tuple[str, str, int], np.ndarray] = {}
     for _ in range(rounds):
         for side, tree in trees.items():
             for res in run_tree(tree, tasks):
@@ -141,13 +153,16 @@ def measure(sizes=(10_000, 100_000), kinds=("rational",), reference: Path | None
                 cpu.setdefault(key, []).append(res.get("cpu_seconds", np.nan))
                 thetas[key] = np.asarray(res["theta"])
                 estimates[key] = np.asarray(res.get("estimate", np.full(len(res["theta"]), np.nan)))
+                nudged[key] = np.asarray(res.get("ulp_estimate", np.full(len(res["theta"]), np.nan)))
     rows = []
     for t in tasks:
         ours = float(np.median(seconds["ours", t["kind"], t["N"]]))
         ours_cpu = float(np.median(cpu["ours", t["kind"], t["N"]]))
         row = {"kind": t["kind"], "N": t["N"], "ours_s": ours, "reference_s": np.nan, "speedup": np.nan,
                "ours_cpu_s": ours_cpu, "reference_cpu_s": np.nan, "cpu_speedup": np.nan, "theta_rel_diff": np.nan,
-               "estimate_rel_diff": np.nan}
+               "estimate_rel_diff": np.nan,
+               "ulp_rel_diff": _relative_difference(nudged["ours", t["kind"], t["N"]],
+                                                    estimates["ours", t["kind"], t["N"]])}
         if reference:
             ref = float(np.median(seconds["reference", t["kind"], t["N"]]))
             ref_cpu = float(np.median(cpu["reference", t["kind"], t["N"]]))
@@ -181,11 +196,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     a = p.parse_args(argv)
     rows = measure(a.sizes, a.kinds, a.reference, a.rounds, a.repeats)
     print(f"{'kind':10s} {'N':>7s} {'ours (s)':>9s} {'ref (s)':>9s} {'speed-up':>8s} {'CPU ours':>9s} "
-          f"{'CPU ref':>9s} {'CPU x':>6s} {'theta rel diff':>14s} {'estimate diff':>13s}")
+          f"{'CPU ref':>9s} {'CPU x':>6s} {'theta rel diff':>14s} {'estimate diff':>13s} {'1-ulp e diff':>12s}")
     for r in rows:
         print(f"{r['kind']:10s} {r['N']:7d} {r['ours_s']:9.4f} {r['reference_s']:9.4f} {r['speedup']:8.2f} "
               f"{r['ours_cpu_s']:9.4f} {r['reference_cpu_s']:9.4f} {r['cpu_speedup']:6.2f} "
-              f"{r['theta_rel_diff']:14.2e} {r['estimate_rel_diff']:13.2e}")
+              f"{r['theta_rel_diff']:14.2e} {r['estimate_rel_diff']:13.2e} {r['ulp_rel_diff']:12.2e}")
     return rows
 
 

@@ -758,18 +758,19 @@ class IVFeedforward(Agent):
 
             d = e_j - e_hat_k(theta_j) = -n_j + G n_k,   G = C_j / C_k,   E |D(w)|^2 = n Phi_n (1 + |G|^2),
 
-        so nu(theta) = sum_f |H(w_f)|^2 Phi_f / M with Phi_f = |D_f|^2 / (n (1 + |G(w_f)|^2)) from an
-        M-point DFT D of the n compared samples of d (M >= 2N, zero padded; Parseval: nu = ||d||^2 when
-        H = 1 and G = 0). d is Hann-tapered (its periodogram rescaled by n / sum taper^2): |G| spans
-        decades where C_k differs much from C_j, and the untapered periodogram's leakage from those bands
-        then dominates the others (measured: stage 1 of the random family at a floor of 1e-10, nu at
-        theta_j 6.8 for a true 4.6 oracle costs; tapered 4.9, and nu(theta) - nu(theta_j) to 0.1 %).
-        nu estimates the expected noise energy, not its realisation: the difference of the estimates at
-        theta and theta_j scatters with (|H|^2 - 1) only, which is small for the steps the check
-        compares. Unlike the cross product of averaged earlier trials, no older trial's C_k enters the
-        theta-dependent part (where C_k differs much from C(theta), that cross product's noise swamps
-        the cost: -1339x for a true 48x on the stage above). Neglected: the window's edges in nu (the
-        response of H's slow roots to noise before the window).
+        so nu(theta) = sum_f |H(w_f)|^2 Phi_f / M with Phi_f = |D_f|^2 / (n (1 + |G(w_f)|^2)) from an M-point
+        DFT D of the n compared samples of d (M >= 2N, zero padded; Parseval: nu = ||d||^2 when H = 1 and G =
+        0). d, H and G are real, so the terms of f and M - f are equal: the sum runs over f = 0 .. M/2 with
+        the inner terms counted twice (half the points of H, a real FFT). d is Hann-tapered (its periodogram
+        rescaled by n / sum taper^2): |G| spans decades where C_k differs much from C_j, and the untapered
+        periodogram's leakage from those bands then dominates the others (measured: stage 1 of the random
+        family at a floor of 1e-10, nu at theta_j 6.8 for a true 4.6 oracle costs; tapered 4.9, and nu(theta)
+        - nu(theta_j) to 0.1 %). nu estimates the expected noise energy, not its realisation: the difference
+        of the estimates at theta and theta_j scatters with (|H|^2 - 1) only, which is small for the steps the
+        check compares. Unlike the cross product of averaged earlier trials, no older trial's C_k enters the
+        theta-dependent part (where C_k differs much from C(theta), that cross product's noise swamps the
+        cost: -1339x for a true 48x on the stage above). Neglected: the window's edges in nu (the response of
+        H's slow roots to noise before the window).
 
         Only the first ``valid`` samples are compared (``_unpredicted_end``): B(theta)^-1 runs backward
         from beyond the window, where w is not measured, and there the prediction is off without any
@@ -795,19 +796,21 @@ class IVFeedforward(Agent):
         n = latest.e.size
         valid = n if valid is None else int(valid)
         m = 1 << int(np.ceil(np.log2(2 * n)))
-        z, zinv = unit_circle_grid(m)  # the DFT's points, formed once per grid size
+        half = m // 2 + 1  # the DFT's frequencies 0 .. pi: the rest mirror them (module doc of the sum)
+        z, zinv = (g[:half] for g in unit_circle_grid(m))  # formed once per grid size
         C_j = self.controller_sum(theta_j)
         C_k = _formed(lambda: self.controller_sum(earlier.theta))
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             d = (latest.e - (earlier.e_tilde - self._feedforward(theta_j, earlier.w)))[:valid]
-            gain = _ratio_power(C_j, C_k, z, zinv) if C_k is not None else np.full(m, np.inf)
+            gain = _ratio_power(C_j, C_k, z, zinv) if C_k is not None else np.full(half, np.inf)
             taper, taper_energy = _hann(valid)  # Hann: |G| spans decades
-            periodogram = np.abs(np.fft.fft(taper * d, m))
+            periodogram = np.abs(np.fft.rfft(taper * d, m))
             np.square(periodogram, out=periodogram)
             np.multiply(periodogram, valid / taper_energy, out=periodogram)
             np.add(gain, 1.0, out=gain)
             spectrum = np.divide(periodogram, gain, out=periodogram)
             np.divide(spectrum, m, out=spectrum)  # Phi_n / M at the DFT frequencies
+            spectrum[1 : m // 2] *= 2.0  # each inner frequency f stands for itself and its mirror m - f
         spectrum[~np.isfinite(spectrum)] = 0.0
         weight = np.broadcast_to(np.asarray(self.weight, dtype=float), (n,))[:valid]
         mean_weight = float(np.mean(weight))
