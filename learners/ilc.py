@@ -96,6 +96,10 @@ class _TrialTrustRegionMixin:
         self._repeating = False  # the proposal is the base theta again (see ``average_repeats``)
         self._floor_offset = 0.0  # N q (1 - 1/repeats): the noise floor a single trial has above the base
 
+    #: Further narrowings (mu x tighten each) of a step whose worst case still exceeds the base's cost after
+    #: the one to the model-error floor (0: none, BasisILC; see LiftedILC).
+    extra_narrowing = 0
+
     #: Apply the base theta again, and average the errors of the trials at it, when the best step predicts a
     #: gain the noise in the base's data could account for (see the BasisILC class doc).
     average_repeats = False
@@ -116,6 +120,11 @@ class _TrialTrustRegionMixin:
 
     def _tolerance(self, J: float, n: int) -> float:
         return noise_tolerance(J, self._noise_var or 0.0, n)
+
+    def _measured_model_cost(self, r, e_base, theta_base, theta, J_pred: float) -> float:
+        """The cost of the step from the base to theta under the model error measured per frequency band
+        (m^2; -inf: not estimated, the BasisILC rule; see LiftedILC)."""
+        return -np.inf
 
     def _predicted_error_cost(self, r, e_base, theta_base, theta) -> float:
         e_hat = self._predicted_error(r, e_base, theta_base, theta)
@@ -164,8 +173,8 @@ class _TrialTrustRegionMixin:
             self._base, self._repeats = (np.array(theta_j, dtype=float), e.copy(), J), 1
         theta_b, e_b, J_b = self._base
         f_b = self._feedforward(theta_b, r)
-        previous = None
-        for _ in range(2):
+        previous, narrowed = None, 0
+        for _ in range(2 + self.extra_narrowing):
             wdf = self.trust.wdf
             desired, record = self._propose(r, e_b, theta_b, wdf)
             if self.gain != 1.0:  # the agent moves gain x (target - applied): aim at theta_b + gain (desired - theta_b)
@@ -178,15 +187,24 @@ class _TrialTrustRegionMixin:
             # the step applied is checked by the largest gain of SP_hat: a step into frequencies where the
             # model is worse than along the steps measured so far is still covered
             J_pred, robust = self._robust_cost(r, e_b, theta_b, desired, energy, response=False)
+            banded = self._measured_model_cost(r, e_b, theta_b, desired, J_pred)
             if previous is not None and not J_pred < J_b:  # narrowed until nothing is predicted: one back
-                desired, record, J_pred, robust, wdf, self.trust.mu = previous
+                desired, record, J_pred, robust, banded, wdf, self.trust.mu = previous
                 break
             # a step whose worst case (with the model error measured at its size) could raise the cost is
-            # shortened: re-solved straight at that model-error floor
-            if robust <= J_b or not self.trust.can_narrow(energy):
+            # shortened: re-solved straight at that model-error floor; one whose cost under the model error
+            # measured per frequency band (``_measured_model_cost``) exceeds the base's is shortened up to
+            # ``extra_narrowing`` times by mu x tighten
+            if robust <= J_b and not banded > J_b:
                 break
-            previous = (desired, record, J_pred, robust, wdf, self.trust.mu)
-            self.trust.mu = self.trust.model_floor * self.trust.model_error(energy)
+            if robust > J_b and self.trust.can_narrow(energy):
+                mu = self.trust.model_floor * self.trust.model_error(energy)
+            elif banded > J_b and self.trust.adaptive and narrowed < self.extra_narrowing:
+                mu, narrowed = max(self.trust.mu * self.trust.tighten, self.trust.restart), narrowed + 1
+            else:
+                break
+            previous = (desired, record, J_pred, robust, banded, wdf, self.trust.mu)
+            self.trust.mu = mu
         q = (self._noise_var or 0.0) / self._repeats
         self._repeating = False
         if self.average_repeats and self.trust.adaptive and q > 0:
@@ -202,6 +220,8 @@ class _TrialTrustRegionMixin:
         self._floor_offset = e.size * (self._noise_var or 0.0) * (1 - 1 / self._repeats)
         self._proposal = (desired.copy(), J_pred)
         target = theta_j + (desired - theta_j) / self.gain
+        if np.isfinite(banded):
+            record["banded_cost"] = banded
         record.update(trust_region=verdict, wdf=wdf, robust_cost=robust, mu=self.trust.mu, predicted_error_cost=J_pred,
                       noise_tolerance=self._tolerance(J, e.size), **extra)
         return target, record
@@ -671,11 +691,80 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
             options.setdefault("weight", u.weight)
         return cls(u.N, u.controller, u.Ts, model, **options)
 
+    #: Bins of the zero-padded (2 N) DFT per band of the frequency-resolved model-error estimate.
+    error_band = 4
+    #: Narrowings (mu x tighten each) of a step whose banded worst case exceeds the base's cost.
+    extra_narrowing = 6
+
     def _on_reset(self) -> None:
         self._tr_reset()
+        # per band of the DFT, summed over the measured steps: sum c |DF|^2, sum c D conj(DF), sum c |D|^2 and
+        # the noise energy expected in the last (D = sqrt(weight) (e - e_hat), DF the step, c the bin weight)
+        self._bands: list[np.ndarray] | None = None
 
     def _on_new_task(self, r: np.ndarray) -> None:
         self._base, self._proposal, self._noise_var = None, None, None
+
+    def _spectrum(self, x: np.ndarray) -> np.ndarray:
+        """The 2N-point DFT of x (shape (N,)), scaled so that sum |X|^2 over its bins is ||x||^2 (Parseval,
+        one-sided: every bin but 0 and N stands for its mirror too)."""
+        n = x.size
+        c = np.full(n + 1, 2.0 / (2 * n))
+        c[[0, -1]] = 1.0 / (2 * n)
+        return np.fft.rfft(x, 2 * n) * np.sqrt(c)
+
+    def _per_band(self, x: np.ndarray) -> np.ndarray:
+        bands = -(-x.size // self.error_band)
+        return np.pad(x, (0, bands * self.error_band - x.size)).reshape(bands, self.error_band).sum(axis=1)
+
+    def _measure_bands(self, d: np.ndarray, df: np.ndarray, response: np.ndarray, q2: float) -> None:
+        """Add one measured step to the banded model-error estimate: d = sqrt(weight) (e - e_hat) (m), df the
+        step (N), response = sqrt(weight) SP_hat df (m), q2 the noise variance per sample of d (m^2)."""
+        D, F = self._spectrum(d), self._spectrum(df)
+        noise = q2 * self.error_band  # white noise of variance q2 per sample: q2 per bin of _spectrum
+        # a band is used where the step's predicted response there is well above the noise of two trials
+        ok = np.repeat(self._per_band(np.abs(self._spectrum(response)) ** 2) > 10 * noise, self.error_band)[:F.size]
+        D, F = np.where(ok, D, 0.0), np.where(ok, F, 0.0)
+        sums = [self._per_band(np.abs(F) ** 2), self._per_band(D * np.conj(F)), self._per_band(np.abs(D) ** 2),
+                self._per_band(ok * q2)]
+        self._bands = sums if self._bands is None else [a + b for a, b in zip(self._bands, sums, strict=True)]
+
+    def _band_model(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per band: the least-squares estimate H of the (weighted) model error SP - SP_hat from the measured
+        steps (D = -H DF), and the energy per unit step energy of what H leaves unexplained beyond the
+        noise (five standard deviations of it taken off: a chi-square of ~error_band / 2 degrees per step)."""
+        FF, DF, DD, noise = self._bands
+        has = FF > 0
+        H = np.where(has, -DF / np.where(has, FF, 1.0), 0.0)
+        left = DD - np.abs(DF) ** 2 / np.where(has, FF, 1.0) - noise * (1 + 5 * np.sqrt(2 / self.error_band))
+        return H, np.where(has, np.maximum(left, 0.0) / np.where(has, FF, 1.0), 0.0)
+
+    def _discrepancy(self, r, e, theta_j) -> dict:
+        extra = super()._discrepancy(r, e, theta_j)
+        if extra:
+            f_b, e_b = self._base[0], self._base[1]
+            sw = np.sqrt(self.weight)
+            e_hat = self._predicted_error(r, e_b, f_b, theta_j)
+            self._measure_bands(sw * (e - e_hat), theta_j - f_b, sw * (e_b - e_hat),
+                                (1 + 1 / self._repeats) * (self._noise_var or 0.0))
+        return extra
+
+    def _measured_model_cost(self, r, e_base, f_base, f, J_pred: float) -> float:
+        """The cost of the step from the base to f predicted with the model error measured per frequency band
+        on the steps of the task (``_band_model``), plus what that estimate leaves unexplained, by the
+        triangle inequality (m^2; -inf before a step was measured; see the class doc)."""
+        if self._bands is None or not np.isfinite(J_pred):
+            return -np.inf
+        H, left = self._band_model()
+        n = f.size
+        F = self._spectrum(f - f_base)
+        c = np.full(n + 1, 2.0 / (2 * n))
+        c[[0, -1]] = 1.0 / (2 * n)
+        correction = np.fft.irfft(np.repeat(H, self.error_band)[:F.size] * F / np.sqrt(c), 2 * n)[:n]
+        e_hat = self._predicted_error(r, e_base, f_base, f)
+        J_model = float(np.sum((np.sqrt(self.weight) * e_hat - correction) ** 2))
+        unexplained = float(np.sum(left * self._per_band(np.abs(F) ** 2)))
+        return float((np.sqrt(J_model) + np.sqrt(unexplained)) ** 2)
 
     def _feedforward(self, theta: np.ndarray, r: np.ndarray) -> np.ndarray:
         return theta
