@@ -596,7 +596,30 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
     rise 16x from one trial to the next). And the trust region starts at
     ``wdf`` = 0.01 weight max|SP_hat|^2 (None), ten times BasisILC's rational start, because f has N
     free samples instead of a few parameters and a step can put energy at every frequency, where the
-    model is least accurate. Without any trust region a 10 %-wrong model makes lifted ILC alternate
+    model is least accurate.
+
+    **A step is also judged by the model error measured per frequency band.** In the frequency domain
+    the update is E_new = E (W_df - Delta |SP_hat|^2) / (|SP_hat|^2 + W_df) with Delta = SP / SP_hat - 1:
+    where the model's phase is wrong by more than 90 degrees (near a lightly damped mode a 2 % error in
+    mass or stiffness can do that) the error grows at that frequency whatever W_df, slowly while other
+    frequencies still dominate the cost. Near convergence the error is mostly there, the step goes
+    there, and a bound with one relative error for every frequency (measured along earlier, broadband
+    steps) lets it through: measured on random stages, one-trial rises of 4.7x (stage 28, 2 %), 1.7x
+    (stage 19, 2 %), 1.55x and 1.47x (stages 15 and 25, 10 %) before the step back. Every measured step
+    gives d = e_meas - e_hat = -(SP - SP_hat) df; in bands of ``error_band`` bins of the 2N-point DFT,
+    where the step's predicted response is ten times the noise, the least-squares estimate H of
+    SP - SP_hat is pooled over the task's steps (``_band_model``). A proposed step is predicted with
+    it, e_hat - H df, plus what H leaves unexplained beyond the noise by the triangle inequality
+    (``_measured_model_cost``); while that exceeds the base's cost the step is re-solved with mu x
+    ``tighten``, up to ``extra_narrowing`` times. The bound by the largest gain keeps its former role
+    (one narrowing to the model-error floor; a step it alone refuses is still applied). The estimate
+    is a prediction, not a bound (the filtered transients cut at the trial's end and the width of a
+    band make it approximate); on the four failed steps above it gave 1.3-2.1x their measured cost,
+    above the base's each time (the max-gain bound: 0.05-0.9x), so they are shortened now. Measured
+    since (32 random stages, floors 1e-12 / 1e-10): no rise > 1.2x at 10 %, none at 2 % beyond two
+    within the noise; the exact-model figures unchanged (docs/robustness.md, session 9).
+
+    Without any trust region a 10 %-wrong model makes lifted ILC alternate
     between good and bad trials; with a fixed one (``trust_region="fixed"``) it converges slowly (665 x
     the rational oracle after 10 trials with an exact model).
 

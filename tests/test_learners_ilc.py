@@ -195,11 +195,11 @@ def lifted():
 
 
 def test_lifted_ilc_with_a_wrong_model_converges(lifted):
-    """Measured normalised costs: 1, 5.2e-3, 1.2e-4, 2.5e-5, 1.4e-5, 9.2e-6, 6.9e-6, 5.5e-6, 4.6e-6."""
+    """Measured normalised costs: 1, 5.2e-3, 1.2e-4, 1.8e-5, 8.7e-6, 5.7e-6, 4.3e-6, 3.4e-6, 2.9e-6."""
     env, records = lifted
     nc = normalized(records)
-    assert nc[8] <= 1e-4  # four decades within 8 updates (measured 4.6e-6)
-    assert nc[3] <= 1e-2  # two decades within 3 (measured 2.5e-5)
+    assert nc[8] <= 1e-4  # four decades within 8 updates (measured 2.9e-6)
+    assert nc[3] <= 1e-2  # two decades within 3 (measured 1.8e-5)
     assert np.all(np.diff(nc) < 0), nc
     assert records[1]["theta"].shape == (env.unwrapped.N,)  # theta is f itself
 

@@ -363,3 +363,20 @@ def test_full_sweep_reads_and_writes_the_oracle_cache(tmp_path, capsys):
     assert stored["oracle"] == R.stage_oracle(0, "polynomial")
     cells = [json.loads(line) for line in (tmp_path / "sweep" / "cells" / "results.jsonl").read_text().splitlines()]
     assert {run["learners"]["IV polynomial"]["oracle"] for c in cells for run in c["runs"]} == {stored["oracle"]}
+
+
+#: Lifted ILC runs that rose one trial before the banded model-error check (stage, noise floor, model error,
+#: the rise measured before): 28 and 19 at 2 %, 15 and 25 at 10 %.
+LIFTED_RISES = ((28, 1e-12, 0.02, 4.73), (19, 1e-12, 0.02, 1.68), (15, 1e-12, 0.1, 1.55), (25, 1e-12, 0.1, 1.47))
+
+
+@pytest.mark.parametrize(("stage", "noise", "size", "before"), LIFTED_RISES)
+def test_lifted_ilc_does_not_step_into_the_worst_modelled_band(stage, noise, size, before):
+    """A step near convergence that the max-gain bound let through and the trial showed to rise (by ``before``)
+    is now predicted with the model error measured per frequency band and shortened: no rise > 1.2x after
+    trial 1, and no worse at trial 10 than 1.1 x the run's best trial."""
+    run = R.run_learner("lifted ILC", stage, noise, seed=0, trials=R.MODEL_BASED_TRIALS, model_error_size=size)
+    costs = np.asarray(run["costs"])
+    rises = costs[2:] / costs[1:-1]
+    assert rises.max() <= 1.2, (before, rises)
+    assert costs[-1] <= 1.1 * costs.min(), costs
