@@ -95,6 +95,9 @@ class _TrialTrustRegionMixin:
         self._repeats = 1  # trials at the base theta whose errors are averaged into the base
         self._repeating = False  # the proposal is the base theta again (see ``average_repeats``)
         self._floor_offset = 0.0  # N q (1 - 1/repeats): the noise floor a single trial has above the base
+        # per band of the DFT, summed over the measured steps (``band_check``): sum c |DF|^2, sum c D conj(DF),
+        # sum c |D|^2 and the noise energy expected in the last (D = sqrt(weight) (e - e_hat), c the bin weight)
+        self._bands: list[np.ndarray] | None = None
 
     #: Further narrowings (mu x tighten each) of a step whose worst case still exceeds the base's cost after
     #: the one to the model-error floor (0: none, BasisILC; see LiftedILC).
@@ -121,10 +124,68 @@ class _TrialTrustRegionMixin:
     def _tolerance(self, J: float, n: int) -> float:
         return noise_tolerance(J, self._noise_var or 0.0, n)
 
+    #: Judge a step also by the model error measured per frequency band on the task's steps
+    #: (``_measured_model_cost``; LiftedILC, ExtendedFIR).
+    band_check = False
+    #: Bins of the zero-padded (2 N) DFT per band of that estimate.
+    error_band = 4
+
+    def _spectrum(self, x: np.ndarray) -> np.ndarray:
+        """The 2N-point DFT of x (shape (N,)), scaled so that sum |X|^2 over its bins is ||x||^2 (Parseval,
+        one-sided: every bin but 0 and N stands for its mirror too)."""
+        n = x.size
+        c = np.full(n + 1, 2.0 / (2 * n))
+        c[[0, -1]] = 1.0 / (2 * n)
+        return np.fft.rfft(x, 2 * n) * np.sqrt(c)
+
+    def _per_band(self, x: np.ndarray) -> np.ndarray:
+        bands = -(-x.size // self.error_band)
+        return np.pad(x, (0, bands * self.error_band - x.size)).reshape(bands, self.error_band).sum(axis=1)
+
+    def _measure_bands(self, d: np.ndarray, df: np.ndarray, response: np.ndarray, q2: float) -> None:
+        """Add one measured step to the banded model-error estimate: d = sqrt(weight) (e - e_hat) (m), df the
+        step (N), response = sqrt(weight) SP_hat df (m), q2 the noise variance per sample of d (m^2)."""
+        D, F = self._spectrum(d), self._spectrum(df)
+        noise = q2 * self.error_band  # white noise of variance q2 per sample: q2 per bin of _spectrum
+        # a band is used where the step's predicted response there is well above the noise of two trials
+        ok = np.repeat(self._per_band(np.abs(self._spectrum(response)) ** 2) > 10 * noise, self.error_band)[:F.size]
+        D, F = np.where(ok, D, 0.0), np.where(ok, F, 0.0)
+        sums = [self._per_band(np.abs(F) ** 2), self._per_band(D * np.conj(F)), self._per_band(np.abs(D) ** 2),
+                self._per_band(ok * q2)]
+        self._bands = sums if self._bands is None else [a + b for a, b in zip(self._bands, sums, strict=True)]
+
+    def _band_model(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per band: the least-squares estimate H of the (weighted) model error SP - SP_hat from the measured
+        steps (D = -H DF), and the energy per unit step energy of what H leaves unexplained beyond the
+        noise (five standard deviations of it taken off: a chi-square of ~error_band / 2 degrees per step)."""
+        FF, DF, DD, noise = self._bands
+        has = FF > 0
+        H = np.where(has, -DF / np.where(has, FF, 1.0), 0.0)
+        left = DD - np.abs(DF) ** 2 / np.where(has, FF, 1.0) - noise * (1 + 5 * np.sqrt(2 / self.error_band))
+        return H, np.where(has, np.maximum(left, 0.0) / np.where(has, FF, 1.0), 0.0)
+
     def _measured_model_cost(self, r, e_base, theta_base, theta, J_pred: float) -> float:
-        """The cost of the step from the base to theta under the model error measured per frequency band
-        (m^2; -inf: not estimated, the BasisILC rule; see LiftedILC)."""
-        return -np.inf
+        """The cost of the step from the base to theta predicted with the model error measured per frequency
+        band on the steps of the task (``_band_model``), plus what that estimate leaves unexplained, by the
+        triangle inequality (m^2; -inf without ``band_check`` or before a step was measured; see LiftedILC)."""
+        if not self.band_check or self._bands is None or not np.isfinite(J_pred):
+            return -np.inf
+        H, left = self._band_model()
+        try:
+            df = self._feedforward(theta, r) - self._feedforward(theta_base, r)
+        except UnitCircleRootError:
+            return np.inf
+        n = df.size
+        F = self._spectrum(df)
+        c = np.full(n + 1, 2.0 / (2 * n))
+        c[[0, -1]] = 1.0 / (2 * n)
+        correction = np.fft.irfft(np.repeat(H, self.error_band)[:F.size] * F / np.sqrt(c), 2 * n)[:n]
+        e_hat = self._predicted_error(r, e_base, theta_base, theta)
+        if e_hat is None:
+            return np.inf
+        J_model = float(np.sum((np.sqrt(self.weight) * e_hat - correction) ** 2))
+        unexplained = float(np.sum(left * self._per_band(np.abs(F) ** 2)))
+        return float((np.sqrt(J_model) + np.sqrt(unexplained)) ** 2)
 
     def _predicted_error_cost(self, r, e_base, theta_base, theta) -> float:
         e_hat = self._predicted_error(r, e_base, theta_base, theta)
@@ -205,6 +266,19 @@ class _TrialTrustRegionMixin:
                 break
             previous = (desired, record, J_pred, robust, banded, wdf, self.trust.mu)
             self.trust.mu = mu
+        if not self.trust.adaptive and banded > J_b:
+            # the fixed W_df (the paper's update) is kept: a step that the model error measured per band
+            # predicts to raise the cost is shortened along its line, halved up to ``extra_narrowing`` times,
+            # else the base theta is applied again
+            for k in range(1, self.extra_narrowing + 1):
+                shorter = theta_b + 0.5**k * (desired - theta_b)
+                J_short = self._predicted_error_cost(r, e_b, theta_b, shorter)
+                if self._measured_model_cost(r, e_b, theta_b, shorter, J_short) <= J_b:
+                    desired, J_pred, record = shorter, J_short, {**record, "shortened": 0.5**k}
+                    break
+            else:
+                desired, J_pred, record = theta_b.copy(), J_b, {**record, "shortened": 0.0}
+            banded = self._measured_model_cost(r, e_b, theta_b, desired, J_pred)
         q = (self._noise_var or 0.0) / self._repeats
         self._repeating = False
         if self.average_repeats and self.trust.adaptive and q > 0:
@@ -242,6 +316,9 @@ class _TrialTrustRegionMixin:
         energy = float(np.sum(df * df)) / float(np.max(self.weight))
         den = self.trust.scale * energy
         response = float(np.sum((e_b - e_hat) ** 2))  # ||SP_hat df||^2
+        if self.band_check:
+            sw = np.sqrt(self.weight)
+            self._measure_bands(sw * (e - e_hat), df, sw * (e_b - e_hat), q2)
         return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan, "step_energy": energy,
                 "eps2_response": max(d2, 0.0) / response if response > 0 else np.nan}
 
@@ -261,6 +338,13 @@ class _TrialTrustRegionMixin:
             self.trust.mu = max(self.trust.mu, self.trust.model_floor * self.trust.eps2)
             self._proposal = None
             self.last_update.update(trust_region="rejected: tighten", mu=self.trust.mu, **extra)
+        elif self.last_update.get("rejected") and self.band_check:
+            # the fixed rule keeps W_df, but the failed step's model error is measured per band all the same
+            applied = np.asarray(info.get("theta", self.theta), dtype=float)
+            if self._base is not None and self._proposal is not None and np.allclose(applied, self._proposal[0]):
+                r, e = np.asarray(obs["r"], dtype=float), np.asarray(obs["e"], dtype=float)
+                with single_threaded_blas():
+                    self._discrepancy(r, e, applied)
 
 
 class BasisILC(_TrialTrustRegionMixin, Agent):
@@ -562,9 +646,21 @@ class ExtendedFIR(BasisILC):
     descent step for J, so the adaptive rule misjudges it. Measured with ``trust_region="adaptive"``:
     without the model-error floor (``robust=False``) it rises 3x (default stage, 10 % model error) and
     12.5x (non-collocated stage); with it the step is refused and the iteration stalls (1.6e3 x the
-    oracle at 10 %)."""
+    oracle at 10 %).
+
+    **A step predicted to rise is shortened** (``band_check``, as in LiftedILC): W_df stays the paper's,
+    but each step is also predicted with the model error SP - SP_hat measured per frequency band on the
+    task's steps (``_measured_model_cost``); where that exceeds the base's cost the step is halved along
+    its line up to ``extra_narrowing`` times, else the base theta is applied again. Why: with the fixed
+    W_df nothing but the agent's reject_factor (2, after the fact) stopped a rise; random stage 25 with
+    a 10 % model drifted 4.4e3 -> 8.8e3 x the rational oracle by steps of 1.14-1.24x (floor 1e-12) and
+    jumped 2.08x (1e-10). Measured since (32 random stages, floors 1e-12 / 1e-10): no rise > 1.2x on
+    any run at 0, 2 and 10 %; at 10 % 195 of 640 updates were not taken and 8 shortened, and the median
+    at trial 10 rose from 2.9e3 / 1.2e4 to 3.6e3 / 1.7e4 x the rational oracle (0 and 2 % unchanged)."""
 
     name = "extended FIR"
+    band_check = True
+    extra_narrowing = 6
 
     def __init__(self, basis: Rational, controller, Ts: float, model, **options):
         if not basis.is_rational:
@@ -714,80 +810,14 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
             options.setdefault("weight", u.weight)
         return cls(u.N, u.controller, u.Ts, model, **options)
 
-    #: Bins of the zero-padded (2 N) DFT per band of the frequency-resolved model-error estimate.
-    error_band = 4
-    #: Narrowings (mu x tighten each) of a step whose banded worst case exceeds the base's cost.
+    band_check = True
     extra_narrowing = 6
 
     def _on_reset(self) -> None:
         self._tr_reset()
-        # per band of the DFT, summed over the measured steps: sum c |DF|^2, sum c D conj(DF), sum c |D|^2 and
-        # the noise energy expected in the last (D = sqrt(weight) (e - e_hat), DF the step, c the bin weight)
-        self._bands: list[np.ndarray] | None = None
 
     def _on_new_task(self, r: np.ndarray) -> None:
         self._base, self._proposal, self._noise_var = None, None, None
-
-    def _spectrum(self, x: np.ndarray) -> np.ndarray:
-        """The 2N-point DFT of x (shape (N,)), scaled so that sum |X|^2 over its bins is ||x||^2 (Parseval,
-        one-sided: every bin but 0 and N stands for its mirror too)."""
-        n = x.size
-        c = np.full(n + 1, 2.0 / (2 * n))
-        c[[0, -1]] = 1.0 / (2 * n)
-        return np.fft.rfft(x, 2 * n) * np.sqrt(c)
-
-    def _per_band(self, x: np.ndarray) -> np.ndarray:
-        bands = -(-x.size // self.error_band)
-        return np.pad(x, (0, bands * self.error_band - x.size)).reshape(bands, self.error_band).sum(axis=1)
-
-    def _measure_bands(self, d: np.ndarray, df: np.ndarray, response: np.ndarray, q2: float) -> None:
-        """Add one measured step to the banded model-error estimate: d = sqrt(weight) (e - e_hat) (m), df the
-        step (N), response = sqrt(weight) SP_hat df (m), q2 the noise variance per sample of d (m^2)."""
-        D, F = self._spectrum(d), self._spectrum(df)
-        noise = q2 * self.error_band  # white noise of variance q2 per sample: q2 per bin of _spectrum
-        # a band is used where the step's predicted response there is well above the noise of two trials
-        ok = np.repeat(self._per_band(np.abs(self._spectrum(response)) ** 2) > 10 * noise, self.error_band)[:F.size]
-        D, F = np.where(ok, D, 0.0), np.where(ok, F, 0.0)
-        sums = [self._per_band(np.abs(F) ** 2), self._per_band(D * np.conj(F)), self._per_band(np.abs(D) ** 2),
-                self._per_band(ok * q2)]
-        self._bands = sums if self._bands is None else [a + b for a, b in zip(self._bands, sums, strict=True)]
-
-    def _band_model(self) -> tuple[np.ndarray, np.ndarray]:
-        """Per band: the least-squares estimate H of the (weighted) model error SP - SP_hat from the measured
-        steps (D = -H DF), and the energy per unit step energy of what H leaves unexplained beyond the
-        noise (five standard deviations of it taken off: a chi-square of ~error_band / 2 degrees per step)."""
-        FF, DF, DD, noise = self._bands
-        has = FF > 0
-        H = np.where(has, -DF / np.where(has, FF, 1.0), 0.0)
-        left = DD - np.abs(DF) ** 2 / np.where(has, FF, 1.0) - noise * (1 + 5 * np.sqrt(2 / self.error_band))
-        return H, np.where(has, np.maximum(left, 0.0) / np.where(has, FF, 1.0), 0.0)
-
-    def _discrepancy(self, r, e, theta_j) -> dict:
-        extra = super()._discrepancy(r, e, theta_j)
-        if extra:
-            f_b, e_b = self._base[0], self._base[1]
-            sw = np.sqrt(self.weight)
-            e_hat = self._predicted_error(r, e_b, f_b, theta_j)
-            self._measure_bands(sw * (e - e_hat), theta_j - f_b, sw * (e_b - e_hat),
-                                (1 + 1 / self._repeats) * (self._noise_var or 0.0))
-        return extra
-
-    def _measured_model_cost(self, r, e_base, f_base, f, J_pred: float) -> float:
-        """The cost of the step from the base to f predicted with the model error measured per frequency band
-        on the steps of the task (``_band_model``), plus what that estimate leaves unexplained, by the
-        triangle inequality (m^2; -inf before a step was measured; see the class doc)."""
-        if self._bands is None or not np.isfinite(J_pred):
-            return -np.inf
-        H, left = self._band_model()
-        n = f.size
-        F = self._spectrum(f - f_base)
-        c = np.full(n + 1, 2.0 / (2 * n))
-        c[[0, -1]] = 1.0 / (2 * n)
-        correction = np.fft.irfft(np.repeat(H, self.error_band)[:F.size] * F / np.sqrt(c), 2 * n)[:n]
-        e_hat = self._predicted_error(r, e_base, f_base, f)
-        J_model = float(np.sum((np.sqrt(self.weight) * e_hat - correction) ** 2))
-        unexplained = float(np.sum(left * self._per_band(np.abs(F) ** 2)))
-        return float((np.sqrt(J_model) + np.sqrt(unexplained)) ** 2)
 
     def _feedforward(self, theta: np.ndarray, r: np.ndarray) -> np.ndarray:
         return theta

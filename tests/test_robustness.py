@@ -380,3 +380,15 @@ def test_lifted_ilc_does_not_step_into_the_worst_modelled_band(stage, noise, siz
     rises = costs[2:] / costs[1:-1]
     assert rises.max() <= 1.2, (before, rises)
     assert costs[-1] <= 1.1 * costs.min(), costs
+
+
+@pytest.mark.parametrize("noise", [1e-12, 1e-10])
+def test_extended_fir_does_not_drift_on_stage_25_with_a_ten_percent_model(noise):
+    """Extended FIR's fixed W_df alternated and drifted here (1e-12: 4.4e3 -> 8.8e3 x the rational oracle by
+    steps of 1.14-1.24x; 1e-10: a 2.08x jump, 5.7e4 <-> 1.2e5); a step the banded model error predicts to
+    rise is now shortened or not taken: no rise > 1.2x after trial 1 and trial 10 at its best trial."""
+    run = R.run_learner("extended FIR", 25, noise, seed=0, trials=R.MODEL_BASED_TRIALS, model_error_size=0.1)
+    costs = np.asarray(run["costs"])
+    rises = costs[2:] / costs[1:-1]
+    assert rises.max() <= 1.2, rises
+    assert costs[-1] <= 1.01 * costs[1:].min(), costs / run["oracle"]
