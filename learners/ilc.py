@@ -106,6 +106,9 @@ class _TrialTrustRegionMixin:
     #: Apply the base theta again, and average the errors of the trials at it, when the best step predicts a
     #: gain the noise in the base's data could account for (see the BasisILC class doc).
     average_repeats = False
+    #: Apply the base theta again (averaged) while the base's cost is within the noise tolerance of its
+    #: noise floor N q (LiftedILC).
+    hold_at_floor = False
 
     def _measured_cost(self, e: np.ndarray) -> float:
         return float(np.sum(self.weight * e * e))
@@ -235,7 +238,16 @@ class _TrialTrustRegionMixin:
         theta_b, e_b, J_b = self._base
         f_b = self._feedforward(theta_b, r)
         previous, narrowed = None, 0
-        for _ in range(2 + self.extra_narrowing):
+        q = (self._noise_var or 0.0) / self._repeats
+        # the base is at its noise floor N q (``hold_at_floor``): no step can gain what one trial resolves, and
+        # a step fitted to the base's noise only moves the noise-free cost; the base theta is applied again
+        # (its errors averaged) without solving for a step
+        hold = self.hold_at_floor and self.trust.adaptive and q > 0 \
+            and not J_b - e.size * q > self._tolerance(J_b, e.size)
+        if hold:
+            desired, record, J_pred, robust, banded = theta_b.copy(), {"hold": True}, J_b, J_b, -np.inf
+            wdf = self.trust.wdf
+        for _ in range(0 if hold else 2 + self.extra_narrowing):
             wdf = self.trust.wdf
             desired, record = self._propose(r, e_b, theta_b, wdf)
             if self.gain != 1.0:  # the agent moves gain x (target - applied): aim at theta_b + gain (desired - theta_b)
@@ -279,7 +291,6 @@ class _TrialTrustRegionMixin:
             else:
                 desired, J_pred, record = theta_b.copy(), J_b, {**record, "shortened": 0.0}
             banded = self._measured_model_cost(r, e_b, theta_b, desired, J_pred)
-        q = (self._noise_var or 0.0) / self._repeats
         self._repeating = False
         if self.average_repeats and self.trust.adaptive and q > 0:
             # J_base - J_pred = 2 <e_base, G df> - ||G df||^2 carries the noise of the base as 2 <n, G df>, of
@@ -291,6 +302,8 @@ class _TrialTrustRegionMixin:
             if not J_b - J_pred > 6 * np.sqrt(q) * change:
                 desired, J_pred, self._repeating = theta_b.copy(), J_b, True
                 record = {**record, "repeat": True}
+        if hold:
+            self._repeating = True
         self._floor_offset = e.size * (self._noise_var or 0.0) * (1 - 1 / self._repeats)
         self._proposal = (desired.copy(), J_pred)
         target = theta_j + (desired - theta_j) / self.gain
@@ -711,9 +724,17 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
     (one narrowing to the model-error floor; a step it alone refuses is still applied). The estimate
     is a prediction, not a bound (the filtered transients cut at the trial's end and the width of a
     band make it approximate); on the four failed steps above it gave 1.3-2.1x their measured cost,
-    above the base's each time (the max-gain bound: 0.05-0.9x), so they are shortened now. Measured
-    since (32 random stages, floors 1e-12 / 1e-10): no rise > 1.2x at 10 %, none at 2 % beyond two
-    within the noise; the exact-model figures unchanged (docs/robustness.md, session 9).
+    above the base's each time (the max-gain bound: 0.05-0.9x), so they are shortened now.
+
+    **At the noise floor the base is held** (``hold_at_floor``): where the base's cost is within the
+    noise tolerance of its floor N q, no step can gain what one trial resolves, and a step fitted to the
+    base's noise (LSQR, N free samples) only moves the noise-free cost (+-30 % from trial to trial on
+    random stages 1 and 7 with a 2 % model at the floor 1e-10, up to 1.31x rises). The base theta is
+    applied again, without a solve, and its trials are averaged (as BasisILC's repeats). Measured with
+    both rules (32 random stages, floors 1e-12 / 1e-10): no rise > 1.2x on any run at 2 % and 10 %;
+    exact model still below the rational oracle by trial 3 on 0.969 / 0.656 (every miss noise-bound),
+    median at trial 10 0.0027 / 0.141 x the rational oracle (was 0.0031 / 0.179); docs/robustness.md,
+    session 9.
 
     Without any trust region a 10 %-wrong model makes lifted ILC alternate
     between good and bad trials; with a fixed one (``trust_region="fixed"``) it converges slowly (665 x
@@ -812,6 +833,7 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
 
     band_check = True
     extra_narrowing = 6
+    hold_at_floor = True
 
     def _on_reset(self) -> None:
         self._tr_reset()

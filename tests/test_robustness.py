@@ -334,7 +334,9 @@ def test_lifted_ilc_stops_fitting_the_noise_at_the_plain_update(stage):
     costs = [float(clean.step(rec["theta"])[4]["cost"]) for rec in records]
     floor = 1e-10 * clean.feedback_cost
     assert costs[-1] <= 0.6 * floor, [c / floor for c in costs]
-    assert max(rec["iterations"] for rec in records) <= clean.N, [rec["iterations"] for rec in records]
+    # an update held at the noise floor (``hold_at_floor``) runs no LSQR
+    iterations = [rec.get("iterations", 0) for rec in records]
+    assert max(iterations) <= clean.N, iterations
 
 
 def test_stage_oracle_cache_round_trip(tmp_path):
@@ -366,8 +368,10 @@ def test_full_sweep_reads_and_writes_the_oracle_cache(tmp_path, capsys):
 
 
 #: Lifted ILC runs that rose one trial before the banded model-error check (stage, noise floor, model error,
-#: the rise measured before): 28 and 19 at 2 %, 15 and 25 at 10 %.
-LIFTED_RISES = ((28, 1e-12, 0.02, 4.73), (19, 1e-12, 0.02, 1.68), (15, 1e-12, 0.1, 1.55), (25, 1e-12, 0.1, 1.47))
+#: the rise measured before): 28 and 19 at 2 %, 15 and 25 at 10 %; and two that rose within the noise at
+#: their noise floor before the hold there (stages 7 and 1 at 2 %, 1e-10).
+LIFTED_RISES = ((28, 1e-12, 0.02, 4.73), (19, 1e-12, 0.02, 1.68), (15, 1e-12, 0.1, 1.55), (25, 1e-12, 0.1, 1.47),
+                (7, 1e-10, 0.02, 1.31), (1, 1e-10, 0.02, 1.29))
 
 
 @pytest.mark.parametrize(("stage", "noise", "size", "before"), LIFTED_RISES)
