@@ -95,10 +95,20 @@ class _TrialTrustRegionMixin:
         self._repeats = 1  # trials at the base theta whose errors are averaged into the base
         self._repeating = False  # the proposal is the base theta again (see ``average_repeats``)
         self._floor_offset = 0.0  # N q (1 - 1/repeats): the noise floor a single trial has above the base
+        # per band of the DFT, summed over the measured steps (``band_check``): sum c |DF|^2, sum c D conj(DF),
+        # sum c |D|^2 and the noise energy expected in the last (D = sqrt(weight) (e - e_hat), c the bin weight)
+        self._bands: list[np.ndarray] | None = None
+
+    #: Further narrowings (mu x tighten each) of a step whose worst case still exceeds the base's cost after
+    #: the one to the model-error floor (0: none, BasisILC; see LiftedILC).
+    extra_narrowing = 0
 
     #: Apply the base theta again, and average the errors of the trials at it, when the best step predicts a
     #: gain the noise in the base's data could account for (see the BasisILC class doc).
     average_repeats = False
+    #: Apply the base theta again (averaged) while the base's cost is within the noise tolerance of its
+    #: noise floor N q (LiftedILC).
+    hold_at_floor = False
 
     def _measured_cost(self, e: np.ndarray) -> float:
         return float(np.sum(self.weight * e * e))
@@ -116,6 +126,69 @@ class _TrialTrustRegionMixin:
 
     def _tolerance(self, J: float, n: int) -> float:
         return noise_tolerance(J, self._noise_var or 0.0, n)
+
+    #: Judge a step also by the model error measured per frequency band on the task's steps
+    #: (``_measured_model_cost``; LiftedILC, ExtendedFIR).
+    band_check = False
+    #: Bins of the zero-padded (2 N) DFT per band of that estimate.
+    error_band = 4
+
+    def _spectrum(self, x: np.ndarray) -> np.ndarray:
+        """The 2N-point DFT of x (shape (N,)), scaled so that sum |X|^2 over its bins is ||x||^2 (Parseval,
+        one-sided: every bin but 0 and N stands for its mirror too)."""
+        n = x.size
+        c = np.full(n + 1, 2.0 / (2 * n))
+        c[[0, -1]] = 1.0 / (2 * n)
+        return np.fft.rfft(x, 2 * n) * np.sqrt(c)
+
+    def _per_band(self, x: np.ndarray) -> np.ndarray:
+        bands = -(-x.size // self.error_band)
+        return np.pad(x, (0, bands * self.error_band - x.size)).reshape(bands, self.error_band).sum(axis=1)
+
+    def _measure_bands(self, d: np.ndarray, df: np.ndarray, response: np.ndarray, q2: float) -> None:
+        """Add one measured step to the banded model-error estimate: d = sqrt(weight) (e - e_hat) (m), df the
+        step (N), response = sqrt(weight) SP_hat df (m), q2 the noise variance per sample of d (m^2)."""
+        D, F = self._spectrum(d), self._spectrum(df)
+        noise = q2 * self.error_band  # white noise of variance q2 per sample: q2 per bin of _spectrum
+        # a band is used where the step's predicted response there is well above the noise of two trials
+        ok = np.repeat(self._per_band(np.abs(self._spectrum(response)) ** 2) > 10 * noise, self.error_band)[:F.size]
+        D, F = np.where(ok, D, 0.0), np.where(ok, F, 0.0)
+        sums = [self._per_band(np.abs(F) ** 2), self._per_band(D * np.conj(F)), self._per_band(np.abs(D) ** 2),
+                self._per_band(ok * q2)]
+        self._bands = sums if self._bands is None else [a + b for a, b in zip(self._bands, sums, strict=True)]
+
+    def _band_model(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per band: the least-squares estimate H of the (weighted) model error SP - SP_hat from the measured
+        steps (D = -H DF), and the energy per unit step energy of what H leaves unexplained beyond the
+        noise (five standard deviations of it taken off: a chi-square of ~error_band / 2 degrees per step)."""
+        FF, DF, DD, noise = self._bands
+        has = FF > 0
+        H = np.where(has, -DF / np.where(has, FF, 1.0), 0.0)
+        left = DD - np.abs(DF) ** 2 / np.where(has, FF, 1.0) - noise * (1 + 5 * np.sqrt(2 / self.error_band))
+        return H, np.where(has, np.maximum(left, 0.0) / np.where(has, FF, 1.0), 0.0)
+
+    def _measured_model_cost(self, r, e_base, theta_base, theta, J_pred: float) -> float:
+        """The cost of the step from the base to theta predicted with the model error measured per frequency
+        band on the steps of the task (``_band_model``), plus what that estimate leaves unexplained, by the
+        triangle inequality (m^2; -inf without ``band_check`` or before a step was measured; see LiftedILC)."""
+        if not self.band_check or self._bands is None or not np.isfinite(J_pred):
+            return -np.inf
+        H, left = self._band_model()
+        try:
+            df = self._feedforward(theta, r) - self._feedforward(theta_base, r)
+        except UnitCircleRootError:
+            return np.inf
+        n = df.size
+        F = self._spectrum(df)
+        c = np.full(n + 1, 2.0 / (2 * n))
+        c[[0, -1]] = 1.0 / (2 * n)
+        correction = np.fft.irfft(np.repeat(H, self.error_band)[:F.size] * F / np.sqrt(c), 2 * n)[:n]
+        e_hat = self._predicted_error(r, e_base, theta_base, theta)
+        if e_hat is None:
+            return np.inf
+        J_model = float(np.sum((np.sqrt(self.weight) * e_hat - correction) ** 2))
+        unexplained = float(np.sum(left * self._per_band(np.abs(F) ** 2)))
+        return float((np.sqrt(J_model) + np.sqrt(unexplained)) ** 2)
 
     def _predicted_error_cost(self, r, e_base, theta_base, theta) -> float:
         e_hat = self._predicted_error(r, e_base, theta_base, theta)
@@ -164,8 +237,17 @@ class _TrialTrustRegionMixin:
             self._base, self._repeats = (np.array(theta_j, dtype=float), e.copy(), J), 1
         theta_b, e_b, J_b = self._base
         f_b = self._feedforward(theta_b, r)
-        previous = None
-        for _ in range(2):
+        previous, narrowed = None, 0
+        q = (self._noise_var or 0.0) / self._repeats
+        # the base is at its noise floor N q (``hold_at_floor``): no step can gain what one trial resolves, and
+        # a step fitted to the base's noise only moves the noise-free cost; the base theta is applied again
+        # (its errors averaged) without solving for a step
+        hold = self.hold_at_floor and self.trust.adaptive and q > 0 \
+            and not J_b - e.size * q > self._tolerance(J_b, e.size)
+        if hold:
+            desired, record, J_pred, robust, banded = theta_b.copy(), {"hold": True}, J_b, J_b, -np.inf
+            wdf = self.trust.wdf
+        for _ in range(0 if hold else 2 + self.extra_narrowing):
             wdf = self.trust.wdf
             desired, record = self._propose(r, e_b, theta_b, wdf)
             if self.gain != 1.0:  # the agent moves gain x (target - applied): aim at theta_b + gain (desired - theta_b)
@@ -178,16 +260,37 @@ class _TrialTrustRegionMixin:
             # the step applied is checked by the largest gain of SP_hat: a step into frequencies where the
             # model is worse than along the steps measured so far is still covered
             J_pred, robust = self._robust_cost(r, e_b, theta_b, desired, energy, response=False)
+            banded = self._measured_model_cost(r, e_b, theta_b, desired, J_pred)
             if previous is not None and not J_pred < J_b:  # narrowed until nothing is predicted: one back
-                desired, record, J_pred, robust, wdf, self.trust.mu = previous
+                desired, record, J_pred, robust, banded, wdf, self.trust.mu = previous
                 break
             # a step whose worst case (with the model error measured at its size) could raise the cost is
-            # shortened: re-solved straight at that model-error floor
-            if robust <= J_b or not self.trust.can_narrow(energy):
+            # shortened: re-solved straight at that model-error floor; one whose cost under the model error
+            # measured per frequency band (``_measured_model_cost``) exceeds the base's is shortened up to
+            # ``extra_narrowing`` times by mu x tighten
+            if robust <= J_b and not banded > J_b:
                 break
-            previous = (desired, record, J_pred, robust, wdf, self.trust.mu)
-            self.trust.mu = self.trust.model_floor * self.trust.model_error(energy)
-        q = (self._noise_var or 0.0) / self._repeats
+            if robust > J_b and self.trust.can_narrow(energy):
+                mu = self.trust.model_floor * self.trust.model_error(energy)
+            elif banded > J_b and self.trust.adaptive and narrowed < self.extra_narrowing:
+                mu, narrowed = max(self.trust.mu * self.trust.tighten, self.trust.restart), narrowed + 1
+            else:
+                break
+            previous = (desired, record, J_pred, robust, banded, wdf, self.trust.mu)
+            self.trust.mu = mu
+        if not self.trust.adaptive and banded > J_b:
+            # the fixed W_df (the paper's update) is kept: a step that the model error measured per band
+            # predicts to raise the cost is shortened along its line, halved up to ``extra_narrowing`` times,
+            # else the base theta is applied again
+            for k in range(1, self.extra_narrowing + 1):
+                shorter = theta_b + 0.5**k * (desired - theta_b)
+                J_short = self._predicted_error_cost(r, e_b, theta_b, shorter)
+                if self._measured_model_cost(r, e_b, theta_b, shorter, J_short) <= J_b:
+                    desired, J_pred, record = shorter, J_short, {**record, "shortened": 0.5**k}
+                    break
+            else:
+                desired, J_pred, record = theta_b.copy(), J_b, {**record, "shortened": 0.0}
+            banded = self._measured_model_cost(r, e_b, theta_b, desired, J_pred)
         self._repeating = False
         if self.average_repeats and self.trust.adaptive and q > 0:
             # J_base - J_pred = 2 <e_base, G df> - ||G df||^2 carries the noise of the base as 2 <n, G df>, of
@@ -199,9 +302,13 @@ class _TrialTrustRegionMixin:
             if not J_b - J_pred > 6 * np.sqrt(q) * change:
                 desired, J_pred, self._repeating = theta_b.copy(), J_b, True
                 record = {**record, "repeat": True}
+        if hold:
+            self._repeating = True
         self._floor_offset = e.size * (self._noise_var or 0.0) * (1 - 1 / self._repeats)
         self._proposal = (desired.copy(), J_pred)
         target = theta_j + (desired - theta_j) / self.gain
+        if np.isfinite(banded):
+            record["banded_cost"] = banded
         record.update(trust_region=verdict, wdf=wdf, robust_cost=robust, mu=self.trust.mu, predicted_error_cost=J_pred,
                       noise_tolerance=self._tolerance(J, e.size), **extra)
         return target, record
@@ -222,6 +329,9 @@ class _TrialTrustRegionMixin:
         energy = float(np.sum(df * df)) / float(np.max(self.weight))
         den = self.trust.scale * energy
         response = float(np.sum((e_b - e_hat) ** 2))  # ||SP_hat df||^2
+        if self.band_check:
+            sw = np.sqrt(self.weight)
+            self._measure_bands(sw * (e - e_hat), df, sw * (e_b - e_hat), q2)
         return {"eps2": max(d2, 0.0) / den if den > 0 else np.nan, "step_energy": energy,
                 "eps2_response": max(d2, 0.0) / response if response > 0 else np.nan}
 
@@ -241,6 +351,13 @@ class _TrialTrustRegionMixin:
             self.trust.mu = max(self.trust.mu, self.trust.model_floor * self.trust.eps2)
             self._proposal = None
             self.last_update.update(trust_region="rejected: tighten", mu=self.trust.mu, **extra)
+        elif self.last_update.get("rejected") and self.band_check:
+            # the fixed rule keeps W_df, but the failed step's model error is measured per band all the same
+            applied = np.asarray(info.get("theta", self.theta), dtype=float)
+            if self._base is not None and self._proposal is not None and np.allclose(applied, self._proposal[0]):
+                r, e = np.asarray(obs["r"], dtype=float), np.asarray(obs["e"], dtype=float)
+                with single_threaded_blas():
+                    self._discrepancy(r, e, applied)
 
 
 class BasisILC(_TrialTrustRegionMixin, Agent):
@@ -542,9 +659,21 @@ class ExtendedFIR(BasisILC):
     descent step for J, so the adaptive rule misjudges it. Measured with ``trust_region="adaptive"``:
     without the model-error floor (``robust=False``) it rises 3x (default stage, 10 % model error) and
     12.5x (non-collocated stage); with it the step is refused and the iteration stalls (1.6e3 x the
-    oracle at 10 %)."""
+    oracle at 10 %).
+
+    **A step predicted to rise is shortened** (``band_check``, as in LiftedILC): W_df stays the paper's,
+    but each step is also predicted with the model error SP - SP_hat measured per frequency band on the
+    task's steps (``_measured_model_cost``); where that exceeds the base's cost the step is halved along
+    its line up to ``extra_narrowing`` times, else the base theta is applied again. Why: with the fixed
+    W_df nothing but the agent's reject_factor (2, after the fact) stopped a rise; random stage 25 with
+    a 10 % model drifted 4.4e3 -> 8.8e3 x the rational oracle by steps of 1.14-1.24x (floor 1e-12) and
+    jumped 2.08x (1e-10). Measured since (32 random stages, floors 1e-12 / 1e-10): no rise > 1.2x on
+    any run at 0, 2 and 10 %; at 10 % 195 of 640 updates were not taken and 8 shortened, and the median
+    at trial 10 rose from 2.9e3 / 1.2e4 to 3.6e3 / 1.7e4 x the rational oracle (0 and 2 % unchanged)."""
 
     name = "extended FIR"
+    band_check = True
+    extra_narrowing = 6
 
     def __init__(self, basis: Rational, controller, Ts: float, model, **options):
         if not basis.is_rational:
@@ -576,7 +705,38 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
     rise 16x from one trial to the next). And the trust region starts at
     ``wdf`` = 0.01 weight max|SP_hat|^2 (None), ten times BasisILC's rational start, because f has N
     free samples instead of a few parameters and a step can put energy at every frequency, where the
-    model is least accurate. Without any trust region a 10 %-wrong model makes lifted ILC alternate
+    model is least accurate.
+
+    **A step is also judged by the model error measured per frequency band.** In the frequency domain
+    the update is E_new = E (W_df - Delta |SP_hat|^2) / (|SP_hat|^2 + W_df) with Delta = SP / SP_hat - 1:
+    where the model's phase is wrong by more than 90 degrees (near a lightly damped mode a 2 % error in
+    mass or stiffness can do that) the error grows at that frequency whatever W_df, slowly while other
+    frequencies still dominate the cost. Near convergence the error is mostly there, the step goes
+    there, and a bound with one relative error for every frequency (measured along earlier, broadband
+    steps) lets it through: measured on random stages, one-trial rises of 4.7x (stage 28, 2 %), 1.7x
+    (stage 19, 2 %), 1.55x and 1.47x (stages 15 and 25, 10 %) before the step back. Every measured step
+    gives d = e_meas - e_hat = -(SP - SP_hat) df; in bands of ``error_band`` bins of the 2N-point DFT,
+    where the step's predicted response is ten times the noise, the least-squares estimate H of
+    SP - SP_hat is pooled over the task's steps (``_band_model``). A proposed step is predicted with
+    it, e_hat - H df, plus what H leaves unexplained beyond the noise by the triangle inequality
+    (``_measured_model_cost``); while that exceeds the base's cost the step is re-solved with mu x
+    ``tighten``, up to ``extra_narrowing`` times. The bound by the largest gain keeps its former role
+    (one narrowing to the model-error floor; a step it alone refuses is still applied). The estimate
+    is a prediction, not a bound (the filtered transients cut at the trial's end and the width of a
+    band make it approximate); on the four failed steps above it gave 1.3-2.1x their measured cost,
+    above the base's each time (the max-gain bound: 0.05-0.9x), so they are shortened now.
+
+    **At the noise floor the base is held** (``hold_at_floor``): where the base's cost is within the
+    noise tolerance of its floor N q, no step can gain what one trial resolves, and a step fitted to the
+    base's noise (LSQR, N free samples) only moves the noise-free cost (+-30 % from trial to trial on
+    random stages 1 and 7 with a 2 % model at the floor 1e-10, up to 1.31x rises). The base theta is
+    applied again, without a solve, and its trials are averaged (as BasisILC's repeats). Measured with
+    both rules (32 random stages, floors 1e-12 / 1e-10): no rise > 1.2x on any run at 2 % and 10 %;
+    exact model still below the rational oracle by trial 3 on 0.969 / 0.656 (every miss noise-bound),
+    median at trial 10 0.0027 / 0.141 x the rational oracle (was 0.0031 / 0.179); docs/robustness.md,
+    session 9.
+
+    Without any trust region a 10 %-wrong model makes lifted ILC alternate
     between good and bad trials; with a fixed one (``trust_region="fixed"``) it converges slowly (665 x
     the rational oracle after 10 trials with an exact model).
 
@@ -670,6 +830,10 @@ class LiftedILC(_TrialTrustRegionMixin, Agent):
         if "we" not in options:
             options.setdefault("weight", u.weight)
         return cls(u.N, u.controller, u.Ts, model, **options)
+
+    band_check = True
+    extra_narrowing = 6
+    hold_at_floor = True
 
     def _on_reset(self) -> None:
         self._tr_reset()

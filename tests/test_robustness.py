@@ -334,7 +334,9 @@ def test_lifted_ilc_stops_fitting_the_noise_at_the_plain_update(stage):
     costs = [float(clean.step(rec["theta"])[4]["cost"]) for rec in records]
     floor = 1e-10 * clean.feedback_cost
     assert costs[-1] <= 0.6 * floor, [c / floor for c in costs]
-    assert max(rec["iterations"] for rec in records) <= clean.N, [rec["iterations"] for rec in records]
+    # an update held at the noise floor (``hold_at_floor``) runs no LSQR
+    iterations = [rec.get("iterations", 0) for rec in records]
+    assert max(iterations) <= clean.N, iterations
 
 
 def test_stage_oracle_cache_round_trip(tmp_path):
@@ -363,3 +365,34 @@ def test_full_sweep_reads_and_writes_the_oracle_cache(tmp_path, capsys):
     assert stored["oracle"] == R.stage_oracle(0, "polynomial")
     cells = [json.loads(line) for line in (tmp_path / "sweep" / "cells" / "results.jsonl").read_text().splitlines()]
     assert {run["learners"]["IV polynomial"]["oracle"] for c in cells for run in c["runs"]} == {stored["oracle"]}
+
+
+#: Lifted ILC runs that rose one trial before the banded model-error check (stage, noise floor, model error,
+#: the rise measured before): 28 and 19 at 2 %, 15 and 25 at 10 %; and two that rose within the noise at
+#: their noise floor before the hold there (stages 7 and 1 at 2 %, 1e-10).
+LIFTED_RISES = ((28, 1e-12, 0.02, 4.73), (19, 1e-12, 0.02, 1.68), (15, 1e-12, 0.1, 1.55), (25, 1e-12, 0.1, 1.47),
+                (7, 1e-10, 0.02, 1.31), (1, 1e-10, 0.02, 1.29))
+
+
+@pytest.mark.parametrize(("stage", "noise", "size", "before"), LIFTED_RISES)
+def test_lifted_ilc_does_not_step_into_the_worst_modelled_band(stage, noise, size, before):
+    """A step near convergence that the max-gain bound let through and the trial showed to rise (by ``before``)
+    is now predicted with the model error measured per frequency band and shortened: no rise > 1.2x after
+    trial 1, and no worse at trial 10 than 1.1 x the run's best trial."""
+    run = R.run_learner("lifted ILC", stage, noise, seed=0, trials=R.MODEL_BASED_TRIALS, model_error_size=size)
+    costs = np.asarray(run["costs"])
+    rises = costs[2:] / costs[1:-1]
+    assert rises.max() <= 1.2, (before, rises)
+    assert costs[-1] <= 1.1 * costs.min(), costs
+
+
+@pytest.mark.parametrize("noise", [1e-12, 1e-10])
+def test_extended_fir_does_not_drift_on_stage_25_with_a_ten_percent_model(noise):
+    """Extended FIR's fixed W_df alternated and drifted here (1e-12: 4.4e3 -> 8.8e3 x the rational oracle by
+    steps of 1.14-1.24x; 1e-10: a 2.08x jump, 5.7e4 <-> 1.2e5); a step the banded model error predicts to
+    rise is now shortened or not taken: no rise > 1.2x after trial 1 and trial 10 at its best trial."""
+    run = R.run_learner("extended FIR", 25, noise, seed=0, trials=R.MODEL_BASED_TRIALS, model_error_size=0.1)
+    costs = np.asarray(run["costs"])
+    rises = costs[2:] / costs[1:-1]
+    assert rises.max() <= 1.2, rises
+    assert costs[-1] <= 1.01 * costs[1:].min(), costs / run["oracle"]
