@@ -439,7 +439,8 @@ def cells_for(stages, noise_levels=NOISE_LEVELS, seeds=(0,), names=tuple(LEARNER
 
 def main(out: str = "results/robustness", quick: bool = False, resume: bool = False, backend: str = "loky",
          jobs: int = 2, progress: bool = True, stages: int | None = None,
-         names: tuple[str, ...] = tuple(LEARNERS), oracle_cache: str | None = None) -> str:
+         names: tuple[str, ...] = tuple(LEARNERS), oracle_cache: str | None = None,
+         noise_levels: Sequence[float] = NOISE_LEVELS) -> str:
     """Run the sweep (quick: 6 stages, full: 200; ``names``: the learners, keys of LEARNERS) and write
     summary.csv, worst.csv and robustness.png.
 
@@ -464,6 +465,8 @@ def main(out: str = "results/robustness", quick: bool = False, resume: bool = Fa
     oracle_cache : str, optional
         A folder of oracle costs shared with earlier sweeps on the same stages and code (see
         :func:`stage_oracle`); None computes every oracle in its cell.
+    noise_levels : sequence of float
+        Relative noise floors (:func:`noise_std`; default: all of ``NOISE_LEVELS``).
 
     Returns
     -------
@@ -480,7 +483,7 @@ def main(out: str = "results/robustness", quick: bool = False, resume: bool = Fa
         raise ValueError(f"names must be learners of the sweep, got {unknown}; choose from {list(LEARNERS)}")
     folder = out_dir(out)
     n_stages = stages if stages is not None else (6 if quick else 200)
-    cells = cells_for(range(n_stages), names=tuple(names))
+    cells = cells_for(range(n_stages), noise_levels, names=tuple(names))
     if oracle_cache is not None:
         for c in cells:
             c["oracle_cache"] = str(oracle_cache)
@@ -853,10 +856,9 @@ def _cli(argv: list[str] | None = None) -> int:
                                     tuple(a.learners or MODEL_BASED), a.trials, a.resume, jobs=a.jobs,
                                     progress=not a.no_progress, oracle_cache=a.oracle_cache)
         else:
-            if a.noise is not None:
-                raise ValueError("--noise is for --model-based; the full sweep runs every NOISE_LEVELS")
             text = main(a.out or "results/robustness", resume=a.resume, jobs=a.jobs, progress=not a.no_progress,
-                        stages=a.stages, names=tuple(a.learners or LEARNERS), oracle_cache=a.oracle_cache)
+                        stages=a.stages, names=tuple(a.learners or LEARNERS), oracle_cache=a.oracle_cache,
+                        noise_levels=a.noise or NOISE_LEVELS)
     except (ValueError, OSError) as exc:
         print(f"robustness: error: {exc}", file=sys.stderr)
         return 2

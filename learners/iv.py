@@ -399,9 +399,9 @@ class IVFeedforward(Agent):
         record.update(averaged_trials=len(used), estimate=theta.copy(),  # Procedure 2's theta
                       unreliable_w=sum(not d.reliable for d in data))
         proposals = {"estimate": theta}
-        if self.optimal and len(with_feedforward) >= 2 and not trial.feedback_only:
-            proposals = {"polished": self._polished_step(theta, theta_j, data, record), **proposals}
         lead_in = _lead_in(r, info)
+        if self.optimal and len(with_feedforward) >= 2 and not trial.feedback_only:
+            proposals = {"polished": self._polished_step(theta, theta_j, data, record, lead_in), **proposals}
         projected = {key: self._within_lead_in(p, w, e_tilde, lead_in) for key, p in proposals.items()}
         record["preactuation_projected"] = next(iter(projected.values()))[1]
         proposals = {key: p for key, (p, _) in projected.items()}
@@ -580,14 +580,15 @@ class IVFeedforward(Agent):
             return True
         return float(np.linalg.norm(w_good - trial.w_sloped)) < float(np.linalg.norm(trial.w - trial.w_sloped))
 
-    def _polished_step(self, theta_iv, theta_j, data: list[TrialData], record: dict) -> np.ndarray:
+    def _polished_step(self, theta_iv, theta_j, data: list[TrialData], record: dict,
+                       lead_in: int | None = None) -> np.ndarray:
         """``optimal``: the IV solution polished by ``_polish``, kept if C_fb + C_ff can be formed there;
         else the longest of the steps theta_j + 2^-i (polished - theta_j), i = 1 .. 4, at which it can (the
         next update needs C^-1 at the theta applied), else the IV solution. The minimiser can lie where the
         sum's roots cannot be formed accurately while the way to it can: on random stage 138 without noise
         every polish reached the oracle's cost at such a theta, and returning the IV solution kept the
         learner at IV's fixed point (6.8 oracle costs); the half steps reach 1.10 by trial 5."""
-        polished, lm = self._polish(theta_iv, theta_j, data)
+        polished, lm = self._polish(theta_iv, theta_j, data, lead_in)
         if self._formable(polished):
             record.update(lm)
             return polished
@@ -612,26 +613,38 @@ class IVFeedforward(Agent):
         ``PREACTUATION_TAIL`` within ``lead_in`` samples, and the
         numerator is then refitted to the data for that denominator (the cost is linear in theta_A;
         weighted least squares on e_tilde - B^-1 Psi_A w)."""
+        if not self.basis.is_rational or lead_in is None or not _invertible(self.basis, theta):
+            return theta, False
+        projected = self._lead_in_projection(theta, w, e_tilde, lead_in)
+        if projected is None or projected is theta:
+            return theta, False
+        return projected, True
+
+    def _lead_in_projection(self, theta, w, e_tilde, lead_in: int) -> np.ndarray | None:
+        """The projection of ``_within_lead_in``: theta itself (the same array) where B(theta)^-1 leaves at
+        most ``PREACTUATION_TAIL`` of its tail before the ``lead_in`` samples, else its slow anti-stable
+        poles moved radially out to the modulus whose tail fits and the numerator refitted to (w,
+        e_tilde); None where B(theta) cannot be inverted or that denominator is outside the basis."""
         b = self.basis
-        if not b.is_rational or lead_in is None or not _invertible(b, theta):
-            return theta, False
-        inv_b = b.inverse_denominator(theta)
+        inv_b = _formed(lambda: b.inverse_denominator(theta))
+        if inv_b is None:
+            return None
         if _cut_tail(inv_b.poles, lead_in) <= PREACTUATION_TAIL:
-            return theta, False
+            return theta
         radius = (1.0 / PREACTUATION_TAIL) ** (1.0 / max(lead_in, 1)) * (1 + 1e-9)
         poles = inv_b.poles
         slow = (np.abs(poles) > 1) & (np.abs(poles) < radius)
         poles = np.where(slow, poles / np.abs(poles) * radius, poles)
         theta_b = _denominator_of_poles(b, poles)
         if theta_b is None:
-            return theta, False
+            return None
         candidate = np.concatenate([np.zeros(b.n_a), theta_b])
-        if not _invertible(b, candidate) or \
-                _cut_tail(b.inverse_denominator(candidate).poles, lead_in) > PREACTUATION_TAIL:
-            return theta, False
-        cols = b.inverse_denominator(candidate).apply(b.numerator_regressors(w).T).T
+        inv_c = _formed(lambda: b.inverse_denominator(candidate))
+        if inv_c is None or _cut_tail(inv_c.poles, lead_in) > PREACTUATION_TAIL:
+            return None
+        cols = inv_c.apply(b.numerator_regressors(w).T).T
         theta_a = scaled_lstsq(self._weighted(cols), self._weighted(e_tilde))
-        return np.concatenate([theta_a, theta_b]), True
+        return np.concatenate([theta_a, theta_b])
 
     def _causal_step(self, theta_j, theta_new, halvings: int = 8) -> tuple[np.ndarray, float]:
         """Safeguard for an env that applies B^-1 forward: the step theta_j -> theta_new, halved until
@@ -912,7 +925,7 @@ class IVFeedforward(Agent):
             entry = kept["stack"] = (X, buffer)
         return entry[1]
 
-    def _polish(self, theta_iv, theta_j, data: list[TrialData]):
+    def _polish(self, theta_iv, theta_j, data: list[TrialData], lead_in: int | None = None):
         """Minimise the cost of theta estimated from data, in two stages, and keep the better result.
 
         1. Levenberg-Marquardt on ||e_tilde_j - C_ff(theta) w_prev||_W^2 from the IV solution and from
@@ -929,18 +942,32 @@ class IVFeedforward(Agent):
         earlier = [d for d in data[:-1] if not d.feedback_only]
         w_prev, e_prev = self._mean_data(earlier)
         squares = self._prediction(w_prev, e_tilde_j)
-        best = None
-        for start in (theta_iv, theta_j):
-            theta, rec = levenberg_marquardt(squares, start)
-            if best is None or rec["predicted_cost"] < best[1]["predicted_cost"]:
-                best = (theta, rec)
-        theta_sq, rec_sq = best
+        project = self._polish_projection(w_prev, e_tilde_j, lead_in)
+        results = [levenberg_marquardt(squares, start) for start in (theta_iv, theta_j)]
+        theta_sq, rec_sq = _lowest_predicted(results)
+        if not _fits(project, theta_sq):  # the optimum needs more pre-actuation than the lead-in has
+            starts = [project(theta) for theta in (theta_iv, theta_j, theta_sq)]
+            results = [res for res in results if _fits(project, res[0])] + \
+                [levenberg_marquardt(squares, start, project=project) for start in starts if start is not None]
+            theta_sq, rec_sq = _lowest_predicted(results) if results else (theta_sq, rec_sq)
         pred_j, pred_prev = self._prediction(w_j, e_tilde_j), self._prediction(w_prev, e_prev)
         theta_x, rec_x = cross_levenberg_marquardt(pred_j, pred_prev, theta_sq)
+        if _fits(project, theta_sq) and not _fits(project, theta_x):
+            theta_x, rec_x = cross_levenberg_marquardt(pred_j, pred_prev, theta_sq, project=project)
         if rec_x["predicted_cost"] < cross_cost(pred_j, pred_prev, theta_sq) and \
                 squares.cost(theta_x) <= 2.0 * rec_sq["predicted_cost"]:
             return theta_x, {**rec_x, "instruments": "eq. 14 + LM + cross-fitted LM"}
         return theta_sq, {**rec_sq, "instruments": "eq. 14 + LM on averaged data"}
+
+    def _polish_projection(self, w, e_tilde, lead_in: int | None) -> Callable[[np.ndarray], np.ndarray | None] | None:
+        """The set the polish searches (None: unconstrained; a polynomial basis or no lead-in known): the
+        thetas whose pre-actuation fits the lead-in, with ``_lead_in_projection`` (numerator refitted to
+        w, e_tilde) mapping every Levenberg-Marquardt candidate into it. Polishing without it and
+        projecting the optimum afterwards (``_within_lead_in``) lands far from the best theta of the set
+        where the unconstrained optimum needs more pre-actuation than the lead-in has."""
+        if not self.basis.is_rational or lead_in is None:
+            return None
+        return lambda theta: self._lead_in_projection(theta, w, e_tilde, lead_in)
 
     def _instruments(self, theta, r, C_inv, out: np.ndarray | None = None):
         """Unfiltered instruments of eq. (14) at iterate theta as rows (n_params, N), written to ``out``
@@ -1029,6 +1056,21 @@ def _denominator_of_poles(basis: Rational, poles: np.ndarray) -> np.ndarray | No
     if coeffs.size > full.size or np.any(np.abs(full[missing]) > 1e-12 * np.max(np.abs(full))):
         return None
     return full[list(basis.denominator)]
+
+
+def _lowest_predicted(results: list[tuple[np.ndarray, dict]]) -> tuple[np.ndarray, dict]:
+    """The first of the (theta, record) results of lowest ``predicted_cost``."""
+    best = results[0]
+    for res in results[1:]:
+        if res[1]["predicted_cost"] < best[1]["predicted_cost"]:
+            best = res
+    return best
+
+
+def _fits(project: Callable[[np.ndarray], np.ndarray | None] | None, theta: np.ndarray) -> bool:
+    """Whether theta lies in the set of ``project`` (``IVFeedforward._polish_projection``; every theta
+    without one)."""
+    return project is None or project(theta) is theta
 
 
 def _reference_trial(data: list[TrialData]) -> TrialData | None:

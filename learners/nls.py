@@ -16,6 +16,7 @@ Jacobian. Everything is filtering (O(N)) and scaled least squares.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +27,9 @@ from ratff_gym.inversion import UnitCircleRootError
 from ratff_gym.kernels import single_threaded_blas
 
 from .linalg import scaled_lstsq
+
+#: A map of theta into an allowed set (None: no image there), for the projected descents below.
+Projection = Callable[[np.ndarray], "np.ndarray | None"]
 
 
 @dataclass
@@ -282,10 +286,13 @@ def _sm_iterations(pred: Prediction, theta_start: np.ndarray, max_iter: int, tol
 
 
 def _damped_descent(theta: np.ndarray, J: float, state, linearise, evaluate, max_iter: int,
-                    tol: float) -> tuple[np.ndarray, dict]:
+                    tol: float, project: Projection | None = None) -> tuple[np.ndarray, dict]:
     """The Levenberg-Marquardt loop shared by the solvers below: ``linearise(theta, state)`` gives a
     function lam -> step (None if that damped system is singular), ``evaluate(theta)`` gives (J, state);
-    a step is taken only if it lowers J (lam / 3), otherwise lam grows 5x until 1e10."""
+    a step is taken only if it lowers J (lam / 3), otherwise lam grows 5x until 1e10. ``project`` (if
+    given) maps every candidate theta + step into an allowed set before it is evaluated, or gives None
+    where it has no image there (that step is refused): a projected descent, whose iterates stay in the
+    set and can slide along its boundary."""
     lam, k, status = 1e-6, 0, "max_iter"
     if state is None:
         return theta, {"lm_iterations": 0, "lm_status": "stopped: B(theta) cannot be inverted at the start",
@@ -298,7 +305,10 @@ def _damped_descent(theta: np.ndarray, J: float, state, linearise, evaluate, max
             if step is None:
                 lam *= 5
                 continue
-            cand = theta + step
+            cand = theta + step if project is None else project(theta + step)
+            if cand is None:
+                lam *= 5
+                continue
             J_c, state_c = evaluate(cand)
             if J_c < J:
                 gain_rel = (J - J_c) / abs(J)
@@ -317,7 +327,8 @@ def _damped_descent(theta: np.ndarray, J: float, state, linearise, evaluate, max
 
 
 def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int = 50,
-                        tol: float = 1e-12) -> tuple[np.ndarray, dict]:
+                        tol: float = 1e-12,
+                        project: Projection | None = None) -> tuple[np.ndarray, dict]:
     """Minimise J by Levenberg-Marquardt with the analytic Jacobian and scaled columns; only steps
     that lower J are taken.
 
@@ -331,6 +342,9 @@ def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int
         Largest number of Jacobian evaluations.
     tol : float
         Relative decrease of J below which the iteration has converged.
+    project : callable, optional
+        theta -> theta in an allowed set (None: no image there, the step is refused), applied to every
+        candidate step (``theta_start`` should lie in the set); None: unconstrained.
 
     Returns
     -------
@@ -367,7 +381,7 @@ def levenberg_marquardt(pred: Prediction, theta_start: np.ndarray, max_iter: int
     theta = np.array(theta_start, dtype=float)
     with single_threaded_blas():  # tall, thin products and solves: threads only contend for the cores
         e_hat, f, J = pred.residuals(theta)
-        return _damped_descent(theta, J, (e_hat, f), linearise, evaluate, max_iter, tol)
+        return _damped_descent(theta, J, (e_hat, f), linearise, evaluate, max_iter, tol, project)
 
 
 def cross_cost(pred_a: Prediction, pred_b: Prediction, theta: np.ndarray) -> float:
@@ -405,7 +419,8 @@ def _cross_residuals(pred_a: Prediction, pred_b: Prediction, theta: np.ndarray):
 
 
 def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_start: np.ndarray,
-                              max_iter: int = 50, tol: float = 1e-12) -> tuple[np.ndarray, dict]:
+                              max_iter: int = 50, tol: float = 1e-12,
+                              project: Projection | None = None) -> tuple[np.ndarray, dict]:
     """Minimise the cross cost <e_hat_a, e_hat_b>_we (``cross_cost``) by damped Gauss-Newton steps.
 
     With e_a ~ a + D_a d and e_b ~ b + D_b d the cross cost is <a, b> + g^T d + d^T H d with
@@ -424,6 +439,9 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
         Largest number of linearisations.
     tol : float
         Relative decrease of the cross cost below which the iteration has converged.
+    project : callable, optional
+        theta -> theta in an allowed set, applied to every candidate step (as for
+        :func:`levenberg_marquardt`); None: unconstrained.
 
     Returns
     -------
@@ -460,7 +478,7 @@ def cross_levenberg_marquardt(pred_a: Prediction, pred_b: Prediction, theta_star
     theta = np.array(theta_start, dtype=float)
     with single_threaded_blas():  # tall, thin products and solves: threads only contend for the cores
         J, state = evaluate(theta)
-        return _damped_descent(theta, J, state, linearise, evaluate, max_iter, tol)
+        return _damped_descent(theta, J, state, linearise, evaluate, max_iter, tol, project)
 
 
 class TrialTrustRegion:

@@ -53,6 +53,14 @@ def test_iv_optimal_rational_shortens_a_polished_step_it_cannot_form():
     _check("IV-optimal rational", 138, 0.0, 1.2)
 
 
+@pytest.mark.parametrize("stage", [22, 123])
+def test_iv_optimal_rational_polishes_within_the_lead_in(stage):
+    # The polished optimum needs more pre-actuation than the lead-in has; projecting it afterwards
+    # (poles moved out, numerator refitted) landed far from the best theta that fits: 78x and 27.5x by
+    # trial 5 before the polish searched the set itself (4.8x and 6.4x after).
+    _check("IV-optimal rational", stage, 0.0, 10.0)
+
+
 def test_model_based_learners_never_get_worse_than_feedback():
     for name in ("ILC polynomial", "lifted ILC"):
         run = R.run_learner(name, 18, 1e-10, seed=0)
