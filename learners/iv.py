@@ -620,11 +620,13 @@ class IVFeedforward(Agent):
             return theta, False
         return projected, True
 
-    def _lead_in_projection(self, theta, w, e_tilde, lead_in: int) -> np.ndarray | None:
+    def _lead_in_projection(self, theta, w, e_tilde, lead_in: int, mirror: bool = False) -> np.ndarray | None:
         """The projection of ``_within_lead_in``: theta itself (the same array) where B(theta)^-1 leaves at
         most ``PREACTUATION_TAIL`` of its tail before the ``lead_in`` samples, else its slow anti-stable
-        poles moved radially out to the modulus whose tail fits and the numerator refitted to (w,
-        e_tilde); None where B(theta) cannot be inverted or that denominator is outside the basis."""
+        poles moved radially out to the modulus whose tail fits (``mirror``: reflected into the unit
+        circle, p -> 1 / conj(p), which keeps |B^-1| on the circle up to a gain) and the numerator
+        refitted to (w, e_tilde); None where B(theta) cannot be inverted or that denominator is outside
+        the basis."""
         b = self.basis
         inv_b = _formed(lambda: b.inverse_denominator(theta))
         if inv_b is None:
@@ -634,7 +636,7 @@ class IVFeedforward(Agent):
         radius = (1.0 / PREACTUATION_TAIL) ** (1.0 / max(lead_in, 1)) * (1 + 1e-9)
         poles = inv_b.poles
         slow = (np.abs(poles) > 1) & (np.abs(poles) < radius)
-        poles = np.where(slow, poles / np.abs(poles) * radius, poles)
+        poles = np.where(slow, 1.0 / np.conj(poles) if mirror else poles / np.abs(poles) * radius, poles)
         theta_b = _denominator_of_poles(b, poles)
         if theta_b is None:
             return None
@@ -931,9 +933,17 @@ class IVFeedforward(Agent):
         1. Levenberg-Marquardt on ||e_tilde_j - C_ff(theta) w_prev||_W^2 from the IV solution and from
            theta_j, with w_prev the mean of C^-1 y over the earlier trials of the task (independent of
            this trial's noise, so no errors-in-variables bias; but its own noise adds
-           ||C_ff(theta) n_prev||^2, which depends on theta and can pull the minimiser off).
+           ||C_ff(theta) n_prev||^2, which depends on theta and can pull the minimiser off). Where its
+           optimum needs more pre-actuation than the ``lead_in`` has, the search is redone within the
+           set that fits (``_polish_projection``: a projected LM) from the projections of both starts
+           and of that optimum, and from the optimum with its slow anti-stable poles mirrored into the
+           unit circle; the lowest of these and of the first results that fit is kept. Projecting the
+           unconstrained optimum afterwards (``_within_lead_in``) had landed at 78x, 3.7e3x, 27.5x,
+           10.3x the oracle on random stages 22, 112, 123, 134 (trial 5, noise-free); the search in
+           the set reaches 1.12x, 1.35x, 6.0x, 1.84x (docs/robustness.md).
         2. From that result, minimise the cross cost <e_hat_j, e_hat_prev>_W of this trial's data and the
-           earlier trials' (``nls.cross_levenberg_marquardt``), unbiased for the noise-free cost. Its
+           earlier trials' (``nls.cross_levenberg_marquardt``; projected as in 1. where its start fits and
+           the unconstrained result would not), unbiased for the noise-free cost. Its
            result is kept if it lowers the cross cost and its stage-1 objective is at most twice that of
            stage 1 (the cross cost is no sum of squares: far from the data's support the noise cross
            terms can make it look low).
@@ -946,7 +956,8 @@ class IVFeedforward(Agent):
         results = [levenberg_marquardt(squares, start) for start in (theta_iv, theta_j)]
         theta_sq, rec_sq = _lowest_predicted(results)
         if not _fits(project, theta_sq):  # the optimum needs more pre-actuation than the lead-in has
-            starts = [project(theta) for theta in (theta_iv, theta_j, theta_sq)]
+            starts = [project(theta) for theta in (theta_iv, theta_j, theta_sq)] + \
+                [self._lead_in_projection(theta_sq, w_prev, e_tilde_j, lead_in, mirror=True)]
             results = [res for res in results if _fits(project, res[0])] + \
                 [levenberg_marquardt(squares, start, project=project) for start in starts if start is not None]
             theta_sq, rec_sq = _lowest_predicted(results) if results else (theta_sq, rec_sq)

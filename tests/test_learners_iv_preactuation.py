@@ -85,3 +85,30 @@ def test_no_trial_cuts_its_preactuation_on_a_stage_whose_first_estimate_would():
     tails = [env.unwrapped.basis.inverse_denominator(rec["theta"]).poles for rec in records[1:]]
     assert all(float(np.min(np.abs(p[np.abs(p) > 1]), initial=np.inf)) ** -120 <= PREACTUATION_TAIL * 1.001
                for p in tails)
+
+
+def test_the_polish_searches_within_the_lead_in():
+    """The projected Levenberg-Marquardt of the polish stays in the set whose pre-actuation fits and finds
+    a lower cost there than the projection of the unconstrained optimum (theta itself here)."""
+    from learners import nls
+    from learners.iv import _cut_tail
+
+    agent = _learner()
+    b = agent.basis
+    lead_in = 100
+    tau = b.time_scale
+    xi1 = (1 - 1 / 1.0001) / tau
+    w0 = 2 * np.pi * 50.0
+    poly = np.convolve([1.0, -1 / xi1], [1.0, 2 * 0.3 / w0, 1 / w0**2])
+    theta = np.concatenate([[0.01, 1.0, 1e-6, 1e-9], poly[1:]])
+    rng = np.random.default_rng(0)
+    w = np.cumsum(rng.standard_normal(600)) * 1e-3
+    e_tilde = b.apply(theta, w) + 1e-6 * rng.standard_normal(600)
+    project = agent._polish_projection(w, e_tilde, lead_in)
+    start = project(theta)
+    assert start is not None and start is not theta
+    assert project(start) is start  # a theta in the set is its own projection
+    polished, _ = nls.levenberg_marquardt(agent._prediction(w, e_tilde), start, project=project)
+    assert _cut_tail(b.inverse_denominator(polished).poles, lead_in) <= PREACTUATION_TAIL * (1 + 1e-6)
+    assert agent.predicted_cost(polished, w, e_tilde) < 0.9 * agent.predicted_cost(start, w, e_tilde)
+    assert agent._polish_projection(w, e_tilde, None) is None
