@@ -882,9 +882,14 @@ class IVFeedforward(Agent):
         """(mean w, mean e_tilde) of the given trials."""
         return np.mean([d.w for d in data], axis=0), np.mean([d.e_tilde for d in data], axis=0)
 
-    def _prediction(self, w: np.ndarray, e_tilde: np.ndarray) -> Prediction:
-        """The data-based prediction e_hat(theta) = e_tilde - C_ff(theta) w as an ``nls.Prediction``."""
-        return Prediction(self.basis, IDENTITY, w, e_tilde, np.zeros_like(e_tilde), self.weight)
+    def _prediction(self, w: np.ndarray, e_tilde: np.ndarray, valid: int | None = None) -> Prediction:
+        """The data-based prediction e_hat(theta) = e_tilde - C_ff(theta) w as an ``nls.Prediction``
+        (``valid``: only the first samples weighted, see ``_unpredicted_end``)."""
+        weight = self.weight
+        if valid is not None and valid < w.size:
+            weight = np.broadcast_to(np.asarray(self.weight, dtype=float), w.shape).copy()
+            weight[valid:] = 0.0
+        return Prediction(self.basis, IDENTITY, w, e_tilde, np.zeros_like(e_tilde), weight)
 
     def _iteration(self, theta, r, X):
         """One IV (or LS) step from iterate theta: (new theta, whether instruments were used).
@@ -951,7 +956,9 @@ class IVFeedforward(Agent):
         w_j, e_tilde_j = data[-1].w, data[-1].e_tilde
         earlier = [d for d in data[:-1] if not d.feedback_only]
         w_prev, e_prev = self._mean_data(earlier)
-        squares = self._prediction(w_prev, e_tilde_j)
+        n = w_j.size
+        valid = n - self._unpredicted_end([theta_iv, theta_j], n)
+        squares = self._prediction(w_prev, e_tilde_j, valid)
         project = self._polish_projection(w_prev, e_tilde_j, lead_in)
         results = [levenberg_marquardt(squares, start) for start in (theta_iv, theta_j)]
         theta_sq, rec_sq = _lowest_predicted(results)
@@ -961,7 +968,7 @@ class IVFeedforward(Agent):
             results = [res for res in results if _fits(project, res[0])] + \
                 [levenberg_marquardt(squares, start, project=project) for start in starts if start is not None]
             theta_sq, rec_sq = _lowest_predicted(results) if results else (theta_sq, rec_sq)
-        pred_j, pred_prev = self._prediction(w_j, e_tilde_j), self._prediction(w_prev, e_prev)
+        pred_j, pred_prev = self._prediction(w_j, e_tilde_j, valid), self._prediction(w_prev, e_prev, valid)
         theta_x, rec_x = cross_levenberg_marquardt(pred_j, pred_prev, theta_sq)
         if _fits(project, theta_sq) and not _fits(project, theta_x):
             theta_x, rec_x = cross_levenberg_marquardt(pred_j, pred_prev, theta_sq, project=project)
