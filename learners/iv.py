@@ -952,6 +952,13 @@ class IVFeedforward(Agent):
            result is kept if it lowers the cross cost and its stage-1 objective is at most twice that of
            stage 1 (the cross cost is no sum of squares: far from the data's support the noise cross
            terms can make it look low).
+
+        Both stages fit only the samples the data predict at the starts (``_unpredicted_end`` of the IV
+        solution and theta_j, as in the step check): B(theta)^-1 runs backward from beyond the window,
+        where w is taken at rest, and those last samples of the prediction are off without any noise.
+        Fitted, they held the polish at 2.18x, 1.20x, 1.22x, 1.19x the oracle on random stages 66, 151,
+        177 and 185 (trial 5, noise-free; the true cost's LM from there reaches 1.00x); without them
+        it reaches 1.00x on all four.
         """
         w_j, e_tilde_j = data[-1].w, data[-1].e_tilde
         earlier = [d for d in data[:-1] if not d.feedback_only]
