@@ -953,9 +953,11 @@ class IVFeedforward(Agent):
            stage 1 (the cross cost is no sum of squares: far from the data's support the noise cross
            terms can make it look low).
 
-        Both stages fit only the samples the data predict at the starts (``_unpredicted_end`` of the IV
-        solution and theta_j, as in the step check): B(theta)^-1 runs backward from beyond the window,
-        where w is taken at rest, and those last samples of the prediction are off without any noise.
+        Both stages fit only the samples the data predict at theta_j (``_unpredicted_end``, as in the
+        step check): B(theta)^-1 runs backward from beyond the window, where w is taken at rest, and
+        those last samples of the prediction are off without any noise. (Counted also at the IV
+        solution, whose B^-1 can be far slower, the mask cut 120 samples on stage 76 and the polish
+        landed at 10.3x instead of 1.00x.)
         Fitted, they held the polish at 2.18x, 1.20x, 1.22x, 1.19x the oracle on random stages 66, 151,
         177 and 185 (trial 5, noise-free; the true cost's LM from there reaches 1.00x); without them
         it reaches 1.00x on all four.
@@ -964,7 +966,7 @@ class IVFeedforward(Agent):
         earlier = [d for d in data[:-1] if not d.feedback_only]
         w_prev, e_prev = self._mean_data(earlier)
         n = w_j.size
-        valid = n - self._unpredicted_end([theta_iv, theta_j], n)
+        valid = n - self._unpredicted_end([theta_j], n)
         squares = self._prediction(w_prev, e_tilde_j, valid)
         project = self._polish_projection(w_prev, e_tilde_j, lead_in)
         results = [levenberg_marquardt(squares, start) for start in (theta_iv, theta_j)]

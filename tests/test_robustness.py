@@ -57,8 +57,15 @@ def test_iv_optimal_rational_shortens_a_polished_step_it_cannot_form():
 def test_iv_optimal_rational_polishes_within_the_lead_in(stage):
     # The polished optimum needs more pre-actuation than the lead-in has; projecting it afterwards
     # (poles moved out, numerator refitted) landed far from the best theta that fits: 78x and 27.5x by
-    # trial 5 before the polish searched the set itself (4.8x and 6.4x after).
+    # trial 5 before the polish searched the set itself (1.12x and 6.0x after).
     _check("IV-optimal rational", stage, 0.0, 10.0)
+
+
+@pytest.mark.parametrize("stage", [66, 185])
+def test_iv_optimal_rational_polishes_only_the_predicted_samples(stage):
+    # The last samples of the window, where B^-1's backward pass needs w beyond it, held the polish at
+    # 2.18x and 1.19x by trial 5 while it fitted them (1.00x after).
+    _check("IV-optimal rational", stage, 0.0, 1.1)
 
 
 def test_model_based_learners_never_get_worse_than_feedback():
