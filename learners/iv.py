@@ -34,7 +34,8 @@ already sits at IV's fixed point, later estimates only scatter around it. The av
 Pre-actuation (``_within_lead_in``): stable inversion of B(theta) needs samples before the move; a
 theta that needs more than the window has before the move has its slow anti-stable poles moved out and
 its numerator refitted to the data, since the env would cut the tail and the trial's data would then
-break eq. (12).
+break eq. (12). With ``optimal``, the polish searches that set itself where its optimum does not fit
+(a projected Levenberg-Marquardt, ``_polish``) rather than projecting the optimum afterwards.
 
 Trial data (``TrialData``): w = C_j^-1 y_j needs y beyond the window where C_j has a time advance
 (extrapolated) or zeros outside the unit circle (y taken at rest after the window). A trial whose w
