@@ -36,17 +36,20 @@ def test_lead_in_is_read_from_the_env_or_counted_from_r():
     assert _lead_in(np.ones(5), {}) is None
 
 
+def _slow_anti_stable_theta(basis) -> np.ndarray:
+    """A rational theta whose B(xi) = (1 - xi/x1)(1 + 2 zeta xi/w + xi^2/w^2) has 1 - tau xi1 = 1/1.0001:
+    B^-1 has a pole at |z| = 1.0001 (anti-stable, ~2.3e5 samples of pre-actuation)."""
+    xi1 = (1 - 1 / 1.0001) / basis.time_scale
+    w0 = 2 * np.pi * 50.0
+    poly = np.convolve([1.0, -1 / xi1], [1.0, 2 * 0.3 / w0, 1 / w0**2])  # ascending powers
+    return np.concatenate([[0.01, 1.0, 1e-6, 1e-9], poly[1:]])
+
+
 def test_a_slow_anti_stable_pole_is_moved_out_and_the_numerator_refitted():
     agent = _learner()
     b = agent.basis
     lead_in = 100
-    # B(xi) = (1 - xi/x1)(1 + 2 zeta xi/w + xi^2/w^2) with 1 - tau xi1 = 1/1.0001: B^-1 has a pole at
-    # |z| = 1.0001 (anti-stable, ~2.3e5 samples of pre-actuation)
-    tau = b.time_scale
-    xi1 = (1 - 1 / 1.0001) / tau
-    w0 = 2 * np.pi * 50.0
-    poly = np.convolve([1.0, -1 / xi1], [1.0, 2 * 0.3 / w0, 1 / w0**2])  # ascending powers
-    theta = np.concatenate([[0.01, 1.0, 1e-6, 1e-9], poly[1:]])
+    theta = _slow_anti_stable_theta(b)
     assert b.inverse_denominator(theta).n_pre > lead_in
     rng = np.random.default_rng(0)
     w = np.cumsum(rng.standard_normal(600)) * 1e-3
@@ -96,11 +99,7 @@ def test_the_polish_searches_within_the_lead_in():
     agent = _learner()
     b = agent.basis
     lead_in = 100
-    tau = b.time_scale
-    xi1 = (1 - 1 / 1.0001) / tau
-    w0 = 2 * np.pi * 50.0
-    poly = np.convolve([1.0, -1 / xi1], [1.0, 2 * 0.3 / w0, 1 / w0**2])
-    theta = np.concatenate([[0.01, 1.0, 1e-6, 1e-9], poly[1:]])
+    theta = _slow_anti_stable_theta(b)
     rng = np.random.default_rng(0)
     w = np.cumsum(rng.standard_normal(600)) * 1e-3
     e_tilde = b.apply(theta, w) + 1e-6 * rng.standard_normal(600)
