@@ -792,6 +792,13 @@ class IVFeedforward(Agent):
         from beyond the window, where w is not measured, and there the prediction is off without any
         noise (same stage: 27x predicted for a true 1.26x, all of it in the last 10 % of the window).
 
+        Where nu(theta) exceeds twice ||e_hat_j(theta)||_W^2, the estimate is no estimate: nu is the
+        expected energy of the noise part of e_hat_j, whose realisation over N samples scatters by about
+        sqrt(2 / N) of itself, so the whole of e_hat_j cannot hold half of it. Such a theta gets inf (as
+        one that cannot be formed): measured on random stage 14 at a floor of 1e-8, the check took an
+        eighth of a step estimated at -1.2e4 oracle costs (true 5.5e3) over steps estimated within +-20
+        oracle costs of their true 1.9-4.4; at theta_j itself inf refuses every step (``_checked_step``).
+
         Parameters
         ----------
         theta_j : numpy.ndarray
@@ -839,7 +846,10 @@ class IVFeedforward(Agent):
                 power = _ratio_power(C, C_j, z, zinv)
                 nu = float(np.sum(np.multiply(power, spectrum, out=power)))
                 e_hat = (latest.e_tilde - self._feedforward(theta, latest.w))[:valid]
-                J = _weighted_square_sum(weight, e_hat) - mean_weight * nu
+                square = _weighted_square_sum(weight, e_hat)
+                J = square - mean_weight * nu
+            if J < -square:  # nu above twice the energy it is part of: no estimate at this theta
+                return np.inf
             return J if np.isfinite(J) else np.inf
 
         return cost

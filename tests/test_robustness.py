@@ -68,6 +68,14 @@ def test_iv_optimal_rational_polishes_only_the_predicted_samples(stage):
     _check("IV-optimal rational", stage, 0.0, 1.1)
 
 
+def test_the_step_check_refuses_a_step_it_cannot_estimate():
+    # At a floor of 1e-8 on stage 14 the last update's eighth of a step toward the projected IV estimate
+    # was estimated at -1.2e4 oracle costs (its noise estimate above twice the predicted error's energy)
+    # and taken: trial 5 cost 5.5e3 x the oracle after 4.16 x at trial 4. Refused, trial 5 is trial 4.
+    costs = R.run_learner("IV-optimal rational", 14, 1e-8, seed=0, oracle=1.0)["costs"]
+    assert costs[5] <= 1.2 * costs[4], costs
+
+
 def test_model_based_learners_never_get_worse_than_feedback():
     for name in ("ILC polynomial", "lifted ILC"):
         run = R.run_learner(name, 18, 1e-10, seed=0)
