@@ -133,15 +133,20 @@ class _TrialTrustRegionMixin:
     #: Bins of the zero-padded (2 N) DFT per band of that estimate.
     error_band = 4
 
-    def _spectrum(self, x: np.ndarray) -> np.ndarray:
-        """The 2N-point DFT of x (shape (N,)), scaled so that sum |X|^2 over its bins is ||x||^2 (Parseval,
-        one-sided: every bin but 0 and N stands for its mirror too)."""
-        n = x.size
+    @staticmethod
+    def _bin_weights(n: int) -> np.ndarray:
+        """Per bin of the one-sided 2n-point DFT, what |X|^2 counts for in ||x||^2 (Parseval: every bin but
+        0 and n stands for its mirror too), shape (n + 1,)."""
         c = np.full(n + 1, 2.0 / (2 * n))
         c[[0, -1]] = 1.0 / (2 * n)
-        return np.fft.rfft(x, 2 * n) * np.sqrt(c)
+        return c
+
+    def _spectrum(self, x: np.ndarray) -> np.ndarray:
+        """The 2N-point DFT of x (shape (N,)), scaled so that sum |X|^2 over its bins is ||x||^2."""
+        return np.fft.rfft(x, 2 * x.size) * np.sqrt(self._bin_weights(x.size))
 
     def _per_band(self, x: np.ndarray) -> np.ndarray:
+        """Sums of x over consecutive bands of ``error_band`` bins (the last band zero-padded)."""
         bands = -(-x.size // self.error_band)
         return np.pad(x, (0, bands * self.error_band - x.size)).reshape(bands, self.error_band).sum(axis=1)
 
@@ -180,9 +185,8 @@ class _TrialTrustRegionMixin:
             return np.inf
         n = df.size
         F = self._spectrum(df)
-        c = np.full(n + 1, 2.0 / (2 * n))
-        c[[0, -1]] = 1.0 / (2 * n)
-        correction = np.fft.irfft(np.repeat(H, self.error_band)[:F.size] * F / np.sqrt(c), 2 * n)[:n]
+        correction = np.fft.irfft(np.repeat(H, self.error_band)[:F.size] * F / np.sqrt(self._bin_weights(n)),
+                                  2 * n)[:n]
         e_hat = self._predicted_error(r, e_base, theta_base, theta)
         if e_hat is None:
             return np.inf
