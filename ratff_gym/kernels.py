@@ -70,10 +70,17 @@ def kernel_module():
     return _kernel
 
 
+#: Draws from which ``standard_normal_into`` calls the compiled function: a call costs ~11 us more than
+#: NumPy's (numba unboxes the generator on every call) and a sample ~10 ns less (measured: 12.9 against
+#: 1.9 us for one sample, 23.8 against 36.2 us for 2433), so below ~1200 samples NumPy is the faster.
+COMPILED_NOISE_MIN = 2048
+
+
 def standard_normal_into(rng: np.random.Generator, out: np.ndarray) -> None:
     """Fill ``out`` with ``rng.standard_normal(out.size)``: the same numbers and the same state of ``rng``
     afterwards, drawn in compiled code (``_trial_kernel.standard_normal_into``, about twice NumPy's rate:
-    the draws were a third of a trial at N = 1e4) where the kernels run, by NumPy itself otherwise.
+    the draws were a third of a trial at N = 1e4) where the kernels run and ``out`` has at least
+    ``COMPILED_NOISE_MIN`` samples, by NumPy itself otherwise.
 
     Parameters
     ----------
@@ -82,7 +89,7 @@ def standard_normal_into(rng: np.random.Generator, out: np.ndarray) -> None:
     out : numpy.ndarray
         C-contiguous float64 array of one dimension, overwritten.
     """
-    if enabled() and type(rng) is np.random.Generator:
+    if out.shape[0] >= COMPILED_NOISE_MIN and enabled() and type(rng) is np.random.Generator:
         kernel_module().standard_normal_into(rng, out)
     else:
         rng.standard_normal(out.shape[0], out=out)

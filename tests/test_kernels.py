@@ -376,3 +376,6 @@ def test_compiled_noise_draws_are_numpys(bit_generator, n):
     assert np.array_equal(drawn, numpys.standard_normal(n))
     assert _state(ours) == _state(numpys)
     assert ours.standard_normal() == numpys.standard_normal()
+    kernels.standard_normal_into(ours, drawn)  # the trials' entry point (compiled from COMPILED_NOISE_MIN on)
+    assert np.array_equal(drawn, numpys.standard_normal(n))
+    assert _state(ours) == _state(numpys)
