@@ -344,24 +344,26 @@ class _TrialTrustRegionMixin:
         if self.last_update.get("rejected") and self.trust.adaptive:
             # the agent's safeguard went back to the best theta: that trial becomes the base, tighter, and
             # the model error the failed step showed bounds every later step of the task
-            extra = {}
-            applied = np.asarray(info.get("theta", self.theta), dtype=float)
-            if self._base is not None and self._proposal is not None and np.allclose(applied, self._proposal[0]):
-                r, e = np.asarray(obs["r"], dtype=float), np.asarray(obs["e"], dtype=float)
-                with single_threaded_blas():
-                    extra = self._discrepancy(r, e, applied)
+            extra = self._failed_step_discrepancy(obs, info)
+            if extra is not None:
                 self.trust.failed(extra.get("eps2", np.nan), extra.get("eps2_response", np.nan))
             self.trust.narrow()
             self.trust.mu = max(self.trust.mu, self.trust.model_floor * self.trust.eps2)
             self._proposal = None
-            self.last_update.update(trust_region="rejected: tighten", mu=self.trust.mu, **extra)
+            self.last_update.update(trust_region="rejected: tighten", mu=self.trust.mu, **(extra or {}))
         elif self.last_update.get("rejected") and self.band_check:
             # the fixed rule keeps W_df, but the failed step's model error is measured per band all the same
-            applied = np.asarray(info.get("theta", self.theta), dtype=float)
-            if self._base is not None and self._proposal is not None and np.allclose(applied, self._proposal[0]):
-                r, e = np.asarray(obs["r"], dtype=float), np.asarray(obs["e"], dtype=float)
-                with single_threaded_blas():
-                    self._discrepancy(r, e, applied)
+            self._failed_step_discrepancy(obs, info)
+
+    def _failed_step_discrepancy(self, obs, info) -> dict | None:
+        """``_discrepancy`` of the trial the agent's safeguard rejected, when it ran the step proposed from
+        the current base (its model error measured, per band too with ``band_check``); None otherwise."""
+        applied = np.asarray(info.get("theta", self.theta), dtype=float)
+        if self._base is None or self._proposal is None or not np.allclose(applied, self._proposal[0]):
+            return None
+        r, e = np.asarray(obs["r"], dtype=float), np.asarray(obs["e"], dtype=float)
+        with single_threaded_blas():
+            return self._discrepancy(r, e, applied)
 
 
 class BasisILC(_TrialTrustRegionMixin, Agent):

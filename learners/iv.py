@@ -621,6 +621,12 @@ class IVFeedforward(Agent):
             return theta, False
         return projected, True
 
+    def _fits_lead_in(self, theta, lead_in: int) -> bool:
+        """Whether B(theta) can be inverted and its inverse leaves at most ``PREACTUATION_TAIL`` of its
+        tail before the ``lead_in`` samples (the set ``_lead_in_projection`` maps into)."""
+        inv_b = _formed(lambda: self.basis.inverse_denominator(theta))
+        return inv_b is not None and _cut_tail(inv_b.poles, lead_in) <= PREACTUATION_TAIL
+
     def _lead_in_projection(self, theta, w, e_tilde, lead_in: int, mirror: bool = False) -> np.ndarray | None:
         """The projection of ``_within_lead_in``: theta itself (the same array) where B(theta)^-1 leaves at
         most ``PREACTUATION_TAIL`` of its tail before the ``lead_in`` samples, else its slow anti-stable
@@ -632,7 +638,7 @@ class IVFeedforward(Agent):
         inv_b = _formed(lambda: b.inverse_denominator(theta))
         if inv_b is None:
             return None
-        if _cut_tail(inv_b.poles, lead_in) <= PREACTUATION_TAIL:
+        if self._fits_lead_in(theta, lead_in):
             return theta
         radius = (1.0 / PREACTUATION_TAIL) ** (1.0 / max(lead_in, 1)) * (1 + 1e-9)
         poles = inv_b.poles
@@ -983,17 +989,24 @@ class IVFeedforward(Agent):
         valid = n - self._unpredicted_end([theta_j], n)
         squares = self._prediction(w_prev, e_tilde_j, valid)
         project = self._polish_projection(w_prev, e_tilde_j, lead_in)
+
+        def fits(theta) -> bool:  # in the set the polish searches (every theta where it is unconstrained)
+            return project is None or self._fits_lead_in(theta, lead_in)
+
+        def lowest(results):  # the first of the (theta, record) results of lowest predicted cost
+            return min(results, key=lambda res: res[1]["predicted_cost"])
+
         results = [levenberg_marquardt(squares, start) for start in (theta_iv, theta_j)]
-        theta_sq, rec_sq = _lowest_predicted(results)
-        if not _fits(project, theta_sq):  # the optimum needs more pre-actuation than the lead-in has
+        theta_sq, rec_sq = lowest(results)
+        if not fits(theta_sq):  # the optimum needs more pre-actuation than the lead-in has
             starts = [project(theta) for theta in (theta_iv, theta_j, theta_sq)] + \
                 [self._lead_in_projection(theta_sq, w_prev, e_tilde_j, lead_in, mirror=True)]
-            results = [res for res in results if _fits(project, res[0])] + \
+            results = [res for res in results if fits(res[0])] + \
                 [levenberg_marquardt(squares, start, project=project) for start in starts if start is not None]
-            theta_sq, rec_sq = _lowest_predicted(results) if results else (theta_sq, rec_sq)
+            theta_sq, rec_sq = lowest(results) if results else (theta_sq, rec_sq)
         pred_j, pred_prev = self._prediction(w_j, e_tilde_j, valid), self._prediction(w_prev, e_prev, valid)
         theta_x, rec_x = cross_levenberg_marquardt(pred_j, pred_prev, theta_sq)
-        if _fits(project, theta_sq) and not _fits(project, theta_x):
+        if fits(theta_sq) and not fits(theta_x):
             theta_x, rec_x = cross_levenberg_marquardt(pred_j, pred_prev, theta_sq, project=project)
         if rec_x["predicted_cost"] < cross_cost(pred_j, pred_prev, theta_sq) and \
                 squares.cost(theta_x) <= 2.0 * rec_sq["predicted_cost"]:
@@ -1097,21 +1110,6 @@ def _denominator_of_poles(basis: Rational, poles: np.ndarray) -> np.ndarray | No
     if coeffs.size > full.size or np.any(np.abs(full[missing]) > 1e-12 * np.max(np.abs(full))):
         return None
     return full[list(basis.denominator)]
-
-
-def _lowest_predicted(results: list[tuple[np.ndarray, dict]]) -> tuple[np.ndarray, dict]:
-    """The first of the (theta, record) results of lowest ``predicted_cost``."""
-    best = results[0]
-    for res in results[1:]:
-        if res[1]["predicted_cost"] < best[1]["predicted_cost"]:
-            best = res
-    return best
-
-
-def _fits(project: Callable[[np.ndarray], np.ndarray | None] | None, theta: np.ndarray) -> bool:
-    """Whether theta lies in the set of ``project`` (``IVFeedforward._polish_projection``; every theta
-    without one)."""
-    return project is None or project(theta) is theta
 
 
 def _reference_trial(data: list[TrialData]) -> TrialData | None:
