@@ -414,7 +414,7 @@ class IVFeedforward(Agent):
             theta, record["causal_step"] = self._causal_step(theta_j, theta)
         return theta, record
 
-    def procedure_2(self, r, theta_j, w, e_tilde) -> tuple[np.ndarray, dict]:
+    def procedure_2(self, r, theta_j, w, e_tilde, every_prediction: bool = False) -> tuple[np.ndarray, dict]:
         """Blanken et al. Procedure 2: the IV iteration theta_<k> -> theta_<k+1> for task j + 1.
 
         Initialise theta_<0> = theta^j; then repeat
@@ -424,8 +424,13 @@ class IVFeedforward(Agent):
         until the relative change of theta is below ``tol`` (or ``max_iter``). At theta = 0 the
         denominator instruments vanish: that iteration is a least-squares step (``ls_start``).
         Safeguards: Anderson acceleration once the plain iteration has slowed down (reset if it leaves
-        the invertible set), a stop when an iterate cannot be formed, and a fall back to the last
-        iterate at which C_fb + C_ff could be formed.
+        the invertible set), a stop at the first iterate whose predicted cost is not finite (B(theta)
+        not invertible, or an overflow), and a fall back to the last iterate at which C_fb + C_ff could
+        be formed. The predicted cost costs a pass of B(theta)^-1 over the data: per iterate only
+        invertibility is tested, the cost of the returned theta is evaluated once, and only where that
+        is not finite (an overflow on the way) is the iteration rerun with every iterate's cost tested
+        (``every_prediction``): a fifth less work at N = 1e5, and the result of testing every iterate
+        unless an iterate overflows and a later one recovers.
 
         Parameters
         ----------
@@ -437,6 +442,8 @@ class IVFeedforward(Agent):
             Data-based S P r of trial j (:meth:`measured_sp_r`), shape (N,), m^2/N.
         e_tilde : numpy.ndarray
             e_j + C_ff(theta_j) w, shape (N,), m.
+        every_prediction : bool, optional
+            Evaluate the predicted cost of every iterate (the stop test above), not only invertibility.
 
         Returns
         -------
@@ -447,7 +454,7 @@ class IVFeedforward(Agent):
         b = self.basis
         X = np.concatenate([b.numerator_regressors(w).T, -b.denominator_regressors(e_tilde).T, e_tilde[None]])
         theta_k = theta_j.copy()  # theta_<0>^{j+1} = theta^j
-        result, result_J = theta_k.copy(), self.predicted_cost(theta_k, w, e_tilde)
+        result = theta_k.copy()
         status, ls_start, k, accel, formable = "max_iter", False, 0, None, theta_j.copy()
         visited: list[np.ndarray] = []  # the iterates theta_<1>, theta_<2>, ...
         for k in range(1, self.max_iter + 1):  # noqa: B007 (k is reported after the loop)
@@ -461,12 +468,13 @@ class IVFeedforward(Agent):
                 break
             formable = theta_k.copy()  # C_fb + C_ff(theta_<k>) could be formed and inverted
             ls_start = ls_start or (self.method == "iv" and not used_iv)
-            J = self.predicted_cost(theta_next, w, e_tilde)
-            if not np.all(np.isfinite(theta_next)) or not np.isfinite(J):
+            if not np.all(np.isfinite(theta_next)) or not (
+                    np.isfinite(self.predicted_cost(theta_next, w, e_tilde)) if every_prediction
+                    else _invertible(self.basis, theta_next)):
                 status = "stopped: the step gave a non-finite prediction"
                 break
             change = _relative_change(theta_k, theta_next)
-            result, result_J = theta_next.copy(), J
+            result = theta_next.copy()
             visited.append(result)
             if change < self.tol and (used_iv or self.method == "ls"):  # the convergence condition
                 status = "converged"
@@ -474,9 +482,11 @@ class IVFeedforward(Agent):
             theta_k, accel = self._accelerated(theta_k, theta_next, used_iv, change, accel)  # step 3)
         if status == "max_iter" and visited:  # no fixed point reached: the iterate the data rank first
             result = self._lowest_iterate(visited, theta_j, w, e_tilde)
-            result_J = self.predicted_cost(result, w, e_tilde)
         if not self._formable(result):  # the last step left the set where C_fb + C_ff can be formed
-            result, result_J = formable, self.predicted_cost(formable, w, e_tilde)
+            result = formable
+        result_J = self.predicted_cost(result, w, e_tilde)
+        if not every_prediction and visited and not np.isfinite(result_J):  # an overflow on the way?
+            return self.procedure_2(r, theta_j, w, e_tilde, every_prediction=True)
         return result, {"iterations": k, "status": status, "predicted_cost": result_J, "ls_start": ls_start,
                         "instruments": "regressors (ls)" if self.method == "ls" else "eq. 14"}
 
