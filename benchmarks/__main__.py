@@ -8,7 +8,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from .limits import FULL_LIMITS, QUICK_LIMITS, Limits
+from .limits import FULL_LIMITS, LIMIT_CASES, QUICK_LIMITS, Limits
 from .machine import machine_info
 from .report import report_markdown, write_results
 from .suite import CASES, FULL, QUICK, run
@@ -26,7 +26,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     -------
     argparse.Namespace
         ``quick``, ``out`` (folder), ``sizes`` (trial lengths N, samples), ``cases``, ``repeats``,
-        ``no_progress``, ``reference`` (a tree's path or None) and ``limits`` ("yes", "no" or "only").
+        ``no_progress``, ``reference`` (a tree's path or None), ``limits`` ("yes", "no" or "only") and
+        ``limits_cases`` (names of ``LIMIT_CASES`` or None: all).
 
     Raises
     ------
@@ -52,6 +53,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--limits", choices=("yes", "no", "only"), default="yes",
                         help="run the issue-12 targets (trial kernel, vector env, BLAS load, import, JIT): "
                              "yes (default), no, or only them")
+    parser.add_argument("--limits-cases", nargs="+", choices=LIMIT_CASES, metavar="CASE",
+                        help="run only these issue-12 cases (default: all): " + ", ".join(LIMIT_CASES) +
+                             " (vector: batch 256 at N = 2433 and at N = 1e5)")
     args = parser.parse_args(argv)
     if args.reference is not None and not (args.reference / "ratff_gym" / "__init__.py").is_file():
         parser.error(f"--reference {args.reference}: no ratff_gym package there")
@@ -94,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     limit_rows = []
     if args.limits != "no":
         limits_config = dataclasses.replace(QUICK_LIMITS if args.quick else FULL_LIMITS,
-                                            reference=args.reference.resolve() if args.reference else None)
+                                            reference=args.reference.resolve() if args.reference else None,
+                                            cases=tuple(args.limits_cases or LIMIT_CASES))
         limit_rows = Limits(limits_config, log=(lambda *_: None) if args.no_progress else print).run()
     info["load_average_at_end"] = machine_info()["load_average_at_start"]
     paths = write_results(args.out, rows, info, command, limit_rows)

@@ -61,6 +61,10 @@ ISSUE = {
     ("loaded", "polynomial"): 20e-3 / 1.2e-3,
 }
 
+#: The cases of :class:`Limits` (``LimitsConfig.cases``, ``--limits-cases``): single trials, the vector env
+#: (batch 256 and N = 1e5), forced_response like for like, peak memory, the load test, import and first trial.
+LIMIT_CASES = ("trial", "vector", "forced_response", "memory", "load", "import")
+
 COLUMNS = ["target", "case", "N", "batch", "ours", "reference", "ratio", "goal", "holds", "note"]
 
 
@@ -84,6 +88,8 @@ class LimitsConfig:
     cold_jit: bool = True
     reference: Path | None = None
     seed: int = 0
+    #: the cases to run (names of ``LIMIT_CASES``; all by default)
+    cases: tuple[str, ...] = LIMIT_CASES
 
 
 FULL_LIMITS = LimitsConfig()
@@ -289,14 +295,21 @@ class Limits:
     # ------------------------------------------------------------------ cases
     def run(self) -> list[dict]:
         cfg = self.config
-        self.trials_and_vector()
-        self.forced_response()
-        if cfg.big_n:
+        unknown = sorted(set(cfg.cases) - set(LIMIT_CASES))
+        if unknown:
+            raise ValueError(f"cases: unknown {unknown}; choose from {', '.join(LIMIT_CASES)}")
+        if "trial" in cfg.cases or "vector" in cfg.cases:
+            self.trials_and_vector()
+        if "forced_response" in cfg.cases:
+            self.forced_response()
+        if cfg.big_n and "vector" in cfg.cases:
             self.big_vector(cfg.big_n)
-        self.peak_memory(cfg.big_n or cfg.vector_n)
-        if cfg.load_test:
+        if "memory" in cfg.cases:
+            self.peak_memory(cfg.big_n or cfg.vector_n)
+        if cfg.load_test and "load" in cfg.cases:
             self.under_load()
-        self.import_and_first_trial()
+        if "import" in cfg.cases:
+            self.import_and_first_trial()
         return self.rows
 
     def _vs(self, target, case, N, ours, ref_times, issue_key, goal, batch=None, note=""):
@@ -316,17 +329,20 @@ class Limits:
         cfg = self.config
         goals = {10_000: 4.0, 100_000: 2.5}
         repeats = dict(zip(cfg.trial_sizes, cfg.trial_repeats, strict=False))
+        sizes = cfg.trial_sizes if "trial" in cfg.cases else ()
         tasks = [{"kind": "trial", "N": N, "basis": "rational", "noise": NOISE_STD,
                   "repeats": repeats.get(N, cfg.repeats), "thetas": self.thetas(N, repeats.get(N, cfg.repeats))}
-                 for N in cfg.trial_sizes]
-        batch = self.thetas(cfg.vector_n, cfg.batch)
-        tasks.append({"kind": "sequential", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
-        tasks.append({"kind": "vector", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
-        rounds = max(cfg.rounds, cfg.trial_rounds)
+                 for N in sizes]
+        vector = "vector" in cfg.cases
+        if vector:
+            batch = self.thetas(cfg.vector_n, cfg.batch)
+            tasks.append({"kind": "sequential", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
+            tasks.append({"kind": "vector", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
+        rounds = max(cfg.rounds, cfg.trial_rounds) if sizes else cfg.rounds
         self.log(f"limits: trials and vector env ({rounds} rounds per tree)")
         ours, ref = self.compare(tasks, rounds=rounds)
         cpu, per_round = self.cpu, self.per_round
-        for i, N in enumerate(cfg.trial_sizes):
+        for i, N in enumerate(sizes):
             note = f"median env.step ({len(ours[i])} calls in {rounds} processes per tree, alternating)"
             if per_round[1][i]:
                 ratios = [b / a for a, b in zip(per_round[0][i], per_round[1][i], strict=True)]
@@ -337,7 +353,9 @@ class Limits:
                         f"({ref_cpu / ours_cpu:.2f}x)"
             self._vs("one rational trial, fresh theta, noise on: faster than today's code", "trial", N, ours[i],
                      ref[i], ("trial", N), goals.get(N), note=note)
-        n = len(cfg.trial_sizes)
+        if not vector:
+            return
+        n = len(sizes)
         seq_ours, vec_ours = _median(ours[n]), _median(ours[n + 1])
         seq_ref = _median(ref[n]) if ref[n] else (ISSUE.get(("sequential", cfg.vector_n)) if cfg.batch == 256
                                                   else None)

@@ -139,3 +139,17 @@ def test_the_load_test_reports_every_condition():
                      "BLAS processes: wall-time slow-down"):
             assert sum(kind in t and part in t for t in targets) == 1, (kind, part)
     assert all(r["ratio"] > 0 and math.isfinite(r["ratio"]) for r in limits.rows)
+
+
+def test_limits_cases_select_the_rows():
+    """``cases`` runs only the cases named (here the vector env: its rows and no trial row), and a name
+    that is not a case is refused with the choices."""
+    from benchmarks.limits import Limits, LimitsConfig
+
+    config = LimitsConfig(trial_sizes=(2433,), trial_repeats=(2,), trial_rounds=1, vector_n=2433, big_n=None, batch=4,
+                          rounds=1, cases=("vector",))
+    rows = Limits(config, log=lambda *a: None).run()
+    assert rows and {r["case"] for r in rows} == {"vector env"}
+    assert all(r["ours"] > 0 for r in rows)
+    with pytest.raises(ValueError, match=r"unknown \['vectors'\].*vector"):
+        Limits(LimitsConfig(cases=("vectors",)), log=lambda *a: None).run()
