@@ -15,7 +15,16 @@ after the move has ended never enters the subnormal range, where arithmetic is 2
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+# NumPy's ziggurat tables for the standard normal (numpy/random/src/distributions/ziggurat_constants.h) as
+# numba ships them for its own Generator support; tests/test_kernels.py checks the draws bit for bit
+from numba.np.random._constants import fi_double, ki_double, wi_double, ziggurat_nor_inv_r, ziggurat_nor_r
+
+from . import kernels
 
 #: States below this magnitude are zeroed (far below anything physical: metres, newtons).
 FLUSH_THRESHOLD = 1e-200
@@ -28,14 +37,133 @@ MODE_LINEAR = 1  # f = (Psi r) theta and SP f = (SP Psi r) theta from the task's
 MODE_FREE = 2  # f = theta (a signal of N samples)
 
 
+#: B(theta)^-1 of one row from its roots (kernels._row_sections), compiled from the same source: the
+#: single env runs it in plain Python (nothing to compile for a first trial), the batch compiled
+_row_sections = njit(cache=True)(kernels._row_sections)
+
+
 @njit(cache=True)
-def standard_normal_into(generator, out):
-    """``generator.standard_normal(out.size, out=out)`` compiled: numba runs NumPy's ziggurat on the
-    generator's own bit generator, so the numbers and the generator's state afterwards are NumPy's
-    (``tests/test_kernels.py`` checks both), at about half NumPy's time per sample (its C loop calls the
-    bit generator through a pointer per draw; here the draws are inlined)."""
+def binv_sections(xi, count, lead, tau, stable_inversion, ext_cap, sections, info):
+    """Sections of B(theta)^-1 for each row from the roots of B in xi (``kernels._row_sections`` per
+    row, compiled); the arguments and outputs of ``kernels.inverse_denominators``' set-up.
+
+    Parameters
+    ----------
+    xi : numpy.ndarray
+        Roots of B per row (complex, (rows, m), closed under conjugation), the first ``count[i]`` in use.
+    count : numpy.ndarray
+        Roots in use per row, int64 of shape (rows,).
+    lead : numpy.ndarray
+        Leading coefficient of B per row, shape (rows,).
+    tau : float
+        Time scale of the basis (s): xi = (1 - 1/z) / tau.
+    stable_inversion : bool
+        Whether anti-stable poles go to the anticausal part (else every pole is causal).
+    ext_cap : int
+        Most samples the backward continuation before the window may take.
+    sections : numpy.ndarray
+        Output, (2, rows, M, 5), filled with identity sections [1, 0, 0, 0, 0] by the caller: [0] the
+        causal, [1] the anticausal sections of each row; M >= (max(count) + 1) // 2 and >= 1.
+    info : numpy.ndarray
+        Output, (9, rows): the gain, n_pre, n_post, n_ext, tail, 1.0 for an anti-stable pole, the status
+        and the offending pole (re, im) of ``kernels._row_sections``.
+
+    Returns
+    -------
+    tuple of int
+        The most causal and anticausal sections any row needs (at least 1).
+    """
+    mc = ma = 1
+    for i in range(xi.shape[0]):
+        status, bad, gain, n_pre, n_post, n_ext, tail, unstable, causal, anti = _row_sections(
+            xi[i], count[i], lead[i], tau, stable_inversion, ext_cap)
+        mc, ma = max(mc, len(causal)), max(ma, len(anti))
+        info[0, i], info[1, i], info[2, i], info[3, i], info[4, i] = gain, n_pre, n_post, n_ext, tail
+        info[5, i], info[6, i], info[7, i], info[8, i] = 1.0 if unstable else 0.0, status, bad.real, bad.imag
+        if status == 0:
+            for j in range(len(causal)):
+                for c in range(5):
+                    sections[0, i, j, c] = causal[j][c]
+            for j in range(len(anti)):
+                for c in range(5):
+                    sections[1, i, j, c] = anti[j][c]
+    return mc, ma
+
+
+def _bitgen_call(tyctx, bitgen, slot, return_type):
+    """Typing and code of a call of one function pointer of NumPy's ``bitgen_t`` (numpy/random/bitgen.h:
+    ``{void *state; uint64_t (*next_uint64)(void *); uint32_t (*next_uint32)(void *); double
+    (*next_double)(void *); ...}``), ``bitgen`` its address as an integer: ``fn = bitgen[slot]``,
+    ``fn(bitgen[0])`` (what numba's own Generator methods do with the same pointers)."""
+    sig = return_type(bitgen)
+
+    def codegen(context, builder, signature, args):
+        void_ptr = cgutils.voidptr_t
+        table = builder.inttoptr(args[0], void_ptr.as_pointer())
+        state = builder.load(cgutils.gep(builder, table, 0))
+        fnty = ir.FunctionType(context.get_value_type(return_type), (void_ptr,))
+        fn = builder.bitcast(builder.load(cgutils.gep(builder, table, slot)), fnty.as_pointer())
+        return builder.call(fn, (state,))
+
+    return sig, codegen
+
+
+@intrinsic
+def _next_uint64(tyctx, bitgen):
+    """``bitgen->next_uint64(bitgen->state)`` of the ``bitgen_t`` at address ``bitgen`` (int64)."""
+    return _bitgen_call(tyctx, bitgen, 1, types.uint64)
+
+
+@intrinsic
+def _next_double(tyctx, bitgen):
+    """``bitgen->next_double(bitgen->state)`` of the ``bitgen_t`` at address ``bitgen`` (int64)."""
+    return _bitgen_call(tyctx, bitgen, 3, types.float64)
+
+
+@njit(cache=True)
+def _standard_normal(bitgen):
+    """One standard normal from the ``bitgen_t`` at address ``bitgen``: NumPy's ``random_standard_normal``
+    (numpy/random/src/distributions/distributions.c, the ziggurat of ``Generator.standard_normal``)
+    line for line, so the same numbers and the same state of the bit generator afterwards."""
+    while True:
+        r = _next_uint64(bitgen)
+        idx = r & 0xFF
+        r >>= 8
+        sign = r & 0x1
+        rabs = (r >> 1) & 0x000FFFFFFFFFFFFF
+        x = rabs * wi_double[idx]
+        if sign & 0x1:
+            x = -x
+        if rabs < ki_double[idx]:
+            return x  # 99.3 % of the draws
+        if idx == 0:
+            while True:  # the tail beyond ziggurat_nor_r (1 - U: never log(0))
+                xx = -ziggurat_nor_inv_r * np.log1p(-_next_double(bitgen))
+                yy = -np.log1p(-_next_double(bitgen))
+                if yy + yy > xx * xx:
+                    return -(ziggurat_nor_r + xx) if (rabs >> 8) & 0x1 else ziggurat_nor_r + xx
+        elif (fi_double[idx - 1] - fi_double[idx]) * _next_double(bitgen) + fi_double[idx] < np.exp(-0.5 * x * x):
+            return x
+
+
+@njit(cache=True)
+def standard_normal_rows(bitgens, out):
+    """``out[i] = Generator.standard_normal(out.shape[1])`` of the generator whose bit generator's
+    ``bitgen_t`` is at address ``bitgens[i]``, for every row, in one call (no per-generator unboxing).
+
+    Parameters
+    ----------
+    bitgens : numpy.ndarray
+        int64 addresses of the rows' ``bitgen_t`` structs (``bit_generator.ctypes.bit_generator``), shape
+        (rows,); the generators must stay alive during the call. A generator may appear in several rows:
+        its rows are drawn in row order.
+    out : numpy.ndarray
+        float64, shape (rows, n), overwritten.
+    """
     for i in range(out.shape[0]):
-        out[i] = generator.standard_normal()
+        bitgen = bitgens[i]
+        for j in range(out.shape[1]):
+            out[i, j] = _standard_normal(bitgen)
 
 
 @njit(cache=True, error_model="numpy")

@@ -70,29 +70,67 @@ def kernel_module():
     return _kernel
 
 
-#: Draws from which ``standard_normal_into`` calls the compiled function: a call costs ~11 us more than
-#: NumPy's (numba unboxes the generator on every call) and a sample ~10 ns less (measured: 12.9 against
-#: 1.9 us for one sample, 23.8 against 36.2 us for 2433), so below ~1200 samples NumPy is the faster.
-COMPILED_NOISE_MIN = 2048
+#: Samples (rows x columns) from which the noise is drawn in compiled code: a call costs ~1 us more than
+#: NumPy's (the generators' addresses, numba's dispatch) and a sample ~5 ns less (measured: 2.1 against
+#: 1.2 us for one sample, 13.7 against 26.4 us for 2433), so below ~200 samples NumPy's draw is the faster.
+COMPILED_NOISE_MIN = 256
 
 
-def standard_normal_into(rng: np.random.Generator, out: np.ndarray) -> None:
-    """Fill ``out`` with ``rng.standard_normal(out.size)``: the same numbers and the same state of ``rng``
-    afterwards, drawn in compiled code (``_trial_kernel.standard_normal_into``, about twice NumPy's rate:
-    the draws were a third of a trial at N = 1e4) where the kernels run and ``out`` has at least
-    ``COMPILED_NOISE_MIN`` samples, by NumPy itself otherwise.
+def bit_generator_addresses(rngs) -> np.ndarray | None:
+    """Addresses of the generators' ``bitgen_t`` structs (NumPy's C interface of a bit generator:
+    ``bit_generator.ctypes.bit_generator``), what the compiled draw takes instead of the generators.
 
     Parameters
     ----------
-    rng : numpy.random.Generator
-        The generator to draw from (advanced by ``out.size`` standard normals).
-    out : numpy.ndarray
-        C-contiguous float64 array of one dimension, overwritten.
+    rngs : sequence of numpy.random.Generator
+        The generators (they must stay alive while the addresses are used).
+
+    Returns
+    -------
+    numpy.ndarray or None
+        int64, shape (len(rngs),); None when an entry is not a ``numpy.random.Generator`` itself (a
+        subclass may override ``standard_normal``: it is drawn by its own method instead).
     """
-    if out.shape[0] >= COMPILED_NOISE_MIN and enabled() and type(rng) is np.random.Generator:
-        kernel_module().standard_normal_into(rng, out)
-    else:
-        rng.standard_normal(out.shape[0], out=out)
+    generator = np.random.Generator
+    try:
+        return np.fromiter((g.bit_generator.ctypes.bit_generator.value if type(g) is generator else None
+                            for g in rngs), dtype=np.int64, count=len(rngs))
+    except TypeError:  # a None: not a Generator
+        return None
+
+
+def standard_normal_rows(rngs, out: np.ndarray, compiled: bool | None = None) -> None:
+    """Fill row i of ``out`` with ``rngs[i].standard_normal(out.shape[1])``, rows in order: the same
+    numbers and the same generator states afterwards as NumPy's draws, all rows in one compiled call
+    (``_trial_kernel.standard_normal_rows``: NumPy's ziggurat on each generator's own bit generator, at
+    about twice NumPy's rate) where the kernels run and ``out`` has at least ``COMPILED_NOISE_MIN``
+    samples, by NumPy itself otherwise.
+
+    Parameters
+    ----------
+    rngs : sequence of numpy.random.Generator
+        One generator per row of ``out`` (each advanced by ``out.shape[1]`` standard normals; one that
+        appears in several rows is drawn from for each of them, in row order).
+    out : numpy.ndarray
+        C-contiguous float64 array of shape (rows, n), overwritten.
+    compiled : bool or None, optional
+        Whether the kernels run (``enabled()``); None reads it (a batch passes what it read once).
+
+    Raises
+    ------
+    ValueError
+        If ``rngs`` does not have one generator per row of ``out``.
+    """
+    rows, n = out.shape
+    if len(rngs) != rows:
+        raise ValueError(f"rngs: need one generator per row of out, got {len(rngs)} for {rows} rows")
+    if rows * n >= COMPILED_NOISE_MIN and (enabled() if compiled is None else compiled):
+        addresses = bit_generator_addresses(rngs)
+        if addresses is not None:
+            kernel_module().standard_normal_rows(addresses, out)
+            return
+    for g, row in zip(rngs, out, strict=True):
+        g.standard_normal(n, out=row)
 
 
 @dataclass(frozen=True)
@@ -169,8 +207,10 @@ def _roots_xi(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _row_sections(roots: list, n: int, g_re: float, tau: float, stable_inversion: bool, ext_cap: int) -> tuple:
-    """B(theta)^-1 of one row from the roots of its B in xi, built straight from the paired roots (plain
-    Python on a handful of roots: nothing to compile for the first trial, and cheaper than numpy calls).
+    """B(theta)^-1 of one row from the roots of its B in xi, built straight from the paired roots: plain
+    Python on a handful of roots for the single env (nothing to compile for the first trial, and cheaper
+    than numpy calls), and the same source compiled by numba for a batch (``_trial_kernel.binv_sections``:
+    ~10 us a row in Python), so that both give the same numbers. Keep it to what numba compiles.
 
     Poles p = 1/(1 - tau xi) (a root counts as real when |imag| <= REAL_TOL max(1, |p|)); gain of B^-1 =
     1/(lead prod((1 - tau xi)/tau)). Complex pairs give one section each (in the order of their roots),
@@ -244,7 +284,8 @@ def _row_sections(roots: list, n: int, g_re: float, tau: float, stable_inversion
     anti = [identity] * max(1, n_cplx_a + (n_real_a + 1) // 2)
     if status != 0:
         return status, bad, gain, 0, 0, 0, 0.0, unstable, causal, anti
-    real_c, real_a = [], []
+    real_c = []
+    real_a = []
     nc = na = 0
     rho_out = rho_in = rho_anti = 0.0  # largest 1/|p| anti-stable, |p| stable, 1/|p| anticausal
     for p_re, p_im in poles:
@@ -294,49 +335,6 @@ def _row_sections(roots: list, n: int, g_re: float, tau: float, stable_inversion
 _LOG_INFO_EPS, _LOG_EXT_EPS = math.log(INFO_EPS), math.log(EXTENSION_EPS)
 
 
-def _binv_sections(xi: np.ndarray, count: np.ndarray, lead: np.ndarray, tau: float, stable_inversion: bool,
-                   ext_cap: int, sections: np.ndarray, info: np.ndarray) -> tuple[int, int]:
-    """Sections of B(theta)^-1 for each row from the roots of B in xi (:func:`_row_sections` per row).
-
-    Parameters
-    ----------
-    xi : numpy.ndarray
-        Roots of B per row (complex, (rows, m), closed under conjugation), the first ``count[i]`` in use.
-    count : numpy.ndarray
-        Roots in use per row, shape (rows,).
-    lead : numpy.ndarray
-        Leading coefficient of B per row, shape (rows,).
-    tau : float
-        Time scale of the basis (s): xi = (1 - 1/z) / tau.
-    stable_inversion : bool
-        Whether anti-stable poles go to the anticausal part (else every pole is causal).
-    ext_cap : int
-        Most samples the backward continuation before the window may take.
-    sections : numpy.ndarray
-        Output, (2, rows, M, 5), filled with identity sections [1, 0, 0, 0, 0] by the caller: [0] the
-        causal, [1] the anticausal sections of each row (:func:`_row_sections`); M >= (max(count) + 1) // 2
-        and >= 1.
-    info : numpy.ndarray
-        Output, (9, rows), zeros from the caller: the gain, n_pre, n_post, n_ext, tail, 1.0 for an
-        anti-stable pole, the status and the offending pole (re, im) of :func:`_row_sections`.
-
-    Returns
-    -------
-    tuple of int
-        The most causal and anticausal sections any row needs (at least 1).
-    """
-    mc = ma = 1
-    for i, (roots, n, g_re) in enumerate(zip(xi.tolist(), count.tolist(), lead.tolist(), strict=True)):
-        status, bad, gain, n_pre, n_post, n_ext, tail, unstable, causal, anti = _row_sections(
-            roots, n, g_re, tau, stable_inversion, ext_cap)
-        mc, ma = max(mc, len(causal)), max(ma, len(anti))
-        info[:, i] = (gain, n_pre, n_post, n_ext, tail, 1.0 if unstable else 0.0, status, bad.real, bad.imag)
-        if status == 0:
-            sections[0, i, : len(causal)] = causal
-            sections[1, i, : len(anti)] = anti
-    return mc, ma
-
-
 def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: int) -> InverseDenominators:
     """B(theta)^-1 for each row of ``thetas`` (rows, n_params) of a rational basis. Raises
     :class:`UnitCircleRootError` for a pole on the unit circle and ValueError for a pole at infinity, as
@@ -370,8 +368,8 @@ def inverse_denominators(basis, thetas: np.ndarray, stable_inversion: bool, N: i
     sections = np.zeros((2, rows, max((m + 1) // 2, 1), 5))
     sections[..., 0] = 1.0
     info = np.zeros((9, rows))
-    mc, ma = _binv_sections(xi, count, lead, float(basis.time_scale), bool(stable_inversion), max_extension(N),
-                            sections, info)
+    mc, ma = kernel_module().binv_sections(xi, count.astype(np.int64, copy=False), lead, float(basis.time_scale),
+                                           bool(stable_inversion), max_extension(N), sections, info)
     status = info[6]
     if status.any():
         row = int(np.flatnonzero(status)[0])

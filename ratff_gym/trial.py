@@ -224,7 +224,7 @@ class TrialRunner:
         else:
             kernel_theta = theta[None, :]
         if self.noise_std > 0:
-            kernels.standard_normal_into(rng, plan.noise[0])
+            kernels.standard_normal_rows((rng,), plan.noise, compiled=True)
         N = plan.N
         E, Y, F = np.empty((1, N)), np.empty((1, N)), np.empty((1, N))
         cost, peak, f_finite = plan.run(kernel_theta, E, Y, F)
@@ -325,12 +325,18 @@ class TrialRunner:
             count = stop - start
             noise = self._scratch("noise", count, N if self.noise_std > 0 else 0)
             dist = self._scratch("dist", count, N if self.disturbance is not None else 0)
-            for j in range(count):
-                g = rngs[start + j]
-                if self.disturbance is not None:
+            block = rngs[start:stop]
+            if self.disturbance is not None and self.noise_std > 0 and len(set(map(id, block))) < count:
+                # a generator in several rows: its draws must keep the single env's order row by row
+                for j, g in enumerate(block):
                     dist[j] = self.disturbance.sample(g, R[start + j] if per_row_task else R[0], self.loop.Ts)
-                if self.noise_std > 0:
-                    kernels.standard_normal_into(g, noise[j])
+                    kernels.standard_normal_rows((g,), noise[j : j + 1], compiled=True)
+                return noise, dist
+            if self.disturbance is not None:  # each row's disturbance before its noise, as in the single env
+                for j, g in enumerate(block):
+                    dist[j] = self.disturbance.sample(g, R[start + j] if per_row_task else R[0], self.loop.Ts)
+            if self.noise_std > 0:  # every row of the block in one compiled call
+                kernels.standard_normal_rows(block, noise, compiled=True)
             return noise, dist
 
         weight = self.__dict__.get("_weight_row")

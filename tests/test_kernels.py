@@ -371,11 +371,54 @@ def test_compiled_noise_draws_are_numpys(bit_generator, n):
     trial it gave before; for every bit generator a user may seed the env with."""
     ours, numpys = np.random.Generator(bit_generator(7)), np.random.Generator(bit_generator(7))
     ours.random(3), numpys.random(3)  # a state in mid-stream
-    drawn = np.full(n, np.nan)
-    kernels.kernel_module().standard_normal_into(ours, drawn)  # the compiled draw itself (no fallback)
-    assert np.array_equal(drawn, numpys.standard_normal(n))
+    drawn = np.full((1, n), np.nan)
+    # the compiled draw itself (no fallback)
+    kernels.kernel_module().standard_normal_rows(kernels.bit_generator_addresses([ours]), drawn)
+    assert np.array_equal(drawn[0], numpys.standard_normal(n))
     assert _state(ours) == _state(numpys)
     assert ours.standard_normal() == numpys.standard_normal()
-    kernels.standard_normal_into(ours, drawn)  # the trials' entry point (compiled from COMPILED_NOISE_MIN on)
-    assert np.array_equal(drawn, numpys.standard_normal(n))
+    kernels.standard_normal_rows([ours], drawn)  # the trials' entry point (compiled from COMPILED_NOISE_MIN on)
+    assert np.array_equal(drawn[0], numpys.standard_normal(n))
     assert _state(ours) == _state(numpys)
+
+
+class _OwnNormals(np.random.Generator):
+    """A Generator subclass with its own standard_normal: drawn by that method, never by the kernel."""
+
+    def standard_normal(self, size=None, dtype=np.float64, out=None):
+        return super().standard_normal(size, dtype, out) if out is None else np.copyto(out, 0.5)
+
+
+_BIT_GENERATORS = (np.random.PCG64, np.random.PCG64DXSM, np.random.Philox, np.random.SFC64, np.random.MT19937)
+
+
+_ROWS = 6  # the rows of the block below
+_FIRST_COMPILED = -(-kernels.COMPILED_NOISE_MIN // _ROWS)  # the least n that the block draws in compiled code
+
+
+@pytest.mark.parametrize("n", [1, _FIRST_COMPILED - 1, _FIRST_COMPILED, _FIRST_COMPILED + 1,
+                               kernels.COMPILED_NOISE_MIN, 2433])
+@pytest.mark.parametrize("compiled", [True, False])
+def test_batched_noise_draws_equal_per_row_draws(n, compiled):
+    """All rows of a block drawn in one call equal each row's own ``standard_normal(n)``, for a mix of bit
+    generators, sizes on both sides of ``COMPILED_NOISE_MIN`` (3 rows), a generator in two rows (drawn
+    twice, in row order) and the generators' states afterwards; a Generator subclass keeps its own draw."""
+    def generators():
+        gs = [np.random.Generator(bg(11 + i)) for i, bg in enumerate(_BIT_GENERATORS)]
+        return gs[:2] + [gs[2], gs[2]] + gs[3:]
+
+    ours, numpys = generators(), generators()
+    assert len(ours) == _ROWS
+    drawn = np.full((len(ours), n), np.nan)
+    kernels.standard_normal_rows(ours, drawn, compiled=compiled)
+    expected = np.stack([g.standard_normal(n) for g in numpys])
+    assert np.array_equal(drawn, expected)
+    assert [_state(g) for g in ours] == [_state(g) for g in numpys]
+    mixed = [ours[0], _OwnNormals(np.random.PCG64(3)), ours[1]]
+    assert kernels.bit_generator_addresses(mixed) is None
+    out = np.full((3, n), np.nan)
+    kernels.standard_normal_rows(mixed, out, compiled=compiled)
+    assert np.array_equal(out[1], np.full(n, 0.5))
+    assert np.array_equal(out[[0, 2]], np.stack([numpys[0].standard_normal(n), numpys[1].standard_normal(n)]))
+    with pytest.raises(ValueError, match="rngs: need one generator per row of out, got 2 for 3 rows"):
+        kernels.standard_normal_rows(ours[:2], out)
