@@ -204,6 +204,62 @@ def test_batch_rows_equal_single_trials():
 
 
 @pytest.mark.parametrize("stable_inversion", [True, False])
+def test_compiled_binv_sections_equal_the_python_rows(stable_inversion):
+    """The batch's B^-1 set-up (``_row_sections`` compiled, ``binv_sections``) gives every row what the
+    single env's plain Python ``_row_sections`` gives, bit for bit: random roots (real ones and conjugate
+    pairs, stable and anti-stable, 0 to 5 in use), a pole at infinity, one on the unit circle, a NaN."""
+    rng = np.random.default_rng(4)
+    tau, cap, rows, m = 1e-3, 5000, 40, 5
+    xi = np.zeros((rows, m), dtype=complex)
+    count = rng.integers(0, m + 1, rows)
+    lead = rng.uniform(0.5, 2.0, rows) * rng.choice([-1.0, 1.0], rows)
+    for i in range(rows):
+        poles = []
+        while len(poles) < count[i]:
+            mag = rng.uniform(0.2, 3.0)
+            if len(poles) + 2 <= count[i] and rng.random() < 0.5:
+                poles += _pair(mag, rng.uniform(0.1, 3.0))
+            else:
+                poles.append(mag * rng.choice([-1.0, 1.0]))
+        xi[i, : count[i]] = (1.0 - 1.0 / np.array(poles, dtype=complex)) / tau  # p = 1 / (1 - tau xi)
+    count[:3] = max(count[3], 1)
+    xi[0, 0], xi[1, 0], xi[2, 0] = 1.0 / tau, (1.0 - 1.0 / 1.0) / tau, np.nan
+    sections = np.zeros((2, rows, (m + 1) // 2, 5))
+    sections[..., 0] = 1.0
+    info = np.zeros((9, rows))
+    mc, ma = kernels.kernel_module().binv_sections(xi, count, lead, tau, stable_inversion, cap, sections, info)
+    most = [1, 1]
+    for i in range(rows):
+        row = kernels._row_sections(xi[i].tolist(), int(count[i]), float(lead[i]), tau, stable_inversion, cap)
+        status, bad, gain, n_pre, n_post, n_ext, tail, unstable, causal, anti = row
+        expected = [gain, n_pre, n_post, n_ext, tail, float(unstable), status, bad.real, bad.imag]
+        np.testing.assert_array_equal(info[:, i], expected)
+        most = [max(most[0], len(causal)), max(most[1], len(anti))]
+        if status == 0:
+            np.testing.assert_array_equal(sections[0, i, : len(causal)], causal)
+            np.testing.assert_array_equal(sections[1, i, : len(anti)], anti)
+    assert info[6, :3].tolist() == [1.0, 2.0, 3.0]
+    assert (mc, ma) == tuple(most)
+
+
+@pytest.mark.parametrize("disturbance", [False, True])
+def test_a_generator_shared_by_rows_draws_them_in_row_order(disturbance):
+    """Rows drawing from one generator (disturbance, then noise, row after row) equal the single env's
+    trials drawn one after the other from a copy of it: the block's noise drawn at once (and, with a
+    disturbance, row by row) keeps each row's draws in the order of the single env."""
+    env = FlexibleStageEnv(noise_std=1e-7, disturbance=disturbance)
+    env.reset(seed=5)
+    thetas = np.stack([_rational_theta(plants.WAFER.mass, env.Ts, p) for p in POLE_SETS.values()])
+    shared = np.random.default_rng(9)
+    batch = env._runner.run_batch(thetas, env._task, [shared] * len(thetas))
+    one_by_one = np.random.default_rng(9)
+    for i, theta in enumerate(thetas):
+        e, *_ = env._runner.run(theta, env._task, one_by_one)
+        np.testing.assert_array_equal(batch.e[i], e)
+    assert shared.standard_normal() == one_by_one.standard_normal()
+
+
+@pytest.mark.parametrize("stable_inversion", [True, False])
 def test_the_single_env_path_equals_the_batch_path_on_random_stages(stable_inversion):
     """The single env's packed kernel call (B^-1 of one row in plain Python, arguments packed once per
     task) and the batch path (run_batch, row 0) give the same trial bit for bit: e, y, f and every info
