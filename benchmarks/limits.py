@@ -412,7 +412,9 @@ class Limits:
                                     "interleaved in this process, BLAS on one thread"
 
     def big_vector(self, N: int) -> None:
-        """Batched vs sequential at a long trial (never slower), in this process; appends one row.
+        """Batched vs sequential at a long trial (never slower), in this process, three alternations of the
+        256 sequential steps and the batched one; appends one row (wall-time medians; the spread of the
+        per-alternation ratios and the CPU-time ratio in its note).
 
         Parameters
         ----------
@@ -430,20 +432,26 @@ class Limits:
         venv.reset(seed=0)
         venv.step(thetas)  # warm-up (the first step allocates the arrays the next ones reuse)
         env.step(thetas[0])
-        seq, vec = [], []
-        for _ in range(2):
-            t = time.perf_counter()
+        seq, vec, seq_cpu, vec_cpu = [], [], [], []
+        for _ in range(3):  # alternating, so that a change of the machine's load hits both sides alike
+            c, t = time.process_time(), time.perf_counter()
             for th in thetas:
                 env.step(th)
             seq.append(time.perf_counter() - t)
-            t = time.perf_counter()
+            seq_cpu.append(time.process_time() - c)
+            c, t = time.process_time(), time.perf_counter()
             venv.step(thetas)
             vec.append(time.perf_counter() - t)
+            vec_cpu.append(time.process_time() - c)
         venv.close()
+        ratios = [a / b for a, b in zip(seq, vec, strict=True)]
         self.rows.append(_row(
             target="vector env at a long trial: never slower than sequential", case="vector env", N=N, batch=cfg.batch,
             ours=_median(vec), reference=_median(seq), ratio=_median(seq) / _median(vec), goal=1.0,
-            holds=_median(seq) / _median(vec) >= 1.0, note="reference: this code's sequential env.step"))
+            holds=_median(seq) / _median(vec) >= 1.0,
+            note=f"reference: this code's sequential env.step; medians of 3 alternations, per alternation "
+                 f"{min(ratios):.2f}-{max(ratios):.2f}x; in process CPU time {_median(vec_cpu):.3g} s vs "
+                 f"{_median(seq_cpu):.3g} s ({_median(seq_cpu) / _median(vec_cpu):.2f}x)"))
 
     def peak_memory(self, N: int) -> None:
         """Peak memory (tracemalloc) of one vector-env step at batch ``config.batch``; appends one row.
