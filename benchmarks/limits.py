@@ -337,7 +337,9 @@ class Limits:
         if vector:
             batch = self.thetas(cfg.vector_n, cfg.batch)
             tasks.append({"kind": "sequential", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
-            tasks.append({"kind": "vector", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 3, "thetas": batch})
+            # a batched step is short (~15 ms): the median of 15 per process, so that a burst of load on the
+            # shared machine during a few of them does not set it
+            tasks.append({"kind": "vector", "N": cfg.vector_n, "noise": NOISE_STD, "repeats": 15, "thetas": batch})
         rounds = max(cfg.rounds, cfg.trial_rounds) if sizes else cfg.rounds
         self.log(f"limits: trials and vector env ({rounds} rounds per tree)")
         ours, ref = self.compare(tasks, rounds=rounds)
