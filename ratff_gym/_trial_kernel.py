@@ -21,8 +21,13 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 # NumPy's ziggurat tables for the standard normal (numpy/random/src/distributions/ziggurat_constants.h) as
-# numba ships them for its own Generator support; tests/test_kernels.py checks the draws bit for bit
-from numba.np.random._constants import fi_double, ki_double, wi_double, ziggurat_nor_inv_r, ziggurat_nor_r
+# numba ships them for its own Generator support (a private module: a numba without it leaves the noise
+# to NumPy, the same numbers at half the rate); tests/test_kernels.py checks the draws bit for bit
+try:
+    from numba.np.random._constants import fi_double, ki_double, wi_double, ziggurat_nor_inv_r, ziggurat_nor_r
+    HAS_COMPILED_NORMAL = True
+except ImportError:  # pragma: no cover - numba >= 0.59 has it
+    HAS_COMPILED_NORMAL = False
 
 from . import kernels
 

@@ -126,7 +126,7 @@ def standard_normal_rows(rngs, out: np.ndarray, compiled: bool | None = None) ->
         raise ValueError(f"rngs: need one generator per row of out, got {len(rngs)} for {rows} rows")
     if rows * n >= COMPILED_NOISE_MIN and (enabled() if compiled is None else compiled):
         addresses = bit_generator_addresses(rngs)
-        if addresses is not None:
+        if addresses is not None and kernel_module().HAS_COMPILED_NORMAL:
             kernel_module().standard_normal_rows(addresses, out)
             return
     for g, row in zip(rngs, out, strict=True):
