@@ -204,6 +204,62 @@ def test_batch_rows_equal_single_trials():
 
 
 @pytest.mark.parametrize("stable_inversion", [True, False])
+def test_compiled_binv_sections_equal_the_python_rows(stable_inversion):
+    """The batch's B^-1 set-up (``_row_sections`` compiled, ``binv_sections``) gives every row what the
+    single env's plain Python ``_row_sections`` gives, bit for bit: random roots (real ones and conjugate
+    pairs, stable and anti-stable, 0 to 5 in use), a pole at infinity, one on the unit circle, a NaN."""
+    rng = np.random.default_rng(4)
+    tau, cap, rows, m = 1e-3, 5000, 40, 5
+    xi = np.zeros((rows, m), dtype=complex)
+    count = rng.integers(0, m + 1, rows)
+    lead = rng.uniform(0.5, 2.0, rows) * rng.choice([-1.0, 1.0], rows)
+    for i in range(rows):
+        poles = []
+        while len(poles) < count[i]:
+            mag = rng.uniform(0.2, 3.0)
+            if len(poles) + 2 <= count[i] and rng.random() < 0.5:
+                poles += _pair(mag, rng.uniform(0.1, 3.0))
+            else:
+                poles.append(mag * rng.choice([-1.0, 1.0]))
+        xi[i, : count[i]] = (1.0 - 1.0 / np.array(poles, dtype=complex)) / tau  # p = 1 / (1 - tau xi)
+    count[:3] = max(count[3], 1)
+    xi[0, 0], xi[1, 0], xi[2, 0] = 1.0 / tau, (1.0 - 1.0 / 1.0) / tau, np.nan
+    sections = np.zeros((2, rows, (m + 1) // 2, 5))
+    sections[..., 0] = 1.0
+    info = np.zeros((9, rows))
+    mc, ma = kernels.kernel_module().binv_sections(xi, count, lead, tau, stable_inversion, cap, sections, info)
+    most = [1, 1]
+    for i in range(rows):
+        row = kernels._row_sections(xi[i].tolist(), int(count[i]), float(lead[i]), tau, stable_inversion, cap)
+        status, bad, gain, n_pre, n_post, n_ext, tail, unstable, causal, anti = row
+        expected = [gain, n_pre, n_post, n_ext, tail, float(unstable), status, bad.real, bad.imag]
+        np.testing.assert_array_equal(info[:, i], expected)
+        most = [max(most[0], len(causal)), max(most[1], len(anti))]
+        if status == 0:
+            np.testing.assert_array_equal(sections[0, i, : len(causal)], causal)
+            np.testing.assert_array_equal(sections[1, i, : len(anti)], anti)
+    assert info[6, :3].tolist() == [1.0, 2.0, 3.0]
+    assert (mc, ma) == tuple(most)
+
+
+@pytest.mark.parametrize("disturbance", [False, True])
+def test_a_generator_shared_by_rows_draws_them_in_row_order(disturbance):
+    """Rows drawing from one generator (disturbance, then noise, row after row) equal the single env's
+    trials drawn one after the other from a copy of it: the block's noise drawn at once (and, with a
+    disturbance, row by row) keeps each row's draws in the order of the single env."""
+    env = FlexibleStageEnv(noise_std=1e-7, disturbance=disturbance)
+    env.reset(seed=5)
+    thetas = np.stack([_rational_theta(plants.WAFER.mass, env.Ts, p) for p in POLE_SETS.values()])
+    shared = np.random.default_rng(9)
+    batch = env._runner.run_batch(thetas, env._task, [shared] * len(thetas))
+    one_by_one = np.random.default_rng(9)
+    for i, theta in enumerate(thetas):
+        e, *_ = env._runner.run(theta, env._task, one_by_one)
+        np.testing.assert_array_equal(batch.e[i], e)
+    assert shared.standard_normal() == one_by_one.standard_normal()
+
+
+@pytest.mark.parametrize("stable_inversion", [True, False])
 def test_the_single_env_path_equals_the_batch_path_on_random_stages(stable_inversion):
     """The single env's packed kernel call (B^-1 of one row in plain Python, arguments packed once per
     task) and the batch path (run_batch, row 0) give the same trial bit for bit: e, y, f and every info
@@ -371,11 +427,54 @@ def test_compiled_noise_draws_are_numpys(bit_generator, n):
     trial it gave before; for every bit generator a user may seed the env with."""
     ours, numpys = np.random.Generator(bit_generator(7)), np.random.Generator(bit_generator(7))
     ours.random(3), numpys.random(3)  # a state in mid-stream
-    drawn = np.full(n, np.nan)
-    kernels.kernel_module().standard_normal_into(ours, drawn)  # the compiled draw itself (no fallback)
-    assert np.array_equal(drawn, numpys.standard_normal(n))
+    drawn = np.full((1, n), np.nan)
+    # the compiled draw itself (no fallback)
+    kernels.kernel_module().standard_normal_rows(kernels.bit_generator_addresses([ours]), drawn)
+    assert np.array_equal(drawn[0], numpys.standard_normal(n))
     assert _state(ours) == _state(numpys)
     assert ours.standard_normal() == numpys.standard_normal()
-    kernels.standard_normal_into(ours, drawn)  # the trials' entry point (compiled from COMPILED_NOISE_MIN on)
-    assert np.array_equal(drawn, numpys.standard_normal(n))
+    kernels.standard_normal_rows([ours], drawn)  # the trials' entry point (compiled from COMPILED_NOISE_MIN on)
+    assert np.array_equal(drawn[0], numpys.standard_normal(n))
     assert _state(ours) == _state(numpys)
+
+
+class _OwnNormals(np.random.Generator):
+    """A Generator subclass with its own standard_normal: drawn by that method, never by the kernel."""
+
+    def standard_normal(self, size=None, dtype=np.float64, out=None):
+        return super().standard_normal(size, dtype, out) if out is None else np.copyto(out, 0.5)
+
+
+_BIT_GENERATORS = (np.random.PCG64, np.random.PCG64DXSM, np.random.Philox, np.random.SFC64, np.random.MT19937)
+
+
+_ROWS = 6  # the rows of the block below
+_FIRST_COMPILED = -(-kernels.COMPILED_NOISE_MIN // _ROWS)  # the least n that the block draws in compiled code
+
+
+@pytest.mark.parametrize("n", [1, _FIRST_COMPILED - 1, _FIRST_COMPILED, _FIRST_COMPILED + 1,
+                               kernels.COMPILED_NOISE_MIN, 2433])
+@pytest.mark.parametrize("compiled", [True, False])
+def test_batched_noise_draws_equal_per_row_draws(n, compiled):
+    """All rows of a block drawn in one call equal each row's own ``standard_normal(n)``, for a mix of bit
+    generators, sizes on both sides of ``COMPILED_NOISE_MIN`` (3 rows), a generator in two rows (drawn
+    twice, in row order) and the generators' states afterwards; a Generator subclass keeps its own draw."""
+    def generators():
+        gs = [np.random.Generator(bg(11 + i)) for i, bg in enumerate(_BIT_GENERATORS)]
+        return gs[:2] + [gs[2], gs[2]] + gs[3:]
+
+    ours, numpys = generators(), generators()
+    assert len(ours) == _ROWS
+    drawn = np.full((len(ours), n), np.nan)
+    kernels.standard_normal_rows(ours, drawn, compiled=compiled)
+    expected = np.stack([g.standard_normal(n) for g in numpys])
+    assert np.array_equal(drawn, expected)
+    assert [_state(g) for g in ours] == [_state(g) for g in numpys]
+    mixed = [ours[0], _OwnNormals(np.random.PCG64(3)), ours[1]]
+    assert kernels.bit_generator_addresses(mixed) is None
+    out = np.full((3, n), np.nan)
+    kernels.standard_normal_rows(mixed, out, compiled=compiled)
+    assert np.array_equal(out[1], np.full(n, 0.5))
+    assert np.array_equal(out[[0, 2]], np.stack([numpys[0].standard_normal(n), numpys[1].standard_normal(n)]))
+    with pytest.raises(ValueError, match="rngs: need one generator per row of out, got 2 for 3 rows"):
+        kernels.standard_normal_rows(ours[:2], out)
