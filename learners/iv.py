@@ -112,6 +112,12 @@ NUMERATOR_CACHE_SIZE = 4
 #: (``_cost_resolution``) are equal: the choice between them goes by a fixed preference.
 ROUNDING = 1e-12
 
+#: The step check takes a candidate only where its estimated change of the cost (with its optimism) plus
+#: this many of the estimate's standard deviations is below zero (``_checked_step``, ``step_change``).
+#: Measured on the 200 random stages at 1e-8: 0.5 left rises above 1.2x in 9.8 % of the runs (1 at 1.0)
+#: and reached 2x on no more of them.
+STEP_MARGIN = 1.0
+
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
 
@@ -669,9 +675,10 @@ class IVFeedforward(Agent):
 
     def _checked_step(self, theta_j, proposals: dict[str, np.ndarray], data: list[TrialData],
                       halvings: int = 4) -> tuple[np.ndarray, float, str | None]:
-        """Safeguard: the candidate of lowest estimated cost among the proposals and their halved steps,
-        if it is below the estimated cost of theta_j; else no step. Returns (theta, step length in [0, 1],
-        the key of the proposal it lies on, None for no step).
+        """Safeguard: among the proposals and their halved steps, the candidate whose estimated change of
+        the cost from theta_j is lowest by its upper bound (the change plus ``STEP_MARGIN`` of its standard
+        deviations, ``step_change``), if that bound is below zero; else no step. Returns (theta, step length
+        in [0, 1], the key of the proposal it lies on, None for no step).
 
         The candidates are theta_j + 2^-i (p - theta_j), i = 0 .. ``halvings``, for every proposal p: the
         polished step of ``optimal`` (``_polished_step``) and Procedure 2's estimate (both after
@@ -680,8 +687,19 @@ class IVFeedforward(Agent):
         above the estimate (measured: stage 13 of the random family at a floor of 1e-8, polished steps at
         14 to 31 oracle costs beside estimates at 3.2 to 4.4). Taking the lowest of the estimated
         costs, rather than the longest step that does not rise, lets the rule choose between proposals.
-        No margin on the estimate's scatter (tried, see docs/robustness.md): near the floor it refused
-        most of the steps that reach the optimum.
+
+        The bound, not the estimate itself, ranks the candidates where the task has an earlier trial
+        (measured on the 200 random stages at floors 1e-10 and 1e-8, docs/robustness.md): taking the
+        lowest estimate chose candidates whose estimate lay below theta_j's only within its own scatter,
+        and 4.5 % / 22.5 % of the runs rose more than 1.2x between trials (stage 146 at 1e-8: 1.01 then
+        20.3 oracle costs, an estimate candidate estimated at -4.5 for a true 20.3, its |C(theta) / C_j|^2
+        a peak of 3.8e3 at one frequency). Two things make the bound sharper than the margin on the
+        latest trial's cost tried in session 6: the change is estimated from every trial with
+        feedforward, weighted by its scatter (each trial's noise enters both costs it compares, so the
+        scatter falls with the step, and the trials' noises are independent), and a proposal fitted to
+        the trials' noise is judged with its optimism (``step_change``): Procedure 2's estimate fits the
+        averaged data of all of them, the polish the latest trial's e_tilde, so the polished step is
+        judged on the earlier trials only.
 
         Rounding does not choose (a change of the filters equal to 1e-15 must not change the path):
 
@@ -702,9 +720,11 @@ class IVFeedforward(Agent):
         amplifies the measured noise least. The costs compared are therefore
 
         - with an earlier trial of the task (``_reference_trial``, feedback only if there is no other):
-          the latest trial's squared predicted error less its expected noise energy
-          (``latest_trial_cost``), an unbiased estimate whose scatter vanishes as theta approaches theta_j
-          (the same noise realisation enters both costs compared);
+          the change of the trials' squared predicted errors less their expected noise energies
+          (``step_change``; for the latest trial that of ``latest_trial_cost``), unbiased but for the
+          proposals' fit to the noise, with a scatter that vanishes as theta approaches theta_j (the same
+          noise realisation enters both costs compared); a candidate where ``latest_trial_cost`` has no
+          estimate is left out;
         - with only this trial (a task started from a given theta0): ||(C_j / C(theta)) e_hat(theta)||_W^2,
           whose noise term is -S v_j for every theta (it weights the noise-free error by
           |C_j / C(theta)|^2, which is 1 at theta_j and close to 1 for small steps; far from theta_j it
@@ -737,9 +757,15 @@ class IVFeedforward(Agent):
                     candidates.append((key, 0.5**i, theta))
         earlier = _reference_trial(data)
         n = valid = data[-1].e.size
+        change = None
         if earlier is not None:
-            valid = n - self._unpredicted_end([theta_j, earlier.theta, *(c for _, _, c in candidates)], n)
+            used = [d.theta for d in data if not d.feedback_only]
+            valid = n - self._unpredicted_end([theta_j, earlier.theta, *used, *(c for _, _, c in candidates)], n)
             cost = self.latest_trial_cost(theta_j, data[-1], earlier, valid)
+            change_all = self.step_change(theta_j, data, earlier, valid)
+            held = [d for d in data[:-1] if not d.feedback_only]
+            change_held = self.step_change(theta_j, data, earlier, valid, held_out=True) if held else change_all
+            change = lambda c: (change_held if c[0] == "polished" else change_all)(c[2])  # noqa: E731
         else:
             w_j, e_tilde_j = data[-1].w, data[-1].e_tilde
             C_j = self.controller_sum(theta_j)
@@ -750,6 +776,13 @@ class IVFeedforward(Agent):
         scored = [(c, J) for c in candidates if np.isfinite(J := cost(c[2]))]
         if not scored:
             return theta_j.copy(), 0.0, None
+        if change is not None:  # rank by the change's upper bound; theta_j's is 0
+            scored = [(c, delta + c[1] * o + STEP_MARGIN * s) for c, _ in scored
+                      if np.isfinite((ds := change(c))[0]) for delta, s, o in [ds]]
+            if not scored:
+                return theta_j.copy(), 0.0, None
+            level = resolution(J_j)  # the changes are resolved as the costs they separate
+            resolution, J_j = (lambda _: level), 0.0
         (key, step, theta), J = _first_lowest(scored, resolution)
         if not J < J_j - resolution(J_j):  # not lower than theta_j's beyond the resolution (nan: no step)
             return theta_j.copy(), 0.0, None
@@ -824,23 +857,8 @@ class IVFeedforward(Agent):
         """
         n = latest.e.size
         valid = n if valid is None else int(valid)
-        m = 1 << int(np.ceil(np.log2(2 * n)))
-        half = m // 2 + 1  # the DFT's frequencies 0 .. pi: the rest mirror them (module doc of the sum)
-        z, zinv = (g[:half] for g in unit_circle_grid(m))  # formed once per grid size
         C_j = self.controller_sum(theta_j)
-        C_k = _formed(lambda: self.controller_sum(earlier.theta))
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            d = (latest.e - (earlier.e_tilde - self._feedforward(theta_j, earlier.w)))[:valid]
-            gain = _ratio_power(C_j, C_k, z, zinv) if C_k is not None else np.full(half, np.inf)
-            taper, taper_energy = _hann(valid)  # Hann: |G| spans decades
-            periodogram = np.abs(np.fft.rfft(taper * d, m))
-            np.square(periodogram, out=periodogram)
-            np.multiply(periodogram, valid / taper_energy, out=periodogram)
-            np.add(gain, 1.0, out=gain)
-            spectrum = np.divide(periodogram, gain, out=periodogram)
-            np.divide(spectrum, m, out=spectrum)  # Phi_n / M at the DFT frequencies
-            spectrum[1 : m // 2] *= 2.0  # each inner frequency f stands for itself and its mirror m - f
-        spectrum[~np.isfinite(spectrum)] = 0.0
+        spectrum, z, zinv = self._noise_spectrum(theta_j, latest, earlier, valid)
         weight = np.broadcast_to(np.asarray(self.weight, dtype=float), (n,))[:valid]
         mean_weight = float(np.mean(weight))
 
@@ -859,6 +877,139 @@ class IVFeedforward(Agent):
             return J if np.isfinite(J) else np.inf
 
         return cost
+
+    def _noise_spectrum(self, theta_j, latest: TrialData, earlier: TrialData,
+                        valid: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Phi_f, z, 1 / z) of ``latest_trial_cost``: the noise spectrum of the measured error from the
+        two trials' predictions at theta_j (Hann-tapered one-pair periodogram over 1 + |C_j / C_k|^2),
+        as n Phi(w_f) / M on the points f = 0 .. M/2 of an M-point grid (M >= 2N; inner points counted
+        twice, for their mirrors), so that nu(theta) = sum_f |C(theta) / C_j|^2 Phi_f; and those points."""
+        n = latest.e.size
+        m = 1 << int(np.ceil(np.log2(2 * n)))
+        half = m // 2 + 1  # the DFT's frequencies 0 .. pi: the rest mirror them (module doc of the sum)
+        z, zinv = (g[:half] for g in unit_circle_grid(m))  # formed once per grid size
+        C_j = self.controller_sum(theta_j)
+        C_k = _formed(lambda: self.controller_sum(earlier.theta))
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            d = (latest.e - (earlier.e_tilde - self._feedforward(theta_j, earlier.w)))[:valid]
+            gain = _ratio_power(C_j, C_k, z, zinv) if C_k is not None else np.full(half, np.inf)
+            taper, taper_energy = _hann(valid)  # Hann: |G| spans decades
+            periodogram = np.abs(np.fft.rfft(taper * d, m))
+            np.square(periodogram, out=periodogram)
+            np.multiply(periodogram, valid / taper_energy, out=periodogram)
+            np.add(gain, 1.0, out=gain)
+            spectrum = np.divide(periodogram, gain, out=periodogram)
+            np.divide(spectrum, m, out=spectrum)  # Phi_n / M at the DFT frequencies
+            spectrum[1 : m // 2] *= 2.0  # each inner frequency f stands for itself and its mirror m - f
+        spectrum[~np.isfinite(spectrum)] = 0.0
+        return spectrum, z, zinv
+
+    def step_change(self, theta_j, data: list[TrialData], earlier: TrialData, valid: int | None = None,
+                    held_out: bool = False) -> Callable[[np.ndarray], tuple[float, float, float]]:
+        """theta -> (delta, s, o): an estimate of the change of the noise-free cost from theta_j to theta,
+        its standard deviation, and the optimism of a full step of a proposal fitted to these trials'
+        noise, from every trial with feedforward of ``data`` (the latest, at theta_j, last; ``held_out``:
+        all but the latest; ``earlier`` gives the noise spectrum, as in ``latest_trial_cost``).
+
+        Trial i (at theta_i, C_i = C_fb + C_ff(theta_i)) predicts e_hat_i(theta) = e_0(theta) - H_i n_i,
+        H_i = C(theta) / C_i, so delta_i = ||e_hat_i(theta)||^2 - ||e_hat_i(theta_j)||^2 - (nu_i(theta) -
+        nu_i(theta_j)), nu_i = sum_f |H_i|^2 Phi_f, is unbiased for the change of a theta chosen without
+        n_i (for the latest trial it is the change of ``latest_trial_cost``). With g_i = e_hat_i(theta) -
+        e_hat_i(theta_j) (both noise terms below vanish with the step):
+
+        - the linear noise term 2 <H_i(theta_j) n_i, g_i> has variance 4 sum_f |G_i|^2 |H_i(theta_j)|^2
+          Phi_f / n (G_i the DFT of g_i);
+        - the quadratic one, sum_f (|H_i(theta)|^2 - |H_i(theta_j)|^2) (|N_f|^2 - Phi_f) with Phi_f itself
+          one periodogram, 2 (M / n) sum_f ((|H_i(theta)|^2 - |H_i(theta_j)|^2) Phi_f)^2 (one independent
+          frequency per M / n points of the grid). Where |H_i|^2 is a narrow peak (a slow pole of
+          C(theta)) nu is carried by a few points and this term is large; the stationary nu is then no
+          estimate either (measured: random stage 146 at 1e-8, a quarter step with |H|^2 up to 3.8e3 at
+          one point, 112.8 Hz: nu 23 oracle costs for a realised 3.4).
+
+        The trials' noises are independent: delta is the mean of the delta_i weighted by 1 / s_i^2 (a
+        trial whose C_i lies far from C(theta) weighs little), s^2 = 1 / sum 1 / s_i^2.
+
+        *Optimism.* A proposal fitted to the mean of these K trials (Procedure 2's estimate) follows their
+        noise: its step holds a part P n_bar (P a projection of rank p = n_params, n_bar the mean noise),
+        and each trial's linear term then has the mean -2 <n_i, P n_bar> = -2 p sigma_i^2 / K, sigma_i^2
+        the variance of n_i along g_i (var_lin,i / (4 ||g_i||^2)); for a step alpha of it, alpha times
+        that (the least-squares optimism of Mallows' C_p). o is the weighted mean of 2 p sigma_i^2 / K,
+        which the caller scales by alpha (0 with ``held_out``: the polish fits the latest trial's e_tilde,
+        its step is judged on the others). Measured without it (stages 0-59 at 1e-8): the standardised
+        error of delta had a median of -0.14 and 7.7 % below -2 for the estimate's candidates, whose
+        estimate fits the very data judged; the polish's, judged on the earlier trials, +0.13 and 2.5 %.
+
+        Parameters
+        ----------
+        theta_j : numpy.ndarray
+            Parameters of the latest trial, shape (n_params,).
+        data : list of TrialData
+            The task's stored trials, the latest last; feedback-only trials are left out (but a latest one).
+        earlier : TrialData
+            The earlier trial of ``latest_trial_cost`` (the noise spectrum).
+        valid : int, optional
+            Compare only the first ``valid`` samples (``_unpredicted_end``).
+        held_out : bool
+            Leave the latest trial out (judge a step fitted to it).
+
+        Returns
+        -------
+        callable
+            theta -> (delta, s, o), m^2 (weighted); (inf, 0, 0) where C(theta) cannot be formed or B(theta)
+            inverted, or no trial gives an estimate.
+        """
+        latest = data[-1]
+        n = latest.e.size
+        valid = n if valid is None else int(valid)
+        spectrum, z, zinv = self._noise_spectrum(theta_j, latest, earlier, valid)
+        m = 2 * (spectrum.size - 1)
+        weight = np.broadcast_to(np.asarray(self.weight, dtype=float), (n,))[:valid]
+        mean_weight = float(np.mean(weight))
+        C_j = self.controller_sum(theta_j)
+        n_params = float(self.basis.n_params)
+        trials = []  # (trial, C_i, |C_j / C_i|^2, e_hat_i(theta_j), ||e_hat_i(theta_j)||^2)
+        for d in data:
+            if (d.feedback_only and d is not latest) or (held_out and d is latest):
+                continue
+            C_i = C_j if d is latest else _formed(lambda d=d: self.controller_sum(d.theta))
+            if C_i is None:
+                continue
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                at_j = np.ones(spectrum.size) if d is latest else _ratio_power(C_j, C_i, z, zinv)
+                e_hat_j = (d.e_tilde - self._feedforward(theta_j, d.w))[:valid]
+            if np.all(np.isfinite(at_j)) and np.all(np.isfinite(e_hat_j)):
+                trials.append((d, C_i, at_j, e_hat_j, float(np.sum(weight * e_hat_j**2))))
+
+        fit_share = 0.0 if held_out else 1.0 / max(len(trials), 1)  # each trial's share in the fit
+
+        def change(theta: np.ndarray) -> tuple[float, float, float]:
+            C = _formed(lambda: self.controller_sum(theta))
+            if C is None or not _invertible(self.basis, theta):
+                return np.inf, 0.0, 0.0
+            total, precision, optimism = 0.0, 0.0, 0.0
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                for d, C_i, at_j, e_hat_j, square_j in trials:
+                    a = (_ratio_power(C, C_i, z, zinv) - at_j) * spectrum
+                    e_hat = (d.e_tilde - self._feedforward(theta, d.w))[:valid]
+                    delta = float(np.sum(weight * e_hat**2)) - square_j - mean_weight * float(np.sum(a))
+                    g = e_hat - e_hat_j
+                    g_energy = float(np.sum(weight * g * g))
+                    power = np.abs(np.fft.rfft(g, m))
+                    linear = 4.0 * mean_weight**2 * float(np.sum(power * power * at_j * spectrum)) / valid
+                    var = linear + 2.0 * mean_weight**2 * (m / valid) * float(np.sum(a * a))
+                    if not (np.isfinite(delta) and np.isfinite(var)):
+                        continue
+                    if var <= 0.0:  # theta_j itself (or noise-free data): this trial's delta is exact
+                        return delta, 0.0, 0.0
+                    total += delta / var
+                    precision += 1.0 / var
+                    if g_energy > 0.0:  # 2 p (noise variance along g) times the trial's share in the fit
+                        optimism += 2.0 * n_params * linear / (4.0 * g_energy) * fit_share / var
+            if precision == 0.0:
+                return np.inf, 0.0, 0.0
+            return total / precision, float(np.sqrt(1.0 / precision)), optimism / precision
+
+        return change
 
     def whitened_cost(self, theta, C_j: ZpkFilter, w_j, e_tilde_j) -> float:
         """||(C_j / C(theta)) (e_tilde_j - C_ff(theta) w_j)||_W^2 for the data of one trial taken with
