@@ -114,8 +114,8 @@ ROUNDING = 1e-12
 
 #: The step check takes a candidate only where its estimated change of the cost (with its optimism) plus
 #: this many of the estimate's standard deviations is below zero (``_checked_step``, ``step_change``).
-#: Measured on the 200 random stages at 1e-8: 0.5 left rises above 1.2x in 9.8 % of the runs (1 at 1.0)
-#: and reached 2x on no more of them.
+#: Measured on random stages 0-135 at 1e-8: 0.5 left rises above 1.2x in 9.6 % of the runs (0.7 % at 1.0)
+#: for one run more within 2x of the oracle by trial 5 (0.551 against 0.544); at 1e-10 0.7 % (0) for none.
 STEP_MARGIN = 1.0
 
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).

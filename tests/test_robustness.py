@@ -424,10 +424,10 @@ def test_extended_fir_does_not_drift_on_stage_25_with_a_ten_percent_model(noise)
 @pytest.mark.parametrize("stage, noise", [(146, 1e-8), (142, 1e-10), (45, 1e-10), (97, 1e-10)])
 def test_iv_optimal_rational_does_not_rise_near_the_noise_floor(stage, noise):
     # Runs that rose on main (200-stage sweep of session 10): the step check took the lowest estimated
-    # candidate although its estimate lay below theta_j's only within its scatter, e.g. stage 146 at 1e-8
+    # candidate although its estimate lay below theta_j's only within its scatter: stage 146 at 1e-8
     # 1.01 -> 20.3 oracle costs (trial 4 -> 5), stages 142, 45 and 97 at 1e-10 1.00 -> 1.62, 1.17 -> 1.89
-    # and 2.02 -> 5.97. Ranked by the upper bound of the change (``IVFeedforward.step_change``), none rises,
-    # and every run still ends below half its trial-1 cost or at it... (see the assertion).
+    # and 2.02 -> 5.97. Ranked by the upper bound of the change (``IVFeedforward.step_change``) none rises,
+    # and none stalls: trial 5 below trial 1 (measured 1.01, 1.00, 1.26, 1.80 oracle costs by trial 5).
     costs = np.asarray(R.run_learner("IV-optimal rational", stage, noise, seed=0, oracle=1.0)["costs"])
     rises = costs[2:] / costs[1:-1]
     assert np.max(rises) <= 1.2, (stage, noise, costs)
