@@ -118,6 +118,13 @@ ROUNDING = 1e-12
 #: for one run more within 2x of the oracle by trial 5 (0.551 against 0.544); at 1e-10 0.7 % (0) for none.
 STEP_MARGIN = 1.0
 
+#: An earlier trial's estimate of a step's change (``step_change``) is used only where it agrees with the
+#: latest trial's within this many standard deviations of their difference: beyond that the two differ by
+#: more than noise (a trial whose pre-actuation was cut, or whose w depends on y beyond the window).
+#: Measured: random stage 40 without noise, the earlier trials estimated a sixteenth of the polished step at
+#: +6.3e4 oracle costs (true -319, the latest trial -180), and the learner stayed at 2.2e3x instead of 1.29x.
+CONSISTENT = 3.0
+
 #: The identity filter: the IV prediction needs no plant filter (w already is S P r).
 IDENTITY = ZpkFilter(np.zeros(0), np.zeros(0), 1.0)
 
@@ -968,8 +975,9 @@ class IVFeedforward(Agent):
         C_j = self.controller_sum(theta_j)
         n_params = float(self.basis.n_params)
         trials = []  # (trial, C_i, |C_j / C_i|^2, e_hat_i(theta_j), ||e_hat_i(theta_j)||^2)
+        fitted = [d for d in data if not d.feedback_only] or [latest]  # the trials Procedure 2 averages
         for d in data:
-            if (d.feedback_only and d is not latest) or (held_out and d is latest):
+            if d.feedback_only and d is not latest:
                 continue
             C_i = C_j if d is latest else _formed(lambda d=d: self.controller_sum(d.theta))
             if C_i is None:
@@ -980,13 +988,12 @@ class IVFeedforward(Agent):
             if np.all(np.isfinite(at_j)) and np.all(np.isfinite(e_hat_j)):
                 trials.append((d, C_i, at_j, e_hat_j, float(np.sum(weight * e_hat_j**2))))
 
-        fit_share = 0.0 if held_out else 1.0 / max(len(trials), 1)  # each trial's share in the fit
 
         def change(theta: np.ndarray) -> tuple[float, float, float]:
             C = _formed(lambda: self.controller_sum(theta))
             if C is None or not _invertible(self.basis, theta):
                 return np.inf, 0.0, 0.0
-            total, precision, optimism = 0.0, 0.0, 0.0
+            terms = []  # per trial: (is the latest, delta_i, s_i^2, optimism of a full step)
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
                 for d, C_i, at_j, e_hat_j, square_j in trials:
                     a = (_ratio_power(C, C_i, z, zinv) - at_j) * spectrum
@@ -1001,13 +1008,20 @@ class IVFeedforward(Agent):
                         continue
                     if var <= 0.0:  # theta_j itself (or noise-free data): this trial's delta is exact
                         return delta, 0.0, 0.0
-                    total += delta / var
-                    precision += 1.0 / var
-                    if g_energy > 0.0:  # 2 p (noise variance along g) times the trial's share in the fit
-                        optimism += 2.0 * n_params * linear / (4.0 * g_energy) * fit_share / var
-            if precision == 0.0:
+                    share = (1.0 if d is latest else 0.0) if held_out else 1.0 / len(fitted)
+                    bias = 2.0 * n_params * linear / (4.0 * g_energy) * share if g_energy > 0.0 else 0.0
+                    terms.append((d is latest, delta, var, bias))
+            own = next((t for t in terms if t[0]), None)
+            if own is not None:  # trials whose change disagrees with the latest's beyond the scatter: not noise
+                terms = [t for t in terms if t is own or abs(t[1] + t[3] - own[1] - own[3])
+                         <= CONSISTENT * np.sqrt(t[2] + own[2])]
+                if held_out and len(terms) > 1:
+                    terms = [t for t in terms if t is not own]
+            if not terms:
                 return np.inf, 0.0, 0.0
-            return total / precision, float(np.sqrt(1.0 / precision)), optimism / precision
+            precision = sum(1.0 / t[2] for t in terms)
+            return (sum(t[1] / t[2] for t in terms) / precision, float(np.sqrt(1.0 / precision)),
+                    sum(t[3] / t[2] for t in terms) / precision)
 
         return change
 
