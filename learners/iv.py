@@ -706,7 +706,7 @@ class IVFeedforward(Agent):
         scatter falls with the step, and the trials' noises are independent), and a proposal fitted to
         the trials' noise is judged with its optimism (``step_change``): Procedure 2's estimate fits the
         averaged data of all of them, the polish the latest trial's e_tilde, so the polished step is
-        judged on the earlier trials only.
+        judged on the earlier trials (those whose estimate agrees with the latest trial's).
 
         Rounding does not choose (a change of the filters equal to 1e-15 must not change the path):
 
@@ -915,8 +915,8 @@ class IVFeedforward(Agent):
                     held_out: bool = False) -> Callable[[np.ndarray], tuple[float, float, float]]:
         """theta -> (delta, s, o): an estimate of the change of the noise-free cost from theta_j to theta,
         its standard deviation, and the optimism of a full step of a proposal fitted to these trials'
-        noise, from every trial with feedforward of ``data`` (the latest, at theta_j, last; ``held_out``:
-        all but the latest; ``earlier`` gives the noise spectrum, as in ``latest_trial_cost``).
+        noise, from the trials with feedforward of ``data`` (the latest, at theta_j, last; ``earlier``
+        gives the noise spectrum, as in ``latest_trial_cost``).
 
         Trial i (at theta_i, C_i = C_fb + C_ff(theta_i)) predicts e_hat_i(theta) = e_0(theta) - H_i n_i,
         H_i = C(theta) / C_i, so delta_i = ||e_hat_i(theta)||^2 - ||e_hat_i(theta_j)||^2 - (nu_i(theta) -
@@ -934,15 +934,21 @@ class IVFeedforward(Agent):
           one point, 112.8 Hz: nu 23 oracle costs for a realised 3.4).
 
         The trials' noises are independent: delta is the mean of the delta_i weighted by 1 / s_i^2 (a
-        trial whose C_i lies far from C(theta) weighs little), s^2 = 1 / sum 1 / s_i^2.
+        trial whose C_i lies far from C(theta) weighs little), s^2 = 1 / sum 1 / s_i^2, over the latest
+        trial and the earlier ones whose delta_i (with its optimism) agrees with the latest's within
+        ``CONSISTENT`` standard deviations of the difference: an earlier trial's data can be off by more
+        than noise (cut pre-actuation, a w that depends on y beyond the window), which its s_i does not
+        hold (measured: random stage 40 without noise, +6.3e4 oracle costs for a true -319; stage 112 at
+        1e-12, -84 for a true +16, the latest trial +10.8).
 
         *Optimism.* A proposal fitted to the mean of these K trials (Procedure 2's estimate) follows their
         noise: its step holds a part P n_bar (P a projection of rank p = n_params, n_bar the mean noise),
         and each trial's linear term then has the mean -2 <n_i, P n_bar> = -2 p sigma_i^2 / K, sigma_i^2
         the variance of n_i along g_i (var_lin,i / (4 ||g_i||^2)); for a step alpha of it, alpha times
         that (the least-squares optimism of Mallows' C_p). o is the weighted mean of 2 p sigma_i^2 / K,
-        which the caller scales by alpha (0 with ``held_out``: the polish fits the latest trial's e_tilde,
-        its step is judged on the others). Measured without it (stages 0-59 at 1e-8): the standardised
+        which the caller scales by alpha (with ``held_out`` the polish, which fits the latest trial's
+        e_tilde, is judged on the other trials that agree, with no optimism; on the latest alone, with its
+        whole optimism, where none agrees). Measured without it (stages 0-59 at 1e-8): the standardised
         error of delta had a median of -0.14 and 7.7 % below -2 for the estimate's candidates, whose
         estimate fits the very data judged; the polish's, judged on the earlier trials, +0.13 and 2.5 %.
 
@@ -957,7 +963,7 @@ class IVFeedforward(Agent):
         valid : int, optional
             Compare only the first ``valid`` samples (``_unpredicted_end``).
         held_out : bool
-            Leave the latest trial out (judge a step fitted to it).
+            Judge a step fitted to the latest trial: on the other trials where any agrees, else on it.
 
         Returns
         -------
