@@ -427,7 +427,7 @@ def test_iv_optimal_rational_does_not_rise_near_the_noise_floor(stage, noise):
     # candidate although its estimate lay below theta_j's only within its scatter: stage 146 at 1e-8
     # 1.01 -> 20.3 oracle costs (trial 4 -> 5), stages 142, 45 and 97 at 1e-10 1.00 -> 1.62, 1.17 -> 1.89
     # and 2.02 -> 5.97. Ranked by the upper bound of the change (``IVFeedforward.step_change``) none rises,
-    # and none stalls: trial 5 below trial 1 (measured 1.01, 1.00, 1.26, 1.80 oracle costs by trial 5).
+    # and none stalls: trial 5 below trial 1 (measured 1.01, 1.00, 1.38, 1.80 oracle costs by trial 5).
     costs = np.asarray(R.run_learner("IV-optimal rational", stage, noise, seed=0, oracle=1.0)["costs"])
     rises = costs[2:] / costs[1:-1]
     assert np.max(rises) <= 1.2, (stage, noise, costs)
