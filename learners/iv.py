@@ -17,15 +17,15 @@ block vanishes (C_ff = 0): the first iteration then uses the regressors themselv
 start) and the IV iterations take over from its theta.
 
 Safeguard (beyond the papers; for every IV variant): from the second update of a task on, the next
-theta is the candidate of lowest estimated cost among the proposals (Procedure 2's estimate and, with
-``optimal``, its polished step) and their halved steps from the theta just applied, or that theta when
-no candidate is estimated cheaper (``step`` in the record: 1 = a full step, 0 = refused; ``accepted``:
-the proposal it lies on). Costs that rounding cannot tell apart are equal, and an iteration that does
-not converge returns its best early iterate, so a change of the filters at the level of rounding does
-not change the path (``_checked_step``, ``_lowest_iterate``). Near the noise
-floor the IV estimate scatters around a fixed point that is no minimiser, so without this a new
-estimate can be worse than the last. The cost estimate keeps the measurement noise from favouring one
-candidate over another (see ``_checked_step``).
+theta is the candidate among the proposals (Procedure 2's estimate and, with ``optimal``, its polished
+step) and their halved steps from the theta just applied whose estimated change of the cost, plus its
+optimism and one standard deviation, is lowest, or that theta when no such bound is below zero
+(``step`` in the record: 1 = a full step, 0 = refused; ``accepted``: the proposal it lies on). Costs
+that rounding cannot tell apart are equal, and an iteration that does not converge returns its best
+early iterate, so a change of the filters at the level of rounding does not change the path
+(``_checked_step``, ``_lowest_iterate``). Near the noise floor the IV estimate scatters around a fixed
+point that is no minimiser, so without this a new estimate can be worse than the last. The cost estimate
+keeps the measurement noise from favouring one candidate over another (see ``_checked_step``).
 
 Near the noise floor the check may refuse every step after the first update: when the first estimate
 already sits at IV's fixed point, later estimates only scatter around it. The averaging then shows in
@@ -114,8 +114,9 @@ ROUNDING = 1e-12
 
 #: The step check takes a candidate only where its estimated change of the cost (with its optimism) plus
 #: this many of the estimate's standard deviations is below zero (``_checked_step``, ``step_change``).
-#: Measured on random stages 0-135 at 1e-8: 0.5 left rises above 1.2x in 9.6 % of the runs (0.7 % at 1.0)
-#: for one run more within 2x of the oracle by trial 5 (0.551 against 0.544); at 1e-10 0.7 % (0) for none.
+#: Measured on random stages 0-135 at 1e-8 (before ``CONSISTENT``): 0.5 left rises above 1.2x in 9.6 % of
+#: the runs (0.7 % at 1.0) for one run more within 2x of the oracle by trial 5 (0.551 against 0.544); at
+#: 1e-10 0.7 % (0) for none.
 STEP_MARGIN = 1.0
 
 #: An earlier trial's estimate of a step's change (``step_change``) is used only where it agrees with the
