@@ -415,8 +415,11 @@ class Limits:
 
     def big_vector(self, N: int) -> None:
         """Batched vs sequential at a long trial (never slower), in this process, three alternations of the
-        256 sequential steps and the batched one; appends one row (wall-time medians; the spread of the
-        per-alternation ratios and the CPU-time ratio in its note).
+        256 sequential steps (their arrays dropped step by step), the 256 sequential steps with their data
+        kept, and the batched one; appends two rows (wall-time medians; the spread of the per-alternation
+        ratios and the CPU-time ratio in the first one's note). Sequential steps whose arrays are dropped
+        reuse the same few MB from the cache; the batch writes (256, N) arrays to memory, as sequential
+        steps whose data are kept must.
 
         Parameters
         ----------
@@ -434,13 +437,17 @@ class Limits:
         venv.reset(seed=0)
         venv.step(thetas)  # warm-up (the first step allocates the arrays the next ones reuse)
         env.step(thetas[0])
-        seq, vec, seq_cpu, vec_cpu = [], [], [], []
+        seq, kept, vec, seq_cpu, vec_cpu = [], [], [], [], []
         for _ in range(3):  # alternating, so that a change of the machine's load hits both sides alike
             c, t = time.process_time(), time.perf_counter()
             for th in thetas:
                 env.step(th)
             seq.append(time.perf_counter() - t)
             seq_cpu.append(time.process_time() - c)
+            t = time.perf_counter()
+            results = [env.step(th) for th in thetas]  # the 256 trials' data kept, as the batch returns them
+            kept.append(time.perf_counter() - t)
+            del results
             c, t = time.process_time(), time.perf_counter()
             venv.step(thetas)
             vec.append(time.perf_counter() - t)
@@ -451,9 +458,16 @@ class Limits:
             target="vector env at a long trial: never slower than sequential", case="vector env", N=N, batch=cfg.batch,
             ours=_median(vec), reference=_median(seq), ratio=_median(seq) / _median(vec), goal=1.0,
             holds=_median(seq) / _median(vec) >= 1.0,
-            note=f"reference: this code's sequential env.step; medians of 3 alternations, per alternation "
-                 f"{min(ratios):.2f}-{max(ratios):.2f}x; in process CPU time {_median(vec_cpu):.3g} s vs "
-                 f"{_median(seq_cpu):.3g} s ({_median(seq_cpu) / _median(vec_cpu):.2f}x)"))
+            note=f"reference: this code's sequential env.step, each step's arrays dropped before the next (they "
+                 f"are reused from the cache, where the batch writes 3 x 205 MB); medians of 3 alternations, per "
+                 f"alternation {min(ratios):.2f}-{max(ratios):.2f}x; in process CPU time {_median(vec_cpu):.3g} s "
+                 f"vs {_median(seq_cpu):.3g} s ({_median(seq_cpu) / _median(vec_cpu):.2f}x)"))
+        self.rows.append(_row(
+            target="vector env at a long trial: never slower than sequential steps whose data are kept",
+            case="vector env", N=N, batch=cfg.batch, ours=_median(vec), reference=_median(kept),
+            ratio=_median(kept) / _median(vec), goal=1.0, holds=_median(kept) / _median(vec) >= 1.0,
+            note="reference: this code's sequential env.step with the 256 trials' observations and infos kept "
+                 "(what one batched step returns); medians of the same 3 alternations"))
 
     def peak_memory(self, N: int) -> None:
         """Peak memory (tracemalloc) of one vector-env step at batch ``config.batch``; appends one row.
