@@ -60,12 +60,9 @@ def binv_sections(xi, count, lead, tau, stable_inversion, ext_cap, sections, inf
         Roots in use per row, int64 of shape (rows,).
     lead : numpy.ndarray
         Leading coefficient of B per row, shape (rows,).
-    tau : float
-        Time scale of the basis (s): xi = (1 - 1/z) / tau.
-    stable_inversion : bool
-        Whether anti-stable poles go to the anticausal part (else every pole is causal).
-    ext_cap : int
-        Most samples the backward continuation before the window may take.
+    tau, stable_inversion, ext_cap
+        As for ``kernels._row_sections`` (the basis' time scale in s, whether anti-stable poles go to the
+        anticausal part, the most samples the backward continuation may take).
     sections : numpy.ndarray
         Output, (2, rows, M, 5), filled with identity sections [1, 0, 0, 0, 0] by the caller: [0] the
         causal, [1] the anticausal sections of each row; M >= (max(count) + 1) // 2 and >= 1.
