@@ -152,21 +152,22 @@ def test_the_search_thread_ends_on_reset_and_when_the_agent_is_dropped():
     import threading
     import time
 
-    def searching():
-        return sum(t.name == "cma-es search" and t.is_alive() for t in threading.enumerate())
+    def searching() -> set:  # by identity: a thread of an earlier test may end at any time meanwhile
+        return {t for t in threading.enumerate() if t.name == "cma-es search" and t.is_alive()}
 
     env = gym.make(ENV_ID)
     before = searching()
     agent = BlackBoxAgent.for_env(env, seed=0)
     learners.run(env, agent, 3, seed=0)
+    assert searching() - before  # the agent's search runs in a thread of its own, waiting for trials
     for _ in range(3):
         agent.reset()
     del agent
     gc.collect()
     deadline = time.monotonic() + 30.0  # they end as soon as they read the stop; a loaded machine may
-    while searching() != before and time.monotonic() < deadline:  # take more than a second to run them
+    while searching() - before and time.monotonic() < deadline:  # take more than a second to run them
         time.sleep(0.01)
-    assert searching() == before
+    assert not searching() - before
 
 
 @pytest.mark.filterwarnings("ignore:float:UserWarning")  # cma on popsize 0, before it fails
