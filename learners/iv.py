@@ -780,10 +780,9 @@ class IVFeedforward(Agent):
             used = [d.theta for d in data if not d.feedback_only]
             valid = n - self._unpredicted_end([theta_j, earlier.theta, *used, *(c for _, _, c in candidates)], n)
             cost = self.latest_trial_cost(theta_j, data[-1], earlier, valid)
-            change_all = self.step_change(theta_j, data, earlier, valid)
-            held = [d for d in data[:-1] if not d.feedback_only]
-            change_held = self.step_change(theta_j, data, earlier, valid, held_out=True) if held else change_all
-            change = lambda c: (change_held if c[0] == "polished" else change_all)(c[2])  # noqa: E731
+            change_of = self.step_change(theta_j, data, earlier, valid)
+            held = any(not d.feedback_only for d in data[:-1])  # trials to judge a polished step on
+            change = lambda c: change_of(c[2], held_out=held and c[0] == "polished")  # noqa: E731
         else:
             w_j, e_tilde_j = data[-1].w, data[-1].e_tilde
             C_j = self.controller_sum(theta_j)
@@ -922,12 +921,12 @@ class IVFeedforward(Agent):
         spectrum[~np.isfinite(spectrum)] = 0.0
         return spectrum, z, zinv
 
-    def step_change(self, theta_j, data: list[TrialData], earlier: TrialData, valid: int | None = None,
-                    held_out: bool = False) -> Callable[[np.ndarray], tuple[float, float, float]]:
-        """theta -> (delta, s, o): an estimate of the change of the noise-free cost from theta_j to theta,
-        its standard deviation, and the optimism of a full step of a proposal fitted to these trials'
-        noise, from the trials with feedforward of ``data`` (the latest, at theta_j, last; ``earlier``
-        gives the noise spectrum, as in ``latest_trial_cost``).
+    def step_change(self, theta_j, data: list[TrialData], earlier: TrialData,
+                    valid: int | None = None) -> Callable[..., tuple[float, float, float]]:
+        """(theta, held_out=False) -> (delta, s, o): an estimate of the change of the noise-free cost
+        from theta_j to theta, its standard deviation, and the optimism of a full step of a proposal
+        fitted to these trials' noise, from the trials with feedforward of ``data`` (the latest, at
+        theta_j, last; ``earlier`` gives the noise spectrum, as in ``latest_trial_cost``).
 
         Trial i (at theta_i, C_i = C_fb + C_ff(theta_i)) predicts e_hat_i(theta) = e_0(theta) - H_i n_i,
         H_i = C(theta) / C_i, so delta_i = ||e_hat_i(theta)||^2 - ||e_hat_i(theta_j)||^2 - (nu_i(theta) -
@@ -973,13 +972,13 @@ class IVFeedforward(Agent):
             The earlier trial of ``latest_trial_cost`` (the noise spectrum).
         valid : int, optional
             Compare only the first ``valid`` samples (``_unpredicted_end``).
-        held_out : bool
-            Judge a step fitted to the latest trial: on the other trials where any agrees, else on it.
 
         Returns
         -------
         callable
-            theta -> (delta, s, o), m^2 (weighted); (inf, 0, 0) where C(theta) cannot be formed or B(theta)
+            (theta, held_out=False) -> (delta, s, o), m^2 (weighted), with ``held_out`` a step fitted to the
+            latest trial judged on the other trials where any agrees, else on it (the trials' set-up at
+            theta_j is shared by both); (inf, 0, 0) where C(theta) cannot be formed or B(theta)
             inverted, or no trial gives an estimate.
         """
         latest = data[-1]
@@ -1006,7 +1005,7 @@ class IVFeedforward(Agent):
                 trials.append((d, C_i, at_j, e_hat_j, float(np.sum(weight * e_hat_j**2))))
 
 
-        def change(theta: np.ndarray) -> tuple[float, float, float]:
+        def change(theta: np.ndarray, held_out: bool = False) -> tuple[float, float, float]:
             C = _formed(lambda: self.controller_sum(theta))
             if C is None or not _invertible(self.basis, theta):
                 return np.inf, 0.0, 0.0
